@@ -1,0 +1,128 @@
+"""One calibration run in-process: planner core -> simulator core -> estimator core, per iteration.
+
+This is the loop of Fig. 4.6 with the same cores the Zenoh components wrap. A run is fully determined by
+its settings and seed: the true model, the initial estimate, the initial arm pose, the test
+configurations and the noise are drawn from streams keyed by ``(seed, repetition)``, so every method
+sees the same robot, start and test set in the same repetition (common random numbers).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from common import metrics, robots
+from common.noise import GeometricNoise
+from components.estimator.core import EKF, EKFConfig, PriorKind, initial_covariance
+from components.planner.core import ACost, PlannerConfig, criterion_weights, plan
+from components.simulator.core import GeometricSimulator
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """Everything that defines one run besides the planner settings."""
+
+    robot: str = "thesis"
+    samples: int = 50
+    linear_width_m: float = 0.046  # Table 5.2
+    angular_width_deg: float = 54.0
+    n_test: int = 300
+    prior: PriorKind = "diagonal"
+    ekf: EKFConfig = field(default_factory=EKFConfig)
+    noise: GeometricNoise = field(default_factory=GeometricNoise)
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.samples <= 10_000:
+            raise ValueError(f"samples must be in 1..10000, not {self.samples}")
+        if not 1 <= self.n_test <= 100_000:
+            raise ValueError(f"n_test must be in 1..100000, not {self.n_test}")
+        if self.linear_width_m < 0 or self.angular_width_deg < 0:
+            raise ValueError("initial error widths must be >= 0")
+
+
+@dataclass
+class RunStart:
+    """The draws of one repetition: true model, initial estimate, initial pose, test configurations."""
+
+    truth: robots.RobotModel
+    x0: Array
+    p0: Array
+    q0: Array
+    q_test: Array
+
+
+def draw_start(config: RunConfig, rep: int) -> RunStart:
+    """Initial DH parameters uniform around the truth (Table 5.2) and a random initial arm pose."""
+    truth = robots.get_model(config.robot)
+    rng = np.random.default_rng([config.seed, rep, 0])
+    widths = robots.initial_error_widths(truth.n_joints, config.linear_width_m, np.radians(config.angular_width_deg))
+    x0 = truth.x + (rng.random(truth.n_params) - 0.5) * widths
+    p0 = initial_covariance(np.where(widths > 0, widths, 1e-6), config.prior)
+    q0 = truth.random_joints(rng)
+    q_test = truth.random_joints(rng, config.n_test)
+    return RunStart(truth, x0, p0, q0, q_test)
+
+
+def run_calibration(config: RunConfig, planner: PlannerConfig, rep: int) -> list[dict[str, Any]]:
+    """Run one calibration; one row per iteration (0 = before the first sample)."""
+    start = draw_start(config, rep)
+    truth = start.truth
+    ekf = EKF(truth, start.x0, start.p0, config.ekf)
+    sim = GeometricSimulator(truth, config.noise, np.random.default_rng([config.seed, rep, 1]))
+    plan_rng = np.random.default_rng([config.seed, rep, 2])
+    weights = criterion_weights(truth, start.p0, planner.criterion)
+    q = start.q0.copy()
+    movement = 0.0
+    rows = [_row(0, truth, ekf, start, movement, weights)]
+    for k in range(1, config.samples + 1):
+        t0 = time.perf_counter()
+        cost = ACost(
+            truth, ekf.x, ekf.P + ekf.Q, weights, config.noise.pose_covariance, planner.penalty_a, planner.penalty_b
+        )
+        decision = plan(truth, cost, q, planner, plan_rng)
+        t1 = time.perf_counter()
+        movement += metrics.joint_movement_deg(q, decision.q)
+        q = decision.q
+        result = ekf.step(q, sim.observe(q))
+        t2 = time.perf_counter()
+        row = _row(k, truth, ekf, start, movement, weights)
+        row.update(
+            plan_ms=(t1 - t0) * 1e3,
+            update_ms=(t2 - t1) * 1e3,
+            evaluations=decision.evaluations,
+            nis=result.nis,
+            rejected=int(not result.accepted),
+        )
+        rows.append(row)
+    return rows
+
+
+def _row(
+    k: int, truth: robots.RobotModel, ekf: EKF, start: RunStart, movement: float, weights: Array
+) -> dict[str, Any]:
+    pos, ori = metrics.pose_errors(truth, truth.x, ekf.x, start.q_test)
+    return {
+        "iteration": k,
+        "movement_deg": movement,
+        "pos_err_mm": pos,
+        "ori_err_deg": ori,
+        "discarded": ekf.n_rejected,
+        "trace": float(np.sum(weights * np.diag(ekf.P))),
+        "plan_ms": 0.0,
+        "update_ms": 0.0,
+        "evaluations": 0,
+        "nis": float("nan"),
+        "rejected": 0,
+    }
+
+
+def describe(config: RunConfig, planner: PlannerConfig) -> dict[str, Any]:
+    """Plain-dict view of the settings, for result files."""
+    return {"run": asdict(config), "planner": asdict(planner)}

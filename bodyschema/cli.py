@@ -1,0 +1,202 @@
+"""The ``bodyschema`` command line: calibrate, experiment, derive-dh.
+
+Bad arguments end with one line on stderr and exit status 2 before any work starts.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import replace
+from pathlib import Path
+from typing import Any, cast
+
+import numpy as np
+
+from bodyschema.calibration import RunConfig
+from common import robots
+from components.estimator.core import EKFConfig
+from components.planner.core import Method, PlannerConfig
+
+METHOD_CHOICES = ("random", "al", "ucsal", "ccsal")
+
+
+class CliError(Exception):
+    """A user error: printed as one line, exit status 2."""
+
+
+def _csv_list(kind: type, text: str) -> list[Any]:
+    try:
+        values = [kind(t) for t in text.split(",") if t.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a comma-separated list of {kind.__name__}, got {text!r}") from None
+    return values
+
+
+def _methods(text: str) -> list[str]:
+    methods = [t.strip() for t in text.split(",") if t.strip()]
+    bad = [m for m in methods if m not in METHOD_CHOICES]
+    if bad or not methods:
+        raise argparse.ArgumentTypeError(f"methods must be among {','.join(METHOD_CHOICES)}, got {text!r}")
+    return methods
+
+
+def _add_run_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--robot", default="thesis", choices=sorted(robots.MODELS), help="true robot model")
+    p.add_argument("--samples", type=int, default=50, help="samples per run (Table 5.2: 50)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--evals", type=int, default=2000, help="cost evaluations per decision")
+    p.add_argument("--gamma", type=float, default=None, help="UCSAL movement weight (deg^-2)")
+    p.add_argument("--delta", type=float, default=None, help="CCSAL box half-width (normalised joints)")
+    p.add_argument("--criterion", choices=("scaled", "trace"), default="scaled")
+    p.add_argument("--optimizer", choices=("direct", "direct-original", "nlopt"), default="direct")
+    p.add_argument("--residual", choices=("so3", "angle_axis"), default="so3")
+    p.add_argument("--ekf-iterations", type=int, default=5, help="re-linearisations per update (1 = plain EKF)")
+    p.add_argument("--prior", choices=("diagonal", "thesis"), default="diagonal", help="P0 variant (3.22)")
+    p.add_argument("--n-test", type=int, default=300, help="test configurations for the error metrics")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="bodyschema", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    cal = sub.add_parser("calibrate", help="one end-to-end calibration in-process; prints the result")
+    cal.add_argument("--method", choices=METHOD_CHOICES, default="ucsal")
+    _add_run_options(cal)
+    cal.add_argument("--json", type=Path, default=None, help="also write the result as JSON here")
+
+    exp = sub.add_parser("experiment", help="the Table 5.2 protocol over methods and parameter sweeps")
+    exp.add_argument("--methods", type=_methods, default=list(METHOD_CHOICES))
+    exp.add_argument("--reps", type=int, default=50, help="repetitions per variant (Table 5.2: 50)")
+    exp.add_argument("--gammas", type=lambda s: _csv_list(float, s), default=[], help="UCSAL gamma sweep")
+    exp.add_argument("--deltas", type=lambda s: _csv_list(float, s), default=[], help="CCSAL delta sweep")
+    exp.add_argument("--evals-sweep", type=lambda s: _csv_list(int, s), default=[], help="AL budget sweep")
+    exp.add_argument("--workers", type=int, default=None, help="parallel processes (default: all cores)")
+    exp.add_argument("--out", type=Path, default=Path("results/experiment"))
+    exp.add_argument("--no-plots", action="store_true")
+    _add_run_options(exp)
+
+    der = sub.add_parser("derive-dh", help="derive the URDF right arm's DH table with Pinocchio and check it")
+    der.add_argument("--check", type=int, default=1000, help="random configurations for the check")
+    der.add_argument("--write", action="store_true", help="store it as the 'urdf' robot model")
+    return parser
+
+
+def _configs(args: argparse.Namespace, method: str) -> tuple[RunConfig, PlannerConfig]:
+    try:
+        planner = PlannerConfig(
+            method=cast(Method, method),
+            max_evals=args.evals,
+            criterion=args.criterion,
+            optimizer=args.optimizer,
+        )
+        if args.gamma is not None:
+            planner = replace(planner, gamma=args.gamma)
+        if args.delta is not None:
+            planner = replace(planner, delta=args.delta)
+        run = RunConfig(
+            robot=args.robot,
+            samples=args.samples,
+            seed=args.seed,
+            n_test=args.n_test,
+            prior=args.prior,
+            ekf=EKFConfig(residual=args.residual, iterations=args.ekf_iterations),
+        )
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+    return run, planner
+
+
+def cmd_calibrate(args: argparse.Namespace) -> int:
+    from bodyschema.calibration import draw_start, run_calibration
+
+    run, planner = _configs(args, args.method)
+    t0 = time.perf_counter()
+    rows = run_calibration(run, planner, rep=0)
+    wall = time.perf_counter() - t0
+    first, last = rows[0], rows[-1]
+    start = draw_start(run, 0)
+    print(f"bodyschema calibrate: robot={run.robot} method={planner.method} samples={run.samples} seed={run.seed}")
+    print(f"  before: position error {first['pos_err_mm']:.2f} mm, orientation error {first['ori_err_deg']:.2f} deg")
+    print(f"  after:  position error {last['pos_err_mm']:.2f} mm, orientation error {last['ori_err_deg']:.2f} deg")
+    print(f"  joint movement {last['movement_deg']:.0f} deg, rejected samples {last['discarded']}, wall {wall:.1f} s")
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        result = {"rows": rows, "x0": start.x0.tolist(), "truth": start.truth.x.tolist(), "wall_s": wall}
+        args.json.write_text(json.dumps(result, indent=1) + "\n")
+    return 0
+
+
+def cmd_experiment(args: argparse.Namespace) -> int:
+    from bodyschema.experiment import format_summary, make_variants, run_experiment, save_results
+
+    if args.reps < 1:
+        raise CliError(f"--reps must be >= 1, not {args.reps}")
+    if args.workers is not None and args.workers < 1:
+        raise CliError(f"--workers must be >= 1, not {args.workers}")
+    run, planner = _configs(args, "al")
+    try:
+        for g in args.gammas:
+            PlannerConfig(method="ucsal", gamma=g)
+        for d in args.deltas:
+            PlannerConfig(method="ccsal", delta=d)
+        for e in args.evals_sweep:
+            PlannerConfig(method="al", max_evals=e)
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+    variants = make_variants(args.methods, planner, args.gammas, args.deltas, args.evals_sweep)
+    print(f"bodyschema experiment: {len(variants)} variants x {args.reps} repetitions -> {args.out}", file=sys.stderr)
+    t0 = time.perf_counter()
+    rows = run_experiment(run, variants, args.reps, args.workers)
+    wall = time.perf_counter() - t0
+    summary = save_results(rows, args.out, run, variants, plots=not args.no_plots)
+    print(format_summary(summary))
+    print(f"wall time {wall:.1f} s; results in {args.out}")
+    return 0
+
+
+def cmd_derive_dh(args: argparse.Namespace) -> int:
+    from common import urdf_dh
+
+    if args.check < 1:
+        raise CliError("--check must be >= 1")
+    try:
+        arm = urdf_dh.PinocchioArm()
+    except (FileNotFoundError, ValueError) as exc:
+        raise CliError(str(exc)) from None
+    derived = urdf_dh.derive_dh(arm, n_check=args.check)
+    print(f"URDF chain root_link -> {urdf_dh.HAND_FRAME} as base transform + 7 DH links")
+    print(
+        f"  DH FK vs Pinocchio at {derived.n_check} random configurations: max position error "
+        f"{derived.max_pos_err_m:.2e} m, max rotation error {derived.max_rot_err_rad:.2e} rad"
+    )
+    print("  differences from Table 4.1 (mm / deg):")
+    for name, a, b, diff in urdf_dh.compare_tables(robots.thesis_model().x, derived.x):
+        print(f"    {name:8s} table {a:11.5f}  urdf {b:11.5f}  diff {diff:+.5f}")
+    base_diff = derived.base @ np.linalg.inv(robots.ikin_base())
+    print(f"  base transform vs iKin's: translation {np.linalg.norm(base_diff[:3, 3]) * 1000:.4f} mm")
+    if args.write:
+        urdf_dh.write_model(derived)
+        print(f"  written to {robots.URDF_MODEL_FILE}")
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    handlers = {"calibrate": cmd_calibrate, "experiment": cmd_experiment, "derive-dh": cmd_derive_dh}
+    try:
+        return handlers[args.command](args)
+    except CliError as exc:
+        print(f"bodyschema {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"bodyschema {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

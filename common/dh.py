@@ -1,0 +1,112 @@
+"""Standard Denavit-Hartenberg kinematics (thesis 3.6-3.7) and its analytic parameter Jacobian.
+
+The state ``x`` of the calibration is the flat vector of the chain's DH parameters, link by link:
+``x.reshape(n_links, 4)`` has columns ``a, d, alpha, offset`` (metres and radians). Each link is
+``T_i = Rz(q_i + offset_i) Tz(d_i) Tx(a_i) Rx(alpha_i)``, the matrix of (3.7). A fixed ``base`` transform
+(root frame to the chain's frame 0) and ``tool`` transform (last DH frame to the observed frame) bracket
+the chain. All functions are vectorised over a batch of joint configurations ``q`` of shape ``(N, n)``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+Array = NDArray[np.float64]
+
+PARAMS_PER_LINK = 4
+PARAM_NAMES = ("a", "d", "alpha", "offset")
+A, D, ALPHA, OFFSET = range(PARAMS_PER_LINK)
+
+
+def length_mask(n_links: int) -> NDArray[np.bool_]:
+    """Boolean mask over the flat state that is True for the length parameters (a, d)."""
+    mask = np.zeros((n_links, PARAMS_PER_LINK), dtype=bool)
+    mask[:, [A, D]] = True
+    return mask.ravel()
+
+
+def param_labels(n_links: int) -> list[str]:
+    """Human-readable names of the flat state entries, e.g. ``"d0"`` or ``"offset6"``."""
+    return [f"{name}{i}" for i in range(n_links) for name in PARAM_NAMES]
+
+
+def link_transforms(q: ArrayLike, x: ArrayLike) -> Array:
+    """The (3.7) matrices of every link: shape ``(N, n_links, 4, 4)`` for ``q`` of shape ``(N, n_links)``."""
+    q = np.atleast_2d(np.asarray(q, dtype=float))
+    dh = np.asarray(x, dtype=float).reshape(-1, PARAMS_PER_LINK)
+    theta = q + dh[:, OFFSET]
+    ct, st = np.cos(theta), np.sin(theta)
+    ca, sa = np.cos(dh[:, ALPHA]), np.sin(dh[:, ALPHA])
+    out = np.zeros((*q.shape, 4, 4))
+    out[..., 0, 0] = ct
+    out[..., 0, 1] = -st * ca
+    out[..., 0, 2] = st * sa
+    out[..., 0, 3] = dh[:, A] * ct
+    out[..., 1, 0] = st
+    out[..., 1, 1] = ct * ca
+    out[..., 1, 2] = -ct * sa
+    out[..., 1, 3] = dh[:, A] * st
+    out[..., 2, 1] = sa
+    out[..., 2, 2] = ca
+    out[..., 2, 3] = dh[:, D]
+    out[..., 3, 3] = 1.0
+    return out
+
+
+def chain_frames(q: ArrayLike, x: ArrayLike, base: ArrayLike | None = None) -> Array:
+    """Frames ``F_0 .. F_n`` in the root frame (``F_0 = base``, ``F_{i+1} = F_i T_i``): ``(N, n+1, 4, 4)``."""
+    links = link_transforms(q, x)
+    n_batch, n_links = links.shape[:2]
+    frames = np.empty((n_batch, n_links + 1, 4, 4))
+    frames[:, 0] = np.eye(4) if base is None else np.asarray(base, dtype=float)
+    for i in range(n_links):
+        frames[:, i + 1] = frames[:, i] @ links[:, i]
+    return frames
+
+
+def forward_kinematics(
+    q: ArrayLike, x: ArrayLike, base: ArrayLike | None = None, tool: ArrayLike | None = None
+) -> Array:
+    """Pose of the observed frame for each configuration (3.6): ``(N, 4, 4)``."""
+    end = chain_frames(q, x, base)[:, -1]
+    return end if tool is None else end @ np.asarray(tool, dtype=float)
+
+
+def pose_jacobian(
+    q: ArrayLike, x: ArrayLike, base: ArrayLike | None = None, tool: ArrayLike | None = None
+) -> tuple[Array, Array]:
+    """End pose and its analytic Jacobian with respect to every DH parameter.
+
+    Returns ``(T, J)`` with ``T`` of shape ``(N, 4, 4)`` and ``J`` of shape ``(N, 6, 4 n)``. Rows 0-2 are
+    the derivative of the position; rows 3-5 the angular velocity ``w`` (root frame) such that
+    ``R(x + dx) ~= exp([J_w dx]x) R(x)``. Each parameter moves the end as a rigid screw:
+
+    - ``offset_i``: rotation about ``z`` of frame ``F_i`` through its origin;
+    - ``d_i``: translation along that ``z``;
+    - ``a_i``: translation along ``x`` of frame ``F_{i+1}`` (``Rx(alpha)`` leaves that axis alone);
+    - ``alpha_i``: rotation about that ``x`` through the origin of ``F_{i+1}``.
+    """
+    frames = chain_frames(q, x, base)
+    n_batch = frames.shape[0]
+    n_links = frames.shape[1] - 1
+    end = frames[:, -1] if tool is None else frames[:, -1] @ np.asarray(tool, dtype=float)
+    p_end = end[:, None, :3, 3]
+    z_axes = frames[:, :-1, :3, 2]  # (N, n, 3): z of F_i
+    z_orig = frames[:, :-1, :3, 3]
+    x_axes = frames[:, 1:, :3, 0]  # x of F_{i+1}
+    x_orig = frames[:, 1:, :3, 3]
+    jac = np.zeros((n_batch, 6, n_links, PARAMS_PER_LINK))
+    jac[:, :3, :, A] = np.moveaxis(x_axes, -1, 1)
+    jac[:, :3, :, D] = np.moveaxis(z_axes, -1, 1)
+    jac[:, :3, :, ALPHA] = np.moveaxis(np.cross(x_axes, p_end - x_orig), -1, 1)
+    jac[:, 3:, :, ALPHA] = np.moveaxis(x_axes, -1, 1)
+    jac[:, :3, :, OFFSET] = np.moveaxis(np.cross(z_axes, p_end - z_orig), -1, 1)
+    jac[:, 3:, :, OFFSET] = np.moveaxis(z_axes, -1, 1)
+    return end, jac.reshape(n_batch, 6, n_links * PARAMS_PER_LINK)
+
+
+def joint_jacobian(q: ArrayLike, x: ArrayLike, base: ArrayLike | None = None) -> Array:
+    """Geometric Jacobian with respect to the joint angles (``(N, 6, n)``, root frame): the offset columns."""
+    _, jac = pose_jacobian(q, x, base)
+    return jac[:, :, OFFSET::PARAMS_PER_LINK]

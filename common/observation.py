@@ -1,0 +1,19 @@
+"""The hand-pose observation every observation source produces and the estimator consumes."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class Observation:
+    """A hand-pose measurement in the root frame with the covariance of its 6-D residual."""
+
+    position: Array  # (3,) metres
+    rotation: Array  # (3, 3)
+    covariance: Array  # (6, 6): position, then root-frame rotation vector

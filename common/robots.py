@@ -1,0 +1,171 @@
+"""Robot models: a DH table, the base transform that carries it, and the joint limits.
+
+Two iCub right-arm models are selectable by name:
+
+- ``thesis``: Table 4.1 of the thesis (the older iCub simulator, identical to iKin's v1 right arm),
+  behind iKin's root-to-link-0 transform with the three torso links held at zero.
+- ``urdf``: the table derived from example-robot-data's ``icub.urdf`` with Pinocchio (see
+  :mod:`common.urdf_dh`), stored in ``common/data/icub_urdf_right_arm.json`` and checked against the URDF
+  by the test suite.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from functools import cache
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from common import dh
+
+Array = NDArray[np.float64]
+
+DATA_DIR = Path(__file__).with_name("data")
+URDF_MODEL_FILE = DATA_DIR / "icub_urdf_right_arm.json"
+
+RIGHT_ARM_JOINTS = (
+    "r_shoulder_pitch",
+    "r_shoulder_roll",
+    "r_shoulder_yaw",
+    "r_elbow",
+    "r_wrist_prosup",
+    "r_wrist_pitch",
+    "r_wrist_yaw",
+)
+# Joint limits of the iCub right arm in degrees (iKin's iCubArm and the URDF agree on these).
+RIGHT_ARM_LIMITS_DEG = np.array(
+    [[-95.5, 5.0], [0.0, 160.8], [-37.0, 100.0], [5.5, 106.0], [-50.0, 50.0], [-65.0, 10.0], [-25.0, 25.0]]
+)
+
+# Table 4.1, per link: a [mm], d [mm], alpha [deg], offset [deg].
+TABLE_4_1 = np.array(
+    [
+        [0.0, -107.74, 90.0, -90.0],
+        [0.0, 0.0, -90.0, -90.0],
+        [-15.0, -152.28, -90.0, -105.0],
+        [15.0, 0.0, 90.0, 0.0],
+        [0.0, -137.4, 90.0, -90.0],
+        [0.0, 0.0, 90.0, 90.0],
+        [62.5, 16.0, 0.0, 180.0],
+    ]
+)
+
+# iKin's root -> link-0 transform and torso links (a, d, alpha, offset in m / rad), torso held at zero.
+_IKIN_H0 = np.array([[0.0, -1.0, 0.0, 0.0], [0.0, 0.0, -1.0, 0.0], [1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
+_IKIN_TORSO = np.array(
+    [
+        [0.032, 0.0, np.pi / 2, 0.0],
+        [0.0, -0.0055, np.pi / 2, -np.pi / 2],
+        [-0.0233647, -0.1433, np.pi / 2, np.radians(-105.0)],
+    ]
+)
+
+
+def table_to_state(table_mm_deg: Array) -> Array:
+    """Convert a DH table in mm / degrees (rows a, d, alpha, offset) to the flat SI state vector."""
+    table = np.asarray(table_mm_deg, dtype=float).copy()
+    table[:, [dh.A, dh.D]] /= 1000.0
+    table[:, [dh.ALPHA, dh.OFFSET]] = np.radians(table[:, [dh.ALPHA, dh.OFFSET]])
+    return table.ravel()
+
+
+def state_to_table(x: Array) -> Array:
+    """Convert the flat SI state to a DH table in mm / degrees."""
+    table = np.asarray(x, dtype=float).reshape(-1, dh.PARAMS_PER_LINK).copy()
+    table[:, [dh.A, dh.D]] *= 1000.0
+    table[:, [dh.ALPHA, dh.OFFSET]] = np.degrees(table[:, [dh.ALPHA, dh.OFFSET]])
+    return table
+
+
+@dataclass(frozen=True)
+class RobotModel:
+    """A serial arm as the calibration sees it: DH state, fixed base/tool transforms, joint limits."""
+
+    name: str
+    x: Array  # flat DH state (n_links * 4), SI units
+    base: Array  # (4, 4) root -> frame 0
+    lower: Array  # joint limits, rad
+    upper: Array
+    joint_names: tuple[str, ...] = RIGHT_ARM_JOINTS
+    tool: Array = field(default_factory=lambda: np.eye(4))
+
+    @property
+    def n_joints(self) -> int:
+        return len(self.lower)
+
+    @property
+    def n_params(self) -> int:
+        return self.x.size
+
+    def fk(self, q: Array, x: Array | None = None) -> Array:
+        """Pose ``(N, 4, 4)`` of the hand frame for joints ``q`` under state ``x`` (default: the model's)."""
+        return dh.forward_kinematics(q, self.x if x is None else x, self.base, self.tool)
+
+    def normalise(self, q: Array) -> Array:
+        """Joint angles to the unit hypercube (4.1)."""
+        return (np.asarray(q) - self.lower) / (self.upper - self.lower)
+
+    def denormalise(self, u: Array) -> Array:
+        """Unit-hypercube coordinates back to joint angles."""
+        return self.lower + np.asarray(u) * (self.upper - self.lower)
+
+    def clip(self, q: Array) -> Array:
+        """Joint angles clipped into the limits."""
+        return np.clip(q, self.lower, self.upper)
+
+    def random_joints(self, rng: np.random.Generator, n: int | None = None) -> Array:
+        """Uniform joint configurations inside the limits: ``(n_joints,)`` or ``(n, n_joints)``."""
+        size = (self.n_joints,) if n is None else (n, self.n_joints)
+        return self.lower + rng.random(size) * (self.upper - self.lower)
+
+
+def ikin_base() -> Array:
+    """iKin's root -> shoulder transform: ``H0`` times the three torso links at zero."""
+    torso = dh.chain_frames(np.zeros((1, 3)), _IKIN_TORSO.ravel(), _IKIN_H0)
+    return torso[0, -1]
+
+
+def _limits() -> tuple[Array, Array]:
+    lim = np.radians(RIGHT_ARM_LIMITS_DEG)
+    return lim[:, 0].copy(), lim[:, 1].copy()
+
+
+def thesis_model() -> RobotModel:
+    """Table 4.1 behind iKin's base transform."""
+    lower, upper = _limits()
+    return RobotModel("thesis", table_to_state(TABLE_4_1), ikin_base(), lower, upper)
+
+
+def urdf_model(path: Path = URDF_MODEL_FILE) -> RobotModel:
+    """The right arm of example-robot-data's iCub URDF as a DH model (derived by :mod:`common.urdf_dh`)."""
+    try:
+        data = json.loads(path.read_text())
+        x = np.asarray(data["dh_si"], dtype=float).ravel()
+        base = np.asarray(data["base"], dtype=float)
+    except (OSError, ValueError, KeyError) as exc:
+        raise ValueError(f"cannot read the URDF-derived DH model {path}: {exc}") from exc
+    if x.shape != (28,) or base.shape != (4, 4) or not (np.all(np.isfinite(x)) and np.all(np.isfinite(base))):
+        raise ValueError(f"{path}: expected 28 finite DH values and a 4x4 base transform")
+    lower, upper = _limits()
+    return RobotModel("urdf", x, base, lower, upper)
+
+
+MODELS = {"thesis": thesis_model, "urdf": urdf_model}
+
+
+@cache
+def get_model(name: str) -> RobotModel:
+    """Look a robot model up by name (``thesis`` or ``urdf``)."""
+    try:
+        factory = MODELS[name]
+    except KeyError:
+        raise ValueError(f"unknown robot model {name!r}; choose one of {sorted(MODELS)}") from None
+    return factory()
+
+
+def initial_error_widths(n_links: int, linear_m: float = 0.046, angular_rad: float = np.radians(54.0)) -> Array:
+    """Per-parameter width of the uniform initial-error distribution of Table 5.2 (46 mm, 54 deg)."""
+    return np.where(dh.length_mask(n_links), linear_m, angular_rad)

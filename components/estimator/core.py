@@ -1,0 +1,260 @@
+"""Estimator core: an Extended Kalman Filter on the arm's DH parameters (thesis 3.3, 3.14-3.24).
+
+The state is the flat DH vector of :mod:`common.dh`, constant up to process noise (3.10). Two measurement
+models are offered:
+
+- ``so3`` (default): the residual is position error plus the root-frame rotation vector
+  ``log(R_meas R_pred^T)``; it is continuous everywhere, so a hand rotated by about pi is no trouble.
+- ``angle_axis``: the thesis's 7-D observation ``[p, rho, beta]`` (3.28-3.30), with its discontinuities
+  where ``beta`` reaches 0 or pi; kept for comparison.
+
+The update can be iterated (Gauss-Newton re-linearisation around the running estimate, an IEKF), which
+keeps the filter from diverging from the large initial errors of Table 5.2. The covariance is updated in
+Joseph form and symmetrised, so it stays symmetric positive definite. An optional Mahalanobis gate refuses
+observations whose normalised innovation exceeds a chi-square threshold; an update that would put a
+non-finite number into the state is refused too, with a reason.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.stats import chi2
+
+from common import dh
+from common.observation import Observation
+from common.robots import RobotModel
+from common.rotations import angle_axis_from_matrix, left_jacobian_inv, right_jacobian_inv, so3_log
+
+Array = NDArray[np.float64]
+Residual = Literal["so3", "angle_axis"]
+PriorKind = Literal["diagonal", "thesis"]
+
+
+@dataclass(frozen=True)
+class EKFConfig:
+    """Filter settings. ``process_var`` is sigma_Q^2 of (3.24) in SI units (m^2, rad^2)."""
+
+    residual: Residual = "so3"
+    iterations: int = 5
+    process_var: float = 1e-6  # lengths, m^2 per sample
+    process_var_angle: float | None = None  # angles, rad^2 per sample; None: the same as the lengths (3.24)
+    gate_probability: float | None = None  # e.g. 0.999: refuse innovations beyond that chi-square quantile
+    sigma_axis: float = 0.08  # angle_axis residual only: R of the axis components (3.21)
+    sigma_angle: float = float(np.radians(5.0))  # angle_axis residual only: R of the angle
+
+    def __post_init__(self) -> None:
+        if self.residual not in ("so3", "angle_axis"):
+            raise ValueError(f"residual must be 'so3' or 'angle_axis', not {self.residual!r}")
+        if not 1 <= self.iterations <= 50:
+            raise ValueError(f"iterations must be in 1..50, not {self.iterations}")
+        for name in ("process_var", "process_var_angle"):
+            value = getattr(self, name)
+            if value is not None and not (0.0 <= value < 1e-4):
+                raise ValueError(f"{name} must be in [0, 1e-4) (3.24), not {value}")
+        if self.gate_probability is not None and not (0.0 < self.gate_probability < 1.0):
+            raise ValueError(f"gate_probability must be in (0, 1), not {self.gate_probability}")
+
+    @property
+    def measurement_dim(self) -> int:
+        return 6 if self.residual == "so3" else 7
+
+    @property
+    def gate_threshold(self) -> float | None:
+        """Chi-square threshold on the normalised innovation squared, or None when the gate is off."""
+        if self.gate_probability is None:
+            return None
+        return float(chi2.ppf(self.gate_probability, df=self.measurement_dim))
+
+
+def initial_covariance(widths: Array, kind: PriorKind = "diagonal") -> Array:
+    """P0 from the width ``x_u - x_l`` of each parameter's plausible interval (3.22-3.23).
+
+    ``diagonal`` (the default) gives every parameter the variance ``(0.5 (x_u - x_l))^2`` of its own
+    interval. ``thesis`` is (3.22) as written: the scalar ``e^T e`` with ``e = 0.5 (x_u - x_l)`` on the whole
+    diagonal, which hands every angle the variance of all lengths and angles together.
+    """
+    half = 0.5 * np.asarray(widths, dtype=float)
+    if kind == "diagonal":
+        return np.diag(half**2)
+    if kind == "thesis":
+        return float(half @ half) * np.eye(half.size)
+    raise ValueError(f"prior must be 'diagonal' or 'thesis', not {kind!r}")
+
+
+@dataclass
+class UpdateResult:
+    """What one update did: accepted or refused (with why), the innovation and its NIS."""
+
+    accepted: bool
+    reason: str = ""
+    nis: float = float("nan")
+    innovation: Array = field(default_factory=lambda: np.zeros(0))
+
+
+def predicted_measurement(model: RobotModel, x: Array, q: Array) -> tuple[Array, Array]:
+    """Hand pose ``(4, 4)`` and its DH Jacobian ``(6, n_params)`` at joints ``q``."""
+    pose, jac = dh.pose_jacobian(q[None], x, model.base, model.tool)
+    return pose[0], jac[0]
+
+
+class EKF:
+    """The filter; ``x`` and ``P`` are public so the planner can read them and checkpoints can store them."""
+
+    def __init__(self, model: RobotModel, x0: Array, p0: Array, config: EKFConfig | None = None) -> None:
+        self.model = model
+        self.config = config or EKFConfig()
+        self.x = np.array(x0, dtype=float)
+        self.P = np.array(p0, dtype=float)
+        n = self.x.size
+        if self.P.shape != (n, n):
+            raise ValueError(f"P0 must be {n}x{n}, got {self.P.shape}")
+        angle_var = self.config.process_var if self.config.process_var_angle is None else self.config.process_var_angle
+        self.Q = np.diag(np.where(dh.length_mask(n // dh.PARAMS_PER_LINK), self.config.process_var, angle_var))
+        self.n_updates = 0
+        self.n_rejected = 0
+
+    # -- EKF steps -------------------------------------------------------------------------------------
+    def predict(self) -> None:
+        """(3.14)-(3.15): the parameters stay, their covariance grows by Q."""
+        self.P = self.P + self.Q
+
+    def residual_and_jacobian(self, x: Array, q: Array, obs: Observation) -> tuple[Array, Array, Array]:
+        """Residual ``z - h(x)``, the measurement Jacobian ``H = dh/dx`` and the measurement covariance."""
+        pose, jac = predicted_measurement(self.model, x, q)
+        r_pos = obs.position - pose[:3, 3]
+        if self.config.residual == "so3":
+            r_rot = so3_log(obs.rotation @ pose[:3, :3].T)
+            h = jac.copy()
+            h[3:] = right_jacobian_inv(r_rot) @ jac[3:]
+            return np.concatenate([r_pos, r_rot]), h, obs.covariance
+        # Thesis 7-D: [p, rho, beta]; derivative of (rho, beta) through phi = beta * rho.
+        beta_z, rho_z = angle_axis_from_matrix(obs.rotation)
+        beta, rho = angle_axis_from_matrix(pose[:3, :3])
+        dphi = left_jacobian_inv(beta * rho) @ jac[3:]
+        safe_beta = max(float(beta), 1e-9)
+        d_rho = (np.eye(3) - np.outer(rho, rho)) / safe_beta @ dphi
+        d_beta = rho @ dphi
+        h = np.vstack([jac[:3], d_rho, d_beta[None]])
+        residual = np.concatenate([r_pos, rho_z - rho, [beta_z - beta]])
+        cov = np.zeros((7, 7))
+        cov[:3, :3] = obs.covariance[:3, :3]
+        cov[3:6, 3:6] = self.config.sigma_axis**2 * np.eye(3)
+        cov[6, 6] = self.config.sigma_angle**2
+        return residual, h, cov
+
+    def update(self, q: Array, obs: Observation) -> UpdateResult:
+        """(3.16)-(3.20), iterated ``config.iterations`` times; state unchanged unless accepted."""
+        q = np.asarray(q, dtype=float)
+        bad = _invalid_input(q, obs, self.model.n_joints)
+        if bad:
+            self.n_rejected += 1
+            return UpdateResult(False, bad)
+        x_prior, p_prior = self.x, self.P
+        p_inv = None
+        x_iter = x_prior.copy()
+        nis = float("nan")
+        first = np.zeros(0)
+        residual, h, cov = self.residual_and_jacobian(x_iter, q, obs)
+        for it in range(self.config.iterations):
+            ph_t = p_prior @ h.T
+            s = h @ ph_t + cov
+            try:
+                s_inv = np.linalg.inv(s)
+            except np.linalg.LinAlgError:
+                self.n_rejected += 1
+                return UpdateResult(False, "innovation covariance is singular")
+            if it == 0:
+                first = residual
+                nis = float(residual @ s_inv @ residual)
+                threshold = self.config.gate_threshold
+                if threshold is not None and not nis <= threshold:
+                    self.n_rejected += 1
+                    return UpdateResult(False, f"gated: NIS {nis:.1f} > chi2 {threshold:.1f}", nis, residual)
+            gain = ph_t @ s_inv
+            x_next = x_prior + gain @ (residual + h @ (x_iter - x_prior))
+            if it + 1 == self.config.iterations:
+                x_iter = x_next
+                break
+            # Gauss-Newton step on the MAP cost of this sample; halve it while the cost does not drop.
+            if p_inv is None:
+                p_inv = np.linalg.inv(p_prior)
+            cost_now = _map_cost(residual, cov, x_iter - x_prior, p_inv)
+            step = x_next - x_iter
+            for _ in range(6):
+                r_try, h_try, cov_try = self.residual_and_jacobian(x_iter + step, q, obs)
+                if _map_cost(r_try, cov_try, x_iter + step - x_prior, p_inv) <= cost_now:
+                    break
+                step = 0.5 * step
+            x_iter = x_iter + step
+            residual, h, cov = r_try, h_try, cov_try
+            if np.abs(step).max() < 1e-12:
+                break
+        gain = p_prior @ h.T @ np.linalg.inv(h @ p_prior @ h.T + cov)
+        ikh = np.eye(x_prior.size) - gain @ h
+        p_new = ikh @ p_prior @ ikh.T + gain @ cov @ gain.T
+        p_new = 0.5 * (p_new + p_new.T)
+        if not (np.all(np.isfinite(x_iter)) and np.all(np.isfinite(p_new))):
+            self.n_rejected += 1
+            return UpdateResult(False, "update would put a non-finite value into the state", nis, first)
+        if np.any(np.diag(p_new) <= 0.0):
+            self.n_rejected += 1
+            return UpdateResult(False, "update would make the covariance indefinite", nis, first)
+        self.x, self.P = x_iter, p_new
+        self.n_updates += 1
+        return UpdateResult(True, "", nis, first)
+
+    def step(self, q: Array, obs: Observation) -> UpdateResult:
+        """One calibration sample: predict, then update."""
+        self.predict()
+        return self.update(q, obs)
+
+    # -- checkpoints -------------------------------------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        """Everything needed to resume the filter bit-identically (plain lists, JSON-safe)."""
+        return {
+            "x": self.x.tolist(),
+            "P": self.P.tolist(),
+            "n_updates": self.n_updates,
+            "n_rejected": self.n_rejected,
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore :meth:`state_dict` output; refuses shapes or values that do not fit this filter."""
+        x = np.asarray(state["x"], dtype=float)
+        p = np.asarray(state["P"], dtype=float)
+        if x.shape != self.x.shape or p.shape != self.P.shape:
+            raise ValueError("checkpoint shapes do not match the model")
+        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(p))):
+            raise ValueError("checkpoint holds non-finite values")
+        self.x, self.P = x, p
+        self.n_updates = int(state["n_updates"])
+        self.n_rejected = int(state["n_rejected"])
+
+
+def _map_cost(residual: Array, cov: Array, dx: Array, p_inv: Array) -> float:
+    """The negative log-posterior of one sample (up to a constant): measurement term plus prior term."""
+    return float(residual @ np.linalg.solve(cov, residual) + dx @ p_inv @ dx)
+
+
+def _invalid_input(q: Array, obs: Observation, n_joints: int) -> str:
+    """Reason why ``(q, obs)`` cannot be used, or an empty string."""
+    if q.shape != (n_joints,):
+        return f"joint vector has shape {q.shape}, expected ({n_joints},)"
+    if obs.position.shape != (3,) or obs.rotation.shape != (3, 3) or obs.covariance.shape != (6, 6):
+        return "observation has the wrong shape"
+    for name, arr in (("joints", q), ("position", obs.position), ("rotation", obs.rotation)):
+        if not np.all(np.isfinite(arr)):
+            return f"{name} holds a non-finite value"
+    if not np.all(np.isfinite(obs.covariance)):
+        return "covariance holds a non-finite value"
+    if np.abs(obs.rotation.T @ obs.rotation - np.eye(3)).max() > 1e-6 or np.linalg.det(obs.rotation) < 0:
+        return "rotation is not a rotation matrix"
+    try:
+        np.linalg.cholesky(0.5 * (obs.covariance + obs.covariance.T))
+    except np.linalg.LinAlgError:
+        return "covariance is not positive definite"
+    return ""

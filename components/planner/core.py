@@ -1,0 +1,173 @@
+"""Planner core: where to move the arm next (thesis 3.5, 3.31-3.37, 4.1).
+
+The cost of a candidate joint configuration is the A-optimality criterion (3.32): the trace of the
+parameter covariance the EKF would have after a sample there, computed without the sample itself
+(Fig. 3.6). With ``P`` the predicted covariance, ``H`` the measurement Jacobian and ``R`` the predicted
+measurement noise at the candidate, the posterior is ``P - P H^T S^-1 H P`` with ``S = H P H^T + R``, so
+
+    tr(W P+) = tr(W P) - tr(S^-1 H (P W P) H^T)
+
+where ``W`` weights the parameters and ``P W P`` is computed once per decision. The candidate batch then
+costs two GEMMs and a batch of 6x6 solves. ``W`` is either the raw trace in mm^2 and rad^2 (the thesis),
+in which the lengths dominate and the angles are all but ignored, or the trace of the covariance scaled by
+the prior standard deviations (``scaled``), in which every parameter counts by its relative uncertainty.
+
+(3.33) divides by the predicted detection probability ``eta`` and adds ``a * arctan(b * p_x)``; UCSAL
+(3.34) adds ``gamma * ||theta - theta_prev||^2`` (3.35, degrees); CCSAL (3.36-3.37) searches the box
+``theta_prev +- delta`` in normalised joints. All are minimised with DIRECT on the unit hypercube (4.1).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from numpy.typing import NDArray
+
+from common import dh
+from common.robots import RobotModel
+from components.planner import direct
+
+Array = NDArray[np.float64]
+Method = Literal["random", "al", "ucsal", "ccsal"]
+Criterion = Literal["trace", "scaled"]
+Optimizer = Literal["direct", "direct-original", "nlopt"]
+METHODS: tuple[str, ...] = ("random", "al", "ucsal", "ccsal")
+
+NoiseModel = Callable[[Array], Array]  # poses (N, 4, 4) -> measurement covariances (N, 6, 6)
+SuccessModel = Callable[[Array], Array]  # joints (N, n) -> detection probability (N,)
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """Joint-selection settings; ``gamma`` weighs degrees^2, ``delta`` is a fraction of each joint's range."""
+
+    method: Method = "al"
+    gamma: float = 1e-5
+    delta: float = 0.4
+    max_evals: int = 2000
+    criterion: Criterion = "scaled"
+    penalty_a: float = 0.0
+    penalty_b: float = 10.0  # 1/m
+    optimizer: Optimizer = "direct"
+
+    def __post_init__(self) -> None:
+        if self.method not in METHODS:
+            raise ValueError(f"method must be one of {METHODS}, not {self.method!r}")
+        if self.criterion not in ("trace", "scaled"):
+            raise ValueError(f"criterion must be 'trace' or 'scaled', not {self.criterion!r}")
+        if self.optimizer not in ("direct", "direct-original", "nlopt"):
+            raise ValueError(f"optimizer must be 'direct', 'direct-original' or 'nlopt', not {self.optimizer!r}")
+        if not (np.isfinite(self.gamma) and self.gamma >= 0):
+            raise ValueError(f"gamma must be a finite number >= 0, not {self.gamma}")
+        if not (0.0 < self.delta <= 1.0):
+            raise ValueError(f"delta must be in (0, 1], not {self.delta}")
+        if not (10 <= self.max_evals <= 1_000_000):
+            raise ValueError(f"max_evals must be in 10..1000000, not {self.max_evals}")
+        if self.penalty_a < 0 or self.penalty_b < 0:
+            raise ValueError("penalty_a and penalty_b must be >= 0")
+
+
+def criterion_weights(model: RobotModel, p0: Array, criterion: Criterion) -> Array:
+    """Diagonal of ``W``: ``trace`` in mm^2 + rad^2 (thesis), or ``scaled`` by the prior variances."""
+    if criterion == "trace":
+        return np.where(dh.length_mask(model.n_joints), 1e6, 1.0)
+    return 1.0 / np.diag(p0)
+
+
+class ACost:
+    """The batched cost (3.33) of candidate joint configurations for one decision."""
+
+    def __init__(
+        self,
+        model: RobotModel,
+        x: Array,
+        p_pred: Array,
+        weights: Array,
+        noise: NoiseModel,
+        penalty_a: float = 0.0,
+        penalty_b: float = 10.0,
+        success: SuccessModel | None = None,
+    ) -> None:
+        self.model, self.x, self.P = model, x, p_pred
+        self.noise, self.success = noise, success
+        self.penalty_a, self.penalty_b = penalty_a, penalty_b
+        self.pwp = (p_pred * weights) @ p_pred  # P W P, once per decision
+        self.trace_prior = float(np.sum(weights * np.diag(p_pred)))
+
+    def information_gain(self, q: Array) -> tuple[Array, Array]:
+        """``tr(S^-1 H P W P H^T)`` per candidate and the predicted poses."""
+        poses, jac = dh.pose_jacobian(q, self.x, self.model.base, self.model.tool)
+        n, m, p = jac.shape
+        flat = jac.reshape(n * m, p)
+        jt = np.swapaxes(jac, 1, 2)
+        s = (flat @ self.P).reshape(n, m, p) @ jt + self.noise(poses)
+        b = (flat @ self.pwp).reshape(n, m, p) @ jt
+        gain = np.trace(np.linalg.solve(s, b), axis1=1, axis2=2)
+        return gain, poses
+
+    def __call__(self, q: Array) -> Array:
+        """Cost (3.33) for joints ``q`` of shape ``(N, n)``."""
+        gain, poses = self.information_gain(q)
+        cost = self.trace_prior - gain
+        if self.success is not None:
+            cost = cost / np.maximum(self.success(q), 1e-6)
+        if self.penalty_a:
+            cost = cost + self.penalty_a * np.arctan(self.penalty_b * poses[:, 0, 3])
+        return cost
+
+
+@dataclass(frozen=True)
+class Decision:
+    """The chosen joints, the value of the minimised objective there, and the evaluations it took."""
+
+    q: Array
+    objective: float
+    evaluations: int
+
+
+def search_box(model: RobotModel, q_prev: Array, config: PlannerConfig) -> tuple[Array, Array]:
+    """Normalised search bounds: the whole cube, or CCSAL's box ``u_prev +- delta`` clipped to it (3.36)."""
+    if config.method != "ccsal":
+        return np.zeros(model.n_joints), np.ones(model.n_joints)
+    u_prev = model.normalise(q_prev)
+    return np.clip(u_prev - config.delta, 0.0, 1.0), np.clip(u_prev + config.delta, 0.0, 1.0)
+
+
+def plan(
+    model: RobotModel,
+    cost: ACost,
+    q_prev: Array,
+    config: PlannerConfig,
+    rng: np.random.Generator,
+) -> Decision:
+    """Choose the next joint configuration by the configured method."""
+    if config.method == "random":
+        return Decision(model.random_joints(rng), float("nan"), 0)
+    lo, hi = search_box(model, q_prev, config)
+    span = hi - lo
+    q_prev_deg = np.degrees(q_prev)
+
+    def objective(u: Array) -> Array:
+        q = model.denormalise(lo + u * span)
+        value = cost(q)
+        if config.method == "ucsal":
+            value = value + config.gamma * np.sum((np.degrees(q) - q_prev_deg) ** 2, axis=1)
+        return value
+
+    if config.optimizer == "nlopt":
+        result = direct.minimize_nlopt(lambda u: float(objective(u[None])[0]), model.n_joints, config.max_evals)
+    else:
+        local = config.optimizer == "direct"
+        result = direct.minimize(
+            objective,
+            model.n_joints,
+            config.max_evals,
+            eps=0.0 if local else 1e-4,
+            locally_biased=local,
+            measure="gablonsky" if local else "jones",
+        )
+    q = model.clip(model.denormalise(lo + result.x * span))
+    return Decision(q, result.f, result.evaluations)

@@ -1,0 +1,176 @@
+"""DIRECT global optimisation on the unit hypercube (thesis 4.1, Jones et al. 1993), batched.
+
+Each iteration identifies the potentially optimal hyper-rectangles (4.2-4.3), then trisects them along
+their longest sides (Algorithm 1). All the new centres of one iteration are independent, so they are
+evaluated in one call of a vectorised objective ``f(points (N, n)) -> (N,)``: that is what makes a
+2000-evaluation decision take milliseconds instead of seconds. ``locally_biased`` selects one rectangle
+per size (Gablonsky and Kelley's DIRECT-L, as nlopt's ``GN_DIRECT_L``); otherwise every rectangle of
+minimal value at its size is divided, as in the original.
+
+:func:`minimize_nlopt` runs nlopt's implementation on a point-by-point objective; it is the reference.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+Array = NDArray[np.float64]
+BatchObjective = Callable[[Array], Array]
+
+
+@dataclass(frozen=True)
+class DirectResult:
+    """Best point found (unit-cube coordinates), its value and the number of evaluations used."""
+
+    x: Array
+    f: float
+    evaluations: int
+    iterations: int
+
+
+def _potentially_optimal(sizes: Array, values: Array, fmin: float, eps: float, one_per_size: bool) -> NDArray[np.intp]:
+    """Indices of the potentially optimal rectangles: the lower-right convex hull of (size, value), (4.2-4.3)."""
+    order = np.lexsort((values, -sizes))  # by size descending, then value ascending
+    s_sorted = sizes[order]
+    # First row of each size group is that group's minimum.
+    first = np.ones(len(order), dtype=bool)
+    first[1:] = s_sorted[1:] != s_sorted[:-1]
+    group_idx = order[first]
+    g_size = sizes[group_idx][::-1]  # ascending size
+    g_val = values[group_idx][::-1]
+    g_idx = group_idx[::-1]
+    # Start at the best value (largest size among ties), keep the lower convex hull to the largest size.
+    best = np.flatnonzero(g_val == g_val.min())[-1]
+    hull: list[int] = []
+    for j in range(best, len(g_size)):
+        while len(hull) >= 2:
+            a, b = hull[-2], hull[-1]
+            # Remove b if it lies on or above the segment a -> j.
+            cross = (g_size[b] - g_size[a]) * (g_val[j] - g_val[a]) - (g_val[b] - g_val[a]) * (g_size[j] - g_size[a])
+            if cross <= 0:
+                hull.pop()
+            else:
+                break
+        hull.append(j)
+    chosen: list[int] = []
+    threshold = fmin - eps * abs(fmin)
+    for pos, j in enumerate(hull):
+        if pos + 1 < len(hull):
+            k = hull[pos + 1]
+            slope = (g_val[k] - g_val[j]) / (g_size[k] - g_size[j])
+            if g_val[j] - slope * g_size[j] > threshold:
+                continue  # (4.3): the improvement it could bring is too small
+        chosen.append(j)
+    if one_per_size:
+        return g_idx[chosen]
+    # Original DIRECT: every rectangle at the chosen sizes that ties the group's minimum.
+    out = [np.flatnonzero((sizes == g_size[j]) & (values == g_val[j])) for j in chosen]
+    return np.concatenate(out)
+
+
+def minimize(
+    f: BatchObjective,
+    dim: int,
+    max_evals: int = 2000,
+    eps: float = 0.0,
+    locally_biased: bool = True,
+    measure: str = "gablonsky",
+) -> DirectResult:
+    """Minimise ``f`` over ``[0, 1]^dim`` with at most ``max_evals`` evaluations.
+
+    ``measure`` is the rectangle size: ``gablonsky`` (half the longest side, as DIRECT-L and nlopt) or
+    ``jones`` (centre-to-vertex distance). ``eps`` is Jones's epsilon of (4.3); nlopt uses 0.
+    """
+    if measure not in ("gablonsky", "jones"):
+        raise ValueError(f"measure must be 'gablonsky' or 'jones', not {measure!r}")
+    if max_evals < 1:
+        raise ValueError("max_evals must be at least 1")
+    cap = max_evals + 2 * dim + 1
+    centres = np.empty((cap, dim))
+    levels = np.zeros((cap, dim), dtype=np.int64)  # trisections along each dimension
+    values = np.empty(cap)
+    sizes = np.empty(cap)  # rounded so that equal level patterns compare equal
+    third_pow = 3.0 ** -np.arange(64)
+
+    def size_of(lv: NDArray[np.int64]) -> Array:
+        if measure == "gablonsky":
+            return 0.5 * third_pow[lv.min(axis=-1)]
+        return np.round(0.5 * np.sqrt((third_pow[lv] ** 2).sum(axis=-1)), 15)
+
+    sizes[0] = size_of(levels[0])
+    centres[0] = 0.5
+    values[0] = float(np.asarray(f(centres[:1]))[0])
+    count, iterations = 1, 0
+    while count < max_evals:
+        iterations += 1
+        fmin = float(values[:count].min())
+        selected = _potentially_optimal(sizes[:count], values[:count], fmin, eps, locally_biased)
+        # Largest rectangles first, so a truncated last iteration still explores globally.
+        selected = selected[np.argsort(-sizes[selected], kind="stable")]
+        plans: list[tuple[int, NDArray[np.intp]]] = []
+        points: list[Array] = []
+        budget = max_evals - count
+        for r in selected:
+            lmin = levels[r].min()
+            dims = np.flatnonzero(levels[r] == lmin)
+            if 2 * len(dims) > budget:
+                break
+            delta = third_pow[lmin + 1]
+            offs = np.zeros((2 * len(dims), dim))
+            offs[0::2, dims] = np.eye(len(dims)) * delta
+            offs[1::2, dims] = -np.eye(len(dims)) * delta
+            points.append(centres[r] + offs)
+            plans.append((r, dims))
+            budget -= 2 * len(dims)
+        if not plans:
+            break
+        batch = np.vstack(points)
+        fb = np.asarray(f(batch), dtype=float)
+        fb = np.where(np.isfinite(fb), fb, np.inf)
+        pos = 0
+        for r, dims in plans:
+            k = len(dims)
+            fp = fb[pos : pos + 2 * k : 2]
+            fm = fb[pos + 1 : pos + 2 * k : 2]
+            order = np.argsort(np.minimum(fp, fm), kind="stable")  # Algorithm 1, step 3
+            # The pair sampled along the rank-th best dimension is divided along that one and all before it.
+            steps = np.zeros((k, dim), dtype=np.int64)
+            steps[:, dims[order]] = np.tril(np.ones((k, k), dtype=np.int64))
+            rows = pos + (2 * order[:, None] + np.arange(2)).ravel()
+            new = slice(count, count + 2 * k)
+            centres[new] = batch[rows]
+            values[new] = fb[rows]
+            levels[new] = levels[r] + np.repeat(steps, 2, axis=0)
+            sizes[new] = size_of(levels[new])
+            count += 2 * k
+            levels[r, dims] += 1
+            sizes[r] = size_of(levels[r])
+            pos += 2 * k
+    best = int(np.argmin(values[:count]))
+    return DirectResult(centres[best].copy(), float(values[best]), count, iterations)
+
+
+def minimize_nlopt(
+    f_point: Callable[[Array], float], dim: int, max_evals: int = 2000, locally_biased: bool = True
+) -> DirectResult:
+    """nlopt's DIRECT (``GN_DIRECT_L`` or ``GN_DIRECT``) on a point-by-point objective; the reference."""
+    import nlopt
+
+    algorithm = nlopt.GN_DIRECT_L if locally_biased else nlopt.GN_DIRECT
+    opt = nlopt.opt(algorithm, dim)
+    opt.set_lower_bounds(np.zeros(dim))
+    opt.set_upper_bounds(np.ones(dim))
+    opt.set_maxeval(max_evals)
+    calls = [0]
+
+    def objective(u: Array, grad: Array) -> float:
+        calls[0] += 1
+        return float(f_point(u))
+
+    opt.set_min_objective(objective)
+    x = opt.optimize(np.full(dim, 0.5))
+    return DirectResult(np.asarray(x), float(opt.last_optimum_value()), calls[0], 0)

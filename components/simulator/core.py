@@ -1,0 +1,30 @@
+"""Geometric simulator core (thesis 4.5.1): the true arm's exact pose plus Table 4.3 noise."""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from common.noise import GeometricNoise
+from common.observation import Observation
+from common.robots import RobotModel
+
+Array = NDArray[np.float64]
+
+
+class GeometricSimulator:
+    """Moves the true arm within its joint limits and reports the noisy hand pose."""
+
+    def __init__(self, truth: RobotModel, noise: GeometricNoise, rng: np.random.Generator) -> None:
+        self.truth = truth
+        self.noise = noise
+        self.rng = rng
+
+    def true_pose(self, q: Array) -> Array:
+        """Exact hand pose ``(4, 4)`` at joints ``q`` (clipped into the limits, as the arm is)."""
+        return self.truth.fk(self.truth.clip(np.asarray(q, dtype=float))[None])[0]
+
+    def observe(self, q: Array) -> Observation:
+        """One noisy observation of the hand at joints ``q``."""
+        position, rotation = self.noise.sample(self.true_pose(q), self.rng)
+        return Observation(position, rotation, self.noise.covariance(rotation))

@@ -1,0 +1,81 @@
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from common import dh, robots
+from common.rotations import so3_log
+
+
+def _dh_matrix(theta: float, a: float, d: float, alpha: float) -> np.ndarray:
+    """(3.7) written out element by element."""
+    ct, st, ca, sa = np.cos(theta), np.sin(theta), np.cos(alpha), np.sin(alpha)
+    return np.array([[ct, -st * ca, st * sa, a * ct], [st, ct * ca, -ct * sa, a * st], [0, sa, ca, d], [0, 0, 0, 1]])
+
+
+def test_fk_is_the_product_of_3_7_matrices(model: robots.RobotModel, rng: np.random.Generator) -> None:
+    q = model.random_joints(rng, 5)
+    got = model.fk(q)
+    table = model.x.reshape(-1, 4)
+    for k in range(5):
+        T = model.base.copy()
+        for i, (a, d, alpha, off) in enumerate(table):
+            T = T @ _dh_matrix(q[k, i] + off, a, d, alpha)
+        np.testing.assert_allclose(got[k], T, atol=1e-14)
+
+
+def test_fk_at_zero_matches_table_4_1_hand_position(model: robots.RobotModel) -> None:
+    # The arm is ~0.3 m long: shoulder-elbow-wrist distances come from d0, d2, d4 and a6.
+    T = model.fk(np.zeros((1, 7)))[0]
+    assert 0.2 < np.linalg.norm(T[:3, 3] - model.base[:3, 3]) < 0.5
+    np.testing.assert_allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-12)
+
+
+def test_parameter_jacobian_matches_central_differences(model: robots.RobotModel, rng: np.random.Generator) -> None:
+    q = model.random_joints(rng, 20)
+    x = model.x + 0.01 * rng.normal(size=model.n_params)
+    T, J = dh.pose_jacobian(q, x, model.base)
+    h = 1e-6
+    fd = np.zeros_like(J)
+    for j in range(model.n_params):
+        e = np.zeros(model.n_params)
+        e[j] = h
+        Tp, Tm = dh.forward_kinematics(q, x + e, model.base), dh.forward_kinematics(q, x - e, model.base)
+        fd[:, :3, j] = (Tp[:, :3, 3] - Tm[:, :3, 3]) / (2 * h)
+        # Angular velocity in the root frame: log(R(x+h) R(x-h)^T) / 2h
+        fd[:, 3:, j] = so3_log(Tp[:, :3, :3] @ np.swapaxes(Tm[:, :3, :3], 1, 2)) / (2 * h)
+    scale = np.abs(J).max()
+    err = np.abs(fd - J).max() / scale
+    assert err < 1e-6, err
+
+
+def test_joint_jacobian_matches_differences_in_q(model: robots.RobotModel, rng: np.random.Generator) -> None:
+    q = model.random_joints(rng, 3)
+    Jq = dh.joint_jacobian(q, model.x, model.base)
+    h = 1e-6
+    for i in range(7):
+        dq = np.zeros(7)
+        dq[i] = h
+        dp = (model.fk(q + dq)[:, :3, 3] - model.fk(q - dq)[:, :3, 3]) / (2 * h)
+        np.testing.assert_allclose(dp, Jq[:, :3, i], atol=1e-8)
+
+
+def test_state_table_round_trip_and_labels() -> None:
+    x = robots.table_to_state(robots.TABLE_4_1)
+    np.testing.assert_allclose(robots.state_to_table(x), robots.TABLE_4_1, atol=1e-12)
+    labels = dh.param_labels(7)
+    assert labels[:4] == ["a0", "d0", "alpha0", "offset0"] and len(labels) == 28
+    assert dh.length_mask(7).sum() == 14
+
+
+def test_joint_limits_are_the_icub_right_arm(model: robots.RobotModel) -> None:
+    np.testing.assert_allclose(np.degrees(model.lower), [-95.5, 0, -37, 5.5, -50, -65, -25])
+    np.testing.assert_allclose(np.degrees(model.upper), [5, 160.8, 100, 106, 50, 10, 25])
+    u = model.normalise(model.upper)
+    np.testing.assert_allclose(u, 1.0)
+    np.testing.assert_allclose(model.denormalise(np.zeros(7)), model.lower)
+
+
+def test_unknown_model_is_a_clear_error() -> None:
+    with pytest.raises(ValueError, match="unknown robot model"):
+        robots.get_model("nao")

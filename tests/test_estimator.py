@@ -1,0 +1,143 @@
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from bodyschema.calibration import RunConfig, run_calibration
+from common import robots
+from common.noise import GeometricNoise
+from common.observation import Observation
+from components.estimator.core import EKF, EKFConfig, initial_covariance
+from components.planner.core import PlannerConfig
+from components.simulator.core import GeometricSimulator
+
+
+def _filter(model: robots.RobotModel, rng: np.random.Generator, **kw: object) -> EKF:
+    widths = robots.initial_error_widths(7)
+    x0 = model.x + (rng.random(28) - 0.5) * widths
+    return EKF(model, x0, initial_covariance(widths), EKFConfig(**kw))  # type: ignore[arg-type]
+
+
+def test_initial_covariance_variants() -> None:
+    widths = robots.initial_error_widths(7)
+    p_diag = initial_covariance(widths)
+    assert p_diag[0, 0] == pytest.approx(0.023**2)
+    assert p_diag[2, 2] == pytest.approx(np.radians(27) ** 2)
+    p_thesis = initial_covariance(widths, "thesis")
+    np.testing.assert_allclose(np.diag(p_thesis), np.sum((0.5 * widths) ** 2))
+    with pytest.raises(ValueError):
+        initial_covariance(widths, "bogus")  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("residual", ["so3", "angle_axis"])
+def test_measurement_jacobian_matches_residual_differences(
+    model: robots.RobotModel, rng: np.random.Generator, residual: str
+) -> None:
+    ekf = _filter(model, rng, residual=residual)
+    sim = GeometricSimulator(model, GeometricNoise(), rng)
+    q = model.random_joints(rng)
+    obs = sim.observe(q)
+    r0, H, _ = ekf.residual_and_jacobian(ekf.x, q, obs)
+    h = 1e-6
+    for j in range(28):
+        e = np.zeros(28)
+        e[j] = h
+        rp, _, _ = ekf.residual_and_jacobian(ekf.x + e, q, obs)
+        rm, _, _ = ekf.residual_and_jacobian(ekf.x - e, q, obs)
+        # residual = z - h(x): its derivative is -H
+        np.testing.assert_allclose(-(rp - rm) / (2 * h), H[:, j], atol=2e-6)
+
+
+def test_update_reduces_error_and_keeps_p_symmetric_positive_definite(
+    model: robots.RobotModel, rng: np.random.Generator
+) -> None:
+    ekf = _filter(model, rng)
+    sim = GeometricSimulator(model, GeometricNoise(), rng)
+    err0 = np.abs(ekf.x - model.x).sum()
+    for _ in range(30):
+        q = model.random_joints(rng)
+        res = ekf.step(q, sim.observe(q))
+        assert res.accepted
+        np.testing.assert_array_equal(ekf.P, ekf.P.T)
+        assert np.linalg.eigvalsh(ekf.P).min() > 0
+    assert np.abs(ekf.x - model.x).sum() < 0.3 * err0
+    assert ekf.n_updates == 30
+
+
+def test_random_with_iterated_ekf_reaches_5mm_5deg_after_50_samples() -> None:
+    """Issue 2: from the Table 5.2 initial errors, Random + IEKF is below 5 mm and 5 deg after 50 samples."""
+    config = RunConfig(samples=50, seed=0, n_test=300)
+    finals = [run_calibration(config, PlannerConfig(method="random"), rep)[-1] for rep in range(4)]
+    pos = np.mean([r["pos_err_mm"] for r in finals])
+    ori = np.mean([r["ori_err_deg"] for r in finals])
+    assert pos < 5.0 and ori < 5.0, (pos, ori)
+    first = run_calibration(config, PlannerConfig(method="random"), 0)[0]
+    assert first["pos_err_mm"] > 50  # it did start far away
+
+
+def test_single_step_ekf_is_worse_than_iterated_from_large_errors() -> None:
+    plain = RunConfig(samples=30, seed=1, ekf=EKFConfig(iterations=1))
+    iterated = RunConfig(samples=30, seed=1, ekf=EKFConfig(iterations=5))
+    p = np.median([run_calibration(plain, PlannerConfig(method="random"), r)[-1]["pos_err_mm"] for r in range(4)])
+    i = np.median([run_calibration(iterated, PlannerConfig(method="random"), r)[-1]["pos_err_mm"] for r in range(4)])
+    assert i < p
+
+
+def test_non_finite_and_malformed_observations_are_refused(model: robots.RobotModel, rng: np.random.Generator) -> None:
+    ekf = _filter(model, rng)
+    x, P = ekf.x.copy(), ekf.P.copy()
+    good = GeometricSimulator(model, GeometricNoise(), rng).observe(model.random_joints(rng))
+    q = model.random_joints(rng)
+    bad_cases = [
+        (q, Observation(np.array([np.nan, 0, 0]), good.rotation, good.covariance), "non-finite"),
+        (q, Observation(good.position, 2 * good.rotation, good.covariance), "not a rotation"),
+        (q, Observation(good.position, good.rotation, -good.covariance), "positive definite"),
+        (np.zeros(6), good, "shape"),
+        (np.full(7, np.inf), good, "non-finite"),
+    ]
+    for qq, obs, reason in bad_cases:
+        res = ekf.update(qq, obs)
+        assert not res.accepted and reason in res.reason
+    np.testing.assert_array_equal(ekf.x, x)
+    np.testing.assert_array_equal(ekf.P, P)
+    assert ekf.n_rejected == len(bad_cases)
+
+
+def test_gate_refuses_a_gross_outlier(model: robots.RobotModel, rng: np.random.Generator) -> None:
+    ekf = _filter(model, rng, gate_probability=0.999)
+    sim = GeometricSimulator(model, GeometricNoise(), rng)
+    for _ in range(30):
+        q = model.random_joints(rng)
+        ekf.step(q, sim.observe(q))
+    q = model.random_joints(rng)
+    obs = sim.observe(q)
+    outlier = Observation(obs.position + np.array([0.1, 0, 0]), obs.rotation, obs.covariance)
+    res = ekf.update(q, outlier)
+    assert not res.accepted and "gated" in res.reason
+    assert res.nis > EKFConfig(gate_probability=0.999).gate_threshold  # type: ignore[operator]
+    assert ekf.update(q, obs).accepted
+
+
+def test_checkpoint_round_trip_is_bit_identical(model: robots.RobotModel, rng: np.random.Generator) -> None:
+    ekf = _filter(model, rng)
+    sim = GeometricSimulator(model, GeometricNoise(), np.random.default_rng(5))
+    qs = model.random_joints(rng, 6)
+    obs = [sim.observe(q) for q in qs]
+    for q, o in zip(qs[:3], obs[:3], strict=True):
+        ekf.step(q, o)
+    clone = EKF(model, np.zeros(28), np.eye(28))
+    clone.load_state_dict(ekf.state_dict())
+    for q, o in zip(qs[3:], obs[3:], strict=True):
+        ekf.step(q, o)
+        clone.step(q, o)
+    np.testing.assert_array_equal(ekf.x, clone.x)
+    np.testing.assert_array_equal(ekf.P, clone.P)
+
+
+def test_config_validation() -> None:
+    with pytest.raises(ValueError, match="process_var"):
+        EKFConfig(process_var=1e-3)
+    with pytest.raises(ValueError, match="residual"):
+        EKFConfig(residual="quat")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="iterations"):
+        EKFConfig(iterations=0)

@@ -1,0 +1,54 @@
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from common import metrics, robots
+from common.noise import GeometricNoise
+from common.rotations import so3_log
+
+
+def test_sampled_noise_has_table_4_3_statistics_and_the_predicted_covariance(
+    model: robots.RobotModel, rng: np.random.Generator
+) -> None:
+    noise = GeometricNoise()
+    pose = model.fk(model.random_joints(rng)[None])[0]
+    samples = [noise.sample(pose, rng) for _ in range(20000)]
+    dp = np.array([s[0] for s in samples]) - pose[:3, 3]
+    np.testing.assert_allclose(dp.std(axis=0), 0.002, rtol=0.03)
+    rot_err = np.array([so3_log(s[1] @ pose[:3, :3].T) for s in samples])
+    emp = np.cov(rot_err.T)
+    pred = noise.covariance(pose[:3, :3])[3:, 3:]
+    # First-order prediction of the rotation-vector covariance: within 10 % in every direction.
+    w = np.linalg.eigvalsh(np.linalg.solve(pred, emp))
+    assert w.min() > 0.9 and w.max() < 1.1, w
+
+
+def test_covariance_is_positive_definite_everywhere(model: robots.RobotModel, rng: np.random.Generator) -> None:
+    poses = model.fk(model.random_joints(rng, 100))
+    cov = GeometricNoise().pose_covariance(poses)
+    assert cov.shape == (100, 6, 6)
+    assert np.linalg.eigvalsh(cov).min() > 0
+    assert np.linalg.eigvalsh(GeometricNoise().covariance(np.eye(3))).min() > 0
+
+
+def test_pose_errors_zero_for_truth_and_exact_for_a_translation(
+    model: robots.RobotModel, rng: np.random.Generator
+) -> None:
+    q = model.random_joints(rng, 50)
+    assert metrics.pose_errors(model, model.x, model.x, q) == (0.0, 0.0)
+    x = model.x.copy()
+    x[4 * 6 + 1] += 0.003  # d6 +3 mm: a pure translation of the hand along z of frame 6
+    pos, ori = metrics.pose_errors(model, model.x, x, q)
+    assert pos == pytest.approx(3.0, rel=1e-9)
+    assert ori == pytest.approx(0.0, abs=1e-9)
+    x = model.x.copy()
+    x[4 * 6 + 3] += np.radians(2.0)  # offset6 +2 deg: the hand turns 2 deg
+    _, ori = metrics.pose_errors(model, model.x, x, q)
+    assert ori == pytest.approx(2.0, rel=1e-6)
+
+
+def test_movement_is_l1_in_degrees() -> None:
+    traj = np.radians([[0, 0], [10, -5], [10, 5]])
+    np.testing.assert_allclose(metrics.accumulated_movement_deg(traj), [0, 15, 25])
+    assert metrics.joint_movement_deg(traj[0], traj[1]) == pytest.approx(15)

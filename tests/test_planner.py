@@ -1,0 +1,158 @@
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from common import robots
+from common.noise import GeometricNoise
+from components.estimator.core import EKF, EKFConfig, initial_covariance
+from components.planner import direct
+from components.planner.core import ACost, PlannerConfig, criterion_weights, plan, search_box
+from components.simulator.core import GeometricSimulator
+
+
+@pytest.fixture
+def trained(model: robots.RobotModel) -> tuple[EKF, np.ndarray]:
+    rng = np.random.default_rng(3)
+    widths = robots.initial_error_widths(7)
+    p0 = initial_covariance(widths)
+    ekf = EKF(model, model.x + (rng.random(28) - 0.5) * widths, p0, EKFConfig())
+    sim = GeometricSimulator(model, GeometricNoise(), rng)
+    for _ in range(4):
+        q = model.random_joints(rng)
+        ekf.step(q, sim.observe(q))
+    return ekf, p0
+
+
+def _cost(model: robots.RobotModel, ekf: EKF, p0: np.ndarray, criterion: str = "scaled", **kw: float) -> ACost:
+    w = criterion_weights(model, p0, criterion)  # type: ignore[arg-type]
+    return ACost(model, ekf.x, ekf.P + ekf.Q, w, GeometricNoise().pose_covariance, **kw)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("criterion", ["scaled", "trace"])
+def test_cost_equals_the_trace_after_an_explicit_ekf_update(
+    model: robots.RobotModel, trained: tuple[EKF, np.ndarray], criterion: str
+) -> None:
+    ekf, p0 = trained
+    w = criterion_weights(model, p0, criterion)  # type: ignore[arg-type]
+    cost = _cost(model, ekf, p0, criterion)
+    q = model.random_joints(np.random.default_rng(9), 5)
+    got = cost(q)
+    for k in range(5):
+        pose = model.fk(q[k][None], ekf.x)[0]
+        from common.dh import pose_jacobian
+
+        _, H = pose_jacobian(q[k][None], ekf.x, model.base)
+        H = H[0]
+        R = GeometricNoise().covariance(pose[:3, :3])
+        P = ekf.P + ekf.Q
+        S = H @ P @ H.T + R
+        K = P @ H.T @ np.linalg.inv(S)
+        P_post = (np.eye(28) - K @ H) @ P @ (np.eye(28) - K @ H).T + K @ R @ K.T
+        assert got[k] == pytest.approx(np.sum(w * np.diag(P_post)), rel=1e-8)
+
+
+def test_weights_raw_trace_is_mm_and_rad(model: robots.RobotModel) -> None:
+    p0 = initial_covariance(robots.initial_error_widths(7))
+    w = criterion_weights(model, p0, "trace")
+    assert w[0] == 1e6 and w[2] == 1.0
+    ws = criterion_weights(model, p0, "scaled")
+    assert np.sum(ws * np.diag(p0)) == pytest.approx(28.0)
+
+
+def test_penalty_and_success_terms_of_3_33(model: robots.RobotModel, trained: tuple[EKF, np.ndarray]) -> None:
+    ekf, p0 = trained
+    q = model.random_joints(np.random.default_rng(2), 8)
+    base = _cost(model, ekf, p0)(q)
+    pen = _cost(model, ekf, p0, penalty_a=2.0, penalty_b=5.0)(q)
+    px = model.fk(q, ekf.x)[:, 0, 3]
+    np.testing.assert_allclose(pen - base, 2.0 * np.arctan(5.0 * px), rtol=1e-10)
+    half = ACost(
+        model,
+        ekf.x,
+        ekf.P + ekf.Q,
+        criterion_weights(model, p0, "scaled"),
+        GeometricNoise().pose_covariance,
+        success=lambda qq: np.full(len(qq), 0.5),
+    )(q)
+    np.testing.assert_allclose(half, 2 * base, rtol=1e-12)
+
+
+def test_direct_finds_the_minimum_of_a_quadratic() -> None:
+    c = np.array([0.21, 0.8, 0.5, 0.33, 0.67, 0.1, 0.9])
+    res = direct.minimize(lambda u: np.sum((u - c) ** 2, axis=1), 7, max_evals=3000)
+    assert res.f < 1e-3
+    assert res.evaluations <= 3000
+
+
+def test_direct_finds_the_global_of_a_multimodal_function() -> None:
+    # Branin on [-5, 10] x [0, 15]: global minimum 0.397887 at three points.
+    def branin(u: np.ndarray) -> np.ndarray:
+        x, y = -5 + 15 * u[:, 0], 15 * u[:, 1]
+        return (y - 5.1 / (4 * np.pi**2) * x**2 + 5 / np.pi * x - 6) ** 2 + 10 * (1 - 1 / (8 * np.pi)) * np.cos(x) + 10
+
+    for measure in ("gablonsky", "jones"):
+        res = direct.minimize(branin, 2, max_evals=500, measure=measure)
+        assert res.f == pytest.approx(0.397887, abs=1e-3)
+
+
+def test_batched_direct_matches_nlopt_direct_l_on_a_planning_case(
+    model: robots.RobotModel, trained: tuple[EKF, np.ndarray]
+) -> None:
+    ekf, p0 = trained
+    cost = _cost(model, ekf, p0)
+    q_prev = model.random_joints(np.random.default_rng(4))
+    rng = np.random.default_rng(0)
+    fast = plan(model, cost, q_prev, PlannerConfig(method="al", max_evals=600), rng)
+    ref = plan(model, cost, q_prev, PlannerConfig(method="al", max_evals=600, optimizer="nlopt"), rng)
+    assert fast.objective <= ref.objective + 1e-12 * abs(ref.objective)
+    assert fast.evaluations <= 600 and ref.evaluations == 600
+
+
+def test_al_decision_beats_random_points(model: robots.RobotModel, trained: tuple[EKF, np.ndarray]) -> None:
+    ekf, p0 = trained
+    cost = _cost(model, ekf, p0)
+    d = plan(
+        model,
+        cost,
+        model.random_joints(np.random.default_rng(1)),
+        PlannerConfig(method="al", max_evals=800),
+        np.random.default_rng(0),
+    )
+    random_costs = cost(model.random_joints(np.random.default_rng(2), 800))
+    assert d.objective <= np.percentile(random_costs, 1)
+    assert np.all(d.q >= model.lower) and np.all(d.q <= model.upper)
+
+
+def test_ccsal_stays_in_its_box_and_ucsal_moves_less(model: robots.RobotModel, trained: tuple[EKF, np.ndarray]) -> None:
+    ekf, p0 = trained
+    cost = _cost(model, ekf, p0)
+    q_prev = model.random_joints(np.random.default_rng(6))
+    cfg = PlannerConfig(method="ccsal", delta=0.1, max_evals=400)
+    lo, hi = search_box(model, q_prev, cfg)
+    d = plan(model, cost, q_prev, cfg, np.random.default_rng(0))
+    u = model.normalise(d.q)
+    assert np.all(u >= lo - 1e-12) and np.all(u <= hi + 1e-12)
+    assert np.all(np.abs(u - model.normalise(q_prev)) <= 0.1 + 1e-12)
+    moves = []
+    for gamma in (0.0, 1e-3):
+        m = PlannerConfig(method="ucsal", gamma=gamma, max_evals=400)
+        moves.append(np.abs(plan(model, cost, q_prev, m, np.random.default_rng(0)).q - q_prev).sum())
+    assert moves[1] < moves[0]
+
+
+def test_random_is_uniform_within_limits(model: robots.RobotModel, trained: tuple[EKF, np.ndarray]) -> None:
+    ekf, p0 = trained
+    rng = np.random.default_rng(0)
+    qs = np.array(
+        [plan(model, _cost(model, ekf, p0), model.x[:7], PlannerConfig(method="random"), rng).q for _ in range(400)]
+    )
+    u = model.normalise(qs)
+    assert u.min() >= 0 and u.max() <= 1
+    np.testing.assert_allclose(u.mean(axis=0), 0.5, atol=0.06)
+
+
+def test_planner_config_validation() -> None:
+    for kw in ({"method": "greedy"}, {"delta": 0.0}, {"gamma": -1.0}, {"max_evals": 1}, {"optimizer": "cma"}):
+        with pytest.raises(ValueError):
+            PlannerConfig(**kw)  # type: ignore[arg-type]
