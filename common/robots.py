@@ -35,7 +35,8 @@ RIGHT_ARM_JOINTS = (
     "r_wrist_pitch",
     "r_wrist_yaw",
 )
-# Joint limits of the iCub right arm in degrees (iKin's iCubArm and the URDF agree on these).
+# Joint limits of the iCub right arm in degrees, as iKin's iCubArm has them. The URDF's are the same except
+# shoulder pitch, whose lower limit is -95 deg there; the ``urdf`` model uses the URDF's own.
 RIGHT_ARM_LIMITS_DEG = np.array(
     [[-95.5, 5.0], [0.0, 160.8], [-37.0, 100.0], [5.5, 106.0], [-50.0, 50.0], [-65.0, 10.0], [-25.0, 25.0]]
 )
@@ -145,11 +146,15 @@ def urdf_model(path: Path = URDF_MODEL_FILE) -> RobotModel:
         data = json.loads(path.read_text())
         x = np.asarray(data["dh_si"], dtype=float).ravel()
         base = np.asarray(data["base"], dtype=float)
+        lower = np.asarray(data["joint_limits_rad"]["lower"], dtype=float)
+        upper = np.asarray(data["joint_limits_rad"]["upper"], dtype=float)
     except (OSError, ValueError, KeyError) as exc:
         raise ValueError(f"cannot read the URDF-derived DH model {path}: {exc}") from exc
-    if x.shape != (28,) or base.shape != (4, 4) or not (np.all(np.isfinite(x)) and np.all(np.isfinite(base))):
-        raise ValueError(f"{path}: expected 28 finite DH values and a 4x4 base transform")
-    lower, upper = _limits()
+    finite = all(np.all(np.isfinite(a)) for a in (x, base, lower, upper))
+    if x.shape != (28,) or base.shape != (4, 4) or lower.shape != (7,) or upper.shape != (7,) or not finite:
+        raise ValueError(f"{path}: expected 28 finite DH values, a 4x4 base transform and 7 joint limits")
+    if np.any(lower >= upper):
+        raise ValueError(f"{path}: a lower joint limit is not below its upper limit")
     return RobotModel("urdf", x, base, lower, upper)
 
 

@@ -76,6 +76,8 @@ class DerivedDH:
 
     x: Array
     base: Array
+    lower: Array
+    upper: Array
     max_pos_err_m: float
     max_rot_err_rad: float
     n_check: int
@@ -86,6 +88,7 @@ class DerivedDH:
             "columns": ["a_m", "d_m", "alpha_rad", "offset_rad"],
             "dh_si": self.x.reshape(-1, 4).tolist(),
             "base": self.base.tolist(),
+            "joint_limits_rad": {"lower": self.lower.tolist(), "upper": self.upper.tolist()},
             "check": {
                 "configurations": self.n_check,
                 "max_position_error_m": self.max_pos_err_m,
@@ -129,7 +132,7 @@ def derive_dh(arm: PinocchioArm, n_fit: int = 300, n_check: int = 1000, seed: in
     x, base = unpack(sol.x)
     q_check = arm.lower + rng.random((n_check, 7)) * (arm.upper - arm.lower)
     pos, rot = pose_errors(dh.forward_kinematics(q_check, x, base), arm.fk(q_check))
-    return DerivedDH(x, base, float(pos.max()), float(rot.max()), n_check)
+    return DerivedDH(x, base, arm.lower, arm.upper, float(pos.max()), float(rot.max()), n_check)
 
 
 def write_model(derived: DerivedDH, path: Path = robots.URDF_MODEL_FILE) -> None:

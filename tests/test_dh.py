@@ -34,7 +34,7 @@ def test_fk_at_zero_matches_table_4_1_hand_position(model: robots.RobotModel) ->
 def test_parameter_jacobian_matches_central_differences(model: robots.RobotModel, rng: np.random.Generator) -> None:
     q = model.random_joints(rng, 20)
     x = model.x + 0.01 * rng.normal(size=model.n_params)
-    T, J = dh.pose_jacobian(q, x, model.base)
+    _T, J = dh.pose_jacobian(q, x, model.base)
     h = 1e-6
     fd = np.zeros_like(J)
     for j in range(model.n_params):

@@ -37,7 +37,7 @@ def test_measurement_jacobian_matches_residual_differences(
     sim = GeometricSimulator(model, GeometricNoise(), rng)
     q = model.random_joints(rng)
     obs = sim.observe(q)
-    r0, H, _ = ekf.residual_and_jacobian(ekf.x, q, obs)
+    _r0, H, _ = ekf.residual_and_jacobian(ekf.x, q, obs)
     h = 1e-6
     for j in range(28):
         e = np.zeros(28)

@@ -40,7 +40,7 @@ class EKFConfig:
 
     residual: Residual = "so3"
     iterations: int = 5
-    process_var: float = 1e-6  # lengths, m^2 per sample
+    process_var: float = 1e-7  # lengths, m^2 per sample
     process_var_angle: float | None = None  # angles, rad^2 per sample; None: the same as the lengths (3.24)
     gate_probability: float | None = None  # e.g. 0.999: refuse innovations beyond that chi-square quantile
     sigma_axis: float = 0.08  # angle_axis residual only: R of the axis components (3.21)
