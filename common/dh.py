@@ -93,17 +93,25 @@ def pose_jacobian(
     end = frames[:, -1] if tool is None else frames[:, -1] @ np.asarray(tool, dtype=float)
     p_end = end[:, None, :3, 3]
     z_axes = frames[:, :-1, :3, 2]  # (N, n, 3): z of F_i
-    z_orig = frames[:, :-1, :3, 3]
     x_axes = frames[:, 1:, :3, 0]  # x of F_{i+1}
-    x_orig = frames[:, 1:, :3, 3]
-    jac = np.zeros((n_batch, 6, n_links, PARAMS_PER_LINK))
-    jac[:, :3, :, A] = np.moveaxis(x_axes, -1, 1)
-    jac[:, :3, :, D] = np.moveaxis(z_axes, -1, 1)
-    jac[:, :3, :, ALPHA] = np.moveaxis(np.cross(x_axes, p_end - x_orig), -1, 1)
-    jac[:, 3:, :, ALPHA] = np.moveaxis(x_axes, -1, 1)
-    jac[:, :3, :, OFFSET] = np.moveaxis(np.cross(z_axes, p_end - z_orig), -1, 1)
-    jac[:, 3:, :, OFFSET] = np.moveaxis(z_axes, -1, 1)
-    return end, jac.reshape(n_batch, 6, n_links * PARAMS_PER_LINK)
+    # Built as (N, n, 4 params, 6 rows) and transposed once: fewer, larger numpy operations.
+    jac = np.zeros((n_batch, n_links, PARAMS_PER_LINK, 6))
+    jac[:, :, A, :3] = x_axes
+    jac[:, :, D, :3] = z_axes
+    jac[:, :, ALPHA, :3] = _cross(x_axes, p_end - frames[:, 1:, :3, 3])
+    jac[:, :, ALPHA, 3:] = x_axes
+    jac[:, :, OFFSET, :3] = _cross(z_axes, p_end - frames[:, :-1, :3, 3])
+    jac[:, :, OFFSET, 3:] = z_axes
+    return end, jac.reshape(n_batch, n_links * PARAMS_PER_LINK, 6).transpose(0, 2, 1)
+
+
+def _cross(u: Array, v: Array) -> Array:
+    """Cross product over the last axis (np.cross is several times slower on small batches)."""
+    out = np.empty(np.broadcast_shapes(u.shape, v.shape))
+    out[..., 0] = u[..., 1] * v[..., 2] - u[..., 2] * v[..., 1]
+    out[..., 1] = u[..., 2] * v[..., 0] - u[..., 0] * v[..., 2]
+    out[..., 2] = u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
+    return out
 
 
 def joint_jacobian(q: ArrayLike, x: ArrayLike, base: ArrayLike | None = None) -> Array:

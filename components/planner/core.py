@@ -45,8 +45,8 @@ class PlannerConfig:
     """Joint-selection settings; ``gamma`` weighs degrees^2, ``delta`` is a fraction of each joint's range."""
 
     method: Method = "al"
-    gamma: float = 1e-5
-    delta: float = 0.4
+    gamma: float = 3e-7
+    delta: float = 0.2
     max_evals: int = 2000
     criterion: Criterion = "scaled"
     penalty_a: float = 0.0

@@ -111,45 +111,41 @@ def minimize(
         selected = _potentially_optimal(sizes[:count], values[:count], fmin, eps, locally_biased)
         # Largest rectangles first, so a truncated last iteration still explores globally.
         selected = selected[np.argsort(-sizes[selected], kind="stable")]
-        plans: list[tuple[int, NDArray[np.intp]]] = []
-        points: list[Array] = []
-        budget = max_evals - count
-        for r in selected:
-            lmin = levels[r].min()
-            dims = np.flatnonzero(levels[r] == lmin)
-            if 2 * len(dims) > budget:
-                break
-            delta = third_pow[lmin + 1]
-            offs = np.zeros((2 * len(dims), dim))
-            offs[0::2, dims] = np.eye(len(dims)) * delta
-            offs[1::2, dims] = -np.eye(len(dims)) * delta
-            points.append(centres[r] + offs)
-            plans.append((r, dims))
-            budget -= 2 * len(dims)
-        if not plans:
+        # Longest sides of every selected rectangle; keep the rectangles whose divisions fit the budget.
+        lmin = levels[selected].min(axis=1)
+        longest = levels[selected] == lmin[:, None]
+        fits = np.cumsum(2 * longest.sum(axis=1)) <= max_evals - count
+        if not fits[0]:
             break
-        batch = np.vstack(points)
+        selected, lmin, longest = selected[fits], lmin[fits], longest[fits]
+        # One pair of points c +- delta e_d per (rectangle, longest side d), all evaluated in one batch.
+        pair_rect, pair_dim = np.nonzero(longest)
+        n_pairs = pair_rect.size
+        delta = third_pow[lmin + 1][pair_rect]
+        batch = np.repeat(centres[selected[pair_rect]], 2, axis=0)
+        rows = np.arange(n_pairs)
+        batch[2 * rows, pair_dim] += delta
+        batch[2 * rows + 1, pair_dim] -= delta
         fb = np.asarray(f(batch), dtype=float)
         fb = np.where(np.isfinite(fb), fb, np.inf)
-        pos = 0
-        for r, dims in plans:
-            k = len(dims)
-            fp = fb[pos : pos + 2 * k : 2]
-            fm = fb[pos + 1 : pos + 2 * k : 2]
-            order = np.argsort(np.minimum(fp, fm), kind="stable")  # Algorithm 1, step 3
-            # The pair sampled along the rank-th best dimension is divided along that one and all before it.
-            steps = np.zeros((k, dim), dtype=np.int64)
-            steps[:, dims[order]] = np.tril(np.ones((k, k), dtype=np.int64))
-            rows = pos + (2 * order[:, None] + np.arange(2)).ravel()
-            new = slice(count, count + 2 * k)
-            centres[new] = batch[rows]
-            values[new] = fb[rows]
-            levels[new] = levels[r] + np.repeat(steps, 2, axis=0)
-            sizes[new] = size_of(levels[new])
-            count += 2 * k
-            levels[r, dims] += 1
-            sizes[r] = size_of(levels[r])
-            pos += 2 * k
+        # Algorithm 1, step 3: within each rectangle, rank its sides by w = min(f(c + d), f(c - d)); the
+        # pair of rank r is divided along the sides of rank <= r, the centre rectangle along all of them.
+        w = np.minimum(fb[0::2], fb[1::2])
+        order = np.lexsort((w, pair_rect))
+        first_of_rect = np.searchsorted(pair_rect[order], pair_rect[order], side="left")
+        rank = np.empty(n_pairs, dtype=np.int64)
+        rank[order] = np.arange(n_pairs) - first_of_rect
+        rank_of_side = np.full(longest.shape, dim, dtype=np.int64)
+        rank_of_side[pair_rect, pair_dim] = rank
+        steps = (rank_of_side[pair_rect] <= rank[:, None]).astype(np.int64)
+        new = slice(count, count + 2 * n_pairs)
+        centres[new] = batch
+        values[new] = fb
+        levels[new] = np.repeat(levels[selected[pair_rect]] + steps, 2, axis=0)
+        sizes[new] = size_of(levels[new])
+        count += 2 * n_pairs
+        levels[selected] += longest
+        sizes[selected] = size_of(levels[selected])
     best = int(np.argmin(values[:count]))
     return DirectResult(centres[best].copy(), float(values[best]), count, iterations)
 
