@@ -25,7 +25,7 @@ def test_runs_are_reproducible_and_share_the_start_across_methods() -> None:
 def test_experiment_writes_csv_summary_and_plots(tmp_path: Path) -> None:
     cfg = RunConfig(samples=6, n_test=40)
     variants = make_variants(
-        ["random", "al", "ucsal", "ccsal"], PlannerConfig(max_evals=150), gammas=[1e-4], deltas=[0.2]
+        ["random", "al", "ucsal", "ccsal"], PlannerConfig(max_evals=150), gammas=[1e-4], deltas=[0.4]
     )
     rows = run_experiment(cfg, variants, repetitions=2, workers=2, progress=False)
     assert len(rows) == len(variants) * 2 * 7
@@ -36,7 +36,7 @@ def test_experiment_writes_csv_summary_and_plots(tmp_path: Path) -> None:
     back = read_csv(tmp_path / "results.csv")
     assert len(back) == len(rows)
     assert back[0]["pos_err_mm"] == pytest.approx(rows[0]["pos_err_mm"])
-    assert {"random", "al", "ucsal gamma=1e-05", "ucsal gamma=0.0001", "ccsal delta=0.4", "ccsal delta=0.2"} <= set(
+    assert {"random", "al", "ucsal gamma=3e-07", "ucsal gamma=0.0001", "ccsal delta=0.2", "ccsal delta=0.4"} <= set(
         summary["variants"]
     )
     for name in (
