@@ -15,8 +15,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from common import metrics, robots
+from common import metrics, robots, run_start
 from common.noise import GeometricNoise
+from common.run_start import RunStart
 from components.estimator.core import EKF, EKFConfig, PriorKind, initial_covariance
 from components.planner.core import ACost, PlannerConfig, criterion_weights, plan
 from components.simulator.core import GeometricSimulator
@@ -47,37 +48,21 @@ class RunConfig:
             raise ValueError("initial error widths must be >= 0")
 
 
-@dataclass
-class RunStart:
-    """The draws of one repetition: true model, initial estimate, initial pose, test configurations."""
-
-    truth: robots.RobotModel
-    x0: Array
-    p0: Array
-    q0: Array
-    q_test: Array
-
-
 def draw_start(config: RunConfig, rep: int) -> RunStart:
-    """Initial DH parameters uniform around the truth (Table 5.2) and a random initial arm pose."""
-    truth = robots.get_model(config.robot)
-    rng = np.random.default_rng([config.seed, rep, 0])
-    widths = robots.initial_error_widths(truth.n_joints, config.linear_width_m, np.radians(config.angular_width_deg))
-    x0 = truth.x + (rng.random(truth.n_params) - 0.5) * widths
-    p0 = initial_covariance(np.where(widths > 0, widths, 1e-6), config.prior)
-    q0 = truth.random_joints(rng)
-    q_test = truth.random_joints(rng, config.n_test)
-    return RunStart(truth, x0, p0, q0, q_test)
+    """The draws of repetition ``rep`` (see :mod:`common.run_start`)."""
+    return run_start.draw_start(
+        config.robot, config.seed, rep, config.linear_width_m, config.angular_width_deg, config.n_test
+    )
 
 
 def run_calibration(config: RunConfig, planner: PlannerConfig, rep: int) -> list[dict[str, Any]]:
     """Run one calibration; one row per iteration (0 = before the first sample)."""
     start = draw_start(config, rep)
     truth = start.truth
-    ekf = EKF(truth, start.x0, start.p0, config.ekf)
-    sim = GeometricSimulator(truth, config.noise, np.random.default_rng([config.seed, rep, 1]))
-    plan_rng = np.random.default_rng([config.seed, rep, 2])
-    weights = criterion_weights(truth, start.p0, planner.criterion)
+    p0 = initial_covariance(start.widths, config.prior)
+    ekf = EKF(truth, start.x0, p0, config.ekf)
+    sim = GeometricSimulator(truth, config.noise)
+    weights = criterion_weights(truth, p0, planner.criterion)
     q = start.q0.copy()
     movement = 0.0
     rows = [_row(0, truth, ekf, start, movement, weights)]
@@ -86,11 +71,11 @@ def run_calibration(config: RunConfig, planner: PlannerConfig, rep: int) -> list
         cost = ACost(
             truth, ekf.x, ekf.P + ekf.Q, weights, config.noise.pose_covariance, planner.penalty_a, planner.penalty_b
         )
-        decision = plan(truth, cost, q, planner, plan_rng)
+        decision = plan(truth, cost, q, planner, run_start.planner_rng(config.seed, rep, k))
         t1 = time.perf_counter()
         movement += metrics.joint_movement_deg(q, decision.q)
         q = decision.q
-        result = ekf.step(q, sim.observe(q))
+        result = ekf.step(q, sim.observe(q, run_start.noise_rng(config.seed, rep, k)))
         t2 = time.perf_counter()
         row = _row(k, truth, ekf, start, movement, weights)
         row.update(

@@ -15,16 +15,16 @@ Array = NDArray[np.float64]
 class GeometricSimulator:
     """Moves the true arm within its joint limits and reports the noisy hand pose."""
 
-    def __init__(self, truth: RobotModel, noise: GeometricNoise, rng: np.random.Generator) -> None:
+    def __init__(self, truth: RobotModel, noise: GeometricNoise, rng: np.random.Generator | None = None) -> None:
         self.truth = truth
         self.noise = noise
-        self.rng = rng
+        self.rng = rng if rng is not None else np.random.default_rng()
 
     def true_pose(self, q: Array) -> Array:
         """Exact hand pose ``(4, 4)`` at joints ``q`` (clipped into the limits, as the arm is)."""
         return self.truth.fk(self.truth.clip(np.asarray(q, dtype=float))[None])[0]
 
-    def observe(self, q: Array) -> Observation:
-        """One noisy observation of the hand at joints ``q``."""
-        position, rotation = self.noise.sample(self.true_pose(q), self.rng)
+    def observe(self, q: Array, rng: np.random.Generator | None = None) -> Observation:
+        """One noisy observation of the hand at joints ``q``; the noise comes from ``rng`` (or the own stream)."""
+        position, rotation = self.noise.sample(self.true_pose(q), self.rng if rng is None else rng)
         return Observation(position, rotation, self.noise.covariance(rotation))

@@ -1,0 +1,374 @@
+"""Every message on the wire, its encoding and its validation.
+
+Small messages are UTF-8 JSON objects ``{"type": ..., "v": SCHEMA_VERSION, ...fields}``; camera frames are
+binary: ``b"BSFR"``, a 4-byte big-endian header length, a JSON header with the metadata, then the raw
+pixels. Decoding never evaluates anything: it parses JSON strictly (no NaN or Infinity), checks the type,
+the schema version, that exactly the declared fields are present, and every field's type, shape, range
+and finiteness. Anything else raises :class:`MessageError` with a one-line reason.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+import struct
+from dataclasses import dataclass, fields
+from typing import Any, ClassVar, TypeVar
+
+import numpy as np
+from numpy.typing import NDArray
+
+Array = NDArray[np.float64]
+SCHEMA_VERSION = 1
+MAX_JSON_BYTES = 1 << 20
+MAX_FRAME_BYTES = 32 << 20
+MAX_SEQ = 10**9
+_RUN_ID_RE = re.compile(r"^[A-Za-z0-9_\-.]{1,64}$")
+_FRAME_MAGIC = b"BSFR"
+
+
+class MessageError(ValueError):
+    """A payload that is not a valid message; the text says why, on one line."""
+
+
+@dataclass(frozen=True)
+class Spec:
+    """How one field is checked: ``kind`` is str, int, float, bool or array (with ``shape``)."""
+
+    kind: str
+    shape: tuple[int, ...] = ()
+    lo: float = -math.inf
+    hi: float = math.inf
+    choices: tuple[str, ...] = ()
+
+
+def _check(name: str, spec: Spec, value: Any) -> Any:
+    if spec.kind == "str":
+        if not isinstance(value, str) or len(value) > 256:
+            raise MessageError(f"field {name!r} must be a string of at most 256 characters")
+        if spec.choices and value not in spec.choices:
+            raise MessageError(f"field {name!r} must be one of {list(spec.choices)}, not {value!r}")
+        if name == "run_id" and not _RUN_ID_RE.match(value):
+            raise MessageError("field 'run_id' must be 1-64 characters of letters, digits, '.', '_' or '-'")
+        return value
+    if spec.kind == "bool":
+        if not isinstance(value, bool):
+            raise MessageError(f"field {name!r} must be true or false")
+        return value
+    if spec.kind == "int":
+        if isinstance(value, bool) or not isinstance(value, int) or not (spec.lo <= value <= spec.hi):
+            raise MessageError(f"field {name!r} must be an integer in [{spec.lo:g}, {spec.hi:g}]")
+        return value
+    if spec.kind == "float":
+        if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+            raise MessageError(f"field {name!r} must be a finite number")
+        if not (spec.lo <= value <= spec.hi):
+            raise MessageError(f"field {name!r} must be in [{spec.lo:g}, {spec.hi:g}]")
+        return float(value)
+    # arrays: nested lists of numbers with an exact shape
+    try:
+        arr = np.array(value, dtype=float)
+    except (TypeError, ValueError):
+        raise MessageError(f"field {name!r} must be a numeric array of shape {spec.shape}") from None
+    if arr.shape != spec.shape:
+        raise MessageError(f"field {name!r} has shape {arr.shape}, expected {spec.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise MessageError(f"field {name!r} holds a non-finite value")
+    if np.any(arr < spec.lo) or np.any(arr > spec.hi):
+        raise MessageError(f"field {name!r} is out of range [{spec.lo:g}, {spec.hi:g}]")
+    return arr
+
+
+def _to_json(value: Any) -> Any:
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.floating | np.integer):
+        return value.item()
+    return value
+
+
+def _reject_constant(token: str) -> float:
+    raise MessageError(f"non-finite number {token} in payload")
+
+
+M = TypeVar("M", bound="Message")
+
+
+@dataclass(frozen=True)
+class Message:
+    """Base of the JSON messages: subclasses declare ``SPECS`` for every field."""
+
+    SPECS: ClassVar[dict[str, Spec]] = {}
+
+    def encode(self) -> bytes:
+        body: dict[str, Any] = {"type": type(self).__name__, "v": SCHEMA_VERSION}
+        for f in fields(self):
+            body[f.name] = _to_json(getattr(self, f.name))
+        return json.dumps(body, separators=(",", ":"), allow_nan=False).encode()
+
+    @classmethod
+    def decode(cls: type[M], payload: bytes | bytearray | memoryview) -> M:
+        data = _parse_json(payload)
+        if data.get("type") != cls.__name__:
+            raise MessageError(f"expected a {cls.__name__} message, got type {data.get('type')!r}")
+        _check_version(data)
+        return cls._from_fields(data, exclude=("type", "v"))
+
+    @classmethod
+    def _from_fields(cls: type[M], data: dict[str, Any], exclude: tuple[str, ...] = ()) -> M:
+        names = {f.name for f in fields(cls)}
+        present = set(data) - set(exclude)
+        if present != names:
+            missing, extra = sorted(names - present), sorted(present - names)
+            raise MessageError(f"{cls.__name__}: missing fields {missing}, unknown fields {extra}")
+        values = {name: _check(name, cls.SPECS[name], data[name]) for name in names}
+        msg = cls(**values)
+        msg.validate()
+        return msg
+
+    def validate(self) -> None:
+        """Cross-field checks of a subclass; raise :class:`MessageError`."""
+
+
+def _parse_json(payload: bytes | bytearray | memoryview) -> dict[str, Any]:
+    raw = bytes(payload)
+    if len(raw) > MAX_JSON_BYTES:
+        raise MessageError(f"payload of {len(raw)} bytes exceeds the {MAX_JSON_BYTES}-byte limit")
+    try:
+        data = json.loads(raw.decode("utf-8"), parse_constant=_reject_constant)
+    except MessageError:
+        raise
+    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
+        raise MessageError(f"payload is not JSON: {type(exc).__name__}") from None
+    if not isinstance(data, dict):
+        raise MessageError("payload is not a JSON object")
+    return data
+
+
+def _check_version(data: dict[str, Any]) -> None:
+    v = data.get("v")
+    if v != SCHEMA_VERSION or isinstance(v, bool):
+        raise MessageError(f"unsupported schema version {v!r} (this build speaks {SCHEMA_VERSION})")
+
+
+_SEQ = Spec("int", lo=0, hi=MAX_SEQ)
+_STAMP = Spec("float", lo=0.0, hi=1e12)
+_RUN = Spec("str")
+_Q = Spec("array", (7,), -2 * math.pi, 2 * math.pi)
+
+
+@dataclass(frozen=True, eq=False)
+class JointTarget(Message):
+    """Planner -> simulator: move the arm to ``q`` (rad) for sample ``seq`` of run ``run_id``."""
+
+    run_id: str
+    seq: int
+    q: Array
+    stamp: float
+    SPECS: ClassVar[dict[str, Spec]] = {"run_id": _RUN, "seq": _SEQ, "q": _Q, "stamp": _STAMP}
+
+
+@dataclass(frozen=True, eq=False)
+class JointState(Message):
+    """Simulator -> anyone: the arm is at ``q`` after sample ``seq`` (0: the initial pose)."""
+
+    run_id: str
+    seq: int
+    q: Array
+    stamp: float
+    SPECS: ClassVar[dict[str, Spec]] = {"run_id": _RUN, "seq": _SEQ, "q": _Q, "stamp": _STAMP}
+
+
+@dataclass(frozen=True, eq=False)
+class HandObservation(Message):
+    """A hand pose in the root frame with its 6-D residual covariance, or a miss (``ok`` false)."""
+
+    run_id: str
+    seq: int
+    q: Array
+    ok: bool
+    position: Array
+    rotation: Array
+    covariance: Array
+    source: str
+    reason: str
+    stamp: float
+    SPECS: ClassVar[dict[str, Spec]] = {
+        "run_id": _RUN,
+        "seq": _SEQ,
+        "q": _Q,
+        "ok": Spec("bool"),
+        "position": Spec("array", (3,), -100.0, 100.0),
+        "rotation": Spec("array", (3, 3), -1.0 - 1e-6, 1.0 + 1e-6),
+        "covariance": Spec("array", (6, 6), -1e6, 1e6),
+        "source": Spec("str", choices=("geometric", "vision")),
+        "reason": Spec("str"),
+        "stamp": _STAMP,
+    }
+
+    def validate(self) -> None:
+        if self.seq < 1:
+            raise MessageError("HandObservation: seq must be >= 1")
+        if self.ok:
+            if np.abs(self.rotation.T @ self.rotation - np.eye(3)).max() > 1e-6 or np.linalg.det(self.rotation) < 0:
+                raise MessageError("HandObservation: rotation is not a rotation matrix")
+            cov = self.covariance
+            if np.abs(cov - cov.T).max() > 1e-9 * max(1.0, np.abs(cov).max()):
+                raise MessageError("HandObservation: covariance is not symmetric")
+            if np.linalg.eigvalsh(0.5 * (cov + cov.T)).min() <= 0:
+                raise MessageError("HandObservation: covariance is not positive definite")
+
+
+@dataclass(frozen=True, eq=False)
+class Estimate(Message):
+    """Estimator -> planner: the state after sample ``seq`` (the joints ``q`` it was taken at)."""
+
+    run_id: str
+    seq: int
+    q: Array
+    x: Array
+    P: Array
+    n_updates: int
+    n_rejected: int
+    last_accepted: bool
+    last_reason: str
+    stamp: float
+    SPECS: ClassVar[dict[str, Spec]] = {
+        "run_id": _RUN,
+        "seq": _SEQ,
+        "q": _Q,
+        "x": Spec("array", (28,), -100.0, 100.0),
+        "P": Spec("array", (28, 28), -1e6, 1e6),
+        "n_updates": _SEQ,
+        "n_rejected": _SEQ,
+        "last_accepted": Spec("bool"),
+        "last_reason": Spec("str"),
+        "stamp": _STAMP,
+    }
+
+    def validate(self) -> None:
+        if np.abs(self.P - self.P.T).max() > 1e-9 * max(1.0, np.abs(self.P).max()):
+            raise MessageError("Estimate: P is not symmetric")
+        if self.n_updates + self.n_rejected > self.seq:
+            raise MessageError("Estimate: more updates than samples")
+
+
+@dataclass(frozen=True, eq=False)
+class History(Message):
+    """The run's samples as the estimator applied them: per sample seq, joints, accepted, reason."""
+
+    run_id: str
+    seqs: list[int]
+    accepted: list[bool]
+    reasons: list[str]
+    SPECS: ClassVar[dict[str, Spec]] = {
+        "run_id": _RUN,
+        "seqs": Spec("list"),
+        "accepted": Spec("list"),
+        "reasons": Spec("list"),
+    }
+
+    @classmethod
+    def decode(cls, payload: bytes | bytearray | memoryview) -> History:
+        data = _parse_json(payload)
+        if data.get("type") != cls.__name__:
+            raise MessageError(f"expected a History message, got type {data.get('type')!r}")
+        _check_version(data)
+        if set(data) != {"type", "v", "run_id", "seqs", "accepted", "reasons"}:
+            raise MessageError("History: wrong fields")
+        run_id = _check("run_id", _RUN, data["run_id"])
+        seqs, acc, reasons = data["seqs"], data["accepted"], data["reasons"]
+        if not (isinstance(seqs, list) and isinstance(acc, list) and isinstance(reasons, list)):
+            raise MessageError("History: seqs, accepted and reasons must be lists")
+        if not (len(seqs) == len(acc) == len(reasons)) or len(seqs) > 100_000:
+            raise MessageError("History: lists of different lengths or too long")
+        return cls(
+            run_id,
+            [_check("seqs", _SEQ, s) for s in seqs],
+            [_check("accepted", Spec("bool"), a) for a in acc],
+            [_check("reasons", Spec("str"), r) for r in reasons],
+        )
+
+
+@dataclass(frozen=True, eq=False)
+class CameraFrame:
+    """Simulator -> vision: an RGB image with the camera pose (root frame) and pinhole intrinsics."""
+
+    run_id: str
+    seq: int
+    q: Array
+    camera_pose: Array  # (4, 4) camera -> root, OpenCV camera axes (x right, y down, z forward)
+    intrinsics: Array  # fx, fy, cx, cy in pixels
+    pixels: NDArray[np.uint8]  # (height, width, 3)
+    stamp: float
+
+    _HEADER: ClassVar[dict[str, Spec]] = {
+        "run_id": _RUN,
+        "seq": _SEQ,
+        "q": _Q,
+        "camera_pose": Spec("array", (4, 4), -100.0, 100.0),
+        "intrinsics": Spec("array", (4,), 0.0, 1e5),
+        "width": Spec("int", lo=1, hi=8192),
+        "height": Spec("int", lo=1, hi=8192),
+        "encoding": Spec("str", choices=("rgb8",)),
+        "stamp": _STAMP,
+    }
+
+    def encode(self) -> bytes:
+        h, w = self.pixels.shape[:2]
+        header = {
+            "type": "CameraFrame",
+            "v": SCHEMA_VERSION,
+            "run_id": self.run_id,
+            "seq": self.seq,
+            "q": self.q.tolist(),
+            "camera_pose": self.camera_pose.tolist(),
+            "intrinsics": self.intrinsics.tolist(),
+            "width": w,
+            "height": h,
+            "encoding": "rgb8",
+            "stamp": self.stamp,
+        }
+        head = json.dumps(header, separators=(",", ":"), allow_nan=False).encode()
+        return _FRAME_MAGIC + struct.pack(">I", len(head)) + head + np.ascontiguousarray(self.pixels).tobytes()
+
+    @classmethod
+    def decode(cls, payload: bytes | bytearray | memoryview) -> CameraFrame:
+        raw = memoryview(payload).cast("B")
+        if len(raw) > MAX_FRAME_BYTES:
+            raise MessageError(f"frame of {len(raw)} bytes exceeds the {MAX_FRAME_BYTES}-byte limit")
+        if len(raw) < 8 or bytes(raw[:4]) != _FRAME_MAGIC:
+            raise MessageError("not a camera frame (bad magic)")
+        (n_head,) = struct.unpack(">I", raw[4:8])
+        if n_head > 65536 or 8 + n_head > len(raw):
+            raise MessageError("camera frame header length is out of range")
+        data = _parse_json(raw[8 : 8 + n_head])
+        if data.get("type") != "CameraFrame":
+            raise MessageError(f"expected a CameraFrame, got type {data.get('type')!r}")
+        _check_version(data)
+        if set(data) - {"type", "v"} != set(cls._HEADER):
+            raise MessageError("CameraFrame: wrong header fields")
+        v = {k: _check(k, s, data[k]) for k, s in cls._HEADER.items()}
+        n_pix = v["width"] * v["height"] * 3
+        body = raw[8 + n_head :]
+        if len(body) != n_pix:
+            raise MessageError(f"CameraFrame: {len(body)} pixel bytes, expected {n_pix}")
+        pixels = np.frombuffer(body, dtype=np.uint8).reshape(v["height"], v["width"], 3).copy()
+        return cls(v["run_id"], v["seq"], v["q"], v["camera_pose"], v["intrinsics"], pixels, v["stamp"])
+
+
+MESSAGE_TYPES: dict[str, type[Message]] = {
+    cls.__name__: cls for cls in (JointTarget, JointState, HandObservation, Estimate, History)
+}
+
+
+def decode_any(payload: bytes | bytearray | memoryview) -> Message | CameraFrame:
+    """Decode a payload of any bodyschema type (what a recorder or replayer sees)."""
+    raw = bytes(payload)
+    if raw[:4] == _FRAME_MAGIC:
+        return CameraFrame.decode(raw)
+    kind = _parse_json(raw).get("type")
+    if not isinstance(kind, str) or kind not in MESSAGE_TYPES:
+        raise MessageError(f"unknown message type {kind!r}")
+    return MESSAGE_TYPES[kind].decode(raw)

@@ -1,0 +1,255 @@
+"""What every Zenoh shell shares: configuration from file + flags, logging, the session, shutdown.
+
+A component is a small event loop (as a dora-rs node): Zenoh callbacks only put decoded work on a queue;
+the loop takes it off, calls the pure core, and publishes. SIGINT / SIGTERM set a flag the loop checks,
+so a component always stops between two messages and never in the middle of a state update.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import queue
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager, suppress
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from common.keys import Keys
+
+log = logging.getLogger("bodyschema")
+
+
+class ConfigError(Exception):
+    """Bad configuration: printed as one line, exit status 2, before anything moves."""
+
+
+# Keys a config file may hold, per component; anything else is refused by name.
+COMMON_KEYS = {
+    "connect",
+    "listen",
+    "mode",
+    "prefix",
+    "robot",
+    "seed",
+    "run_id",
+    "samples",
+    "log_level",
+}
+
+
+def add_common_arguments(parser: argparse.ArgumentParser) -> None:
+    """Flags every component takes; a ``--config`` file supplies defaults for them."""
+    parser.add_argument("--config", type=Path, default=None, help="YAML or JSON file with these settings")
+    parser.add_argument("--connect", action="append", default=None, help="Zenoh endpoint to connect to")
+    parser.add_argument("--listen", action="append", default=None, help="Zenoh endpoint to listen on")
+    parser.add_argument("--mode", choices=("peer", "client", "router"), default=None)
+    parser.add_argument("--prefix", default=None, help="key-expression prefix (default bodyschema/icub)")
+    parser.add_argument("--robot", default=None, help="robot model: thesis or urdf")
+    parser.add_argument("--seed", type=int, default=None)
+    parser.add_argument("--run-id", default=None)
+    parser.add_argument("--samples", type=int, default=None)
+    parser.add_argument("--log-level", default=None, choices=("DEBUG", "INFO", "WARNING", "ERROR"))
+
+
+def load_settings(
+    args: argparse.Namespace, defaults: dict[str, Any], allowed: set[str], env_prefix: str = "BODYSCHEMA_"
+) -> dict[str, Any]:
+    """Merge defaults < config file < environment (``BODYSCHEMA_<KEY>``) < flags, refusing unknown keys."""
+    settings = dict(defaults)
+    if args.config is not None:
+        try:
+            text = args.config.read_text()
+        except OSError as exc:
+            raise ConfigError(f"cannot read config file {args.config}: {exc.strerror}") from None
+        try:
+            data = yaml.safe_load(text) if args.config.suffix in (".yaml", ".yml") else json.loads(text)
+        except (yaml.YAMLError, json.JSONDecodeError) as exc:
+            raise ConfigError(f"config file {args.config} is not valid: {str(exc).splitlines()[0]}") from None
+        if data is None:
+            data = {}
+        if not isinstance(data, dict):
+            raise ConfigError(f"config file {args.config} must hold a mapping of settings")
+        unknown = sorted(set(data) - allowed)
+        if unknown:
+            raise ConfigError(f"config file {args.config}: unknown keys {unknown}; allowed: {sorted(allowed)}")
+        settings.update(data)
+    for key in allowed:
+        env = os.environ.get(env_prefix + key.upper())
+        if env is not None:
+            settings[key] = [e for e in env.split(",") if e] if key in ("connect", "listen") else env
+    for key, value in vars(args).items():
+        if key != "config" and value is not None and key in allowed:
+            settings[key] = value
+    for key, kind in (("seed", int), ("samples", int)):
+        if key in settings:
+            try:
+                settings[key] = kind(settings[key])
+            except (TypeError, ValueError):
+                raise ConfigError(f"setting {key!r} must be an integer, not {settings[key]!r}") from None
+    for key in ("connect", "listen"):
+        value = settings.get(key, [])
+        if isinstance(value, str):
+            value = [value]
+        if not isinstance(value, list) or not all(isinstance(v, str) and "/" in v for v in value):
+            raise ConfigError(f"setting {key!r} must be a list of Zenoh endpoints like tcp/127.0.0.1:7447")
+        settings[key] = value
+    try:
+        Keys(str(settings.get("prefix", "bodyschema/icub")))
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
+    return settings
+
+
+def setup_logging(level: str, component: str) -> None:
+    logging.basicConfig(
+        level=getattr(logging, level, logging.INFO),
+        format=f"%(asctime)s {component} %(levelname)s %(message)s",
+        stream=sys.stderr,
+    )
+
+
+def zenoh_config(mode: str, connect: Sequence[str], listen: Sequence[str]) -> Any:
+    """A Zenoh config for loopback-style deployments: no multicast scouting, explicit endpoints."""
+    import zenoh
+
+    conf = zenoh.Config()
+    conf.insert_json5("mode", json.dumps(mode))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    if connect:
+        conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
+        # Keep trying the router instead of giving up: a component may start before it.
+        conf.insert_json5("connect/timeout_ms", "-1" if mode == "peer" else "0")
+    if listen:
+        conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    return conf
+
+
+def open_session(settings: dict[str, Any]) -> Any:
+    """Open the Zenoh session; an unreachable router is a :class:`ConfigError` (one line)."""
+    import zenoh
+
+    mode = settings.get("mode", "client")
+    try:
+        return zenoh.open(zenoh_config(mode, settings.get("connect", []), settings.get("listen", [])))
+    except Exception as exc:  # zenoh raises its own ZError; the reason is its first line
+        where = ",".join(settings.get("connect", [])) or "(no endpoint)"
+        raise ConfigError(f"cannot open a Zenoh session ({mode} -> {where}): {str(exc).splitlines()[0]}") from None
+
+
+@dataclass
+class Shutdown:
+    """Set by SIGINT / SIGTERM; the event loop checks it between messages."""
+
+    event: threading.Event = field(default_factory=threading.Event)
+
+    def install(self) -> None:
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                signal.signal(sig, lambda *_: self.event.set())
+
+    @property
+    def requested(self) -> bool:
+        return self.event.is_set()
+
+
+class Inbox:
+    """The queue between Zenoh callbacks and the event loop: ``(key, payload bytes)`` items."""
+
+    def __init__(self, maxsize: int = 10_000) -> None:
+        self.q: queue.Queue[tuple[str, bytes]] = queue.Queue(maxsize)
+
+    def callback(self, kind: str) -> Callable[[Any], None]:
+        def on_sample(sample: Any) -> None:
+            try:
+                self.q.put_nowait((kind, sample.payload.to_bytes()))
+            except queue.Full:
+                log.warning("inbox full: dropped one %s message", kind)
+
+        return on_sample
+
+    def get(self, timeout: float) -> tuple[str, bytes] | None:
+        try:
+            return self.q.get(timeout=timeout)
+        except queue.Empty:
+            return None
+
+
+class RateLimitedLog:
+    """One log line per reason at most every ``period`` seconds, with a count of the ones held back."""
+
+    def __init__(self, logger: logging.Logger, period: float = 5.0) -> None:
+        self.logger, self.period = logger, period
+        self.last: dict[str, float] = {}
+        self.held: dict[str, int] = {}
+
+    def warning(self, reason: str, *detail: object) -> None:
+        now = time.monotonic()
+        key = reason.split(":")[0]
+        if now - self.last.get(key, -1e9) >= self.period:
+            held = self.held.pop(key, 0)
+            suffix = f" (+{held} similar)" if held else ""
+            self.logger.warning("rejected: %s%s", reason, suffix, *detail)
+            self.last[key] = now
+        else:
+            self.held[key] = self.held.get(key, 0) + 1
+
+
+def atomic_write(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` so a kill at any moment leaves the old file or the new one, never a torn one."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    with open(tmp, "wb") as fh:
+        fh.write(data)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+
+
+def query_one(session: Any, key: str, timeout: float) -> bytes | None:
+    """First OK reply payload of a query, or None when nobody answered in ``timeout`` seconds."""
+    try:
+        for reply in session.get(key, timeout=timeout):
+            if reply.ok is not None:
+                return bytes(reply.ok.payload.to_bytes())
+    except Exception as exc:  # a closed session or a routing error: treat as no answer
+        log.debug("query %s failed: %s", key, exc)
+    return None
+
+
+def retry(fn: Callable[[], Any], attempts: int, wait: float, shutdown: Shutdown) -> Any:
+    """Call ``fn`` until it returns non-None, at most ``attempts`` times, ``wait`` seconds apart."""
+    for _ in range(attempts):
+        out = fn()
+        if out is not None or shutdown.requested:
+            return out
+        shutdown.event.wait(wait)
+    return None
+
+
+@contextmanager
+def liveliness(session: Any, key: str) -> Iterator[None]:
+    token = session.liveliness().declare_token(key)
+    try:
+        yield
+    finally:
+        with suppress(Exception):  # already gone with the session
+            token.undeclare()
+
+
+def run_main(main: Callable[[Sequence[str] | None], int], argv: Sequence[str] | None, component: str) -> int:
+    """Run a component's main with the error contract: a ConfigError is one line and exit status 2."""
+    try:
+        return main(argv)
+    except ConfigError as exc:
+        print(f"{component}: error: {exc}", file=sys.stderr)
+        return 2

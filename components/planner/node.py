@@ -1,0 +1,185 @@
+"""Planner shell: estimates in, joint targets out, until the run has its samples.
+
+The decision for sample ``seq`` depends only on the estimate of sample ``seq - 1`` (its state, and the
+joints it was taken at) and on a random stream keyed by ``seq``, so a restarted planner makes the same
+decision again. A target whose estimate does not come back within ``retry_s`` is re-sent unchanged; the
+simulator and the estimator treat repeats as duplicates, so nothing is applied twice.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import time
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from common import run_start
+from common.keys import Keys
+from common.messages import Estimate, JointTarget, MessageError
+from common.noise import GeometricNoise
+from common.runtime import (
+    COMMON_KEYS,
+    ConfigError,
+    Inbox,
+    RateLimitedLog,
+    Shutdown,
+    add_common_arguments,
+    liveliness,
+    load_settings,
+    open_session,
+    query_one,
+    run_main,
+    setup_logging,
+)
+from components.estimator.core import EKFConfig, initial_covariance
+from components.planner.core import ACost, PlannerConfig, criterion_weights, plan
+
+log = logging.getLogger("bodyschema.planner")
+
+DEFAULTS: dict[str, Any] = {
+    "mode": "client",
+    "connect": [],
+    "listen": [],
+    "prefix": "bodyschema/icub",
+    "robot": "thesis",
+    "seed": 0,
+    "run_id": "run-0",
+    "samples": 50,
+    "log_level": "INFO",
+    "method": "ucsal",
+    "gamma": None,
+    "delta": None,
+    "evals": 2000,
+    "criterion": "scaled",
+    "prior": "diagonal",
+    "retry_s": 3.0,
+    "exit_when_done": True,
+}
+ALLOWED = COMMON_KEYS | {"method", "gamma", "delta", "evals", "criterion", "prior", "retry_s", "exit_when_done"}
+
+
+class PlannerService:
+    """Turns the estimate of sample ``seq`` into the target of sample ``seq + 1``; no Zenoh in here."""
+
+    def __init__(self, settings: dict[str, Any]) -> None:
+        self.run_id = str(settings["run_id"])
+        self.seed = int(settings["seed"])
+        self.samples = int(settings["samples"])
+        if self.samples < 1:
+            raise ConfigError("samples must be >= 1")
+        start = run_start.draw_start(str(settings["robot"]), self.seed, 0)
+        self.model = start.truth
+        try:
+            cfg = PlannerConfig(
+                method=settings["method"], max_evals=int(settings["evals"]), criterion=settings["criterion"]
+            )
+            if settings["gamma"] is not None:
+                cfg = PlannerConfig(**{**cfg.__dict__, "gamma": float(settings["gamma"])})
+            if settings["delta"] is not None:
+                cfg = PlannerConfig(**{**cfg.__dict__, "delta": float(settings["delta"])})
+        except (TypeError, ValueError) as exc:
+            raise ConfigError(f"planner settings: {exc}") from None
+        self.config = cfg
+        self.noise = GeometricNoise()
+        self.weights = criterion_weights(self.model, initial_covariance(start.widths, settings["prior"]), cfg.criterion)
+
+    def decide(self, est: Estimate) -> JointTarget | None:
+        """The target of sample ``est.seq + 1``, or None when the run has all its samples."""
+        if est.seq >= self.samples:
+            return None
+        # The estimator's predict step adds Q before the update; the cost predicts from the same P + Q.
+        p_pred = est.P + EKFConfig().process_var * np.eye(est.P.shape[0])
+        cost = ACost(self.model, est.x, p_pred, self.weights, self.noise.pose_covariance)
+        seq = est.seq + 1
+        decision = plan(self.model, cost, est.q, self.config, run_start.planner_rng(self.seed, 0, seq))
+        return JointTarget(self.run_id, seq, decision.q, time.time())
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="python -m components.planner", description=__doc__)
+    add_common_arguments(parser)
+    parser.add_argument("--method", choices=("random", "al", "ucsal", "ccsal"), default=None)
+    parser.add_argument("--gamma", type=float, default=None)
+    parser.add_argument("--delta", type=float, default=None)
+    parser.add_argument("--evals", type=int, default=None)
+    parser.add_argument("--criterion", choices=("scaled", "trace"), default=None)
+    parser.add_argument("--retry-s", type=float, default=None, help="re-send a target after this long")
+    return parser
+
+
+def _main(argv: Sequence[str] | None) -> int:
+    args = build_parser().parse_args(argv)
+    settings = load_settings(args, DEFAULTS, ALLOWED)
+    setup_logging(settings["log_level"], "planner")
+    shutdown = Shutdown()
+    shutdown.install()
+    return serve(settings, shutdown)
+
+
+def serve(settings: dict[str, Any], shutdown: Shutdown) -> int:
+    """Run the planner until ``shutdown`` is set (or, for the planner, the run is complete)."""
+    service = PlannerService(settings)
+    retry_s = float(settings["retry_s"])
+    keys = Keys(settings["prefix"])
+    rejected = RateLimitedLog(log)
+    inbox = Inbox()
+    with open_session(settings) as session:
+        session.declare_subscriber(keys.estimate, inbox.callback("estimate"))
+        publisher = session.declare_publisher(keys.target)
+        with liveliness(session, keys.alive("planner")):
+            log.info(
+                "planner up: run %s, method %s, %d samples", service.run_id, service.config.method, service.samples
+            )
+            target: JointTarget | None = None
+            sent_at = 0.0
+            last_query = 0.0
+            done = False
+            while not shutdown.requested:
+                item = inbox.get(timeout=0.1)
+                payload = item[1] if item else None
+                now = time.monotonic()
+                if payload is None and (target is None or now - sent_at > retry_s) and now - last_query > 1.0:
+                    # Nothing new: ask the estimator where the run stands (start-up, or a lost message).
+                    last_query = now
+                    payload = query_one(session, keys.latest_estimate, timeout=1.0)
+                    if payload is None and target is not None:
+                        log.info("no estimate for sample %d yet: re-sending its target", target.seq)
+                        publisher.put(target.encode())
+                        sent_at = time.monotonic()
+                if payload is None:
+                    continue
+                try:
+                    est = Estimate.decode(payload)
+                except MessageError as exc:
+                    rejected.warning(str(exc))
+                    continue
+                if est.run_id != service.run_id:
+                    rejected.warning(f"estimate of unknown run {est.run_id!r}")
+                    continue
+                if target is not None and est.seq < target.seq:
+                    continue  # an older estimate: the target in flight is still the right one
+                if est.seq >= service.samples:
+                    if not done:
+                        log.info("run %s complete: %d samples, %d updates", est.run_id, est.seq, est.n_updates)
+                        done = True
+                    if settings["exit_when_done"]:
+                        break
+                    continue
+                if target is not None and est.seq + 1 == target.seq:
+                    continue  # the estimate the current target was planned from, seen again
+                t0 = time.perf_counter()
+                new_target = service.decide(est)
+                if new_target is None:
+                    continue
+                target = new_target
+                publisher.put(target.encode())
+                sent_at = time.monotonic()
+                log.debug("sample %d: planned in %.1f ms", target.seq, (time.perf_counter() - t0) * 1e3)
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    return run_main(_main, argv, "planner")

@@ -1,0 +1,167 @@
+"""Simulator shell: joint targets in, joint states and observations out.
+
+Geometric setting: the observation is the true hand pose with Table 4.3 noise, drawn from a stream keyed
+by the sample number, so re-executing a sample after a restart gives the same observation. A target for
+the sample just executed is a duplicate: its observation is re-sent unchanged. Targets outside the joint
+limits, or further from the current pose than the arm may move in one step, are refused: the arm never
+leaves its limits, whatever it is sent.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import time
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from common import run_start
+from common.keys import Keys
+from common.messages import Estimate, HandObservation, JointState, JointTarget, MessageError
+from common.noise import GeometricNoise
+from common.runtime import (
+    COMMON_KEYS,
+    Inbox,
+    RateLimitedLog,
+    Shutdown,
+    add_common_arguments,
+    liveliness,
+    load_settings,
+    open_session,
+    query_one,
+    retry,
+    run_main,
+    setup_logging,
+)
+from components.simulator.core import GeometricSimulator
+
+log = logging.getLogger("bodyschema.simulator")
+
+DEFAULTS: dict[str, Any] = {
+    "mode": "client",
+    "connect": [],
+    "listen": [],
+    "prefix": "bodyschema/icub",
+    "robot": "thesis",
+    "seed": 0,
+    "run_id": "run-0",
+    "samples": 50,
+    "log_level": "INFO",
+    "setting": "geometric",
+    "max_step_deg": 180.0,
+}
+ALLOWED = COMMON_KEYS | {"setting", "max_step_deg"}
+
+
+class SimulatorService:
+    """The arm's state and the observation of each sample; no Zenoh in here."""
+
+    def __init__(self, settings: dict[str, Any]) -> None:
+        self.run_id = str(settings["run_id"])
+        self.seed = int(settings["seed"])
+        start = run_start.draw_start(str(settings["robot"]), self.seed, 0)
+        self.truth = start.truth
+        self.sim = GeometricSimulator(self.truth, GeometricNoise())
+        self.q = start.q0.copy()
+        self.seq = 0
+        self.max_step = np.radians(float(settings["max_step_deg"]))
+        self.last_outputs: tuple[bytes, bytes] | None = None
+
+    def resync(self, est: Estimate) -> None:
+        """After a restart: the arm is where the last applied sample left it."""
+        if est.run_id == self.run_id and est.seq > self.seq:
+            self.seq, self.q = est.seq, est.q.copy()
+
+    def state(self) -> JointState:
+        return JointState(self.run_id, self.seq, self.q, time.time())
+
+    def handle(self, target: JointTarget) -> tuple[tuple[bytes, bytes] | None, str]:
+        """Execute ``target``; returns the (joint state, observation) payloads to publish, or a refusal."""
+        if target.run_id != self.run_id:
+            return None, f"target of unknown run {target.run_id!r}"
+        if target.seq == self.seq and self.last_outputs is not None:
+            return self.last_outputs, ""  # duplicate: the same sample, re-sent as it was
+        if target.seq != self.seq + 1:
+            return None, f"target for sample {target.seq} while at sample {self.seq}"
+        if np.any(target.q < self.truth.lower - 1e-9) or np.any(target.q > self.truth.upper + 1e-9):
+            return None, "target outside the joint limits"
+        if np.abs(target.q - self.q).max() > self.max_step:
+            return None, f"target jumps more than {np.degrees(self.max_step):.0f} deg in one step"
+        self.q = self.truth.clip(target.q)
+        self.seq = target.seq
+        obs = self.sim.observe(self.q, run_start.noise_rng(self.seed, 0, self.seq))
+        observation = HandObservation(
+            self.run_id,
+            self.seq,
+            self.q,
+            True,
+            obs.position,
+            obs.rotation,
+            obs.covariance,
+            "geometric",
+            "",
+            time.time(),
+        )
+        self.last_outputs = (self.state().encode(), observation.encode())
+        return self.last_outputs, ""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="python -m components.simulator", description=__doc__)
+    add_common_arguments(parser)
+    parser.add_argument("--setting", choices=("geometric",), default=None)
+    parser.add_argument("--max-step-deg", type=float, default=None, help="largest joint move per sample")
+    return parser
+
+
+def _main(argv: Sequence[str] | None) -> int:
+    args = build_parser().parse_args(argv)
+    settings = load_settings(args, DEFAULTS, ALLOWED)
+    setup_logging(settings["log_level"], "simulator")
+    shutdown = Shutdown()
+    shutdown.install()
+    return serve(settings, shutdown)
+
+
+def serve(settings: dict[str, Any], shutdown: Shutdown) -> int:
+    """Run the simulator until ``shutdown`` is set (or, for the planner, the run is complete)."""
+    service = SimulatorService(settings)
+    keys = Keys(settings["prefix"])
+    rejected = RateLimitedLog(log)
+    inbox = Inbox()
+    with open_session(settings) as session:
+        # Re-synchronise before taking targets: the estimator knows the last sample applied.
+        payload = retry(lambda: query_one(session, keys.latest_estimate, 1.0), attempts=3, wait=0.5, shutdown=shutdown)
+        if payload is not None:
+            try:
+                service.resync(Estimate.decode(payload))
+            except MessageError as exc:
+                log.warning("ignoring the estimator's answer: %s", exc)
+        session.declare_subscriber(keys.target, inbox.callback("target"))
+        state_pub = session.declare_publisher(keys.joint_state)
+        obs_pub = session.declare_publisher(keys.observation)
+        session.declare_queryable(keys.current_state, lambda q: q.reply(keys.current_state, service.state().encode()))
+        with liveliness(session, keys.alive("simulator")):
+            log.info("simulator up: run %s at sample %d", service.run_id, service.seq)
+            while not shutdown.requested:
+                item = inbox.get(timeout=0.2)
+                if item is None:
+                    continue
+                try:
+                    target = JointTarget.decode(item[1])
+                except MessageError as exc:
+                    rejected.warning(str(exc))
+                    continue
+                out, refusal = service.handle(target)
+                if refusal:
+                    rejected.warning(refusal)
+                if out is not None:
+                    state_pub.put(out[0])
+                    obs_pub.put(out[1])
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    return run_main(_main, argv, "simulator")

@@ -1,0 +1,60 @@
+"""All the shells in one test process over loopback Zenoh sessions (multicast scouting off)."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zenoh
+
+from bodyschema.calibration import RunConfig, run_calibration
+from common import metrics, run_start
+from common.keys import Keys
+from common.messages import Estimate, History
+from common.runtime import query_one, zenoh_config
+from components.estimator import node as estimator
+from components.planner import node as planner
+from components.planner.core import PlannerConfig
+from components.simulator import node as simulator
+from tests.zenoh_util import Running, free_port, open_router, settings_for
+
+
+@pytest.fixture
+def router_port():  # type: ignore[no-untyped-def]
+    port = free_port()
+    router = open_router(port)
+    yield port
+    router.close()
+
+
+def _run_loop(port: int, state_dir: Path, samples: int, method: str = "al", evals: int = 300) -> Estimate:
+    common = {"run_id": "t1", "samples": samples, "seed": 3}
+    est = Running(estimator.serve, settings_for(estimator.DEFAULTS, port, state_dir=str(state_dir), **common))
+    sim = Running(simulator.serve, settings_for(simulator.DEFAULTS, port, **common))
+    time.sleep(0.5)
+    plan = Running(planner.serve, settings_for(planner.DEFAULTS, port, method=method, evals=evals, **common))
+    plan.thread.join(120)
+    assert plan.result == [0], "planner did not finish"
+    with zenoh.open(zenoh_config("client", [f"tcp/127.0.0.1:{port}"], [])) as session:
+        payload = query_one(session, Keys().latest_estimate, 3.0)
+        history = History.decode(query_one(session, Keys().history, 3.0))  # type: ignore[arg-type]
+    sim.stop()
+    est.stop()
+    assert payload is not None
+    final = Estimate.decode(payload)
+    assert history.seqs == list(range(1, samples + 1))
+    return final
+
+
+def test_three_shells_finish_a_calibration_equal_to_the_in_process_loop(router_port: int, tmp_path: Path) -> None:
+    final = _run_loop(router_port, tmp_path, samples=8)
+    assert final.seq == 8 and final.n_updates == 8 and final.n_rejected == 0
+    # The same cores in one process, same seed and settings: the same estimate, to the last bit of noise.
+    rows = run_calibration(RunConfig(samples=8, seed=3), PlannerConfig(method="al", max_evals=300), rep=0)
+    start = run_start.draw_start("thesis", 3, 0)
+    pos, ori = metrics.pose_errors(start.truth, start.truth.x, final.x, start.q_test)
+    assert pos == pytest.approx(rows[-1]["pos_err_mm"], rel=1e-9)
+    assert ori == pytest.approx(rows[-1]["ori_err_deg"], rel=1e-9)
+    assert np.isfinite(final.P).all()

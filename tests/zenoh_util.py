@@ -1,0 +1,44 @@
+"""Helpers for tests that run components over a real Zenoh session on loopback."""
+
+from __future__ import annotations
+
+import socket
+import threading
+from collections.abc import Callable
+from typing import Any
+
+import zenoh
+
+from common.runtime import Shutdown, zenoh_config
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def open_router(port: int) -> Any:
+    """A zenoh-python session in router mode: stands in for zenohd on loopback."""
+    return zenoh.open(zenoh_config("router", [], [f"tcp/127.0.0.1:{port}"]))
+
+
+def settings_for(component_defaults: dict[str, Any], port: int, **overrides: Any) -> dict[str, Any]:
+    settings = dict(component_defaults)
+    settings.update(mode="client", connect=[f"tcp/127.0.0.1:{port}"], listen=[], log_level="WARNING")
+    settings.update(overrides)
+    return settings
+
+
+class Running:
+    """A component's ``serve`` in a thread, with its own shutdown flag."""
+
+    def __init__(self, serve: Callable[[dict[str, Any], Shutdown], int], settings: dict[str, Any]) -> None:
+        self.shutdown = Shutdown()
+        self.result: list[int] = []
+        self.thread = threading.Thread(target=lambda: self.result.append(serve(settings, self.shutdown)), daemon=True)
+        self.thread.start()
+
+    def stop(self, timeout: float = 10.0) -> None:
+        self.shutdown.event.set()
+        self.thread.join(timeout)
