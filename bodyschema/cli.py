@@ -79,6 +79,16 @@ def build_parser() -> argparse.ArgumentParser:
     exp.add_argument("--no-plots", action="store_true")
     _add_run_options(exp)
 
+    up = sub.add_parser("up", help="run compose.yaml's services as local processes and print the result")
+    up.add_argument("--compose", type=Path, default=Path("compose.yaml"))
+    up.add_argument("--data-dir", type=Path, default=Path("results/up"), help="stands in for the /data volume")
+    up.add_argument("--port", type=int, default=7447, help="loopback port of the stand-in router")
+    up.add_argument("--samples", type=int, default=None)
+    up.add_argument("--seed", type=int, default=None)
+    up.add_argument("--method", choices=METHOD_CHOICES, default=None)
+    up.add_argument("--run-id", default=None, help="default: a fresh id; an existing one resumes that run")
+    up.add_argument("--timeout", type=float, default=900.0, help="give up after this many seconds")
+
     der = sub.add_parser("derive-dh", help="derive the URDF right arm's DH table with Pinocchio and check it")
     der.add_argument("--check", type=int, default=1000, help="random configurations for the check")
     der.add_argument("--write", action="store_true", help="store it as the 'urdf' robot model")
@@ -184,10 +194,46 @@ def cmd_derive_dh(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_up(args: argparse.Namespace) -> int:
+    from bodyschema import up
+
+    if not 1 <= args.port <= 65535:
+        raise CliError(f"--port must be in 1..65535, not {args.port}")
+    if args.samples is not None and args.samples < 1:
+        raise CliError("--samples must be >= 1")
+    overrides = {"BODYSCHEMA_RUN_ID": args.run_id or f"up-{int(time.time())}"}
+    if args.samples is not None:
+        overrides["BODYSCHEMA_SAMPLES"] = str(args.samples)
+    if args.seed is not None:
+        overrides["BODYSCHEMA_SEED"] = str(args.seed)
+    try:
+        compose = up.load_compose(args.compose)
+        services = up.services_from_compose(compose, "tcp/127.0.0.1:0", args.data_dir, overrides)
+        env = next(s.environment for s in services if s.name == "planner")
+        settings = {
+            "prefix": env.get("BODYSCHEMA_PREFIX", "bodyschema/icub"),
+            "robot": env.get("BODYSCHEMA_ROBOT", "thesis"),
+            "seed": int(env.get("BODYSCHEMA_SEED", "0")),
+        }
+        print(
+            f"bodyschema up: {', '.join(s.name for s in services)} + router on tcp/127.0.0.1:{args.port}, "
+            f"run {overrides['BODYSCHEMA_RUN_ID']}",
+            flush=True,
+        )
+        result = up.run_up(args.compose, args.data_dir, args.port, overrides, args.timeout, settings, args.method)
+    except (up.ComposeError, StopIteration, ValueError) as exc:
+        raise CliError(str(exc) or "the compose file has no planner service") from None
+    print(f"  samples {result.samples}, updates {result.n_updates}, rejected {result.n_rejected}")
+    print(f"  before: position error {result.pos_before_mm:.2f} mm, orientation error {result.ori_before_deg:.2f} deg")
+    print(f"  after:  position error {result.pos_after_mm:.2f} mm, orientation error {result.ori_after_deg:.2f} deg")
+    print(f"  joint movement {result.movement_deg:.0f} deg, wall {result.wall_s:.1f} s, restarts {result.restarts}")
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    handlers = {"calibrate": cmd_calibrate, "experiment": cmd_experiment, "derive-dh": cmd_derive_dh}
+    handlers = {"calibrate": cmd_calibrate, "experiment": cmd_experiment, "derive-dh": cmd_derive_dh, "up": cmd_up}
     try:
         return handlers[args.command](args)
     except CliError as exc:

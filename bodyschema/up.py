@@ -1,0 +1,309 @@
+"""``bodyschema up``: the services of compose.yaml as local processes, for machines without Docker.
+
+The compose file is the one source of truth: each service's command, environment, dependencies and
+restart policy are read from it. What a container engine would provide is supplied here instead: a
+zenoh-python session in router mode stands in for the ``router`` service (listening on loopback), the
+``router`` host name in endpoints becomes 127.0.0.1, the ``/data`` volume becomes a local folder, and
+``python`` is this interpreter.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+log = logging.getLogger("bodyschema.up")
+
+RESTARTING_POLICIES = ("on-failure", "always", "unless-stopped")
+VOLUME_ROOT = "/data"
+
+
+class ComposeError(Exception):
+    """A compose file this runner cannot use (one line)."""
+
+
+@dataclass
+class Service:
+    """One compose service as a local process."""
+
+    name: str
+    command: list[str]
+    environment: dict[str, str]
+    depends_on: list[str]
+    restart: str
+    process: subprocess.Popen[bytes] | None = None
+    restarts: int = 0
+    log_path: Path | None = None
+
+
+def load_compose(path: Path) -> dict[str, Any]:
+    try:
+        data = yaml.safe_load(path.read_text())
+    except OSError as exc:
+        raise ComposeError(f"cannot read {path}: {exc.strerror}") from None
+    except yaml.YAMLError as exc:
+        raise ComposeError(f"{path} is not valid YAML: {str(exc).splitlines()[0]}") from None
+    if not isinstance(data, dict) or not isinstance(data.get("services"), dict):
+        raise ComposeError(f"{path} has no 'services' mapping")
+    return data
+
+
+def _as_env(value: Any) -> dict[str, str]:
+    if value is None:
+        return {}
+    if isinstance(value, list):
+        return dict(item.split("=", 1) for item in value)
+    if isinstance(value, dict):
+        return {str(k): "" if v is None else str(v) for k, v in value.items()}
+    raise ComposeError("service environment must be a mapping or a list")
+
+
+def _as_deps(value: Any) -> list[str]:
+    if value is None:
+        return []
+    if isinstance(value, dict):
+        return list(value)
+    if isinstance(value, list):
+        return [str(v) for v in value]
+    raise ComposeError("depends_on must be a list or a mapping")
+
+
+def services_from_compose(
+    data: dict[str, Any], endpoint: str, data_dir: Path, env_overrides: dict[str, str], method: str | None = None
+) -> list[Service]:
+    """The non-router services in dependency order, rewritten for local processes."""
+    out: dict[str, Service] = {}
+    for name, spec in data["services"].items():
+        if name == "router":
+            continue
+        if not isinstance(spec, dict) or not isinstance(spec.get("command"), list):
+            raise ComposeError(f"service {name!r} needs a command list")
+        command = [str(c) for c in spec["command"]]
+        if command and command[0] in ("python", "python3"):
+            command[0] = sys.executable
+        command = [str(data_dir) + c[len(VOLUME_ROOT) :] if c.startswith(VOLUME_ROOT) else c for c in command]
+        env = _as_env(spec.get("environment"))
+        if "BODYSCHEMA_CONNECT" in env:
+            env["BODYSCHEMA_CONNECT"] = endpoint  # the router service's address, here on loopback
+        env.update(env_overrides)
+        if method and "--method" in command:
+            command[command.index("--method") + 1] = method
+        deps = [d for d in _as_deps(spec.get("depends_on")) if d != "router"]
+        out[name] = Service(name, command, env, deps, str(spec.get("restart", "no")))
+    ordered: list[Service] = []
+    seen: set[str] = set()
+
+    def visit(name: str, stack: tuple[str, ...]) -> None:
+        if name in seen:
+            return
+        if name in stack:
+            raise ComposeError(f"dependency cycle through {name!r}")
+        if name not in out:
+            raise ComposeError(f"unknown service {name!r} in depends_on")
+        for dep in out[name].depends_on:
+            visit(dep, (*stack, name))
+        seen.add(name)
+        ordered.append(out[name])
+
+    for name in out:
+        visit(name, ())
+    return ordered
+
+
+@dataclass
+class Stack:
+    """The router session and the service processes; start, kill, restart and stop them."""
+
+    services: list[Service]
+    log_dir: Path
+    max_restarts: int = 5
+    router: Any = None
+    by_name: dict[str, Service] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.by_name = {s.name: s for s in self.services}
+
+    def start_router(self, endpoint: str) -> None:
+        import zenoh
+
+        from common.runtime import zenoh_config
+
+        self.router = zenoh.open(zenoh_config("router", [], [endpoint]))
+
+    def start(self, name: str) -> None:
+        svc = self.by_name[name]
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        svc.log_path = self.log_dir / f"{name}.log"
+        env = {**os.environ, **svc.environment, "PYTHONUNBUFFERED": "1"}
+        with svc.log_path.open("ab") as fh:
+            svc.process = subprocess.Popen(svc.command, env=env, stdout=fh, stderr=subprocess.STDOUT)
+        log.info("started %s (pid %d)", name, svc.process.pid)
+
+    def start_all(self) -> None:
+        for svc in self.services:
+            self.start(svc.name)
+
+    def kill(self, name: str) -> None:
+        """SIGKILL, as a crash would."""
+        proc = self.by_name[name].process
+        if proc is not None and proc.poll() is None:
+            proc.send_signal(signal.SIGKILL)
+            proc.wait()
+
+    def supervise(self) -> dict[str, int]:
+        """Restart services that died under a restarting policy; returns the exit codes of the others."""
+        exited: dict[str, int] = {}
+        for svc in self.services:
+            if svc.process is None:
+                continue
+            rc = svc.process.poll()
+            if rc is None:
+                continue
+            restart = svc.restart in ("always", "unless-stopped") or (svc.restart == "on-failure" and rc != 0)
+            if restart and svc.restarts < self.max_restarts:
+                svc.restarts += 1
+                log.warning("%s exited with %d: restarting (%d/%d)", svc.name, rc, svc.restarts, self.max_restarts)
+                self.start(svc.name)
+            else:
+                exited[svc.name] = rc
+        return exited
+
+    def stop_all(self, grace: float = 5.0) -> None:
+        for svc in self.services:
+            if svc.process is not None and svc.process.poll() is None:
+                svc.process.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + grace
+        for svc in self.services:
+            if svc.process is None:
+                continue
+            try:
+                svc.process.wait(max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                svc.process.kill()
+                svc.process.wait()
+        if self.router is not None:
+            self.router.close()
+            self.router = None
+
+
+@dataclass
+class UpResult:
+    """What a finished run reports."""
+
+    samples: int
+    n_updates: int
+    n_rejected: int
+    pos_before_mm: float
+    ori_before_deg: float
+    pos_after_mm: float
+    ori_after_deg: float
+    movement_deg: float
+    wall_s: float
+    restarts: dict[str, int]
+
+
+class RunWatcher:
+    """A client session that follows the run: joint states for the movement, the final estimate."""
+
+    def __init__(self, endpoint: str, prefix: str) -> None:
+        import zenoh
+
+        from common.keys import Keys
+        from common.runtime import zenoh_config
+
+        self.keys = Keys(prefix)
+        self.session = zenoh.open(zenoh_config("client", [endpoint], []))
+        self.states: dict[int, Any] = {}
+        self.session.declare_subscriber(self.keys.joint_state, self._on_state)
+
+    def _on_state(self, sample: Any) -> None:
+        from common.messages import JointState, MessageError
+
+        try:
+            state = JointState.decode(sample.payload.to_bytes())
+        except MessageError:
+            return
+        self.states.setdefault(state.seq, state.q)  # a re-sent sample moves the arm only once
+
+    def final_estimate(self, timeout: float = 5.0) -> Any:
+        from common.messages import Estimate
+        from common.runtime import query_one
+
+        payload = query_one(self.session, self.keys.latest_estimate, timeout)
+        return None if payload is None else Estimate.decode(payload)
+
+    def close(self) -> None:
+        self.session.close()
+
+
+def run_up(
+    compose: Path,
+    data_dir: Path,
+    port: int,
+    env_overrides: dict[str, str],
+    timeout_s: float,
+    settings: dict[str, Any],
+    method: str | None = None,
+) -> UpResult:
+    """Start the router and the services, wait for the planner to finish the run, report, stop everything."""
+    from common import metrics, run_start
+
+    endpoint = f"tcp/127.0.0.1:{port}"
+    services = services_from_compose(load_compose(compose), endpoint, data_dir, env_overrides, method)
+    names = [s.name for s in services]
+    if "planner" not in names or "estimator" not in names:
+        raise ComposeError("the compose file needs planner and estimator services")
+    stack = Stack(services, data_dir / "logs")
+    t0 = time.perf_counter()
+    stack.start_router(endpoint)
+    watcher = RunWatcher(endpoint, settings["prefix"])
+    try:
+        stack.start_all()
+        deadline = time.monotonic() + timeout_s
+        while True:
+            exited = stack.supervise()
+            if "planner" in exited:
+                if exited["planner"] != 0:
+                    raise ComposeError(f"planner exited with {exited['planner']}; see {stack.log_dir}/planner.log")
+                break
+            for name, rc in exited.items():
+                if rc != 0:
+                    raise ComposeError(f"{name} exited with {rc}; see {stack.log_dir}/{name}.log")
+            if time.monotonic() > deadline:
+                raise ComposeError(f"the run did not finish within {timeout_s:.0f} s; logs in {stack.log_dir}")
+            time.sleep(0.2)
+        final = watcher.final_estimate()
+        if final is None:
+            raise ComposeError("the estimator did not answer with the final estimate")
+        wall = time.perf_counter() - t0
+        start = run_start.draw_start(settings["robot"], int(settings["seed"]), 0)
+        truth = start.truth
+        pos0, ori0 = metrics.pose_errors(truth, truth.x, start.x0, start.q_test)
+        pos1, ori1 = metrics.pose_errors(truth, truth.x, final.x, start.q_test)
+        trajectory = [start.q0] + [watcher.states[k] for k in sorted(watcher.states) if k >= 1]
+        movement = float(metrics.accumulated_movement_deg(np.asarray(trajectory))[-1]) if len(trajectory) > 1 else 0.0
+        return UpResult(
+            final.seq,
+            final.n_updates,
+            final.n_rejected,
+            pos0,
+            ori0,
+            pos1,
+            ori1,
+            movement,
+            wall,
+            {s.name: s.restarts for s in services},
+        )
+    finally:
+        watcher.close()
+        stack.stop_all()

@@ -1,0 +1,164 @@
+"""Vision core (thesis 4.2): hand pose from ArUco markers in one camera image.
+
+Markers of the 4x4 dictionary are detected with sub-pixel corner refinement, each marker's pose in the
+camera comes from ``solvePnP`` with the square-marker IPPE solver, and is carried into the root frame with
+the camera pose published with the image and the known marker-to-hand transform. When both markers of the
+hand are seen, their hand poses are fused by inverse-variance weighting. The covariance sent with the
+observation is the pose-dependent noise model (4.4): ``sigma^2 = a r^2 + b (phi - 45)^2`` with ``r`` the
+camera-marker distance and ``phi`` the view angle (Fig. 4.4a), for the position and for the rotation.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from common.rotations import so3_exp, so3_log
+
+Array = NDArray[np.float64]
+DICTIONARY = cv2.aruco.DICT_4X4_50
+
+
+@dataclass(frozen=True)
+class NoiseModel:
+    """(4.4) for position (m^2) and rotation (rad^2): ``sigma^2 = a r^2 + b (phi - 45 deg)^2 + floor``.
+
+    ``r`` in metres, ``phi`` in degrees. The defaults are a first guess from the marker studies the thesis
+    cites (error quadratic in distance, least at 45 deg); fit them to rendered data with :func:`fit_noise`.
+    """
+
+    a_pos: float = 4e-4  # (m^2 / m^2): 2 cm at 1 m
+    b_pos: float = 1e-9  # (m^2 / deg^2)
+    a_rot: float = 0.01  # (rad^2 / m^2)
+    b_rot: float = 2e-6  # (rad^2 / deg^2)
+    floor_pos: float = 1e-8
+    floor_rot: float = 1e-6
+
+    def variances(self, r: Array, phi_deg: Array) -> tuple[Array, Array]:
+        """Position and rotation variances at distance ``r`` and view angle ``phi``."""
+        r, phi = np.asarray(r, dtype=float), np.asarray(phi_deg, dtype=float)
+        var_pos = self.a_pos * r**2 + self.b_pos * (phi - 45.0) ** 2 + self.floor_pos
+        var_rot = self.a_rot * r**2 + self.b_rot * (phi - 45.0) ** 2 + self.floor_rot
+        return var_pos, var_rot
+
+    def covariance(self, r: Array, phi_deg: Array) -> Array:
+        """The 6x6 residual covariance (position, rotation vector) per (r, phi)."""
+        var_pos, var_rot = self.variances(r, phi_deg)
+        out = np.zeros((*np.shape(var_pos), 6, 6))
+        idx = np.arange(3)
+        out[..., idx, idx] = np.asarray(var_pos)[..., None]
+        out[..., idx + 3, idx + 3] = np.asarray(var_rot)[..., None]
+        return out
+
+
+def view_geometry(t_root_cam: Array, t_root_marker: Array) -> tuple[Array, Array]:
+    """Distance ``r`` (m) and view angle ``phi`` (deg) between a marker's normal and the camera (Fig. 4.4a)."""
+    to_cam = t_root_cam[..., :3, 3] - t_root_marker[..., :3, 3]
+    r = np.linalg.norm(to_cam, axis=-1)
+    normal = t_root_marker[..., :3, 2]
+    cos_phi = np.sum(normal * to_cam, axis=-1) / np.maximum(r, 1e-12)
+    return r, np.degrees(np.arccos(np.clip(cos_phi, -1.0, 1.0)))
+
+
+@dataclass(frozen=True)
+class MarkerLayout:
+    """The hand's markers: side length and, per marker id, its pose in the hand frame (marker -> hand)."""
+
+    length: float = 0.03
+    markers: dict[int, Array] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class MarkerPose:
+    """One detected marker: id, image corners, pose in the camera, view geometry."""
+
+    marker_id: int
+    corners: Array  # (4, 2) pixels
+    t_cam_marker: Array
+    r: float
+    phi_deg: float
+    reprojection_px: float
+
+
+@dataclass(frozen=True)
+class HandEstimate:
+    """The fused hand pose in the root frame, its covariance, and the markers it came from."""
+
+    t_root_hand: Array
+    covariance: Array
+    markers: list[MarkerPose]
+
+
+class MarkerDetector:
+    """ArUco detection + IPPE pose for one marker dictionary and size."""
+
+    def __init__(self, length: float) -> None:
+        params = cv2.aruco.DetectorParameters()
+        params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
+        self.detector = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(DICTIONARY), params)
+        h = length / 2.0
+        # Corner order of detectMarkers: top-left, top-right, bottom-right, bottom-left (marker x right, y up).
+        self.object_points = np.array([[-h, h, 0.0], [h, h, 0.0], [h, -h, 0.0], [-h, -h, 0.0]])
+
+    def detect(self, image: NDArray[np.uint8], intrinsics: Array) -> list[MarkerPose]:
+        """Every marker found in ``image`` (RGB or grey) with its pose in the camera frame."""
+        grey = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
+        corners, ids, _ = self.detector.detectMarkers(grey)
+        if ids is None or len(ids) == 0:  # OpenCV 5 returns an empty array rather than None
+            return []
+        fx, fy, cx, cy = intrinsics
+        k = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
+        out = []
+        for marker_id, c in zip(ids.ravel(), corners, strict=True):
+            img_pts = c.reshape(4, 2).astype(np.float64)
+            ok, rvec, tvec = cv2.solvePnP(self.object_points, img_pts, k, None, flags=cv2.SOLVEPNP_IPPE_SQUARE)
+            if not ok:
+                continue
+            proj, _ = cv2.projectPoints(self.object_points, rvec, tvec, k, None)
+            err = float(np.linalg.norm(proj.reshape(4, 2) - img_pts, axis=1).mean())
+            t = np.eye(4)
+            t[:3, :3] = cv2.Rodrigues(rvec)[0]
+            t[:3, 3] = tvec.ravel()
+            r, phi = view_geometry(np.eye(4), t)
+            out.append(MarkerPose(int(marker_id), img_pts, t, float(r), float(phi), err))
+        return out
+
+
+def estimate_hand(
+    markers: list[MarkerPose], t_root_cam: Array, layout: MarkerLayout, noise: NoiseModel, max_reproj_px: float = 2.0
+) -> HandEstimate | str:
+    """Fuse the markers of the layout into a hand pose in the root frame, or return why not (a miss)."""
+    usable = [m for m in markers if m.marker_id in layout.markers and m.reprojection_px <= max_reproj_px]
+    if not usable:
+        return "no hand marker visible" if not markers else "no usable hand marker"
+    poses, var_p, var_r = [], [], []
+    for m in usable:
+        t_root_hand = t_root_cam @ m.t_cam_marker @ np.linalg.inv(layout.markers[m.marker_id])
+        vp, vr = noise.variances(np.array(m.r), np.array(m.phi_deg))
+        poses.append(t_root_hand)
+        var_p.append(float(vp))
+        var_r.append(float(vr))
+    wp, wr = 1.0 / np.array(var_p), 1.0 / np.array(var_r)
+    position = sum(w * t[:3, 3] for w, t in zip(wp, poses, strict=True)) / wp.sum()
+    # Rotations: weighted mean in the tangent space of the first (the markers agree to a few degrees).
+    ref = poses[0][:3, :3]
+    delta = sum(w * so3_log(t[:3, :3] @ ref.T) for w, t in zip(wr, poses, strict=True)) / wr.sum()
+    fused = np.eye(4)
+    fused[:3, :3] = so3_exp(delta) @ ref
+    fused[:3, 3] = position
+    cov = np.zeros((6, 6))
+    cov[:3, :3] = np.eye(3) / wp.sum()
+    cov[3:, 3:] = np.eye(3) / wr.sum()
+    return HandEstimate(fused, cov, usable)
+
+
+def fit_noise(r: Array, phi_deg: Array, sq_err: Array) -> tuple[float, float]:
+    """Least-squares fit of (4.4): ``sq_err ~= a r^2 + b (phi - 45)^2`` with a, b >= 0."""
+    from scipy.optimize import nnls
+
+    design = np.column_stack([np.asarray(r) ** 2, (np.asarray(phi_deg) - 45.0) ** 2])
+    coef, _ = nnls(design, np.asarray(sq_err, dtype=float))
+    return float(coef[0]), float(coef[1])

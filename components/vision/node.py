@@ -1,0 +1,132 @@
+"""Vision shell: camera frames in, hand observations (or misses) out.
+
+In the geometric setting the simulator publishes hand poses itself and no frame arrives; the vision
+component then only keeps its liveliness token. In the graphical setting every frame becomes exactly one
+observation of the same sample: a hand pose with the (4.4) covariance, or a miss with its reason.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import time
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from common.keys import Keys
+from common.messages import CameraFrame, HandObservation, MessageError
+from common.runtime import (
+    COMMON_KEYS,
+    Inbox,
+    RateLimitedLog,
+    Shutdown,
+    add_common_arguments,
+    liveliness,
+    load_settings,
+    open_session,
+    run_main,
+    setup_logging,
+)
+from components.vision.core import MarkerDetector, NoiseModel, estimate_hand
+from components.vision.layout import icub_hand_layout
+
+log = logging.getLogger("bodyschema.vision")
+
+DEFAULTS: dict[str, Any] = {
+    "mode": "client",
+    "connect": [],
+    "listen": [],
+    "prefix": "bodyschema/icub",
+    "robot": "thesis",
+    "seed": 0,
+    "run_id": "run-0",
+    "samples": 50,
+    "log_level": "INFO",
+}
+ALLOWED = set(COMMON_KEYS)
+
+
+class VisionService:
+    """Frame -> observation with the pose-dependent covariance; no Zenoh in here."""
+
+    def __init__(self, settings: dict[str, Any]) -> None:
+        self.run_id = str(settings["run_id"])
+        self.layout = icub_hand_layout()
+        self.detector = MarkerDetector(self.layout.length)
+        self.noise = NoiseModel()
+
+    def handle(self, frame: CameraFrame) -> tuple[bytes | None, str]:
+        if frame.run_id != self.run_id:
+            return None, f"frame of unknown run {frame.run_id!r}"
+        if frame.seq < 1:
+            return None, "frame with sample number 0"
+        markers = self.detector.detect(frame.pixels, frame.intrinsics)
+        est = estimate_hand(markers, frame.camera_pose, self.layout, self.noise)
+        if isinstance(est, str):
+            obs = HandObservation(
+                self.run_id, frame.seq, frame.q, False, np.zeros(3), np.eye(3), np.eye(6), "vision", est, time.time()
+            )
+        else:
+            pose = est.t_root_hand
+            obs = HandObservation(
+                self.run_id,
+                frame.seq,
+                frame.q,
+                True,
+                pose[:3, 3],
+                pose[:3, :3],
+                est.covariance,
+                "vision",
+                "",
+                time.time(),
+            )
+        return obs.encode(), ""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="python -m components.vision", description=__doc__)
+    add_common_arguments(parser)
+    return parser
+
+
+def _main(argv: Sequence[str] | None) -> int:
+    args = build_parser().parse_args(argv)
+    settings = load_settings(args, DEFAULTS, ALLOWED)
+    setup_logging(settings["log_level"], "vision")
+    shutdown = Shutdown()
+    shutdown.install()
+    return serve(settings, shutdown)
+
+
+def serve(settings: dict[str, Any], shutdown: Shutdown) -> int:
+    """Run the vision component until ``shutdown`` is set."""
+    service = VisionService(settings)
+    keys = Keys(settings["prefix"])
+    rejected = RateLimitedLog(log)
+    inbox = Inbox(maxsize=8)  # frames are large: keep few, drop the oldest work rather than memory
+    with open_session(settings) as session:
+        session.declare_subscriber(keys.frame, inbox.callback("frame"))
+        publisher = session.declare_publisher(keys.observation)
+        with liveliness(session, keys.alive("vision")):
+            log.info("vision up: run %s", service.run_id)
+            while not shutdown.requested:
+                item = inbox.get(timeout=0.2)
+                if item is None:
+                    continue
+                try:
+                    frame = CameraFrame.decode(item[1])
+                except MessageError as exc:
+                    rejected.warning(str(exc))
+                    continue
+                out, refusal = service.handle(frame)
+                if refusal:
+                    rejected.warning(refusal)
+                if out is not None:
+                    publisher.put(out)
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    return run_main(_main, argv, "vision")

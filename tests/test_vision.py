@@ -1,0 +1,89 @@
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from common.rotations import rotation_angle, so3_exp
+from components.vision.core import MarkerDetector, NoiseModel, estimate_hand, fit_noise, view_geometry
+from components.vision.layout import BACK_ID, PALM_ID, icub_hand_layout
+from tests.synthetic_camera import look_at, paint_marker
+
+INTRINSICS = np.array([514.681, 514.681, 319.5, 239.5])  # Table 4.2, principal point as SAPIEN renders
+
+
+def _scene(t_root_hand: np.ndarray, t_root_cam: np.ndarray, ids: tuple[int, ...]) -> np.ndarray:
+    layout = icub_hand_layout()
+    image = np.full((480, 640, 3), 90, np.uint8)
+    for i in ids:
+        t_cam_marker = np.linalg.inv(t_root_cam) @ t_root_hand @ layout.markers[i]
+        paint_marker(image, i, layout.length, t_cam_marker, INTRINSICS)
+    return image
+
+
+def test_view_geometry_of_a_marker_facing_the_camera() -> None:
+    cam = np.eye(4)
+    marker = np.eye(4)
+    marker[:3, 3] = [0, 0, 0.5]
+    marker[:3, :3] = np.diag([1.0, -1.0, -1.0])  # normal (z) pointing back at the camera
+    r, phi = view_geometry(cam, marker)
+    assert r == pytest.approx(0.5) and phi == pytest.approx(0.0, abs=1e-9)
+    marker[:3, :3] = so3_exp(np.array([np.radians(45), 0, 0])) @ marker[:3, :3]
+    assert view_geometry(cam, marker)[1] == pytest.approx(45.0)
+
+
+def test_marker_pose_recovered_from_a_painted_image() -> None:
+    hand = np.eye(4)
+    hand[:3, :3] = so3_exp(np.array([0.3, -0.2, 0.4]))
+    hand[:3, 3] = [-0.25, 0.15, 0.05]
+    cam = look_at(np.array([-0.05, 0.0, 0.45]), hand[:3, 3])
+    # Back marker towards the camera: the camera is above, so put the hand's +z up.
+    image = _scene(hand, cam, (BACK_ID,))
+    det = MarkerDetector(icub_hand_layout().length)
+    markers = det.detect(image, INTRINSICS)
+    assert [m.marker_id for m in markers] == [BACK_ID]
+    est = estimate_hand(markers, cam, icub_hand_layout(), NoiseModel())
+    assert not isinstance(est, str)
+    # A 3 cm marker at 0.4 m spans ~40 px: depth is good to about 1 % of the distance, the rest finer.
+    err = est.t_root_hand[:3, 3] - hand[:3, 3]
+    dist = np.linalg.norm(cam[:3, 3] - hand[:3, 3])
+    assert np.linalg.norm(err) < 0.015 * dist
+    view = (hand[:3, 3] - cam[:3, 3]) / dist
+    assert np.linalg.norm(err - (err @ view) * view) < 0.002  # across the line of sight: within 2 mm
+    assert np.degrees(rotation_angle(est.t_root_hand[:3, :3], hand[:3, :3])) < 5.0
+    assert np.linalg.eigvalsh(est.covariance).min() > 0
+
+
+def test_no_marker_is_a_miss() -> None:
+    det = MarkerDetector(0.03)
+    image = np.full((480, 640, 3), 90, np.uint8)
+    markers = det.detect(image, INTRINSICS)
+    assert markers == []
+    assert estimate_hand(markers, np.eye(4), icub_hand_layout(), NoiseModel()) == "no hand marker visible"
+
+
+def test_two_markers_fuse_between_the_single_estimates() -> None:
+    hand = np.eye(4)
+    hand[:3, :3] = so3_exp(np.array([np.pi / 2, 0.0, 0.0]))  # hand z horizontal: both faces seen edge-on-ish
+    hand[:3, 3] = [-0.3, 0.0, 0.0]
+    cam = look_at(np.array([-0.3, -0.35, 0.2]), hand[:3, 3])
+    image = _scene(hand, cam, (PALM_ID, BACK_ID))
+    det = MarkerDetector(icub_hand_layout().length)
+    markers = det.detect(image, INTRINSICS)
+    seen = {m.marker_id for m in markers}
+    assert seen, "at least one marker must be visible"
+    est = estimate_hand(markers, cam, icub_hand_layout(), NoiseModel())
+    assert not isinstance(est, str)
+    assert np.linalg.norm(est.t_root_hand[:3, 3] - hand[:3, 3]) < 0.005
+
+
+def test_noise_model_values_and_fit() -> None:
+    model = NoiseModel(a_pos=2e-4, b_pos=3e-9, floor_pos=0.0)
+    vp, _ = model.variances(np.array([0.5]), np.array([45.0]))
+    assert vp[0] == pytest.approx(2e-4 * 0.25)
+    rng = np.random.default_rng(0)
+    r = rng.uniform(0.2, 0.8, 400)
+    phi = rng.uniform(0, 90, 400)
+    true_var = 2e-4 * r**2 + 3e-9 * (phi - 45) ** 2
+    sq = true_var * rng.chisquare(3, 400) / 3
+    a, b = fit_noise(r, phi, sq)
+    assert a == pytest.approx(2e-4, rel=0.2) and b == pytest.approx(3e-9, rel=0.35)
