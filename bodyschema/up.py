@@ -224,7 +224,17 @@ class RunWatcher:
         self.keys = Keys(prefix)
         self.session = zenoh.open(zenoh_config("client", [endpoint], []))
         self.states: dict[int, Any] = {}
+        self.latest_seq = 0
         self.session.declare_subscriber(self.keys.joint_state, self._on_state)
+        self.session.declare_subscriber(self.keys.estimate, self._on_estimate)
+
+    def _on_estimate(self, sample: Any) -> None:
+        from common.messages import Estimate, MessageError
+
+        try:
+            self.latest_seq = max(self.latest_seq, Estimate.decode(sample.payload.to_bytes()).seq)
+        except MessageError:
+            return
 
     def _on_state(self, sample: Any) -> None:
         from common.messages import JointState, MessageError
@@ -241,6 +251,13 @@ class RunWatcher:
 
         payload = query_one(self.session, self.keys.latest_estimate, timeout)
         return None if payload is None else Estimate.decode(payload)
+
+    def history(self, timeout: float = 5.0) -> Any:
+        from common.messages import History
+        from common.runtime import query_one
+
+        payload = query_one(self.session, self.keys.history, timeout)
+        return None if payload is None else History.decode(payload)
 
     def close(self) -> None:
         self.session.close()

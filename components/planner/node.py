@@ -98,6 +98,16 @@ class PlannerService:
         return JointTarget(self.run_id, seq, decision.q, time.time())
 
 
+def _seq_of(payload: bytes | None) -> int:
+    """Sample number of an estimate payload; -1 for none or an invalid one."""
+    if payload is None:
+        return -1
+    try:
+        return Estimate.decode(payload).seq
+    except MessageError:
+        return -1
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m components.planner", description=__doc__)
     add_common_arguments(parser)
@@ -141,16 +151,20 @@ def serve(settings: dict[str, Any], shutdown: Shutdown) -> int:
                 item = inbox.get(timeout=0.1)
                 payload = item[1] if item else None
                 now = time.monotonic()
-                if payload is None and (target is None or now - sent_at > retry_s) and now - last_query > 1.0:
-                    # Nothing new: ask the estimator where the run stands (start-up, or a lost message).
+                if payload is None:
+                    # Nothing new. At start-up, or when the target in flight got no estimate back within
+                    # retry_s, ask the estimator where the run stands; re-send the target if it is still due.
+                    if (target is not None and now - sent_at <= retry_s) or now - last_query < 1.0:
+                        continue
                     last_query = now
                     payload = query_one(session, keys.latest_estimate, timeout=1.0)
-                    if payload is None and target is not None:
+                    if target is not None and _seq_of(payload) < target.seq:
                         log.info("no estimate for sample %d yet: re-sending its target", target.seq)
                         publisher.put(target.encode())
                         sent_at = time.monotonic()
-                if payload is None:
-                    continue
+                        continue
+                    if payload is None:
+                        continue
                 try:
                     est = Estimate.decode(payload)
                 except MessageError as exc:
@@ -160,7 +174,7 @@ def serve(settings: dict[str, Any], shutdown: Shutdown) -> int:
                     rejected.warning(f"estimate of unknown run {est.run_id!r}")
                     continue
                 if target is not None and est.seq < target.seq:
-                    continue  # an older estimate: the target in flight is still the right one
+                    continue  # the estimate the target in flight was planned from, or older
                 if est.seq >= service.samples:
                     if not done:
                         log.info("run %s complete: %d samples, %d updates", est.run_id, est.seq, est.n_updates)
@@ -168,8 +182,6 @@ def serve(settings: dict[str, Any], shutdown: Shutdown) -> int:
                     if settings["exit_when_done"]:
                         break
                     continue
-                if target is not None and est.seq + 1 == target.seq:
-                    continue  # the estimate the current target was planned from, seen again
                 t0 = time.perf_counter()
                 new_target = service.decide(est)
                 if new_target is None:

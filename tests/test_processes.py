@@ -1,0 +1,95 @@
+"""Multi-process tests: the compose services as local processes (``bodyschema up``), kills and restarts."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bodyschema import cli
+from bodyschema.calibration import RunConfig, run_calibration
+from bodyschema.up import RunWatcher, Stack, load_compose, services_from_compose
+from common import metrics, run_start
+from components.planner.core import PlannerConfig
+from tests.zenoh_util import free_port
+
+COMPOSE = Path(__file__).resolve().parent.parent / "compose.yaml"
+
+
+def test_up_finishes_a_20_sample_geometric_calibration(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    rc = cli.main(
+        [
+            "up",
+            "--compose",
+            str(COMPOSE),
+            "--data-dir",
+            str(tmp_path),
+            "--port",
+            str(free_port()),
+            "--samples",
+            "20",
+            "--timeout",
+            "240",
+        ]
+    )
+    out = capsys.readouterr().out
+    assert rc == 0, out
+    assert "samples 20, updates 20, rejected 0" in out
+    after = float(out.split("after:  position error ")[1].split()[0])
+    before = float(out.split("before: position error ")[1].split()[0])
+    assert after < before / 10
+    assert (tmp_path / "state").is_dir() and any((tmp_path / "state").iterdir())
+
+
+def _run_with_kills(
+    tmp_path: Path, samples: int, kills: dict[int, str]
+) -> tuple[np.ndarray, list[int], dict[str, int]]:
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    env = {
+        "BODYSCHEMA_RUN_ID": "restart-test",
+        "BODYSCHEMA_SAMPLES": str(samples),
+        "BODYSCHEMA_SEED": "5",
+        "BODYSCHEMA_LOG_LEVEL": "WARNING",
+    }
+    services = services_from_compose(load_compose(COMPOSE), endpoint, tmp_path, env)
+    stack = Stack(services, tmp_path / "logs")
+    stack.start_router(endpoint)
+    watcher = RunWatcher(endpoint, "bodyschema/icub")
+    try:
+        stack.start_all()
+        pending = dict(kills)
+        deadline = time.monotonic() + 300
+        while time.monotonic() < deadline:
+            for at, name in list(pending.items()):
+                if watcher.latest_seq >= at:
+                    stack.kill(name)  # SIGKILL mid-run; the on-failure policy restarts it
+                    del pending[at]
+            exited = stack.supervise()
+            if exited.get("planner") == 0:
+                break
+            assert not exited, exited
+            time.sleep(0.05)
+        else:
+            pytest.fail("run did not finish")
+        final = watcher.final_estimate()
+        history = watcher.history()
+        return final.x, history.seqs, {s.name: s.restarts for s in services}
+    finally:
+        watcher.close()
+        stack.stop_all()
+
+
+def test_killing_each_component_once_loses_and_repeats_nothing(tmp_path: Path) -> None:
+    samples = 16
+    x, seqs, restarts = _run_with_kills(tmp_path, samples, {3: "estimator", 6: "simulator", 9: "vision", 12: "planner"})
+    assert seqs == list(range(1, samples + 1))  # every sample applied once: no duplicate, no loss
+    assert restarts == {"estimator": 1, "simulator": 1, "vision": 1, "planner": 1}
+    # The uninterrupted run with the same seed and settings, in one process: the same estimate.
+    rows = run_calibration(RunConfig(samples=samples, seed=5), PlannerConfig(method="ucsal"), rep=0)
+    start = run_start.draw_start("thesis", 5, 0)
+    pos, ori = metrics.pose_errors(start.truth, start.truth.x, x, start.q_test)
+    assert pos == pytest.approx(rows[-1]["pos_err_mm"], rel=1e-9)
+    assert ori == pytest.approx(rows[-1]["ori_err_deg"], rel=1e-9)
