@@ -88,6 +88,19 @@ def build_parser() -> argparse.ArgumentParser:
     up.add_argument("--method", choices=METHOD_CHOICES, default=None)
     up.add_argument("--run-id", default=None, help="default: a fresh id; an existing one resumes that run")
     up.add_argument("--timeout", type=float, default=900.0, help="give up after this many seconds")
+    up.add_argument("--record", type=Path, default=None, help="also record every message to this MCAP file")
+
+    rec = sub.add_parser("record", help="record every message under a prefix to an MCAP file")
+    rec.add_argument("file", type=Path)
+    rec.add_argument("--connect", action="append", default=None, help="Zenoh endpoint (default tcp/127.0.0.1:7447)")
+    rec.add_argument("--prefix", default="bodyschema/icub")
+    rec.add_argument("--duration", type=float, default=None, help="stop after this many seconds (default: Ctrl-C)")
+
+    rep = sub.add_parser("replay", help="run one component alone against a recording and compare its outputs")
+    rep.add_argument("file", type=Path)
+    rep.add_argument("--component", required=True, choices=("simulator", "vision", "estimator", "planner"))
+    rep.add_argument("--connect", action="append", default=None, help="also publish its outputs via this endpoint")
+    rep.add_argument("--tolerance", type=float, default=1e-9, help="largest allowed difference from the recording")
 
     der = sub.add_parser("derive-dh", help="derive the URDF right arm's DH table with Pinocchio and check it")
     der.add_argument("--check", type=int, default=1000, help="random configurations for the check")
@@ -220,7 +233,9 @@ def cmd_up(args: argparse.Namespace) -> int:
             f"run {overrides['BODYSCHEMA_RUN_ID']}",
             flush=True,
         )
-        result = up.run_up(args.compose, args.data_dir, args.port, overrides, args.timeout, settings, args.method)
+        result = up.run_up(
+            args.compose, args.data_dir, args.port, overrides, args.timeout, settings, args.method, args.record
+        )
     except (up.ComposeError, StopIteration, ValueError) as exc:
         raise CliError(str(exc) or "the compose file has no planner service") from None
     print(f"  samples {result.samples}, updates {result.n_updates}, rejected {result.n_rejected}")
@@ -230,10 +245,82 @@ def cmd_up(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_record(args: argparse.Namespace) -> int:
+    import zenoh
+
+    from bodyschema.recording import LiveRecorder
+    from common.runtime import Shutdown, zenoh_config
+
+    endpoints = args.connect or ["tcp/127.0.0.1:7447"]
+    try:
+        session = zenoh.open(zenoh_config("client", endpoints, []))
+    except Exception as exc:
+        raise CliError(f"cannot connect to {','.join(endpoints)}: {str(exc).splitlines()[0]}") from None
+    shutdown = Shutdown()
+    shutdown.install()
+    recorder = LiveRecorder(session, args.prefix, args.file)
+    print(f"recording {args.prefix}/** to {args.file} (Ctrl-C to stop)", file=sys.stderr)
+    shutdown.event.wait(args.duration)
+    count = recorder.close()
+    session.close()
+    print(f"recorded {count} messages to {args.file}")
+    return 0
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    from bodyschema import recording
+    from components.estimator.node import DEFAULTS as EST
+    from components.planner.node import DEFAULTS as PLAN
+    from components.simulator.node import DEFAULTS as SIM
+    from components.vision.node import DEFAULTS as VIS
+
+    try:
+        rec = recording.read_recording(args.file)
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+    defaults = {"estimator": EST, "planner": PLAN, "simulator": SIM, "vision": VIS}[args.component]
+    settings = {**defaults, **{k: v for k, v in rec.settings.items() if k in defaults}}
+    for key in ("seed", "samples"):
+        settings[key] = int(settings[key])
+    publish = None
+    session = None
+    if args.connect:
+        import zenoh
+
+        from common.runtime import zenoh_config
+
+        session = zenoh.open(zenoh_config("client", args.connect, []))
+        publish = session.put
+    try:
+        report = recording.replay(rec, args.component, settings, publish)
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+    finally:
+        if session is not None:
+            session.close()
+    print(
+        f"replay {args.component}: {report.inputs} inputs -> {report.outputs} outputs; compared {report.compared} "
+        f"with the recording: max |difference| {report.max_abs_diff:.3g}; missing {report.missing or 'none'}"
+    )
+    ok = report.ok(args.tolerance)
+    if report.empty:
+        print(f"  the recording holds no inputs for the {args.component} (nothing to compare)")
+        return 0
+    print("  equal to the recording within" if ok else "  DIFFERS from the recording beyond", f"{args.tolerance:g}")
+    return 0 if ok else 1
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    handlers = {"calibrate": cmd_calibrate, "experiment": cmd_experiment, "derive-dh": cmd_derive_dh, "up": cmd_up}
+    handlers = {
+        "calibrate": cmd_calibrate,
+        "experiment": cmd_experiment,
+        "derive-dh": cmd_derive_dh,
+        "up": cmd_up,
+        "record": cmd_record,
+        "replay": cmd_replay,
+    }
     try:
         return handlers[args.command](args)
     except CliError as exc:

@@ -271,6 +271,7 @@ def run_up(
     timeout_s: float,
     settings: dict[str, Any],
     method: str | None = None,
+    record: Path | None = None,
 ) -> UpResult:
     """Start the router and the services, wait for the planner to finish the run, report, stop everything."""
     from common import metrics, run_start
@@ -284,6 +285,19 @@ def run_up(
     t0 = time.perf_counter()
     stack.start_router(endpoint)
     watcher = RunWatcher(endpoint, settings["prefix"])
+    recorder = None
+    if record is not None:
+        from bodyschema.recording import LiveRecorder
+
+        planner_env = stack.by_name["planner"].environment
+        recorded = {
+            k.removeprefix("BODYSCHEMA_").lower(): v for k, v in planner_env.items() if k.startswith("BODYSCHEMA_")
+        }
+        cmd = stack.by_name["planner"].command
+        if "--method" in cmd:
+            recorded["method"] = cmd[cmd.index("--method") + 1]
+        recorded.pop("connect", None)
+        recorder = LiveRecorder(watcher.session, settings["prefix"], record, recorded)
     try:
         stack.start_all()
         deadline = time.monotonic() + timeout_s
@@ -322,5 +336,8 @@ def run_up(
             {s.name: s.restarts for s in services},
         )
     finally:
+        if recorder is not None:
+            time.sleep(0.3)  # the last estimate and its echoes
+            log.info("recorded %d messages to %s", recorder.close(), record)
         watcher.close()
         stack.stop_all()

@@ -109,7 +109,7 @@ class Message:
 
     @classmethod
     def decode(cls: type[M], payload: bytes | bytearray | memoryview) -> M:
-        data = _parse_json(payload)
+        data = parse_json(payload)
         if data.get("type") != cls.__name__:
             raise MessageError(f"expected a {cls.__name__} message, got type {data.get('type')!r}")
         _check_version(data)
@@ -131,7 +131,7 @@ class Message:
         """Cross-field checks of a subclass; raise :class:`MessageError`."""
 
 
-def _parse_json(payload: bytes | bytearray | memoryview) -> dict[str, Any]:
+def parse_json(payload: bytes | bytearray | memoryview) -> dict[str, Any]:
     raw = bytes(payload)
     if len(raw) > MAX_JSON_BYTES:
         raise MessageError(f"payload of {len(raw)} bytes exceeds the {MAX_JSON_BYTES}-byte limit")
@@ -271,7 +271,7 @@ class History(Message):
 
     @classmethod
     def decode(cls, payload: bytes | bytearray | memoryview) -> History:
-        data = _parse_json(payload)
+        data = parse_json(payload)
         if data.get("type") != cls.__name__:
             raise MessageError(f"expected a History message, got type {data.get('type')!r}")
         _check_version(data)
@@ -343,7 +343,7 @@ class CameraFrame:
         (n_head,) = struct.unpack(">I", raw[4:8])
         if n_head > 65536 or 8 + n_head > len(raw):
             raise MessageError("camera frame header length is out of range")
-        data = _parse_json(raw[8 : 8 + n_head])
+        data = parse_json(raw[8 : 8 + n_head])
         if data.get("type") != "CameraFrame":
             raise MessageError(f"expected a CameraFrame, got type {data.get('type')!r}")
         _check_version(data)
@@ -368,7 +368,7 @@ def decode_any(payload: bytes | bytearray | memoryview) -> Message | CameraFrame
     raw = bytes(payload)
     if raw[:4] == _FRAME_MAGIC:
         return CameraFrame.decode(raw)
-    kind = _parse_json(raw).get("type")
+    kind = parse_json(raw).get("type")
     if not isinstance(kind, str) or kind not in MESSAGE_TYPES:
         raise MessageError(f"unknown message type {kind!r}")
     return MESSAGE_TYPES[kind].decode(raw)
