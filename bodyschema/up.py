@@ -209,6 +209,7 @@ class UpResult:
     ori_after_deg: float
     movement_deg: float
     wall_s: float
+    iteration_ms: float
     restarts: dict[str, int]
 
 
@@ -225,6 +226,7 @@ class RunWatcher:
         self.session = zenoh.open(zenoh_config("client", [endpoint], []))
         self.states: dict[int, Any] = {}
         self.latest_seq = 0
+        self.arrivals: dict[int, float] = {}
         self.session.declare_subscriber(self.keys.joint_state, self._on_state)
         self.session.declare_subscriber(self.keys.estimate, self._on_estimate)
 
@@ -232,9 +234,16 @@ class RunWatcher:
         from common.messages import Estimate, MessageError
 
         try:
-            self.latest_seq = max(self.latest_seq, Estimate.decode(sample.payload.to_bytes()).seq)
+            seq = Estimate.decode(sample.payload.to_bytes()).seq
         except MessageError:
             return
+        self.latest_seq = max(self.latest_seq, seq)
+        self.arrivals.setdefault(seq, time.perf_counter())
+
+    def iteration_ms(self) -> float:
+        """Median time between consecutive estimates: one loop iteration (plan, move, observe, update)."""
+        times = [self.arrivals[k] for k in sorted(self.arrivals)]
+        return float(np.median(np.diff(times)) * 1e3) if len(times) > 2 else float("nan")
 
     def _on_state(self, sample: Any) -> None:
         from common.messages import JointState, MessageError
@@ -333,6 +342,7 @@ def run_up(
             ori1,
             movement,
             wall,
+            watcher.iteration_ms(),
             {s.name: s.restarts for s in services},
         )
     finally:

@@ -93,3 +93,20 @@ def test_killing_each_component_once_loses_and_repeats_nothing(tmp_path: Path) -
     pos, ori = metrics.pose_errors(start.truth, start.truth.x, x, start.q_test)
     assert pos == pytest.approx(rows[-1]["pos_err_mm"], rel=1e-9)
     assert ori == pytest.approx(rows[-1]["ori_err_deg"], rel=1e-9)
+
+
+def test_compose_file_validates_with_docker_compose() -> None:
+    import os
+    import shutil
+    import subprocess
+
+    exe = shutil.which("docker-compose")
+    if exe is None:
+        if os.environ.get("CI"):
+            pytest.fail("docker-compose is missing: scripts/setup.sh installs it")
+        pytest.skip("docker-compose not installed (scripts/setup.sh installs it)")
+    done = subprocess.run([exe, "-f", str(COMPOSE), "config", "-q"], capture_output=True, text=True, check=False)
+    assert done.returncode == 0, done.stderr
+    services = load_compose(COMPOSE)["services"]
+    assert set(services) == {"router", "simulator", "vision", "estimator", "planner"}
+    assert services["router"]["image"].startswith("eclipse/zenoh")
