@@ -311,8 +311,19 @@ def cmd_replay(args: argparse.Namespace) -> int:
     return 0 if ok else 1
 
 
+COMPONENTS = ("simulator", "vision", "estimator", "planner")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] in COMPONENTS:
+        # `bodyschema estimator ...` is `python -m components.estimator ...`
+        import importlib
+
+        node = importlib.import_module(f"components.{argv[0]}.node")
+        return int(node.main(argv[1:]))
     parser = build_parser()
+    parser.epilog = f"components: bodyschema {{{','.join(COMPONENTS)}}} [options] runs one component"
     args = parser.parse_args(argv)
     handlers = {
         "calibrate": cmd_calibrate,

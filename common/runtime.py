@@ -236,6 +236,15 @@ def retry(fn: Callable[[], Any], attempts: int, wait: float, shutdown: Shutdown)
     return None
 
 
+def alive_components(session: Any, key: str, timeout: float = 1.0) -> set[str]:
+    """Keys of the liveliness tokens alive under ``key`` right now."""
+    try:
+        return {str(r.ok.key_expr) for r in session.liveliness().get(key, timeout=timeout) if r.ok is not None}
+    except Exception as exc:
+        log.debug("liveliness query failed: %s", exc)
+        return set()
+
+
 @contextmanager
 def liveliness(session: Any, key: str) -> Iterator[None]:
     token = session.liveliness().declare_token(key)

@@ -110,3 +110,49 @@ def test_compose_file_validates_with_docker_compose() -> None:
     services = load_compose(COMPOSE)["services"]
     assert set(services) == {"router", "simulator", "vision", "estimator", "planner"}
     assert services["router"]["image"].startswith("eclipse/zenoh")
+
+
+def test_a_component_stops_cleanly_on_sigterm_and_refuses_bad_config(tmp_path: Path) -> None:
+    import signal
+    import subprocess
+    import sys
+
+    port = free_port()
+    from tests.zenoh_util import open_router
+
+    router = open_router(port)
+    try:
+        proc = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "bodyschema.cli",
+                "estimator",
+                "--connect",
+                f"tcp/127.0.0.1:{port}",
+                "--state-dir",
+                str(tmp_path),
+                "--run-id",
+                "sig",
+            ],
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        time.sleep(3.0)
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=15)
+        assert proc.returncode == 0, err
+        assert "estimator stopped at sample 0" in err
+    finally:
+        router.close()
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("samples: 5\nbogus_key: 1\n")
+    done = subprocess.run(
+        [sys.executable, "-m", "components.planner", "--config", str(bad)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    assert done.returncode == 2
+    assert done.stderr.strip().count("\n") == 0 and "unknown keys ['bogus_key']" in done.stderr
