@@ -21,7 +21,9 @@ if [ ! -x .venv/bin/python ]; then
 fi
 stamp=.venv/.bodyschema-installed
 if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
-  .venv/bin/pip install --quiet --upgrade pip
-  .venv/bin/pip install --quiet -e ".[dev]"
+  # (this machine's pip configuration warns about absent local indexes: keep those lines out of the log)
+  .venv/bin/pip install --quiet --upgrade pip 2>&1 | grep -v "is ignored: it is neither" || true
+  .venv/bin/pip install --quiet -e ".[dev]" 2>&1 | grep -v "is ignored: it is neither" || true
+  .venv/bin/python -c "import zenoh, pinocchio, nlopt, cv2, mcap" || { echo "setup: install failed" >&2; exit 1; }
   touch "$stamp"
 fi

@@ -1,0 +1,47 @@
+"""The occlusion model on a 1-D case like Fig. 3.7 (square-wave visibility)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from components.planner.occlusion import OcclusionModel
+
+
+def test_prior_expects_the_hand_to_be_seen() -> None:
+    assert OcclusionModel().success_probability(np.array([[0.3]]))[0] == 1.0
+    assert OcclusionModel(a0=1, b0=1).success_probability(np.array([[0.3]]))[0] == 0.5
+
+
+def test_square_wave_1d_like_fig_3_7() -> None:
+    model = OcclusionModel(length_scale=0.05, sigma=1.0, a0=1.0, b0=1.0)
+    xs = np.linspace(0.05, 0.95, 10)
+    visible = (xs % 0.5) < 0.25  # square wave: seen on [0, .25) and [.5, .75)
+    for x, v in zip(xs, visible, strict=True):
+        model.add(np.array([x]), bool(v))
+    eta = model.success_probability(xs[:, None])
+    # At a training point the kernel is sigma = 1: eta = (S + 1) / (S + U + 2) plus the neighbours' pull.
+    assert np.all(eta[visible] > 0.6) and np.all(eta[~visible] < 0.4)
+    # Exactly at the first point, with the neighbours' weights by hand:
+    k = np.exp(-0.5 * ((xs - xs[0]) / 0.05) ** 2)
+    expected = (k @ visible + 1) / (k @ visible + 1 + k @ ~visible + 1)
+    assert eta[0] == pytest.approx(expected, rel=1e-12)
+    # Far from all data the prior returns (0.5 for a0 = b0 = 1).
+    assert model.success_probability(np.array([[5.0]]))[0] == pytest.approx(0.5)
+
+
+def test_prior_a0_1_b0_0_is_one_until_a_miss_nearby() -> None:
+    model = OcclusionModel(length_scale=0.1)
+    model.add(np.array([0.2, 0.2]), True)
+    assert model.success_probability(np.array([[0.8, 0.8]]))[0] == pytest.approx(1.0)
+    model.add(np.array([0.8, 0.8]), False)
+    eta = model.success_probability(np.array([[0.8, 0.8], [0.2, 0.2]]))
+    assert eta[0] == pytest.approx(1.0 / 2.0, rel=1e-6)  # (0 + 1) / (0 + 1 + 1 + 0)
+    assert eta[1] > 0.99
+
+
+def test_bad_parameters_are_refused() -> None:
+    with pytest.raises(ValueError):
+        OcclusionModel(length_scale=0.0)
+    with pytest.raises(ValueError):
+        OcclusionModel(a0=0.0, b0=0.0)
