@@ -1,0 +1,187 @@
+"""Export a calibrated arm: a DH table with units and standard deviations (YAML / JSON), an iKin-style
+parameter block, and a copy of the iCub URDF whose right arm follows the calibrated DH model.
+
+The URDF rewrite keeps every link's visuals, collisions and inertias where the calibrated geometry puts
+them. Each right-arm link group (the links rigidly attached between two arm joints) is attached to its DH
+frame by the transform it has in the nominal model; the calibrated DH frames then place the groups. The
+arm joints become rotations about z of their DH frame (a URDF joint turns about an axis through its
+child's origin, which the calibrated geometry generally moves off the nominal axis), so each arm joint's
+child link gets a new frame on the axis, and what hangs on that link is re-expressed in it.
+"""
+
+from __future__ import annotations
+
+import json
+import xml.etree.ElementTree as ET
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+from numpy.typing import NDArray
+from scipy.spatial.transform import Rotation
+
+from common import dh, robots, urdf_dh
+
+Array = NDArray[np.float64]
+
+
+def dh_table(model: robots.RobotModel, x: Array, cov: Array | None) -> dict[str, Any]:
+    """The calibrated model as plain data: per link a, d (mm), alpha, offset (deg), with 1-sigma."""
+    table = robots.state_to_table(x)
+    std = np.full(x.size, np.nan) if cov is None else np.sqrt(np.maximum(np.diag(cov), 0.0))
+    std_t = robots.state_to_table(std)
+    links = []
+    for i, name in enumerate(model.joint_names):
+        row: dict[str, Any] = {"joint": name}
+        for j, p in enumerate(dh.PARAM_NAMES):
+            row[p] = float(table[i, j])
+            row[f"{p}_std"] = float(std_t[i, j])
+        row["min_deg"] = float(np.degrees(model.lower[i]))
+        row["max_deg"] = float(np.degrees(model.upper[i]))
+        links.append(row)
+    return {
+        "model": model.name,
+        "convention": "standard DH, T = Rz(q + offset) Tz(d) Tx(a) Rx(alpha)",
+        "units": {"a": "mm", "d": "mm", "alpha": "deg", "offset": "deg", "limits": "deg"},
+        "base": model.base.tolist(),
+        "links": links,
+    }
+
+
+def write_dh(table: dict[str, Any], out_dir: Path) -> list[Path]:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    yml, js = out_dir / "dh.yaml", out_dir / "dh.json"
+    yml.write_text(yaml.safe_dump(table, sort_keys=False))
+    js.write_text(json.dumps(table, indent=2) + "\n")
+    return [yml, js]
+
+
+def ikin_block(model: robots.RobotModel, x: Array) -> str:
+    """iKin's configuration-file block: H0, then per link A, D (m), alpha, offset, min, max (deg)."""
+    lines = [f"numLinks {model.n_joints}", "H0 (" + " ".join(f"{v:.9g}" for v in model.base.ravel()) + ")"]
+    table = x.reshape(-1, 4)
+    for i in range(model.n_joints):
+        a, d, alpha, off = table[i]
+        lines.append(
+            f"link_{i} (A {a:.9g}) (D {d:.9g}) (alpha {np.degrees(alpha):.9g}) (offset {np.degrees(off):.9g})"
+            f" (min {np.degrees(model.lower[i]):.6g}) (max {np.degrees(model.upper[i]):.6g})"
+        )
+    lines.append("HN (" + " ".join(f"{v:.9g}" for v in model.tool.ravel()) + ")")
+    return "\n".join(lines) + "\n"
+
+
+def _origin_matrix(el: ET.Element | None) -> Array:
+    t = np.eye(4)
+    if el is None:
+        return t
+    xyz = [float(v) for v in el.get("xyz", "0 0 0").split()]
+    rpy = [float(v) for v in el.get("rpy", "0 0 0").split()]
+    t[:3, :3] = Rotation.from_euler("xyz", rpy).as_matrix()
+    t[:3, 3] = xyz
+    return t
+
+
+def _set_origin(parent: ET.Element, t: Array) -> None:
+    el = parent.find("origin")
+    if el is None:
+        el = ET.SubElement(parent, "origin")
+    rpy = Rotation.from_matrix(t[:3, :3]).as_euler("xyz")
+    el.set("xyz", " ".join(repr(float(v)) for v in t[:3, 3]))
+    el.set("rpy", " ".join(repr(float(v)) for v in rpy))
+
+
+def _link_of(joint: ET.Element, tag: str) -> str:
+    """The ``link`` attribute of a joint's ``parent`` or ``child`` element."""
+    el = joint.find(tag)
+    name = None if el is None else el.get("link")
+    if name is None:
+        raise ValueError(f"URDF joint {joint.get('name')!r} has no {tag} link")
+    return name
+
+
+def calibrated_urdf(model: robots.RobotModel, x: Array, urdf_in: Path | None = None) -> str:
+    """The iCub URDF with its right arm moved to the calibrated DH model ``(model.base, x)``."""
+    import pinocchio as pin
+
+    path = urdf_in or urdf_dh.icub_urdf_path()
+    tree = ET.parse(path)
+    root = tree.getroot()
+    joints = {str(j.get("name")): j for j in root.findall("joint")}
+    links = {str(link.get("name")): link for link in root.findall("link")}
+    children: dict[str, list[ET.Element]] = {}
+    for j in joints.values():
+        children.setdefault(_link_of(j, "parent"), []).append(j)
+
+    pmodel = pin.buildModelFromUrdf(str(path))
+    pdata = pmodel.createData()
+    pin.framesForwardKinematics(pmodel, pdata, np.zeros(pmodel.nq))
+
+    def world_old(link: str) -> Array:
+        return np.asarray(pdata.oMf[pmodel.getFrameId(link)].homogeneous)
+
+    nominal = robots.urdf_model(robots.URDF_MODEL_FILE)
+    f_nom = dh.chain_frames(np.zeros((1, 7)), nominal.x, nominal.base)[0]
+    f_cal = dh.chain_frames(np.zeros((1, 7)), x, model.base)[0]
+    arm = list(robots.RIGHT_ARM_JOINTS)
+    arm_child = {_link_of(joints[n], "child"): i for i, n in enumerate(arm)}
+
+    # World pose at q = 0 of every link under the arm in the calibrated model, and the new frames.
+    w_new: dict[str, Array] = {}
+    elements_shift: dict[str, Array] = {}
+
+    def place(link: str, group: int) -> None:
+        c = np.linalg.inv(f_nom[group + 1]) @ world_old(link)  # how the link hangs on its DH frame
+        w = f_cal[group + 1] @ c
+        if link in arm_child:
+            frame = f_cal[group]  # on the joint axis, z along it
+            elements_shift[link] = np.linalg.inv(frame) @ w
+            w = frame
+        w_new[link] = w
+        for j in children.get(link, []):
+            child = _link_of(j, "child")
+            place(child, arm_child.get(child, group))
+
+    place(_link_of(joints[arm[0]], "child"), 0)
+    for link, shift in elements_shift.items():
+        for tag in ("inertial", "visual", "collision"):
+            for el in links[link].findall(tag):
+                _set_origin(el, shift @ _origin_matrix(el.find("origin")))
+    for name, j in joints.items():
+        parent = _link_of(j, "parent")
+        child = _link_of(j, "child")
+        if child not in w_new:
+            continue
+        w_parent = w_new.get(parent)
+        if w_parent is None:
+            w_parent = world_old(parent)
+        _set_origin(j, np.linalg.inv(w_parent) @ w_new[child])
+        if name in arm:
+            axis = j.find("axis")
+            if axis is None:
+                axis = ET.SubElement(j, "axis")
+            axis.set("xyz", "0 0 1")
+    ET.indent(tree)
+    return ET.tostring(root, encoding="unicode")
+
+
+def check_urdf(
+    urdf_path: Path, model: robots.RobotModel, x: Array, n: int = 1000, seed: int = 0
+) -> tuple[float, float]:
+    """Max position (m) and rotation (rad) difference between the URDF (Pinocchio) and the DH model."""
+    arm = urdf_dh.PinocchioArm(urdf_path)
+    q = model.random_joints(np.random.default_rng(seed), n)
+    pos, rot = urdf_dh.pose_errors(arm.fk(q), dh.forward_kinematics(q, x, model.base, model.tool))
+    return float(pos.max()), float(rot.max())
+
+
+def export_all(model: robots.RobotModel, x: Array, cov: Array | None, out_dir: Path) -> dict[str, Any]:
+    """Write dh.yaml, dh.json, ikin.ini and icub_calibrated.urdf; check the URDF; return what was done."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    written = write_dh(dh_table(model, x, cov), out_dir)
+    ikin = out_dir / "ikin.ini"
+    ikin.write_text(ikin_block(model, x))
+    urdf = out_dir / "icub_calibrated.urdf"
+    urdf.write_text(calibrated_urdf(model, x))
+    pos, rot = check_urdf(urdf, model, x)
+    return {"files": [str(p) for p in [*written, ikin, urdf]], "urdf_check": {"max_pos_m": pos, "max_rot_rad": rot}}

@@ -1,0 +1,145 @@
+"""Batch refinement and identifiability of a finished (or running) calibration.
+
+The EKF linearises each sample once (or a few times) around the estimate of that moment; samples taken
+early were linearised far from the final answer. The refinement re-solves the whole run as one MAP
+problem, Levenberg-Marquardt on
+
+    J(x) = (x - x0)^T P0^-1 (x - x0) + sum_k r_k(x)^T R_k^-1 r_k(x)
+
+over the accepted samples, with the same residual model and per-sample covariances as the filter, and
+the same chi-square gate re-applied at the solution. It starts from the online estimate, so it can only
+lower J; if it did not, the online estimate is returned. Identifiability is judged from the stacked
+Jacobian of the samples with the parameters scaled by their prior standard deviations: its rank,
+condition number, and the observability indices O1 (D-optimality: geometric mean of the singular values
+over sqrt(samples)) and O3 (the smallest singular value).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.optimize import least_squares
+
+from common.observation import Observation
+from components.estimator.core import EKF
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class Sample:
+    """One applied sample: the joints and what was observed there."""
+
+    q: Array
+    obs: Observation
+
+
+@dataclass
+class Identifiability:
+    rank: int
+    condition: float
+    o1: float
+    o3: float
+    singular_values: Array
+
+
+@dataclass
+class RefineResult:
+    """Online and refined estimates, their MAP cost on the run's residuals, and the refined covariance."""
+
+    x_online: Array
+    x_refined: Array
+    cost_online: float
+    cost_refined: float
+    covariance: Array
+    used: int
+    gated: list[int] = field(default_factory=list)
+    improved: bool = True
+
+
+def _whitener(cov: Array) -> Array:
+    """``W`` with ``W^T W = cov^-1`` (inverse Cholesky factor)."""
+    return np.linalg.inv(np.linalg.cholesky(0.5 * (cov + cov.T)))
+
+
+def stacked(ekf: EKF, x: Array, samples: list[Sample]) -> tuple[Array, Array]:
+    """Whitened residuals (6 K) and Jacobian of ``r`` w.r.t. x (6 K, n) of the samples at ``x``."""
+    res, jac = [], []
+    for s in samples:
+        r, h, cov = ekf.residual_and_jacobian(x, s.q, s.obs)
+        w = _whitener(cov)
+        res.append(w @ r)
+        jac.append(-w @ h)  # r = z - h(x): dr/dx = -H
+    if not res:
+        return np.zeros(0), np.zeros((0, x.size))
+    return np.concatenate(res), np.vstack(jac)
+
+
+def map_cost(ekf: EKF, x: Array, x0: Array, p0: Array, samples: list[Sample]) -> float:
+    """J(x): prior term plus every sample's Mahalanobis residual."""
+    dx = x - x0
+    r, _ = stacked(ekf, x, samples)
+    return float(dx @ np.linalg.solve(p0, dx) + r @ r)
+
+
+def refine(
+    ekf: EKF, x0: Array, p0: Array, samples: list[Sample], gate: float | None = None, max_rounds: int = 3
+) -> RefineResult:
+    """LM on J from the online estimate ``ekf.x``; with a gate, drop samples beyond it and solve again."""
+    w0 = _whitener(p0)
+    x_online = ekf.x.copy()
+    active = list(range(len(samples)))
+    x = x_online.copy()
+    gated: list[int] = []
+    for _ in range(max_rounds):
+        use = [samples[i] for i in active]
+
+        def fun(v: Array, use: list[Sample] = use) -> Array:
+            r, _ = stacked(ekf, v, use)
+            return np.concatenate([w0 @ (v - x0), r])
+
+        def jac(v: Array, use: list[Sample] = use) -> Array:
+            _, j = stacked(ekf, v, use)
+            return np.vstack([w0, j])
+
+        sol = least_squares(fun, x, jac=jac, method="lm", xtol=1e-12, ftol=1e-12, max_nfev=200)
+        x = sol.x
+        if gate is None:
+            break
+        # Re-apply the gate at the solution: a sample whose own residual exceeds it is an outlier.
+        bad = []
+        for i in active:
+            r, _, cov = ekf.residual_and_jacobian(x, samples[i].q, samples[i].obs)
+            if r @ np.linalg.solve(cov, r) > gate:
+                bad.append(i)
+        if not bad:
+            break
+        gated += bad
+        active = [i for i in active if i not in bad]
+    used = [samples[i] for i in active]
+    # Both estimates are judged on the same samples: those the refinement kept.
+    cost_online = map_cost(ekf, x_online, x0, p0, used)
+    cost_refined = map_cost(ekf, x, x0, p0, used)
+    _, j = stacked(ekf, x, used)
+    info = w0.T @ w0 + j.T @ j
+    cov_refined: Array = np.asarray(np.linalg.inv(info), dtype=float)
+    cov_refined = 0.5 * (cov_refined + cov_refined.T)
+    if cost_refined > cost_online:
+        return RefineResult(x_online, x_online.copy(), cost_online, cost_online, ekf.P.copy(), len(used), gated, False)
+    return RefineResult(x_online, x, cost_online, cost_refined, cov_refined, len(used), sorted(gated))
+
+
+def identifiability(ekf: EKF, x: Array, samples: list[Sample], prior_std: Array, rtol: float = 1e-8) -> Identifiability:
+    """Rank, condition number, O1 and O3 of the stacked Jacobian with parameters scaled by ``prior_std``."""
+    _, j = stacked(ekf, x, samples)
+    if j.size == 0:
+        return Identifiability(0, float("inf"), 0.0, 0.0, np.zeros(0))
+    js = j * prior_std[None, :]
+    sv: Array = np.asarray(np.linalg.svd(js, compute_uv=False), dtype=float)
+    rank = int(np.sum(sv > rtol * sv[0]))
+    n = len(sv)
+    o1 = float(np.exp(np.mean(np.log(np.maximum(sv, 1e-300)))) / np.sqrt(len(samples)))
+    cond = float(sv[0] / sv[-1]) if sv[-1] > 0 else float("inf")
+    return Identifiability(rank, cond, o1, float(sv[n - 1]), sv)
