@@ -17,8 +17,10 @@ from numpy.typing import NDArray
 
 from common import metrics, robots, run_start
 from common.noise import GeometricNoise
+from common.observation import Sample
 from common.run_start import RunStart
 from components.estimator.core import EKF, EKFConfig, PriorKind, initial_covariance
+from components.estimator.refine import refine
 from components.planner.core import ACost, PlannerConfig, criterion_weights, plan
 from components.simulator.core import GeometricSimulator
 
@@ -55,8 +57,43 @@ def draw_start(config: RunConfig, rep: int) -> RunStart:
     )
 
 
-def run_calibration(config: RunConfig, planner: PlannerConfig, rep: int) -> list[dict[str, Any]]:
-    """Run one calibration; one row per iteration (0 = before the first sample)."""
+@dataclass
+class CalibrationRun:
+    """Everything one run produced: per-iteration rows, the applied samples, the filter, the draws."""
+
+    rows: list[dict[str, Any]]
+    samples: list[Sample]
+    accepted: list[bool]
+    reasons: list[str]
+    start: RunStart
+    p0: Array
+    ekf: EKF
+    wall_s: float
+
+
+def run_calibration(
+    config: RunConfig, planner: PlannerConfig, rep: int, refine_at_end: bool = False
+) -> list[dict[str, Any]]:
+    """Run one calibration; one row per iteration (0 = before the first sample).
+
+    With ``refine_at_end`` the last row also holds the errors after the batch refinement.
+    """
+    run = calibrate(config, planner, rep)
+    if refine_at_end:
+        result = refine(run.ekf, run.start.x0, run.p0, accepted_samples(run), config.ekf.gate_threshold)
+        truth = run.start.truth
+        pos, ori = metrics.pose_errors(truth, truth.x, result.x_refined, run.start.q_test)
+        run.rows[-1].update(pos_refined_mm=pos, ori_refined_deg=ori)
+    return run.rows
+
+
+def accepted_samples(run: CalibrationRun) -> list[Sample]:
+    return [s for s, ok in zip(run.samples, run.accepted, strict=True) if ok]
+
+
+def calibrate(config: RunConfig, planner: PlannerConfig, rep: int) -> CalibrationRun:
+    """The loop of Fig. 4.6 with the in-process cores."""
+    t_start = time.perf_counter()
     start = draw_start(config, rep)
     truth = start.truth
     p0 = initial_covariance(start.widths, config.prior)
@@ -66,6 +103,9 @@ def run_calibration(config: RunConfig, planner: PlannerConfig, rep: int) -> list
     q = start.q0.copy()
     movement = 0.0
     rows = [_row(0, truth, ekf, start, movement, weights)]
+    samples: list[Sample] = []
+    accepted: list[bool] = []
+    reasons: list[str] = []
     for k in range(1, config.samples + 1):
         t0 = time.perf_counter()
         cost = ACost(
@@ -75,8 +115,12 @@ def run_calibration(config: RunConfig, planner: PlannerConfig, rep: int) -> list
         t1 = time.perf_counter()
         movement += metrics.joint_movement_deg(q, decision.q)
         q = decision.q
-        result = ekf.step(q, sim.observe(q, run_start.noise_rng(config.seed, rep, k)))
+        obs = sim.observe(q, run_start.noise_rng(config.seed, rep, k))
+        result = ekf.step(q, obs)
         t2 = time.perf_counter()
+        samples.append(Sample(q.copy(), obs))
+        accepted.append(result.accepted)
+        reasons.append(result.reason)
         row = _row(k, truth, ekf, start, movement, weights)
         row.update(
             plan_ms=(t1 - t0) * 1e3,
@@ -86,7 +130,7 @@ def run_calibration(config: RunConfig, planner: PlannerConfig, rep: int) -> list
             rejected=int(not result.accepted),
         )
         rows.append(row)
-    return rows
+    return CalibrationRun(rows, samples, accepted, reasons, start, p0, ekf, time.perf_counter() - t_start)
 
 
 def _row(

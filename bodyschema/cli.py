@@ -66,7 +66,16 @@ def build_parser() -> argparse.ArgumentParser:
     cal = sub.add_parser("calibrate", help="one end-to-end calibration in-process; prints the result")
     cal.add_argument("--method", choices=METHOD_CHOICES, default="ucsal")
     _add_run_options(cal)
-    cal.add_argument("--json", type=Path, default=None, help="also write the result as JSON here")
+    cal.add_argument("--out", type=Path, default=None, help="write the run (run.json) into this folder")
+
+    rpt = sub.add_parser("report", help="summary of a run: errors, residuals, parameters, identifiability")
+    rpt.add_argument("run", type=Path, help="run folder or run.json (calibrate --out), or an estimator checkpoint")
+    rpt.add_argument("--out", type=Path, default=None, help="where report.md and report.png go (default: beside)")
+
+    exp_ = sub.add_parser("export", help="write the calibrated model: DH table, iKin block, URDF (checked)")
+    exp_.add_argument("run", type=Path)
+    exp_.add_argument("--out", type=Path, default=None, help="default: <run folder>/export")
+    exp_.add_argument("--online", action="store_true", help="export the online estimate instead of the refined")
 
     exp = sub.add_parser("experiment", help="the Table 5.2 protocol over methods and parameter sweeps")
     exp.add_argument("--methods", type=_methods, default=list(METHOD_CHOICES))
@@ -77,6 +86,7 @@ def build_parser() -> argparse.ArgumentParser:
     exp.add_argument("--workers", type=int, default=None, help="parallel processes (default: all cores)")
     exp.add_argument("--out", type=Path, default=Path("results/experiment"))
     exp.add_argument("--no-plots", action="store_true")
+    exp.add_argument("--refine", action="store_true", help="also report the batch-refined error of each run")
     _add_run_options(exp)
 
     up = sub.add_parser("up", help="run compose.yaml's services as local processes and print the result")
@@ -134,23 +144,94 @@ def _configs(args: argparse.Namespace, method: str) -> tuple[RunConfig, PlannerC
 
 
 def cmd_calibrate(args: argparse.Namespace) -> int:
-    from bodyschema.calibration import draw_start, run_calibration
+    from bodyschema.calibration import calibrate
 
     run, planner = _configs(args, args.method)
     t0 = time.perf_counter()
-    rows = run_calibration(run, planner, rep=0)
+    result = calibrate(run, planner, rep=0)
     wall = time.perf_counter() - t0
+    rows = result.rows
     first, last = rows[0], rows[-1]
-    start = draw_start(run, 0)
     print(f"bodyschema calibrate: robot={run.robot} method={planner.method} samples={run.samples} seed={run.seed}")
     print(f"  before: position error {first['pos_err_mm']:.2f} mm, orientation error {first['ori_err_deg']:.2f} deg")
     print(f"  after:  position error {last['pos_err_mm']:.2f} mm, orientation error {last['ori_err_deg']:.2f} deg")
     print(f"  joint movement {last['movement_deg']:.0f} deg, rejected samples {last['discarded']}, wall {wall:.1f} s")
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        result = {"rows": rows, "x0": start.x0.tolist(), "truth": start.truth.x.tolist(), "wall_s": wall}
-        args.json.write_text(json.dumps(result, indent=1) + "\n")
+    if args.out:
+        from common import runfile
+
+        settings = {
+            "run_id": f"calibrate-{run.seed}",
+            "robot": run.robot,
+            "seed": run.seed,
+            "rep": 0,
+            "method": planner.method,
+            "samples": run.samples,
+            "residual": run.ekf.residual,
+            "gate_probability": run.ekf.gate_probability,
+        }
+        record = runfile.RunRecord(
+            settings,
+            result.start.x0,
+            result.p0,
+            result.start.q0,
+            result.samples,
+            result.accepted,
+            result.reasons,
+            result.ekf.x,
+            result.ekf.P,
+            rows,
+            wall,
+        )
+        args.out.mkdir(parents=True, exist_ok=True)
+        (args.out / "run.json").write_text(json.dumps(runfile.to_json(record)) + "\n")
+        print(f"  run written to {args.out / 'run.json'}")
     return 0
+
+
+def _load_run(path: Path) -> object:
+    from common import runfile
+
+    try:
+        return runfile.load(path)
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from bodyschema.report import write_report
+    from common.runfile import RunRecord
+
+    rec = _load_run(args.run)
+    assert isinstance(rec, RunRecord)
+    out = args.out or (args.run if args.run.is_dir() else args.run.parent)
+    text, _ = write_report(rec, out)
+    print(text)
+    print(f"report written to {out / 'report.md'} and {out / 'report.png'}")
+    return 0
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    from bodyschema.export import export_all
+    from bodyschema.report import analyse
+    from common.runfile import RunRecord
+
+    rec = _load_run(args.run)
+    assert isinstance(rec, RunRecord)
+    out = args.out or ((args.run if args.run.is_dir() else args.run.parent) / "export")
+    if args.online:
+        x, cov = rec.x, rec.P
+    else:
+        refined = analyse(rec).refined
+        x, cov = refined.x_refined, refined.covariance
+    done = export_all(rec.model, x, cov, out)
+    for f in done["files"]:
+        print(f"wrote {f}")
+    check = done["urdf_check"]
+    print(
+        f"URDF check (Pinocchio vs the calibrated DH model, 1000 random configurations): max position "
+        f"{check['max_pos_m']:.2e} m, max rotation {check['max_rot_rad']:.2e} rad"
+    )
+    return 0 if check["max_pos_m"] <= 1e-6 and check["max_rot_rad"] <= 1e-6 else 1
 
 
 def cmd_experiment(args: argparse.Namespace) -> int:
@@ -173,7 +254,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     variants = make_variants(args.methods, planner, args.gammas, args.deltas, args.evals_sweep)
     print(f"bodyschema experiment: {len(variants)} variants x {args.reps} repetitions -> {args.out}", file=sys.stderr)
     t0 = time.perf_counter()
-    rows = run_experiment(run, variants, args.reps, args.workers)
+    rows = run_experiment(run, variants, args.reps, args.workers, refine=args.refine)
     wall = time.perf_counter() - t0
     summary = save_results(rows, args.out, run, variants, plots=not args.no_plots)
     print(format_summary(summary))
@@ -331,6 +412,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         "derive-dh": cmd_derive_dh,
         "up": cmd_up,
         "record": cmd_record,
+        "report": cmd_report,
+        "export": cmd_export,
         "replay": cmd_replay,
     }
     try:

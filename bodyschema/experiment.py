@@ -38,6 +38,8 @@ CSV_COLUMNS = (
     "evaluations",
     "nis",
     "rejected",
+    "pos_refined_mm",
+    "ori_refined_deg",
 )
 
 
@@ -83,9 +85,9 @@ def make_variants(
     return list(unique.values())
 
 
-def _run_task(task: tuple[RunConfig, Variant, int]) -> tuple[Variant, int, list[dict[str, Any]]]:
-    config, variant, rep = task
-    return variant, rep, run_calibration(config, variant.planner, rep)
+def _run_task(task: tuple[RunConfig, Variant, int, bool]) -> tuple[Variant, int, list[dict[str, Any]]]:
+    config, variant, rep, refine = task
+    return variant, rep, run_calibration(config, variant.planner, rep, refine_at_end=refine)
 
 
 class Progress:
@@ -119,9 +121,10 @@ def run_experiment(
     repetitions: int,
     workers: int | None = None,
     progress: bool = True,
+    refine: bool = False,
 ) -> list[dict[str, Any]]:
     """Run every variant for ``repetitions`` repetitions; returns the CSV rows, sorted."""
-    tasks = [(config, v, rep) for rep in range(repetitions) for v in variants]
+    tasks = [(config, v, rep, refine) for rep in range(repetitions) for v in variants]
     workers = max(1, min(workers or os.cpu_count() or 1, len(tasks)))
     bar = Progress(len(tasks), progress)
     rows: list[dict[str, Any]] = []
@@ -164,17 +167,21 @@ def read_csv(path: Path) -> list[dict[str, Any]]:
         for row in reader:
             conv: dict[str, Any] = dict(row)
             for key in CSV_COLUMNS[2:]:
-                if key in row:
+                if key in row and row[key] != "":
                     conv[key] = float(row[key]) if key not in ("rep", "iteration") else int(row[key])
             out.append(conv)
     return out
+
+
+def _label(r: dict[str, Any]) -> str:
+    return str(r["method"]) if not r["param"] else f"{r['method']} {r['param']}"
 
 
 def curves(rows: Sequence[dict[str, Any]]) -> dict[str, dict[str, np.ndarray]]:
     """Per variant label: arrays ``(reps, iterations+1)`` of movement, position and orientation error."""
     grouped: dict[str, dict[int, list[dict[str, Any]]]] = {}
     for r in rows:
-        label = r["method"] if not r["param"] else f"{r['method']} {r['param']}"
+        label = _label(r)
         grouped.setdefault(label, {}).setdefault(int(r["rep"]), []).append(r)
     out: dict[str, dict[str, np.ndarray]] = {}
     for label, reps in grouped.items():
@@ -226,6 +233,15 @@ def summarise(rows: Sequence[dict[str, Any]], checkpoints: Sequence[int] = (10, 
                 "movement_median_deg": float(np.median(mov)),
                 "movement_mean_deg": float(mov.mean()),
             }
+        finals = [r for r in rows if _label(r) == label and r.get("pos_refined_mm") not in (None, "")]
+        if finals:
+            entry["refined_final"] = {
+                "runs": len(finals),
+                "pos_online_median_mm": float(np.median([r["pos_err_mm"] for r in finals])),
+                "pos_refined_median_mm": float(np.median([r["pos_refined_mm"] for r in finals])),
+                "ori_online_median_deg": float(np.median([r["ori_err_deg"] for r in finals])),
+                "ori_refined_median_deg": float(np.median([r["ori_refined_deg"] for r in finals])),
+            }
         table[label] = entry
     comparisons: dict[str, Any] = {}
     ref_k = 50
@@ -269,14 +285,20 @@ def format_summary(summary: dict[str, Any]) -> str:
     ]
     for label, entry in summary["variants"].items():
         for key, v in entry.items():
-            if not key.startswith("it"):
-                continue
-            if key == "iterations":
+            if not key.startswith("it") or key == "iterations":
                 continue
             lines.append(
                 f"| {label} | {key[2:]} | {v['pos_median_mm']:.2f} [{v['pos_iqr_mm'][0]:.2f}, {v['pos_iqr_mm'][1]:.2f}]"
                 f" | {v['ori_median_deg']:.2f} [{v['ori_iqr_deg'][0]:.2f}, {v['ori_iqr_deg'][1]:.2f}]"
                 f" | {v['movement_median_deg']:.0f} |"
+            )
+    for label, entry in summary["variants"].items():
+        if "refined_final" in entry:
+            f = entry["refined_final"]
+            lines.append(
+                f"- {label}, final iteration, median of {f['runs']} runs: online {f['pos_online_median_mm']:.2f} mm / "
+                f"{f['ori_online_median_deg']:.2f} deg, refined {f['pos_refined_median_mm']:.2f} mm / "
+                f"{f['ori_refined_median_deg']:.2f} deg"
             )
     for name, c in summary["comparisons"].items():
         lines.append(f"- {name}: " + ", ".join(f"{k}={_fmt(v)}" for k, v in c.items()))

@@ -17,3 +17,11 @@ class Observation:
     position: Array  # (3,) metres
     rotation: Array  # (3, 3)
     covariance: Array  # (6, 6): position, then root-frame rotation vector
+
+
+@dataclass(frozen=True)
+class Sample:
+    """One applied sample: the joints and what was observed there."""
+
+    q: Array
+    obs: Observation

@@ -22,18 +22,10 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.optimize import least_squares
 
-from common.observation import Observation
+from common.observation import Sample
 from components.estimator.core import EKF
 
 Array = NDArray[np.float64]
-
-
-@dataclass(frozen=True)
-class Sample:
-    """One applied sample: the joints and what was observed there."""
-
-    q: Array
-    obs: Observation
 
 
 @dataclass
