@@ -322,6 +322,10 @@ def cmd_up(args: argparse.Namespace) -> int:
     print(f"  samples {result.samples}, updates {result.n_updates}, rejected {result.n_rejected}")
     print(f"  before: position error {result.pos_before_mm:.2f} mm, orientation error {result.ori_before_deg:.2f} deg")
     print(f"  after:  position error {result.pos_after_mm:.2f} mm, orientation error {result.ori_after_deg:.2f} deg")
+    print(
+        f"  refined (batch MAP): position error {result.pos_refined_mm:.2f} mm, "
+        f"orientation error {result.ori_refined_deg:.2f} deg"
+    )
     print(f"  joint movement {result.movement_deg:.0f} deg, wall {result.wall_s:.1f} s")
     print(f"  median loop iteration {result.iteration_ms:.1f} ms, restarts {result.restarts}")
     return 0

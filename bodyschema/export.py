@@ -22,31 +22,9 @@ from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
 from common import dh, robots, urdf_dh
+from common.model_io import dh_table, ikin_block
 
 Array = NDArray[np.float64]
-
-
-def dh_table(model: robots.RobotModel, x: Array, cov: Array | None) -> dict[str, Any]:
-    """The calibrated model as plain data: per link a, d (mm), alpha, offset (deg), with 1-sigma."""
-    table = robots.state_to_table(x)
-    std = np.full(x.size, np.nan) if cov is None else np.sqrt(np.maximum(np.diag(cov), 0.0))
-    std_t = robots.state_to_table(std)
-    links = []
-    for i, name in enumerate(model.joint_names):
-        row: dict[str, Any] = {"joint": name}
-        for j, p in enumerate(dh.PARAM_NAMES):
-            row[p] = float(table[i, j])
-            row[f"{p}_std"] = float(std_t[i, j])
-        row["min_deg"] = float(np.degrees(model.lower[i]))
-        row["max_deg"] = float(np.degrees(model.upper[i]))
-        links.append(row)
-    return {
-        "model": model.name,
-        "convention": "standard DH, T = Rz(q + offset) Tz(d) Tx(a) Rx(alpha)",
-        "units": {"a": "mm", "d": "mm", "alpha": "deg", "offset": "deg", "limits": "deg"},
-        "base": model.base.tolist(),
-        "links": links,
-    }
 
 
 def write_dh(table: dict[str, Any], out_dir: Path) -> list[Path]:
@@ -55,20 +33,6 @@ def write_dh(table: dict[str, Any], out_dir: Path) -> list[Path]:
     yml.write_text(yaml.safe_dump(table, sort_keys=False))
     js.write_text(json.dumps(table, indent=2) + "\n")
     return [yml, js]
-
-
-def ikin_block(model: robots.RobotModel, x: Array) -> str:
-    """iKin's configuration-file block: H0, then per link A, D (m), alpha, offset, min, max (deg)."""
-    lines = [f"numLinks {model.n_joints}", "H0 (" + " ".join(f"{v:.9g}" for v in model.base.ravel()) + ")"]
-    table = x.reshape(-1, 4)
-    for i in range(model.n_joints):
-        a, d, alpha, off = table[i]
-        lines.append(
-            f"link_{i} (A {a:.9g}) (D {d:.9g}) (alpha {np.degrees(alpha):.9g}) (offset {np.degrees(off):.9g})"
-            f" (min {np.degrees(model.lower[i]):.6g}) (max {np.degrees(model.upper[i]):.6g})"
-        )
-    lines.append("HN (" + " ".join(f"{v:.9g}" for v in model.tool.ravel()) + ")")
-    return "\n".join(lines) + "\n"
 
 
 def _origin_matrix(el: ET.Element | None) -> Array:

@@ -207,6 +207,8 @@ class UpResult:
     ori_before_deg: float
     pos_after_mm: float
     ori_after_deg: float
+    pos_refined_mm: float
+    ori_refined_deg: float
     movement_deg: float
     wall_s: float
     iteration_ms: float
@@ -260,6 +262,16 @@ class RunWatcher:
 
         payload = query_one(self.session, self.keys.latest_estimate, timeout)
         return None if payload is None else Estimate.decode(payload)
+
+    def refined_x(self, timeout: float = 30.0) -> Any:
+        from common.runtime import query_one
+
+        payload = query_one(self.session, self.keys.refined, timeout)
+        if payload is None:
+            return None
+        import json as _json
+
+        return np.asarray(_json.loads(payload)["x"], dtype=float)
 
     def history(self, timeout: float = 5.0) -> Any:
         from common.messages import History
@@ -330,6 +342,10 @@ def run_up(
         truth = start.truth
         pos0, ori0 = metrics.pose_errors(truth, truth.x, start.x0, start.q_test)
         pos1, ori1 = metrics.pose_errors(truth, truth.x, final.x, start.q_test)
+        x_ref = watcher.refined_x()
+        pos2, ori2 = (
+            (float("nan"), float("nan")) if x_ref is None else metrics.pose_errors(truth, truth.x, x_ref, start.q_test)
+        )
         trajectory = [start.q0] + [watcher.states[k] for k in sorted(watcher.states) if k >= 1]
         movement = float(metrics.accumulated_movement_deg(np.asarray(trajectory))[-1]) if len(trajectory) > 1 else 0.0
         return UpResult(
@@ -340,6 +356,8 @@ def run_up(
             ori0,
             pos1,
             ori1,
+            pos2,
+            ori2,
             movement,
             wall,
             watcher.iteration_ms(),

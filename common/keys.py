@@ -67,6 +67,11 @@ class Keys:
         """The run's applied samples (seq, joints, accepted) as the estimator recorded them."""
         return f"{self.prefix}/estimator/history"
 
+    @property
+    def refined(self) -> str:
+        """The batch-refined model (DH table with standard deviations): at the end of a run, or on request."""
+        return f"{self.prefix}/estimator/refined"
+
     # -- liveliness ------------------------------------------------------------------------------------------
     def alive(self, component: str) -> str:
         if component not in COMPONENTS:

@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import threading
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -18,10 +19,11 @@ from typing import Any
 
 import numpy as np
 
-from common import run_start
+from common import run_start, runfile
 from common.keys import Keys
 from common.messages import Estimate, HandObservation, History, MessageError
-from common.observation import Observation
+from common.model_io import dh_table
+from common.observation import Observation, Sample
 from common.runtime import (
     COMMON_KEYS,
     ConfigError,
@@ -37,6 +39,7 @@ from common.runtime import (
     setup_logging,
 )
 from components.estimator.core import EKF, EKFConfig, initial_covariance
+from components.estimator.refine import RefineResult, refine
 
 log = logging.getLogger("bodyschema.estimator")
 
@@ -73,14 +76,24 @@ class EstimatorService:
             )
         except (TypeError, ValueError) as exc:
             raise ConfigError(f"estimator settings: {exc}") from None
-        self.ekf = EKF(start.truth, start.x0, initial_covariance(start.widths, settings["prior"]), config)
+        self.p0 = initial_covariance(start.widths, settings["prior"])
+        self.ekf = EKF(start.truth, start.x0, self.p0, config)
+        self.x0, self.q0 = start.x0, start.q0
+        self.samples_wanted = int(settings["samples"])
+        self.run_settings = {
+            k: settings.get(k) for k in ("run_id", "robot", "seed", "samples", "residual", "gate_probability")
+        }
+        self.run_settings["rep"] = 0
         self.state_path = state_path
+        self.lock = threading.Lock()  # queryables read while the loop updates
         self.last_seq = 0
         self.last_q = start.q0.copy()
         self.last_accepted, self.last_reason = True, "initial estimate"
         self.seqs: list[int] = []
+        self.samples: list[Sample] = []
         self.accepted: list[bool] = []
         self.reasons: list[str] = []
+        self.refined: RefineResult | None = None
         if state_path is not None and state_path.exists():
             self._load(state_path)
         self.latest = self._estimate().encode()
@@ -95,7 +108,11 @@ class EstimatorService:
             self.last_seq = int(state["last_seq"])
             self.last_q = np.asarray(state["last_q"], dtype=float)
             self.last_accepted, self.last_reason = bool(state["last_accepted"]), str(state["last_reason"])
-            self.seqs, self.accepted, self.reasons = state["seqs"], state["accepted"], state["reasons"]
+            self.seqs = [int(v) for v in state["seqs"]]
+            record = runfile.from_json(state["run"])
+            self.samples, self.accepted, self.reasons = record.samples, record.accepted, record.reasons
+            if len(self.samples) != len(self.seqs):
+                raise ValueError("checkpoint samples and sequence numbers disagree")
         except (OSError, ValueError, KeyError, TypeError) as exc:
             raise ConfigError(f"cannot resume from checkpoint {path}: {exc}") from None
         log.info("resumed run %s from %s at sample %d", self.run_id, path, self.last_seq)
@@ -111,10 +128,44 @@ class EstimatorService:
             "last_accepted": self.last_accepted,
             "last_reason": self.last_reason,
             "seqs": self.seqs,
-            "accepted": self.accepted,
-            "reasons": self.reasons,
+            "run": runfile.to_json(self.record()),
         }
         atomic_write(self.state_path, json.dumps(state).encode())
+
+    def record(self) -> runfile.RunRecord:
+        """The run so far in the run-file format (what ``bodyschema report`` and ``export`` read)."""
+        return runfile.RunRecord(
+            dict(self.run_settings),
+            self.x0,
+            self.p0,
+            self.q0,
+            list(self.samples),
+            list(self.accepted),
+            list(self.reasons),
+            self.ekf.x.copy(),
+            self.ekf.P.copy(),
+        )
+
+    def refine_now(self) -> RefineResult:
+        """Batch refinement over the accepted samples so far (at the end of the run, or on request)."""
+        with self.lock:
+            used = [s for s, ok in zip(self.samples, self.accepted, strict=True) if ok]
+            ekf = EKF(self.ekf.model, self.ekf.x.copy(), self.ekf.P.copy(), self.ekf.config)
+        return refine(ekf, self.x0, self.p0, used, self.ekf.config.gate_threshold)
+
+    def refined_payload(self, result: RefineResult) -> bytes:
+        """The refined model as JSON: DH table with standard deviations, and the MAP costs."""
+        table = dh_table(self.ekf.model, result.x_refined, result.covariance)
+        table.update(
+            run_id=self.run_id,
+            samples=self.last_seq,
+            used=result.used,
+            gated=result.gated,
+            cost_online=result.cost_online,
+            cost_refined=result.cost_refined,
+            x=result.x_refined.tolist(),
+        )
+        return json.dumps(table).encode()
 
     def _estimate(self) -> Estimate:
         return Estimate(
@@ -142,20 +193,31 @@ class EstimatorService:
             return self.latest, ""  # duplicate: re-send the estimate, apply nothing
         if obs.seq != self.last_seq + 1:
             return None, f"observation for sample {obs.seq} while waiting for {self.last_seq + 1}"
-        if obs.ok:
-            result = self.ekf.step(obs.q, Observation(obs.position, obs.rotation, obs.covariance))
-            accepted, reason = result.accepted, result.reason
-        else:
-            self.ekf.predict()
-            self.ekf.n_rejected += 1
-            accepted, reason = False, f"miss: {obs.reason}"
-        self.last_seq, self.last_q = obs.seq, obs.q.copy()
-        self.last_accepted, self.last_reason = accepted, reason
-        self.seqs.append(obs.seq)
-        self.accepted.append(accepted)
-        self.reasons.append(reason)
+        with self.lock:
+            if obs.ok:
+                result = self.ekf.step(obs.q, Observation(obs.position, obs.rotation, obs.covariance))
+                accepted, reason = result.accepted, result.reason
+            else:
+                self.ekf.predict()
+                self.ekf.n_rejected += 1
+                accepted, reason = False, f"miss: {obs.reason}"
+            self.last_seq, self.last_q = obs.seq, obs.q.copy()
+            self.last_accepted, self.last_reason = accepted, reason
+            self.seqs.append(obs.seq)
+            self.samples.append(Sample(obs.q.copy(), Observation(obs.position, obs.rotation, obs.covariance)))
+            self.accepted.append(accepted)
+            self.reasons.append(reason)
         self._checkpoint()
         self.latest = self._estimate().encode()
+        if self.last_seq == self.samples_wanted:
+            self.refined = self.refine_now()
+            log.info(
+                "run %s complete: refined over %d samples, MAP cost %.1f -> %.1f",
+                self.run_id,
+                self.refined.used,
+                self.refined.cost_online,
+                self.refined.cost_refined,
+            )
         return self.latest, ""
 
 
@@ -191,6 +253,13 @@ def serve(settings: dict[str, Any], shutdown: Shutdown) -> int:
         publisher = session.declare_publisher(keys.estimate)
         session.declare_queryable(keys.latest_estimate, lambda q: q.reply(keys.latest_estimate, service.latest))
         session.declare_queryable(keys.history, lambda q: q.reply(keys.history, service.history().encode()))
+
+        def on_refined(query: Any) -> None:
+            # At the end of the run: the refinement made then. Before: one made now, on request.
+            result = service.refined or service.refine_now()
+            query.reply(keys.refined, service.refined_payload(result))
+
+        session.declare_queryable(keys.refined, on_refined)
         with liveliness(session, keys.alive("estimator")):
             log.info("estimator up: run %s at sample %d, prefix %s", service.run_id, service.last_seq, keys.prefix)
             publisher.put(service.latest)

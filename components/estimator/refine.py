@@ -77,9 +77,13 @@ def map_cost(ekf: EKF, x: Array, x0: Array, p0: Array, samples: list[Sample]) ->
 
 
 def refine(
-    ekf: EKF, x0: Array, p0: Array, samples: list[Sample], gate: float | None = None, max_rounds: int = 3
+    ekf: EKF, x0: Array, p0: Array, samples: list[Sample], gate: float | None = None, max_rounds: int = 10
 ) -> RefineResult:
-    """LM on J from the online estimate ``ekf.x``; with a gate, drop samples beyond it and solve again."""
+    """LM on J from the online estimate ``ekf.x``; with a gate, drop the worst sample beyond it and re-solve.
+
+    One sample per round: a gross outlier drags the solution, so the samples near it look bad too until
+    it is gone.
+    """
     w0 = _whitener(p0)
     x_online = ekf.x.copy()
     active = list(range(len(samples)))
@@ -101,15 +105,14 @@ def refine(
         if gate is None:
             break
         # Re-apply the gate at the solution: a sample whose own residual exceeds it is an outlier.
-        bad = []
+        nis = []
         for i in active:
             r, _, cov = ekf.residual_and_jacobian(x, samples[i].q, samples[i].obs)
-            if r @ np.linalg.solve(cov, r) > gate:
-                bad.append(i)
-        if not bad:
+            nis.append(float(r @ np.linalg.solve(cov, r)))
+        worst = int(np.argmax(nis)) if nis else -1
+        if worst < 0 or nis[worst] <= gate:
             break
-        gated += bad
-        active = [i for i in active if i not in bad]
+        gated.append(active.pop(worst))
     used = [samples[i] for i in active]
     # Both estimates are judged on the same samples: those the refinement kept.
     cost_online = map_cost(ekf, x_online, x0, p0, used)

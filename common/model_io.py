@@ -1,0 +1,49 @@
+"""The calibrated model as data: a DH table with units and standard deviations, and iKin's text block."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from common import dh, robots
+
+Array = NDArray[np.float64]
+
+
+def dh_table(model: robots.RobotModel, x: Array, cov: Array | None) -> dict[str, Any]:
+    """The calibrated model as plain data: per link a, d (mm), alpha, offset (deg), with 1-sigma."""
+    table = robots.state_to_table(x)
+    std = np.full(x.size, np.nan) if cov is None else np.sqrt(np.maximum(np.diag(cov), 0.0))
+    std_t = robots.state_to_table(std)
+    links = []
+    for i, name in enumerate(model.joint_names):
+        row: dict[str, Any] = {"joint": name}
+        for j, p in enumerate(dh.PARAM_NAMES):
+            row[p] = float(table[i, j])
+            row[f"{p}_std"] = float(std_t[i, j])
+        row["min_deg"] = float(np.degrees(model.lower[i]))
+        row["max_deg"] = float(np.degrees(model.upper[i]))
+        links.append(row)
+    return {
+        "model": model.name,
+        "convention": "standard DH, T = Rz(q + offset) Tz(d) Tx(a) Rx(alpha)",
+        "units": {"a": "mm", "d": "mm", "alpha": "deg", "offset": "deg", "limits": "deg"},
+        "base": model.base.tolist(),
+        "links": links,
+    }
+
+
+def ikin_block(model: robots.RobotModel, x: Array) -> str:
+    """iKin's configuration-file block: H0, then per link A, D (m), alpha, offset, min, max (deg)."""
+    lines = [f"numLinks {model.n_joints}", "H0 (" + " ".join(f"{v:.9g}" for v in model.base.ravel()) + ")"]
+    table = x.reshape(-1, 4)
+    for i in range(model.n_joints):
+        a, d, alpha, off = table[i]
+        lines.append(
+            f"link_{i} (A {a:.9g}) (D {d:.9g}) (alpha {np.degrees(alpha):.9g}) (offset {np.degrees(off):.9g})"
+            f" (min {np.degrees(model.lower[i]):.6g}) (max {np.degrees(model.upper[i]):.6g})"
+        )
+    lines.append("HN (" + " ".join(f"{v:.9g}" for v in model.tool.ravel()) + ")")
+    return "\n".join(lines) + "\n"

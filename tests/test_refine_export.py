@@ -1,0 +1,89 @@
+"""Issue 7: batch refinement, identifiability, exports (DH table, iKin, URDF checked with Pinocchio), report."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from bodyschema import cli, export
+from bodyschema.calibration import RunConfig, accepted_samples, calibrate
+from common import metrics, robots, runfile
+from common.observation import Observation, Sample
+from components.estimator.core import EKFConfig
+from components.estimator.refine import identifiability, map_cost, refine
+from components.planner.core import PlannerConfig
+
+
+@pytest.fixture(scope="module")
+def run():  # type: ignore[no-untyped-def]
+    return calibrate(RunConfig(samples=30, seed=2), PlannerConfig(method="random"), rep=0)
+
+
+def test_refinement_lowers_the_map_cost_and_the_error(run) -> None:  # type: ignore[no-untyped-def]
+    samples = accepted_samples(run)
+    res = refine(run.ekf, run.start.x0, run.p0, samples)
+    assert res.improved and res.cost_refined < res.cost_online
+    assert res.cost_refined == pytest.approx(map_cost(run.ekf, res.x_refined, run.start.x0, run.p0, samples))
+    truth = run.start.truth
+    online = metrics.pose_errors(truth, truth.x, res.x_online, run.start.q_test)
+    refined = metrics.pose_errors(truth, truth.x, res.x_refined, run.start.q_test)
+    assert refined[0] < online[0] and refined[1] < online[1]
+    assert np.linalg.eigvalsh(res.covariance).min() > 0
+
+
+def test_refinement_gates_an_outlier_and_keeps_the_rest(run) -> None:  # type: ignore[no-untyped-def]
+    samples = list(accepted_samples(run))
+    bad = samples[10]
+    samples[10] = Sample(
+        bad.q, Observation(bad.obs.position + np.array([0.08, 0.0, 0.0]), bad.obs.rotation, bad.obs.covariance)
+    )
+    gate = EKFConfig(gate_probability=0.999).gate_threshold
+    res = refine(run.ekf, run.start.x0, run.p0, samples, gate)
+    assert res.gated == [10] and res.used == len(samples) - 1
+
+
+def test_identifiability_of_random_poses(run) -> None:  # type: ignore[no-untyped-def]
+    samples = accepted_samples(run)
+    ident = identifiability(run.ekf, run.ekf.x, samples, np.sqrt(np.diag(run.p0)))
+    assert ident.rank == 28
+    assert ident.o3 == pytest.approx(ident.singular_values[-1])
+    assert ident.condition == pytest.approx(ident.singular_values[0] / ident.singular_values[-1])
+    few = identifiability(run.ekf, run.ekf.x, samples[:2], np.sqrt(np.diag(run.p0)))
+    assert few.rank <= 12  # two 6-D samples cannot pin 28 parameters
+
+
+@pytest.mark.parametrize("name", ["urdf", "thesis"])
+def test_exported_urdf_matches_the_calibrated_model(tmp_path: Path, name: str) -> None:
+    model = robots.get_model(name)
+    x = model.x + (np.random.default_rng(5).random(28) - 0.5) * robots.initial_error_widths(7) * 0.1
+    done = export.export_all(model, x, np.eye(28) * 1e-6, tmp_path)
+    check = done["urdf_check"]
+    assert check["max_pos_m"] <= 1e-6 and check["max_rot_rad"] <= 1e-6
+    table = yaml.safe_load((tmp_path / "dh.yaml").read_text())
+    assert table["units"]["a"] == "mm" and len(table["links"]) == 7
+    assert table["links"][0]["d"] == pytest.approx(x[1] * 1000)
+    assert table["links"][0]["d_std"] == pytest.approx(1e-3 * 1000)
+    assert json.loads((tmp_path / "dh.json").read_text()) == table
+    ikin = (tmp_path / "ikin.ini").read_text().splitlines()
+    assert ikin[0] == "numLinks 7" and ikin[2].startswith("link_0 (A ")
+    alpha0 = float(ikin[2].split("(alpha ")[1].split(")")[0])
+    assert alpha0 == pytest.approx(np.degrees(x[2]), abs=1e-6)
+
+
+def test_report_and_export_commands(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "run"
+    assert cli.main(["calibrate", "--method", "al", "--samples", "12", "--evals", "300", "--out", str(out)]) == 0
+    rec = runfile.load(out)
+    assert len(rec.samples) == 12 and rec.settings["method"] == "al"
+    assert cli.main(["report", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "| refined |" in text and "Identifiability" in text
+    assert (out / "report.png").stat().st_size > 10_000
+    assert cli.main(["export", str(out)]) == 0
+    assert "max position" in capsys.readouterr().out
+    assert (out / "export" / "icub_calibrated.urdf").exists()
+    assert cli.main(["report", str(tmp_path / "missing")]) == 2
