@@ -87,9 +87,8 @@ def test_cli_rejects_bad_input_with_one_line(capsys: pytest.CaptureFixture[str])
 
 
 def test_cli_calibrate_prints_the_result(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
-    out_json = tmp_path / "r.json"
-    assert cli.main(["calibrate", "--samples", "4", "--evals", "200", "--n-test", "50", "--json", str(out_json)]) == 0
+    assert cli.main(["calibrate", "--samples", "4", "--evals", "200", "--n-test", "50", "--out", str(tmp_path)]) == 0
     out = capsys.readouterr().out
     assert "after:" in out and "position error" in out
-    assert out_json.stat().st_size > 100
+    assert (tmp_path / "run.json").stat().st_size > 100
     assert np.isfinite(float(out.split("after:  position error ")[1].split()[0]))
