@@ -52,7 +52,7 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--gamma", type=float, default=None, help="UCSAL movement weight (deg^-2)")
     p.add_argument("--delta", type=float, default=None, help="CCSAL box half-width (normalised joints)")
     p.add_argument("--criterion", choices=("scaled", "trace"), default="scaled")
-    p.add_argument("--optimizer", choices=("direct", "direct-original", "nlopt"), default="direct")
+    p.add_argument("--optimizer", choices=("direct", "direct-numpy", "direct-original", "nlopt"), default="direct")
     p.add_argument("--residual", choices=("so3", "angle_axis"), default="so3")
     p.add_argument("--ekf-iterations", type=int, default=5, help="re-linearisations per update (1 = plain EKF)")
     p.add_argument("--prior", choices=("diagonal", "thesis"), default="diagonal", help="P0 variant (3.22)")

@@ -52,5 +52,10 @@ class GeometricNoise:
         return out
 
     def pose_covariance(self, poses: Array) -> Array:
-        """:meth:`covariance` for hand poses ``(..., 4, 4)``: the planner's noise prediction."""
-        return self.covariance(np.asarray(poses)[..., :3, :3])
+        """:meth:`covariance` for a batch of hand poses ``(N, 4, 4)`` (compiled): the planner's prediction."""
+        from common import kernels
+
+        poses = np.ascontiguousarray(poses, dtype=float).reshape(-1, 4, 4)
+        return kernels.geometric_covariance_batch(
+            poses, self.sigma_pos, self.sigma_axis, self.sigma_angle, _ROT_VARIANCE_FLOOR
+        )

@@ -156,3 +156,49 @@ def test_planner_config_validation() -> None:
     for kw in ({"method": "greedy"}, {"delta": 0.0}, {"gamma": -1.0}, {"max_evals": 1}, {"optimizer": "cma"}):
         with pytest.raises(ValueError):
             PlannerConfig(**kw)  # type: ignore[arg-type]
+
+
+def test_compiled_kernels_match_the_numpy_reference(model: robots.RobotModel, trained: tuple[EKF, np.ndarray]) -> None:
+    from common import dh, kernels
+
+    ekf, p0 = trained
+    q = model.random_joints(np.random.default_rng(11), 50)
+    q[0] = 0.0  # include the zero pose
+    poses, jac = kernels.pose_jacobian_batch(q, ekf.x, model.base, model.tool)
+    ref_poses, ref_jac = dh.pose_jacobian(q, ekf.x, model.base)
+    np.testing.assert_allclose(poses, ref_poses, atol=1e-12)
+    np.testing.assert_allclose(jac, ref_jac, atol=1e-12)
+    noise = GeometricNoise()
+    np.testing.assert_allclose(noise.pose_covariance(poses), noise.covariance(poses[:, :3, :3]), atol=1e-14)
+    # A rotation of exactly pi and one of zero: the compiled log takes the special branches.
+    special = np.stack([np.eye(4), np.diag([1.0, -1.0, -1.0, 1.0])])
+    np.testing.assert_allclose(noise.pose_covariance(special), noise.covariance(special[:, :3, :3]), atol=1e-14)
+    fast = _cost(model, ekf, p0)
+    slow = ACost(
+        model, ekf.x, ekf.P + ekf.Q, criterion_weights(model, p0, "scaled"), noise.pose_covariance, compiled=False
+    )
+    np.testing.assert_allclose(fast(q), slow(q), rtol=1e-10)
+
+
+def test_compiled_direct_is_the_numpy_direct_l(model: robots.RobotModel, trained: tuple[EKF, np.ndarray]) -> None:
+    c = np.array([0.21, 0.8, 0.5, 0.33, 0.67, 0.1, 0.9])
+
+    def f(u: np.ndarray) -> np.ndarray:
+        return np.sum((u - c) ** 2, axis=1) + 0.1 * np.sin(9 * u).sum(axis=1)
+
+    a = direct.minimize(f, 7, max_evals=1500)
+    b = direct.minimize_compiled(f, 7, max_evals=1500)
+    assert a.f == b.f and a.evaluations == b.evaluations and a.iterations == b.iterations
+    np.testing.assert_array_equal(a.x, b.x)
+    ekf, p0 = trained
+    cost = _cost(model, ekf, p0)
+    q_prev = model.random_joints(np.random.default_rng(8))
+    d1 = plan(model, cost, q_prev, PlannerConfig(method="ucsal", max_evals=800), np.random.default_rng(0))
+    d2 = plan(
+        model,
+        cost,
+        q_prev,
+        PlannerConfig(method="ucsal", max_evals=800, optimizer="direct-numpy"),
+        np.random.default_rng(0),
+    )
+    np.testing.assert_array_equal(d1.q, d2.q)

@@ -26,14 +26,14 @@ from typing import Literal
 import numpy as np
 from numpy.typing import NDArray
 
-from common import dh
+from common import dh, kernels
 from common.robots import RobotModel
 from components.planner import direct
 
 Array = NDArray[np.float64]
 Method = Literal["random", "al", "ucsal", "ccsal"]
 Criterion = Literal["trace", "scaled"]
-Optimizer = Literal["direct", "direct-original", "nlopt"]
+Optimizer = Literal["direct", "direct-numpy", "direct-original", "nlopt"]
 METHODS: tuple[str, ...] = ("random", "al", "ucsal", "ccsal")
 
 NoiseModel = Callable[[Array], Array]  # poses (N, 4, 4) -> measurement covariances (N, 6, 6)
@@ -58,8 +58,10 @@ class PlannerConfig:
             raise ValueError(f"method must be one of {METHODS}, not {self.method!r}")
         if self.criterion not in ("trace", "scaled"):
             raise ValueError(f"criterion must be 'trace' or 'scaled', not {self.criterion!r}")
-        if self.optimizer not in ("direct", "direct-original", "nlopt"):
-            raise ValueError(f"optimizer must be 'direct', 'direct-original' or 'nlopt', not {self.optimizer!r}")
+        if self.optimizer not in ("direct", "direct-numpy", "direct-original", "nlopt"):
+            raise ValueError(
+                f"optimizer must be one of direct, direct-numpy, direct-original, nlopt, not {self.optimizer!r}"
+            )
         if not (np.isfinite(self.gamma) and self.gamma >= 0):
             raise ValueError(f"gamma must be a finite number >= 0, not {self.gamma}")
         if not (0.0 < self.delta <= 1.0):
@@ -90,8 +92,10 @@ class ACost:
         penalty_a: float = 0.0,
         penalty_b: float = 10.0,
         success: SuccessModel | None = None,
+        compiled: bool = True,
     ) -> None:
         self.model, self.x, self.P = model, x, p_pred
+        self.compiled = compiled
         self.noise, self.success = noise, success
         self.penalty_a, self.penalty_b = penalty_a, penalty_b
         self.pwp = (p_pred * weights) @ p_pred  # P W P, once per decision
@@ -99,6 +103,9 @@ class ACost:
 
     def information_gain(self, q: Array) -> tuple[Array, Array]:
         """``tr(S^-1 H P W P H^T)`` per candidate and the predicted poses."""
+        if self.compiled:
+            poses, jac = kernels.pose_jacobian_batch(np.ascontiguousarray(q), self.x, self.model.base, self.model.tool)
+            return kernels.aopt_gain_batch(jac, self.P, self.pwp, self.noise(poses)), poses
         poses, jac = dh.pose_jacobian(q, self.x, self.model.base, self.model.tool)
         n, m, p = jac.shape
         flat = jac.reshape(n * m, p)
@@ -159,8 +166,10 @@ def plan(
 
     if config.optimizer == "nlopt":
         result = direct.minimize_nlopt(lambda u: float(objective(u[None])[0]), model.n_joints, config.max_evals)
+    elif config.optimizer == "direct":
+        result = direct.minimize_compiled(objective, model.n_joints, config.max_evals)
     else:
-        local = config.optimizer == "direct"
+        local = config.optimizer == "direct-numpy"
         result = direct.minimize(
             objective,
             model.n_joints,

@@ -150,6 +150,33 @@ def minimize(
     return DirectResult(centres[best].copy(), float(values[best]), count, iterations)
 
 
+def minimize_compiled(f: BatchObjective, dim: int, max_evals: int = 2000) -> DirectResult:
+    """DIRECT-L exactly as :func:`minimize` with the defaults, its bookkeeping in compiled kernels."""
+    from common import kernels
+
+    if max_evals < 1:
+        raise ValueError("max_evals must be at least 1")
+    cap = max_evals + 2 * dim + 1
+    centres = np.empty((cap, dim))
+    levels = np.zeros((cap, dim), dtype=np.int64)
+    lmin = np.zeros(cap, dtype=np.int64)
+    values = np.empty(cap)
+    centres[0] = 0.5
+    values[0] = float(np.asarray(f(centres[:1]))[0])
+    count, iterations = 1, 0
+    while count < max_evals:
+        iterations += 1
+        selected = kernels.direct_l_select(lmin, values, count)
+        pair_rect, pair_dim, batch = kernels.direct_sample(selected, levels, centres, max_evals - count)
+        if pair_rect.size == 0:
+            break
+        fb = np.asarray(f(batch), dtype=float)
+        fb = np.where(np.isfinite(fb), fb, np.inf)
+        count = kernels.direct_divide(selected, pair_rect, pair_dim, batch, fb, levels, lmin, centres, values, count)
+    best = int(np.argmin(values[:count]))
+    return DirectResult(centres[best].copy(), float(values[best]), count, iterations)
+
+
 def minimize_nlopt(
     f_point: Callable[[Array], float], dim: int, max_evals: int = 2000, locally_biased: bool = True
 ) -> DirectResult:

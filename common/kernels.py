@@ -1,0 +1,419 @@
+"""Compiled (numba) kernels for the two hot paths: the planner's cost over a batch of candidates and the
+estimator's re-linearisation of one sample.
+
+They compute exactly what the numpy reference code computes (:func:`common.dh.pose_jacobian`, the
+geometric noise covariance of :mod:`common.noise`, the A-optimality gain of
+:class:`components.planner.core.ACost`); the tests hold them to the reference to 1e-9. The point is the
+call overhead: numpy spends most of its time dispatching small arrays, a compiled loop does not.
+``cache=True`` keeps the compiled code on disk, so only the first process on a machine compiles.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+from numpy.typing import NDArray
+
+Array = NDArray[np.float64]
+
+
+@njit(cache=True, fastmath=False)
+def _chain(q: Array, x: Array, base: Array, tool: Array, frames: Array, end: Array) -> None:
+    """Fill ``frames`` (n+1, 4, 4) with F_0..F_n and ``end`` (4, 4) with F_n @ tool."""
+    n = q.shape[0]
+    for r in range(4):
+        for c in range(4):
+            frames[0, r, c] = base[r, c]
+    for i in range(n):
+        a, d, al, off = x[4 * i], x[4 * i + 1], x[4 * i + 2], x[4 * i + 3]
+        ct, st = math.cos(q[i] + off), math.sin(q[i] + off)
+        ca, sa = math.cos(al), math.sin(al)
+        # link matrix (3.7), row-major, bottom row implicit
+        m00, m01, m02, m03 = ct, -st * ca, st * sa, a * ct
+        m10, m11, m12, m13 = st, ct * ca, -ct * sa, a * st
+        m20, m21, m22, m23 = 0.0, sa, ca, d
+        for r in range(3):
+            f0, f1, f2, f3 = frames[i, r, 0], frames[i, r, 1], frames[i, r, 2], frames[i, r, 3]
+            frames[i + 1, r, 0] = f0 * m00 + f1 * m10 + f2 * m20
+            frames[i + 1, r, 1] = f0 * m01 + f1 * m11 + f2 * m21
+            frames[i + 1, r, 2] = f0 * m02 + f1 * m12 + f2 * m22
+            frames[i + 1, r, 3] = f0 * m03 + f1 * m13 + f2 * m23 + f3
+        frames[i + 1, 3, 0] = 0.0
+        frames[i + 1, 3, 1] = 0.0
+        frames[i + 1, 3, 2] = 0.0
+        frames[i + 1, 3, 3] = 1.0
+    for r in range(4):
+        for c in range(4):
+            s = 0.0
+            for k in range(4):
+                s += frames[n, r, k] * tool[k, c]
+            end[r, c] = s
+
+
+@njit(cache=True)
+def _jacobian(frames: Array, end: Array, jac: Array) -> None:
+    """The (6, 4n) parameter Jacobian from the chain frames (see common.dh.pose_jacobian)."""
+    n = frames.shape[0] - 1
+    px, py, pz = end[0, 3], end[1, 3], end[2, 3]
+    for i in range(n):
+        zx, zy, zz = frames[i, 0, 2], frames[i, 1, 2], frames[i, 2, 2]
+        ox, oy, oz = frames[i, 0, 3], frames[i, 1, 3], frames[i, 2, 3]
+        xx, xy, xz = frames[i + 1, 0, 0], frames[i + 1, 1, 0], frames[i + 1, 2, 0]
+        qx, qy, qz = frames[i + 1, 0, 3], frames[i + 1, 1, 3], frames[i + 1, 2, 3]
+        c = 4 * i
+        # a: translation along x_{i+1}
+        jac[0, c], jac[1, c], jac[2, c] = xx, xy, xz
+        jac[3, c], jac[4, c], jac[5, c] = 0.0, 0.0, 0.0
+        # d: translation along z_i
+        jac[0, c + 1], jac[1, c + 1], jac[2, c + 1] = zx, zy, zz
+        jac[3, c + 1], jac[4, c + 1], jac[5, c + 1] = 0.0, 0.0, 0.0
+        # alpha: rotation about x_{i+1} through o_{i+1}
+        vx, vy, vz = px - qx, py - qy, pz - qz
+        jac[0, c + 2] = xy * vz - xz * vy
+        jac[1, c + 2] = xz * vx - xx * vz
+        jac[2, c + 2] = xx * vy - xy * vx
+        jac[3, c + 2], jac[4, c + 2], jac[5, c + 2] = xx, xy, xz
+        # offset: rotation about z_i through o_i
+        vx, vy, vz = px - ox, py - oy, pz - oz
+        jac[0, c + 3] = zy * vz - zz * vy
+        jac[1, c + 3] = zz * vx - zx * vz
+        jac[2, c + 3] = zx * vy - zy * vx
+        jac[3, c + 3], jac[4, c + 3], jac[5, c + 3] = zx, zy, zz
+
+
+@njit(cache=True)
+def pose_jacobian_batch(q: Array, x: Array, base: Array, tool: Array) -> tuple[Array, Array]:
+    """Poses (N, 4, 4) and parameter Jacobians (N, 6, 4n) for joint configurations (N, n)."""
+    n_batch, n = q.shape
+    poses = np.empty((n_batch, 4, 4))
+    jac = np.empty((n_batch, 6, 4 * n))
+    frames = np.empty((n + 1, 4, 4))
+    for k in range(n_batch):
+        _chain(q[k], x, base, tool, frames, poses[k])
+        _jacobian(frames, poses[k], jac[k])
+    return poses, jac
+
+
+@njit(cache=True)
+def _log_so3(r: Array, out: Array) -> None:
+    """Principal rotation vector of a 3x3 rotation matrix (as common.rotations.so3_log)."""
+    tr = r[0, 0] + r[1, 1] + r[2, 2]
+    cb = min(1.0, max(-1.0, 0.5 * (tr - 1.0)))
+    beta = math.acos(cb)
+    vx, vy, vz = r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]
+    sb = math.sin(beta)
+    if beta < 1e-3:
+        f = 0.5 * (1.0 + beta * beta / 6.0)
+        out[0], out[1], out[2] = vx * f, vy * f, vz * f
+        return
+    if sb > 1e-3:
+        f = beta / (2.0 * sb)
+        out[0], out[1], out[2] = vx * f, vy * f, vz * f
+        return
+    # near pi: the axis from the symmetric part, its sign from the skew part
+    d0, d1, d2 = (r[0, 0] - cb) / (1.0 - cb), (r[1, 1] - cb) / (1.0 - cb), (r[2, 2] - cb) / (1.0 - cb)
+    k = 0
+    if d1 > d0 and d1 >= d2:
+        k = 1
+    elif d2 > d0 and d2 > d1:
+        k = 2
+    ax = 0.5 * (r[0, k] + r[k, 0])
+    ay = 0.5 * (r[1, k] + r[k, 1])
+    az = 0.5 * (r[2, k] + r[k, 2])
+    if k == 0:
+        ax = r[0, 0] - cb
+    elif k == 1:
+        ay = r[1, 1] - cb
+    else:
+        az = r[2, 2] - cb
+    nrm = math.sqrt(ax * ax + ay * ay + az * az)
+    ax, ay, az = ax / nrm, ay / nrm, az / nrm
+    if ax * vx + ay * vy + az * vz < 0.0:
+        ax, ay, az = -ax, -ay, -az
+    out[0], out[1], out[2] = beta * ax, beta * ay, beta * az
+
+
+@njit(cache=True)
+def _left_jacobian(phi: Array, out: Array) -> None:
+    b2 = phi[0] * phi[0] + phi[1] * phi[1] + phi[2] * phi[2]
+    b = math.sqrt(b2)
+    if b < 1e-4:
+        ca = 0.5 - b2 / 24.0
+        cb = 1.0 / 6.0 - b2 / 120.0
+    else:
+        ca = (1.0 - math.cos(b)) / b2
+        cb = (b - math.sin(b)) / (b2 * b)
+    k = np.zeros((3, 3))
+    k[0, 1], k[0, 2], k[1, 0], k[1, 2], k[2, 0], k[2, 1] = -phi[2], phi[1], phi[2], -phi[0], -phi[1], phi[0]
+    for r in range(3):
+        for c in range(3):
+            kk = 0.0
+            for m in range(3):
+                kk += k[r, m] * k[m, c]
+            out[r, c] = (1.0 if r == c else 0.0) + ca * k[r, c] + cb * kk
+
+
+@njit(cache=True)
+def geometric_covariance_batch(
+    poses: Array, sigma_pos: float, sigma_axis: float, sigma_angle: float, floor: float
+) -> Array:
+    """The Table 4.3 noise mapped onto the 6-D residual at each pose (as common.noise.GeometricNoise)."""
+    n = poses.shape[0]
+    out = np.zeros((n, 6, 6))
+    phi = np.empty(3)
+    jl = np.empty((3, 3))
+    cphi = np.empty((3, 3))
+    for k in range(n):
+        _log_so3(poses[k, :3, :3], phi)
+        beta = math.sqrt(phi[0] ** 2 + phi[1] ** 2 + phi[2] ** 2)
+        if beta > 0.0:
+            rx, ry, rz = phi[0] / beta, phi[1] / beta, phi[2] / beta
+        else:
+            rx, ry, rz = 1.0, 0.0, 0.0
+        rho = (rx, ry, rz)
+        perp = (beta * sigma_axis) ** 2
+        for r in range(3):
+            for c in range(3):
+                o = rho[r] * rho[c]
+                cphi[r, c] = sigma_angle**2 * o + perp * ((1.0 if r == c else 0.0) - o)
+        _left_jacobian(phi, jl)
+        for r in range(3):
+            for c in range(3):
+                s = 0.0
+                for a in range(3):
+                    for b in range(3):
+                        s += jl[r, a] * cphi[a, b] * jl[c, b]
+                out[k, 3 + r, 3 + c] = s + (floor if r == c else 0.0)
+            out[k, r, r] = sigma_pos**2
+    return out
+
+
+@njit(cache=True)
+def _cholesky_solve_trace(s: Array, b: Array) -> float:
+    """tr(S^-1 B) for a 6x6 SPD S by Cholesky, or inf when S is not positive definite."""
+    m = s.shape[0]
+    low = np.zeros((m, m))
+    for i in range(m):
+        for j in range(i + 1):
+            acc = s[i, j]
+            for k in range(j):
+                acc -= low[i, k] * low[j, k]
+            if i == j:
+                if acc <= 0.0:
+                    return math.inf
+                low[i, i] = math.sqrt(acc)
+            else:
+                low[i, j] = acc / low[j, j]
+    total = 0.0
+    y = np.empty(m)
+    for col in range(m):
+        for i in range(m):  # forward: L y = b[:, col]
+            acc = b[i, col]
+            for k in range(i):
+                acc -= low[i, k] * y[k]
+            y[i] = acc / low[i, i]
+        for i in range(m - 1, -1, -1):  # back: L^T z = y, keep z[col]
+            acc = y[i]
+            for k in range(i + 1, m):
+                acc -= low[k, i] * y[k]
+            y[i] = acc / low[i, i]
+        total += y[col]
+    return total
+
+
+@njit(cache=True, fastmath=True)
+def aopt_gain_batch(jac: Array, p: Array, pwp: Array, noise: Array) -> Array:
+    """``tr(S^-1 H (P W P) H^T)`` with ``S = H P H^T + R`` for each candidate's ``H`` and ``R``."""
+    n_batch, m, n_par = jac.shape
+    out = np.empty(n_batch)
+    hp = np.empty((m, n_par))
+    hm = np.empty((m, n_par))
+    s = np.empty((m, m))
+    b = np.empty((m, m))
+    for k in range(n_batch):
+        h = jac[k]
+        hp[:] = 0.0
+        hm[:] = 0.0
+        for r in range(m):
+            for t in range(n_par):  # row-major inner loops over c: contiguous, vectorised
+                hv = h[r, t]
+                if hv == 0.0:
+                    continue
+                for c in range(n_par):
+                    hp[r, c] += hv * p[t, c]
+                    hm[r, c] += hv * pwp[t, c]
+        for r in range(m):
+            for c in range(r, m):
+                a1 = 0.0
+                a2 = 0.0
+                for t in range(n_par):
+                    a1 += hp[r, t] * h[c, t]
+                    a2 += hm[r, t] * h[c, t]
+                s[r, c] = a1 + noise[k, r, c]
+                s[c, r] = s[r, c]
+                b[r, c] = a2
+                b[c, r] = a2
+        out[k] = _cholesky_solve_trace(s, b)
+    return out
+
+
+@njit(cache=True)
+def direct_l_select(lmin: NDArray[np.int64], values: Array, count: int) -> NDArray[np.int64]:
+    """DIRECT-L's potentially optimal rectangles (Gablonsky size, one per size, epsilon 0), largest first.
+
+    ``lmin`` is each rectangle's smallest trisection level: its size is ``0.5 * 3**-lmin``.
+    """
+    max_l = 0
+    for i in range(count):
+        max_l = max(max_l, lmin[i])
+    best = np.full(max_l + 1, -1, dtype=np.int64)
+    best_v = np.full(max_l + 1, np.inf)
+    for i in range(count):
+        level = lmin[i]
+        if best[level] < 0 or values[i] < best_v[level]:  # the lowest value; the oldest among ties
+            best_v[level] = values[i]
+            best[level] = i
+    # Groups in ascending size (descending level).
+    g_size = np.empty(max_l + 1)
+    g_val = np.empty(max_l + 1)
+    g_idx = np.empty(max_l + 1, dtype=np.int64)
+    ng = 0
+    for level in range(max_l, -1, -1):
+        if best[level] >= 0:
+            g_size[ng] = 0.5 * 3.0 ** (-level)
+            g_val[ng] = best_v[level]
+            g_idx[ng] = best[level]
+            ng += 1
+    start = 0
+    for j in range(ng):
+        if g_val[j] <= g_val[start]:
+            start = j  # the best value, largest size among ties
+    fmin = g_val[start]
+    hull = np.empty(ng, dtype=np.int64)
+    nh = 0
+    for j in range(start, ng):
+        while nh >= 2:
+            a, b = hull[nh - 2], hull[nh - 1]
+            cross = (g_size[b] - g_size[a]) * (g_val[j] - g_val[a]) - (g_val[b] - g_val[a]) * (g_size[j] - g_size[a])
+            if cross <= 0:
+                nh -= 1
+            else:
+                break
+        hull[nh] = j
+        nh += 1
+    out = np.empty(nh, dtype=np.int64)
+    n_out = 0
+    for pos in range(nh):
+        j = hull[pos]
+        if pos + 1 < nh:
+            k = hull[pos + 1]
+            slope = (g_val[k] - g_val[j]) / (g_size[k] - g_size[j])
+            if g_val[j] - slope * g_size[j] > fmin:
+                continue
+        out[n_out] = g_idx[j]
+        n_out += 1
+    # largest first: reverse (hull runs in ascending size)
+    res = np.empty(n_out, dtype=np.int64)
+    for i in range(n_out):
+        res[i] = out[n_out - 1 - i]
+    return res
+
+
+@njit(cache=True)
+def direct_sample(
+    selected: NDArray[np.int64], levels: NDArray[np.int64], centres: Array, budget: int
+) -> tuple[NDArray[np.int64], NDArray[np.int64], Array]:
+    """The pairs ``c +- delta e_d`` along the longest sides of the selected rectangles that fit ``budget``.
+
+    Returns (pair_rect as an index into ``selected``, pair_dim, batch points (2 pairs, dim)).
+    """
+    dim = levels.shape[1]
+    n_pairs = 0
+    n_sel = 0
+    for s in range(selected.shape[0]):
+        r = selected[s]
+        lm = levels[r].min()
+        k = 0
+        for d in range(dim):
+            if levels[r, d] == lm:
+                k += 1
+        if 2 * (n_pairs + k) > budget:
+            break
+        n_pairs += k
+        n_sel += 1
+    pair_rect = np.empty(n_pairs, dtype=np.int64)
+    pair_dim = np.empty(n_pairs, dtype=np.int64)
+    batch = np.empty((2 * n_pairs, dim))
+    p = 0
+    for s in range(n_sel):
+        r = selected[s]
+        lm = levels[r].min()
+        delta = 3.0 ** (-(lm + 1))
+        for d in range(dim):
+            if levels[r, d] == lm:
+                pair_rect[p] = s
+                pair_dim[p] = d
+                for e in range(dim):
+                    batch[2 * p, e] = centres[r, e]
+                    batch[2 * p + 1, e] = centres[r, e]
+                batch[2 * p, d] += delta
+                batch[2 * p + 1, d] -= delta
+                p += 1
+    return pair_rect, pair_dim, batch
+
+
+@njit(cache=True)
+def direct_divide(
+    selected: NDArray[np.int64],
+    pair_rect: NDArray[np.int64],
+    pair_dim: NDArray[np.int64],
+    batch: Array,
+    fb: Array,
+    levels: NDArray[np.int64],
+    lmin: NDArray[np.int64],
+    centres: Array,
+    values: Array,
+    count: int,
+) -> int:
+    """Algorithm 1, step 3 for every sampled rectangle; appends the new ones, returns the new count."""
+    n_pairs = pair_rect.shape[0]
+    dim = levels.shape[1]
+    p = 0
+    while p < n_pairs:
+        s = pair_rect[p]
+        q = p
+        while q < n_pairs and pair_rect[q] == s:
+            q += 1
+        k = q - p
+        r = selected[s]
+        # rank the rectangle's sides by w = min(f+, f-), stably
+        order = np.empty(k, dtype=np.int64)
+        w = np.empty(k)
+        for i in range(k):
+            order[i] = i
+            w[i] = min(fb[2 * (p + i)], fb[2 * (p + i) + 1])
+        for i in range(1, k):
+            j = i
+            while j > 0 and w[order[j]] < w[order[j - 1]]:
+                order[j], order[j - 1] = order[j - 1], order[j]
+                j -= 1
+        base = levels[r].copy()
+        for rank in range(k):
+            i = order[rank]
+            for side in range(2):
+                row = 2 * (p + i) + side
+                for e in range(dim):
+                    centres[count, e] = batch[row, e]
+                    levels[count, e] = base[e]
+                for rr in range(rank + 1):
+                    levels[count, pair_dim[p + order[rr]]] += 1
+                values[count] = fb[row]
+                lmin[count] = levels[count].min()
+                count += 1
+        for i in range(k):
+            levels[r, pair_dim[p + i]] += 1
+        lmin[r] = levels[r].min()
+        p = q
+    return count
