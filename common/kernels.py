@@ -417,3 +417,53 @@ def direct_divide(
         lmin[r] = levels[r].min()
         p = q
     return count
+
+
+@njit(cache=True)
+def so3_residual(q: Array, x: Array, base: Array, tool: Array, position: Array, rotation: Array) -> tuple[Array, Array]:
+    """The estimator's default residual at one sample: ``[p_meas - p, log(R_meas R^T)]`` and ``H = dh/dx``.
+
+    ``H``'s rotation rows are ``J_r^-1(r_rot) J_w`` (see components.estimator.core).
+    """
+    n = q.shape[0]
+    frames = np.empty((n + 1, 4, 4))
+    end = np.empty((4, 4))
+    _chain(q, x, base, tool, frames, end)
+    jac = np.empty((6, 4 * n))
+    _jacobian(frames, end, jac)
+    res = np.empty(6)
+    for i in range(3):
+        res[i] = position[i] - end[i, 3]
+    rel = np.empty((3, 3))
+    for r in range(3):
+        for c in range(3):
+            s = 0.0
+            for k in range(3):
+                s += rotation[r, k] * end[c, k]
+            rel[r, c] = s
+    phi = np.empty(3)
+    _log_so3(rel, phi)
+    res[3], res[4], res[5] = phi[0], phi[1], phi[2]
+    # J_r^-1(phi) = J_l^-1(-phi) = I + K/2 + coef K^2 with K = [phi]x
+    b2 = phi[0] ** 2 + phi[1] ** 2 + phi[2] ** 2
+    b = math.sqrt(b2)
+    if b < 1e-4:
+        coef = 1.0 / 12.0 + b2 / 720.0
+    else:
+        coef = 1.0 / b2 - (1.0 + math.cos(b)) / (2.0 * b * math.sin(min(b, math.pi - 1e-9)))
+    kx = np.zeros((3, 3))
+    kx[0, 1], kx[0, 2], kx[1, 0], kx[1, 2], kx[2, 0], kx[2, 1] = -phi[2], phi[1], phi[2], -phi[0], -phi[1], phi[0]
+    jri = np.empty((3, 3))
+    for r in range(3):
+        for c in range(3):
+            kk = 0.0
+            for m in range(3):
+                kk += kx[r, m] * kx[m, c]
+            jri[r, c] = (1.0 if r == c else 0.0) + 0.5 * kx[r, c] + coef * kk
+    h = np.empty((6, 4 * n))
+    for c in range(4 * n):
+        for r in range(3):
+            h[r, c] = jac[r, c]
+        for r in range(3):
+            h[3 + r, c] = jri[r, 0] * jac[3, c] + jri[r, 1] * jac[4, c] + jri[r, 2] * jac[5, c]
+    return res, h

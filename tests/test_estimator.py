@@ -141,3 +141,21 @@ def test_config_validation() -> None:
         EKFConfig(residual="quat")  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="iterations"):
         EKFConfig(iterations=0)
+
+
+def test_compiled_residual_matches_numpy(model: robots.RobotModel, rng: np.random.Generator) -> None:
+    fast = _filter(model, rng)
+    slow = EKF(model, fast.x, fast.P, fast.config, compiled=False)
+    sim = GeometricSimulator(model, GeometricNoise(), rng)
+    for _ in range(20):
+        q = model.random_joints(rng)
+        obs = sim.observe(q)
+        r1, h1, _ = fast.residual_and_jacobian(fast.x, q, obs)
+        r2, h2, _ = slow.residual_and_jacobian(fast.x, q, obs)
+        np.testing.assert_allclose(r1, r2, atol=1e-12)
+        np.testing.assert_allclose(h1, h2, atol=1e-10)
+    for _ in range(10):
+        q = model.random_joints(rng)
+        obs = sim.observe(q)
+        assert fast.step(q, obs).accepted and slow.step(q, obs).accepted
+    np.testing.assert_allclose(fast.x, slow.x, atol=1e-9)

@@ -24,7 +24,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.stats import chi2
 
-from common import dh
+from common import dh, kernels
 from common.observation import Observation
 from common.robots import RobotModel
 from common.rotations import angle_axis_from_matrix, left_jacobian_inv, right_jacobian_inv, so3_log
@@ -104,8 +104,11 @@ def predicted_measurement(model: RobotModel, x: Array, q: Array) -> tuple[Array,
 class EKF:
     """The filter; ``x`` and ``P`` are public so the planner can read them and checkpoints can store them."""
 
-    def __init__(self, model: RobotModel, x0: Array, p0: Array, config: EKFConfig | None = None) -> None:
+    def __init__(
+        self, model: RobotModel, x0: Array, p0: Array, config: EKFConfig | None = None, compiled: bool = True
+    ) -> None:
         self.model = model
+        self.compiled = compiled  # the numba kernel for the so3 residual; False: the numpy reference
         self.config = config or EKFConfig()
         self.x = np.array(x0, dtype=float)
         self.P = np.array(p0, dtype=float)
@@ -124,6 +127,9 @@ class EKF:
 
     def residual_and_jacobian(self, x: Array, q: Array, obs: Observation) -> tuple[Array, Array, Array]:
         """Residual ``z - h(x)``, the measurement Jacobian ``H = dh/dx`` and the measurement covariance."""
+        if self.config.residual == "so3" and self.compiled:
+            r, h = kernels.so3_residual(q, x, self.model.base, self.model.tool, obs.position, obs.rotation)
+            return r, h, obs.covariance
         pose, jac = predicted_measurement(self.model, x, q)
         r_pos = obs.position - pose[:3, 3]
         if self.config.residual == "so3":
@@ -154,7 +160,8 @@ class EKF:
             self.n_rejected += 1
             return UpdateResult(False, bad)
         x_prior, p_prior = self.x, self.P
-        p_inv = None
+        p_inv: Array | None = None
+        cov_inv: Array | None = None
         x_iter = x_prior.copy()
         nis = float("nan")
         first = np.zeros(0)
@@ -180,13 +187,16 @@ class EKF:
                 x_iter = x_next
                 break
             # Gauss-Newton step on the MAP cost of this sample; halve it while the cost does not drop.
-            if p_inv is None:
-                p_inv = np.linalg.inv(p_prior)
-            cost_now = _map_cost(residual, cov, x_iter - x_prior, p_inv)
+            # (The measurement covariance is the same at every linearisation point of one sample.)
+            if p_inv is None or cov_inv is None:
+                p_inv = np.asarray(np.linalg.inv(p_prior), dtype=float)
+                cov_inv = np.asarray(np.linalg.inv(cov), dtype=float)
+            assert p_inv is not None and cov_inv is not None
+            cost_now = _map_cost(residual, cov_inv, x_iter - x_prior, p_inv)
             step = x_next - x_iter
             for _ in range(6):
                 r_try, h_try, cov_try = self.residual_and_jacobian(x_iter + step, q, obs)
-                if _map_cost(r_try, cov_try, x_iter + step - x_prior, p_inv) <= cost_now:
+                if _map_cost(r_try, cov_inv, x_iter + step - x_prior, p_inv) <= cost_now:
                     break
                 step = 0.5 * step
             x_iter = x_iter + step
@@ -235,9 +245,9 @@ class EKF:
         self.n_rejected = int(state["n_rejected"])
 
 
-def _map_cost(residual: Array, cov: Array, dx: Array, p_inv: Array) -> float:
+def _map_cost(residual: Array, cov_inv: Array, dx: Array, p_inv: Array) -> float:
     """The negative log-posterior of one sample (up to a constant): measurement term plus prior term."""
-    return float(residual @ np.linalg.solve(cov, residual) + dx @ p_inv @ dx)
+    return float(residual @ cov_inv @ residual + dx @ p_inv @ dx)
 
 
 def _invalid_input(q: Array, obs: Observation, n_joints: int) -> str:
