@@ -112,6 +112,10 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--connect", action="append", default=None, help="also publish its outputs via this endpoint")
     rep.add_argument("--tolerance", type=float, default=1e-9, help="largest allowed difference from the recording")
 
+    bench = sub.add_parser("bench", help="speed and memory figures against their targets and baselines")
+    bench.add_argument("--full", action="store_true", help="also the protocol-sized figures (minutes)")
+    bench.add_argument("--out", type=Path, default=Path("results/bench.json"))
+
     der = sub.add_parser("derive-dh", help="derive the URDF right arm's DH table with Pinocchio and check it")
     der.add_argument("--check", type=int, default=1000, help="random configurations for the check")
     der.add_argument("--write", action="store_true", help="store it as the 'urdf' robot model")
@@ -331,6 +335,15 @@ def cmd_up(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bench(args: argparse.Namespace) -> int:
+    from bodyschema.bench import format_table, run_bench
+
+    figures = run_bench(args.full, args.out)
+    print(format_table(figures))
+    print(f"written to {args.out}")
+    return 0
+
+
 def cmd_record(args: argparse.Namespace) -> int:
     import zenoh
 
@@ -417,6 +430,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "up": cmd_up,
         "record": cmd_record,
         "report": cmd_report,
+        "bench": cmd_bench,
         "export": cmd_export,
         "replay": cmd_replay,
     }

@@ -45,6 +45,8 @@ def json_schema(cls: type[Message]) -> dict[str, Any]:
             for n in reversed(spec.shape):
                 item = {"type": "array", "items": item, "minItems": n, "maxItems": n}
             props[f.name] = item
+        elif spec.kind == "f8":
+            props[f.name] = {"type": "string", "contentEncoding": "base64", "description": f"float64 {spec.shape}"}
         elif spec.kind == "list":
             props[f.name] = {"type": "array"}
         else:

@@ -9,6 +9,8 @@ and finiteness. Anything else raises :class:`MessageError` with a one-line reaso
 
 from __future__ import annotations
 
+import base64
+import binascii
 import json
 import math
 import re
@@ -34,7 +36,8 @@ class MessageError(ValueError):
 
 @dataclass(frozen=True)
 class Spec:
-    """How one field is checked: ``kind`` is str, int, float, bool or array (with ``shape``)."""
+    """How one field is checked: ``kind`` is str, int, float, bool, array (nested lists with ``shape``) or
+    f8 (base64 of little-endian float64 bytes with ``shape``: exact and cheap for large arrays)."""
 
     kind: str
     shape: tuple[int, ...] = ()
@@ -66,6 +69,18 @@ def _check(name: str, spec: Spec, value: Any) -> Any:
         if not (spec.lo <= value <= spec.hi):
             raise MessageError(f"field {name!r} must be in [{spec.lo:g}, {spec.hi:g}]")
         return float(value)
+    if spec.kind == "f8":
+        # a large array as base64 of its little-endian float64 bytes: exact, and far cheaper than JSON numbers
+        if not isinstance(value, str) or len(value) > 4 * MAX_JSON_BYTES // 3:
+            raise MessageError(f"field {name!r} must be a base64 string of float64 values")
+        try:
+            raw = base64.b64decode(value, validate=True)
+        except (binascii.Error, ValueError):
+            raise MessageError(f"field {name!r} is not valid base64") from None
+        n = int(np.prod(spec.shape))
+        if len(raw) != 8 * n:
+            raise MessageError(f"field {name!r} holds {len(raw) // 8} values, expected {n} (shape {spec.shape})")
+        value = np.frombuffer(raw, dtype="<f8").reshape(spec.shape).astype(float)
     # arrays: nested lists of numbers with an exact shape
     try:
         arr = np.array(value, dtype=float)
@@ -80,7 +95,9 @@ def _check(name: str, spec: Spec, value: Any) -> Any:
     return arr
 
 
-def _to_json(value: Any) -> Any:
+def _to_json(value: Any, spec: Spec | None = None) -> Any:
+    if spec is not None and spec.kind == "f8":
+        return base64.b64encode(np.ascontiguousarray(value, dtype="<f8").tobytes()).decode()
     if isinstance(value, np.ndarray):
         return value.tolist()
     if isinstance(value, np.floating | np.integer):
@@ -104,7 +121,7 @@ class Message:
     def encode(self) -> bytes:
         body: dict[str, Any] = {"type": type(self).__name__, "v": SCHEMA_VERSION}
         for f in fields(self):
-            body[f.name] = _to_json(getattr(self, f.name))
+            body[f.name] = _to_json(getattr(self, f.name), self.SPECS.get(f.name))
         return json.dumps(body, separators=(",", ":"), allow_nan=False).encode()
 
     @classmethod
@@ -239,7 +256,7 @@ class Estimate(Message):
         "seq": _SEQ,
         "q": _Q,
         "x": Spec("array", (28,), -100.0, 100.0),
-        "P": Spec("array", (28, 28), -1e6, 1e6),
+        "P": Spec("f8", (28, 28), -1e6, 1e6),
         "n_updates": _SEQ,
         "n_rejected": _SEQ,
         "last_accepted": Spec("bool"),

@@ -7,6 +7,8 @@ after the fact, by a process that never saw it live.
 
 from __future__ import annotations
 
+import base64
+import binascii
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -44,28 +46,47 @@ class RunRecord:
         return [s for s, ok in zip(self.samples, self.accepted, strict=True) if ok]
 
 
-def sample_to_json(s: Sample, accepted: bool, reason: str) -> dict[str, Any]:
+def encode_array(a: Array, compact: bool) -> Any:
+    """Nested lists (readable), or base64 of the float64 bytes (exact and ~100x faster to write)."""
+    if not compact:
+        return np.asarray(a).tolist()
+    a = np.ascontiguousarray(a, dtype="<f8")
+    return {"shape": list(a.shape), "f8": base64.b64encode(a.tobytes()).decode()}
+
+
+def decode_array(v: Any) -> Array:
+    if isinstance(v, dict):
+        raw = base64.b64decode(v["f8"], validate=True)
+        shape = tuple(int(n) for n in v["shape"])
+        if len(raw) != 8 * int(np.prod(shape)):
+            raise ValueError("array payload does not match its shape")
+        return np.frombuffer(raw, dtype="<f8").reshape(shape).astype(float)
+    return np.asarray(v, dtype=float)
+
+
+def sample_to_json(s: Sample, accepted: bool, reason: str, compact: bool = False) -> dict[str, Any]:
     return {
-        "q": s.q.tolist(),
-        "position": s.obs.position.tolist(),
-        "rotation": s.obs.rotation.tolist(),
-        "covariance": s.obs.covariance.tolist(),
+        "q": encode_array(s.q, compact),
+        "position": encode_array(s.obs.position, compact),
+        "rotation": encode_array(s.obs.rotation, compact),
+        "covariance": encode_array(s.obs.covariance, compact),
         "accepted": accepted,
         "reason": reason,
     }
 
 
-def to_json(rec: RunRecord) -> dict[str, Any]:
+def to_json(rec: RunRecord, compact: bool = False) -> dict[str, Any]:
+    samples = zip(rec.samples, rec.accepted, rec.reasons, strict=True)
     return {
         "kind": KIND,
         "version": 1,
         "settings": rec.settings,
-        "x0": rec.x0.tolist(),
-        "p0": rec.p0.tolist(),
-        "q0": rec.q0.tolist(),
-        "samples": [sample_to_json(s, a, r) for s, a, r in zip(rec.samples, rec.accepted, rec.reasons, strict=True)],
-        "x": rec.x.tolist(),
-        "P": rec.P.tolist(),
+        "x0": encode_array(rec.x0, compact),
+        "p0": encode_array(rec.p0, compact),
+        "q0": encode_array(rec.q0, compact),
+        "samples": [sample_to_json(s, a, r, compact) for s, a, r in samples],
+        "x": encode_array(rec.x, compact),
+        "P": encode_array(rec.P, compact),
         "rows": rec.rows,
         "wall_s": rec.wall_s,
     }
@@ -76,25 +97,38 @@ def from_json(data: dict[str, Any]) -> RunRecord:
         raise ValueError("not a bodyschema run file (kind/version)")
     samples, accepted, reasons = [], [], []
     for s in data["samples"]:
-        obs = Observation(
-            np.asarray(s["position"], float), np.asarray(s["rotation"], float), np.asarray(s["covariance"], float)
-        )
-        samples.append(Sample(np.asarray(s["q"], float), obs))
+        obs = Observation(decode_array(s["position"]), decode_array(s["rotation"]), decode_array(s["covariance"]))
+        samples.append(Sample(decode_array(s["q"]), obs))
         accepted.append(bool(s["accepted"]))
         reasons.append(str(s["reason"]))
     return RunRecord(
         dict(data["settings"]),
-        np.asarray(data["x0"], float),
-        np.asarray(data["p0"], float),
-        np.asarray(data["q0"], float),
+        decode_array(data["x0"]),
+        decode_array(data["p0"]),
+        decode_array(data["q0"]),
         samples,
         accepted,
         reasons,
-        np.asarray(data["x"], float),
-        np.asarray(data["P"], float),
+        decode_array(data["x"]),
+        decode_array(data["P"]),
         list(data.get("rows", [])),
         float(data.get("wall_s", float("nan"))),
     )
+
+
+def read_journal(path: Path, n: int) -> list[dict[str, Any]]:
+    """The first ``n`` sample lines of an estimator journal (a torn line after them is ignored)."""
+    lines: list[dict[str, Any]] = []
+    if n == 0:
+        return lines
+    with path.open() as fh:
+        for raw in fh:
+            if len(lines) == n:
+                break
+            lines.append(json.loads(raw))
+    if len(lines) < n:
+        raise ValueError(f"journal {path} holds {len(lines)} samples, the state says {n}")
+    return lines
 
 
 def load(path: Path) -> RunRecord:
@@ -109,9 +143,13 @@ def load(path: Path) -> RunRecord:
         raise ValueError(f"{path} is not JSON: {exc.msg}") from None
     if not isinstance(data, dict):
         raise ValueError(f"{path} is not a run file")
-    if "run" in data and data.get("kind") != KIND:  # an estimator checkpoint wraps the run record
-        data = data["run"]
+    if "run" in data and data.get("kind") != KIND:  # an estimator checkpoint: header + sample journal
+        try:
+            samples = read_journal(path.with_name(str(data["journal"])), len(data["seqs"]))
+        except (OSError, KeyError, ValueError) as exc:
+            raise ValueError(f"{path}: cannot read its sample journal ({exc})") from None
+        data = {**data["run"], "samples": samples}
     try:
         return from_json(data)
-    except (KeyError, TypeError, ValueError) as exc:
+    except (KeyError, TypeError, ValueError, binascii.Error) as exc:
         raise ValueError(f"{path}: not a usable run file ({exc})") from None

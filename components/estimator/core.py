@@ -234,8 +234,8 @@ class EKF:
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Restore :meth:`state_dict` output; refuses shapes or values that do not fit this filter."""
-        x = np.asarray(state["x"], dtype=float)
-        p = np.asarray(state["P"], dtype=float)
+        x = np.array(state["x"], dtype=float)
+        p = np.array(state["P"], dtype=float)
         if x.shape != self.x.shape or p.shape != self.P.shape:
             raise ValueError("checkpoint shapes do not match the model")
         if not (np.all(np.isfinite(x)) and np.all(np.isfinite(p))):

@@ -11,13 +11,12 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import threading
 import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
-
-import numpy as np
 
 from common import run_start, runfile
 from common.keys import Keys
@@ -99,49 +98,72 @@ class EstimatorService:
         self.latest = self._estimate().encode()
 
     # -- state ------------------------------------------------------------------------------------------
+    # The checkpoint is two files: a small state file rewritten atomically after every sample, and a
+    # journal of the samples with one line appended per sample (rewriting every sample each time would
+    # cost O(samples) per update). The state's last_seq says how many journal lines are valid.
+    @property
+    def journal_path(self) -> Path | None:
+        return None if self.state_path is None else self.state_path.with_suffix(".samples.jsonl")
+
     def _load(self, path: Path) -> None:
         try:
             state = json.loads(path.read_text())
             if state["run_id"] != self.run_id:
                 raise ValueError(f"checkpoint is of run {state['run_id']!r}, not {self.run_id!r}")
-            self.ekf.load_state_dict(state["ekf"])
+            ekf = state["ekf"]
+            self.ekf.load_state_dict({**ekf, "x": runfile.decode_array(ekf["x"]), "P": runfile.decode_array(ekf["P"])})
             self.last_seq = int(state["last_seq"])
-            self.last_q = np.asarray(state["last_q"], dtype=float)
+            self.last_q = runfile.decode_array(state["last_q"])
             self.last_accepted, self.last_reason = bool(state["last_accepted"]), str(state["last_reason"])
             self.seqs = [int(v) for v in state["seqs"]]
-            record = runfile.from_json(state["run"])
+            lines = runfile.read_journal(self.journal_path, len(self.seqs))  # type: ignore[arg-type]
+            record = runfile.from_json({**state["run"], "samples": lines})
             self.samples, self.accepted, self.reasons = record.samples, record.accepted, record.reasons
-            if len(self.samples) != len(self.seqs):
-                raise ValueError("checkpoint samples and sequence numbers disagree")
+            # A kill between the journal append and the state write leaves one line too many: drop it.
+            atomic_write(self.journal_path, "".join(json.dumps(line) + "\n" for line in lines).encode())  # type: ignore[arg-type]
         except (OSError, ValueError, KeyError, TypeError) as exc:
             raise ConfigError(f"cannot resume from checkpoint {path}: {exc}") from None
         log.info("resumed run %s from %s at sample %d", self.run_id, path, self.last_seq)
 
-    def _checkpoint(self) -> None:
-        if self.state_path is None:
+    def _checkpoint(self, sample: dict[str, Any] | None) -> None:
+        if self.state_path is None or self.journal_path is None:
             return
+        if sample is not None:
+            self.state_path.parent.mkdir(parents=True, exist_ok=True)
+            with open(self.journal_path, "ab") as fh:
+                fh.write((json.dumps(sample) + "\n").encode())
+                fh.flush()
+                os.fsync(fh.fileno())
+        header = runfile.to_json(self.record(with_samples=False), compact=True)
+        ekf_state = {
+            "x": header["x"],
+            "P": header["P"],
+            "n_updates": self.ekf.n_updates,
+            "n_rejected": self.ekf.n_rejected,
+        }
         state = {
             "run_id": self.run_id,
-            "ekf": self.ekf.state_dict(),
+            "ekf": ekf_state,
             "last_seq": self.last_seq,
-            "last_q": self.last_q.tolist(),
+            "last_q": runfile.encode_array(self.last_q, True),
             "last_accepted": self.last_accepted,
             "last_reason": self.last_reason,
             "seqs": self.seqs,
-            "run": runfile.to_json(self.record()),
+            "run": header,
+            "journal": self.journal_path.name,
         }
         atomic_write(self.state_path, json.dumps(state).encode())
 
-    def record(self) -> runfile.RunRecord:
+    def record(self, with_samples: bool = True) -> runfile.RunRecord:
         """The run so far in the run-file format (what ``bodyschema report`` and ``export`` read)."""
         return runfile.RunRecord(
             dict(self.run_settings),
             self.x0,
             self.p0,
             self.q0,
-            list(self.samples),
-            list(self.accepted),
-            list(self.reasons),
+            list(self.samples) if with_samples else [],
+            list(self.accepted) if with_samples else [],
+            list(self.reasons) if with_samples else [],
             self.ekf.x.copy(),
             self.ekf.P.copy(),
         )
@@ -204,10 +226,11 @@ class EstimatorService:
             self.last_seq, self.last_q = obs.seq, obs.q.copy()
             self.last_accepted, self.last_reason = accepted, reason
             self.seqs.append(obs.seq)
-            self.samples.append(Sample(obs.q.copy(), Observation(obs.position, obs.rotation, obs.covariance)))
+            sample = Sample(obs.q.copy(), Observation(obs.position, obs.rotation, obs.covariance))
+            self.samples.append(sample)
             self.accepted.append(accepted)
             self.reasons.append(reason)
-        self._checkpoint()
+        self._checkpoint(runfile.sample_to_json(sample, accepted, reason, compact=True))
         self.latest = self._estimate().encode()
         if self.last_seq == self.samples_wanted:
             self.refined = self.refine_now()

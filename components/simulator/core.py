@@ -27,4 +27,6 @@ class GeometricSimulator:
     def observe(self, q: Array, rng: np.random.Generator | None = None) -> Observation:
         """One noisy observation of the hand at joints ``q``; the noise comes from ``rng`` (or the own stream)."""
         position, rotation = self.noise.sample(self.true_pose(q), self.rng if rng is None else rng)
-        return Observation(position, rotation, self.noise.covariance(rotation))
+        pose = np.eye(4)
+        pose[:3, :3] = rotation
+        return Observation(position, rotation, self.noise.pose_covariance(pose[None])[0])
