@@ -19,7 +19,7 @@ def test_square_wave_1d_like_fig_3_7() -> None:
     visible = (xs % 0.5) < 0.25  # square wave: seen on [0, .25) and [.5, .75)
     for x, v in zip(xs, visible, strict=True):
         model.add(np.array([x]), bool(v))
-    eta = model.success_probability(xs[:, None])
+    eta = model.success_probability(xs[:, None], fast=False)  # the exact float64 formula
     # At a training point the kernel is sigma = 1: eta = (S + 1) / (S + U + 2) plus the neighbours' pull.
     assert np.all(eta[visible] > 0.6) and np.all(eta[~visible] < 0.4)
     # Exactly at the first point, with the neighbours' weights by hand:
@@ -45,3 +45,13 @@ def test_bad_parameters_are_refused() -> None:
         OcclusionModel(length_scale=0.0)
     with pytest.raises(ValueError):
         OcclusionModel(a0=0.0, b0=0.0)
+
+
+def test_fast_probability_matches_the_reference() -> None:
+    rng = np.random.default_rng(1)
+    model = OcclusionModel(length_scale=np.full(7, 0.2))
+    for _ in range(300):
+        u = rng.random(7)
+        model.add(u, bool(u[0] > 0.4))
+    cand = rng.random((50, 7))
+    np.testing.assert_allclose(model.success_probability(cand), model.success_probability(cand, fast=False), atol=1e-5)

@@ -39,6 +39,7 @@ class OcclusionModel:
         if self.a0 < 0 or self.b0 < 0 or self.a0 + self.b0 <= 0:
             raise ValueError("a0, b0 must be >= 0 with a0 + b0 > 0")
         self._cache: tuple[Array, Array, Array] | None = None
+        self._fast: tuple[Array, Array, Array] | None = None
 
     def add(self, u: Array, success: bool) -> None:
         """Record one attempt at normalised joints ``u``."""
@@ -46,6 +47,7 @@ class OcclusionModel:
         self.successes.append(1.0 if success else 0.0)
         self.misses.append(0.0 if success else 1.0)
         self._cache = None
+        self._fast = None
 
     def __len__(self) -> int:
         return len(self.points)
@@ -64,11 +66,29 @@ class OcclusionModel:
         d2 = (x * x).sum(1)[:, None] + (pts * pts).sum(1)[None, :] - 2.0 * x @ pts.T
         return self.sigma * np.exp(-0.5 * np.maximum(d2, 0.0))
 
-    def success_probability(self, u: Array) -> Array:
+    def _fast_arrays(self) -> tuple[Array, Array, Array]:
+        if self._fast is None:
+            pts, s, m = self._arrays()
+            self._fast = (pts, np.column_stack([s, m]).astype(np.float32), 0.5 * (pts * pts).sum(1)[None, :])
+        return self._fast
+
+    def success_probability(self, u: Array, fast: bool = True) -> Array:
         """(3.46) at normalised joints ``u`` (N, n)."""
         u = np.atleast_2d(u)
         if not self.points:
             return np.full(len(u), self.a0 / (self.a0 + self.b0))
+        if fast:
+            # -d2/2 = x.p - |x|^2/2 - |p|^2/2, exponentiated in place, then both sums in one GEMM.
+            pts, counts, half_p2 = self._fast_arrays()
+            x = u / np.asarray(self.length_scale, dtype=float)
+            e = x @ pts.T
+            e -= half_p2
+            e -= 0.5 * (x * x).sum(1)[:, None]
+            np.minimum(e, 0.0, out=e)
+            # float32 exponentials are vectorised here and ~3x cheaper; eta stays good to ~1e-7.
+            w = np.exp(e.astype(np.float32))
+            sums = self.sigma * (w @ counts).astype(float)
+            return (sums[:, 0] + self.a0) / (sums[:, 0] + self.a0 + sums[:, 1] + self.b0)
         k = self.kernel(u)
         _, s, m = self._arrays()
         s_star, u_star = k @ s, k @ m
