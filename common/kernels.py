@@ -467,3 +467,65 @@ def so3_residual(q: Array, x: Array, base: Array, tool: Array, position: Array, 
         for r in range(3):
             h[3 + r, c] = jri[r, 0] * jac[3, c] + jri[r, 1] * jac[4, c] + jri[r, 2] * jac[5, c]
     return res, h
+
+
+@njit(cache=True)
+def iterated_update_so3(
+    x_prior: Array,
+    p_prior: Array,
+    q: Array,
+    base: Array,
+    tool: Array,
+    position: Array,
+    rotation: Array,
+    cov: Array,
+    iterations: int,
+    gate: float,
+) -> tuple[Array, Array, float, Array, int]:
+    """The estimator's iterated update with the so3 residual (see components.estimator.core.EKF.update).
+
+    Returns (x, P, NIS of the first linearisation, first residual, status): status 0 accepted, 1 gated,
+    2 singular innovation covariance.
+    """
+    n = x_prior.shape[0]
+    cov_inv = np.linalg.inv(cov)
+    p_inv = np.linalg.inv(p_prior)
+    x_iter = x_prior.copy()
+    residual, h = so3_residual(q, x_iter, base, tool, position, rotation)
+    first = residual.copy()
+    nis = 0.0
+    gain = np.zeros((n, 6))
+    for it in range(iterations):
+        ph_t = p_prior @ h.T
+        s = h @ ph_t + cov
+        if np.linalg.det(s) <= 0.0:
+            return x_prior, p_prior, math.inf, first, 2
+        s_inv = np.linalg.inv(s)
+        if it == 0:
+            nis = float(residual @ s_inv @ residual)
+            if not nis <= gate:
+                return x_prior, p_prior, nis, first, 1
+        gain = ph_t @ s_inv
+        x_next = x_prior + gain @ (residual + h @ (x_iter - x_prior))
+        if it + 1 == iterations:
+            x_iter = x_next
+            break
+        dx = x_iter - x_prior
+        cost_now = residual @ cov_inv @ residual + dx @ p_inv @ dx
+        step = x_next - x_iter
+        r_try, h_try = so3_residual(q, x_iter + step, base, tool, position, rotation)
+        for _ in range(6):
+            dx_try = x_iter + step - x_prior
+            if r_try @ cov_inv @ r_try + dx_try @ p_inv @ dx_try <= cost_now:
+                break
+            step = 0.5 * step
+            r_try, h_try = so3_residual(q, x_iter + step, base, tool, position, rotation)
+        x_iter = x_iter + step
+        residual, h = r_try, h_try
+        if np.abs(step).max() < 1e-12:
+            break
+    gain = p_prior @ h.T @ np.linalg.inv(h @ p_prior @ h.T + cov)
+    ikh = np.eye(n) - gain @ h
+    p_new = ikh @ p_prior @ ikh.T + gain @ cov @ gain.T
+    p_new = 0.5 * (p_new + p_new.T)
+    return x_iter, p_new, nis, first, 0

@@ -159,6 +159,8 @@ class EKF:
         if bad:
             self.n_rejected += 1
             return UpdateResult(False, bad)
+        if self.compiled and self.config.residual == "so3":
+            return self._update_compiled(q, obs)
         x_prior, p_prior = self.x, self.P
         p_inv: Array | None = None
         cov_inv: Array | None = None
@@ -194,11 +196,12 @@ class EKF:
             assert p_inv is not None and cov_inv is not None
             cost_now = _map_cost(residual, cov_inv, x_iter - x_prior, p_inv)
             step = x_next - x_iter
+            r_try, h_try, cov_try = self.residual_and_jacobian(x_iter + step, q, obs)
             for _ in range(6):
-                r_try, h_try, cov_try = self.residual_and_jacobian(x_iter + step, q, obs)
                 if _map_cost(r_try, cov_inv, x_iter + step - x_prior, p_inv) <= cost_now:
                     break
                 step = 0.5 * step
+                r_try, h_try, cov_try = self.residual_and_jacobian(x_iter + step, q, obs)
             x_iter = x_iter + step
             residual, h, cov = r_try, h_try, cov_try
             if np.abs(step).max() < 1e-12:
@@ -207,6 +210,33 @@ class EKF:
         ikh = np.eye(x_prior.size) - gain @ h
         p_new = ikh @ p_prior @ ikh.T + gain @ cov @ gain.T
         p_new = 0.5 * (p_new + p_new.T)
+        return self._commit(x_iter, p_new, nis, first)
+
+    def _update_compiled(self, q: Array, obs: Observation) -> UpdateResult:
+        """The same iterated update as the numpy code below it, in one compiled call (so3 residual)."""
+        threshold = self.config.gate_threshold
+        x_new, p_new, nis, first, status = kernels.iterated_update_so3(
+            self.x,
+            self.P,
+            q,
+            self.model.base,
+            self.model.tool,
+            obs.position,
+            obs.rotation,
+            obs.covariance,
+            self.config.iterations,
+            np.inf if threshold is None else threshold,
+        )
+        if status == 1:
+            self.n_rejected += 1
+            return UpdateResult(False, f"gated: NIS {nis:.1f} > chi2 {threshold:.1f}", float(nis), first)
+        if status == 2:
+            self.n_rejected += 1
+            return UpdateResult(False, "innovation covariance is singular")
+        return self._commit(x_new, p_new, float(nis), first)
+
+    def _commit(self, x_iter: Array, p_new: Array, nis: float, first: Array) -> UpdateResult:
+        """Take the new state unless it holds a non-finite value or an indefinite covariance."""
         if not (np.all(np.isfinite(x_iter)) and np.all(np.isfinite(p_new))):
             self.n_rejected += 1
             return UpdateResult(False, "update would put a non-finite value into the state", nis, first)
