@@ -204,14 +204,18 @@ class RateLimitedLog:
             self.held[key] = self.held.get(key, 0) + 1
 
 
-def atomic_write(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` so a kill at any moment leaves the old file or the new one, never a torn one."""
+def atomic_write(path: Path, data: bytes, fsync: bool = True) -> None:
+    """Write ``data`` to ``path`` so a kill at any moment leaves the old file or the new one, never a torn one.
+
+    ``fsync`` also makes it survive a power loss (the rename alone survives a killed process).
+    """
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     with open(tmp, "wb") as fh:
         fh.write(data)
         fh.flush()
-        os.fsync(fh.fileno())
+        if fsync:
+            os.fsync(fh.fileno())
     os.replace(tmp, path)
 
 

@@ -100,7 +100,10 @@ class EstimatorService:
     # -- state ------------------------------------------------------------------------------------------
     # The checkpoint is two files: a small state file rewritten atomically after every sample, and a
     # journal of the samples with one line appended per sample (rewriting every sample each time would
-    # cost O(samples) per update). The state's last_seq says how many journal lines are valid.
+    # cost O(samples) per update). The state's last_seq says how many journal lines are valid. The journal
+    # line is fsynced before the state is replaced; the state is not fsynced: after a power loss the
+    # previous state may come back with a journal line too many, which loading drops, and the sample is
+    # applied again when the planner re-sends it (every decision and observation is deterministic).
     @property
     def journal_path(self) -> Path | None:
         return None if self.state_path is None else self.state_path.with_suffix(".samples.jsonl")
@@ -152,7 +155,7 @@ class EstimatorService:
             "run": header,
             "journal": self.journal_path.name,
         }
-        atomic_write(self.state_path, json.dumps(state).encode())
+        atomic_write(self.state_path, json.dumps(state).encode(), fsync=False)
 
     def record(self, with_samples: bool = True) -> runfile.RunRecord:
         """The run so far in the run-file format (what ``bodyschema report`` and ``export`` read)."""
