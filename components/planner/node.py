@@ -54,11 +54,24 @@ DEFAULTS: dict[str, Any] = {
     "delta": None,
     "evals": 2000,
     "criterion": "scaled",
+    "penalty_a": 0.0,
+    "penalty_b": 10.0,
     "prior": "diagonal",
     "retry_s": 3.0,
     "exit_when_done": True,
 }
-ALLOWED = COMMON_KEYS | {"method", "gamma", "delta", "evals", "criterion", "prior", "retry_s", "exit_when_done"}
+ALLOWED = COMMON_KEYS | {
+    "method",
+    "gamma",
+    "delta",
+    "evals",
+    "criterion",
+    "penalty_a",
+    "penalty_b",
+    "prior",
+    "retry_s",
+    "exit_when_done",
+}
 
 
 class PlannerService:
@@ -74,7 +87,11 @@ class PlannerService:
         self.model = start.truth
         try:
             cfg = PlannerConfig(
-                method=settings["method"], max_evals=int(settings["evals"]), criterion=settings["criterion"]
+                method=settings["method"],
+                max_evals=int(settings["evals"]),
+                criterion=settings["criterion"],
+                penalty_a=float(settings["penalty_a"]),
+                penalty_b=float(settings["penalty_b"]),
             )
             if settings["gamma"] is not None:
                 cfg = PlannerConfig(**{**cfg.__dict__, "gamma": float(settings["gamma"])})
@@ -92,7 +109,8 @@ class PlannerService:
             return None
         # The estimator's predict step adds Q before the update; the cost predicts from the same P + Q.
         p_pred = est.P + EKFConfig().process_var * np.eye(est.P.shape[0])
-        cost = ACost(self.model, est.x, p_pred, self.weights, self.noise.pose_covariance)
+        cfg = self.config
+        cost = ACost(self.model, est.x, p_pred, self.weights, self.noise.pose_covariance, cfg.penalty_a, cfg.penalty_b)
         seq = est.seq + 1
         decision = plan(self.model, cost, est.q, self.config, run_start.planner_rng(self.seed, 0, seq))
         return JointTarget(self.run_id, seq, decision.q, time.time())
