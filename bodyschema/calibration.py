@@ -17,7 +17,8 @@ from numpy.typing import NDArray
 
 from common import metrics, robots, run_start
 from common.noise import GeometricNoise
-from common.observation import Sample
+from common.observation import Observation, Sample
+from common.rotations import so3_exp
 from common.run_start import RunStart
 from components.estimator.core import EKF, EKFConfig, PriorKind, initial_covariance
 from components.estimator.refine import refine
@@ -40,6 +41,7 @@ class RunConfig:
     ekf: EKFConfig = field(default_factory=EKFConfig)
     noise: GeometricNoise = field(default_factory=GeometricNoise)
     seed: int = 0
+    outlier_fraction: float = 0.0  # gross outliers injected into the observations (flipped / wrong poses)
 
     def __post_init__(self) -> None:
         if not 1 <= self.samples <= 10_000:
@@ -48,6 +50,8 @@ class RunConfig:
             raise ValueError(f"n_test must be in 1..100000, not {self.n_test}")
         if self.linear_width_m < 0 or self.angular_width_deg < 0:
             raise ValueError("initial error widths must be >= 0")
+        if not 0.0 <= self.outlier_fraction < 1.0:
+            raise ValueError(f"outlier_fraction must be in [0, 1), not {self.outlier_fraction}")
 
 
 def draw_start(config: RunConfig, rep: int) -> RunStart:
@@ -87,6 +91,26 @@ def run_calibration(
     return run.rows
 
 
+def maybe_outlier(obs: Observation, fraction: float, rng: np.random.Generator) -> Observation:
+    """With probability ``fraction``, a gross ArUco-style error: the pose flipped or the corners wrong.
+
+    A flip turns the hand by 180 deg about an axis in the marker plane (IPPE's ambiguity) and moves it by
+    the marker's depth error; wrong corners put it 5-20 cm away with a rotation error of 20-90 deg.
+    """
+    if rng.random() >= fraction:
+        return obs
+    axis = rng.normal(size=3)
+    axis /= np.linalg.norm(axis)
+    if rng.random() < 0.5:
+        angle, offset = np.pi, rng.normal(0.0, 0.02, 3)
+    else:
+        angle = np.radians(rng.uniform(20, 90))
+        direction = rng.normal(size=3)
+        offset = direction / np.linalg.norm(direction) * rng.uniform(0.05, 0.20)
+    rotation = so3_exp(angle * axis) @ obs.rotation
+    return Observation(obs.position + offset, rotation, obs.covariance)
+
+
 def accepted_samples(run: CalibrationRun) -> list[Sample]:
     return [s for s, ok in zip(run.samples, run.accepted, strict=True) if ok]
 
@@ -116,6 +140,8 @@ def calibrate(config: RunConfig, planner: PlannerConfig, rep: int) -> Calibratio
         movement += metrics.joint_movement_deg(q, decision.q)
         q = decision.q
         obs = sim.observe(q, run_start.noise_rng(config.seed, rep, k))
+        if config.outlier_fraction:
+            obs = maybe_outlier(obs, config.outlier_fraction, np.random.default_rng([config.seed, rep, 3, k]))
         result = ekf.step(q, obs)
         t2 = time.perf_counter()
         samples.append(Sample(q.copy(), obs))

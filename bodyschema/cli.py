@@ -59,6 +59,8 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--ekf-iterations", type=int, default=5, help="re-linearisations per update (1 = plain EKF)")
     p.add_argument("--prior", choices=("diagonal", "thesis"), default="diagonal", help="P0 variant (3.22)")
     p.add_argument("--n-test", type=int, default=300, help="test configurations for the error metrics")
+    p.add_argument("--gate", type=float, default=None, help="chi-square gate probability (e.g. 0.999); 0: off")
+    p.add_argument("--outliers", type=float, default=0.0, help="fraction of gross outliers injected")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -144,11 +146,19 @@ def _configs(args: argparse.Namespace, method: str) -> tuple[RunConfig, PlannerC
             seed=args.seed,
             n_test=args.n_test,
             prior=args.prior,
-            ekf=EKFConfig(residual=args.residual, iterations=args.ekf_iterations),
+            ekf=EKFConfig(residual=args.residual, iterations=args.ekf_iterations, **_gate(args.gate)),
+            outlier_fraction=args.outliers,
         )
     except ValueError as exc:
         raise CliError(str(exc)) from None
     return run, planner
+
+
+def _gate(value: float | None) -> dict[str, Any]:
+    """--gate: None keeps the default, 0 turns the gate off, otherwise the chi-square probability."""
+    if value is None:
+        return {}
+    return {"gate_probability": None if value == 0 else value}
 
 
 def cmd_calibrate(args: argparse.Namespace) -> int:

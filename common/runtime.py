@@ -105,6 +105,10 @@ def load_settings(
         settings[key] = value
     try:
         Keys(str(settings.get("prefix", "bodyschema/icub")))
+        if "robot" in settings:
+            from common import robots
+
+            robots.get_model(str(settings["robot"]))  # an unknown name or a missing model file: stop here
     except ValueError as exc:
         raise ConfigError(str(exc)) from None
     return settings
