@@ -529,3 +529,27 @@ def iterated_update_so3(
     p_new = ikh @ p_prior @ ikh.T + gain @ cov @ gain.T
     p_new = 0.5 * (p_new + p_new.T)
     return x_iter, p_new, nis, first, 0
+
+
+def warm_up() -> None:
+    """Compile every kernel once (numba caches the machine code beside this file for later processes)."""
+    from common import robots
+
+    model = robots.thesis_model()
+    q = np.zeros((2, 7))
+    poses, jac = pose_jacobian_batch(q, model.x, model.base, model.tool)
+    cov = geometric_covariance_batch(poses, 0.002, 0.08, 0.087, 1e-10)
+    p = np.eye(28) * 1e-4
+    aopt_gain_batch(jac, p, p, cov)
+    lmin = np.zeros(4, dtype=np.int64)
+    levels = np.zeros((4, 7), dtype=np.int64)
+    centres = np.full((4, 7), 0.5)
+    values = np.zeros(4)
+    sel = direct_l_select(lmin, values, 1)
+    pair_rect, pair_dim, batch = direct_sample(sel, levels, centres, 2)
+    direct_divide(sel, pair_rect, pair_dim, batch, np.zeros(len(batch)), levels, lmin, centres, values, 1)
+    iterated_update_so3(model.x, p, q[0], model.base, model.tool, poses[0, :3, 3], poses[0, :3, :3], cov[0], 2, 1e9)
+
+
+if __name__ == "__main__":
+    warm_up()
