@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 
@@ -52,14 +53,10 @@ valid = JointTarget("r1", 1, np.zeros(7), 1.0).encode()
 @given(st.binary(max_size=2048))
 def test_random_bytes_never_crash_a_decoder(payload: bytes) -> None:
     for cls in (*MESSAGE_TYPES.values(), CameraFrame):
-        try:
+        with contextlib.suppress(MessageError):
             cls.decode(payload)
-        except MessageError:
-            pass
-    try:
+    with contextlib.suppress(MessageError):
         decode_any(payload)
-    except MessageError:
-        pass
 
 
 json_values = st.recursive(
@@ -93,10 +90,8 @@ def test_mutated_fields_are_refused_or_valid(field: str, value: object, mode: in
 def test_corrupted_bytes_of_a_valid_payload(position: int, byte: int) -> None:
     payload = bytearray(valid)
     payload[position] = byte
-    try:
+    with contextlib.suppress(MessageError):
         JointTarget.decode(bytes(payload))
-    except MessageError:
-        pass
     try:
         HandObservation.decode(bytes(payload[: position + 1]))  # truncations
     except MessageError:
