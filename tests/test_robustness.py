@@ -92,7 +92,5 @@ def test_corrupted_bytes_of_a_valid_payload(position: int, byte: int) -> None:
     payload[position] = byte
     with contextlib.suppress(MessageError):
         JointTarget.decode(bytes(payload))
-    try:
+    with contextlib.suppress(MessageError):
         HandObservation.decode(bytes(payload[: position + 1]))  # truncations
-    except MessageError:
-        pass
