@@ -21,7 +21,7 @@ from common.observation import Observation, Sample
 from common.rotations import so3_exp
 from common.run_start import RunStart
 from components.estimator.core import EKF, EKFConfig, PriorKind, initial_covariance
-from components.estimator.refine import refine
+from components.estimator.refine import identifiability, refine
 from components.planner.core import ACost, PlannerConfig, criterion_weights, plan
 from components.simulator.core import GeometricSimulator
 
@@ -87,7 +87,15 @@ def run_calibration(
         result = refine(run.ekf, run.start.x0, run.p0, accepted_samples(run), config.ekf.gate_threshold)
         truth = run.start.truth
         pos, ori = metrics.pose_errors(truth, truth.x, result.x_refined, run.start.q_test)
-        run.rows[-1].update(pos_refined_mm=pos, ori_refined_deg=ori)
+        ident = identifiability(run.ekf, result.x_refined, accepted_samples(run), np.sqrt(np.diag(run.p0)))
+        run.rows[-1].update(
+            pos_refined_mm=pos,
+            ori_refined_deg=ori,
+            rank=ident.rank,
+            condition=ident.condition,
+            o1=ident.o1,
+            o3=ident.o3,
+        )
     return run.rows
 
 

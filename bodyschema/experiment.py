@@ -40,6 +40,10 @@ CSV_COLUMNS = (
     "rejected",
     "pos_refined_mm",
     "ori_refined_deg",
+    "rank",
+    "condition",
+    "o1",
+    "o3",
 )
 
 
@@ -241,6 +245,10 @@ def summarise(rows: Sequence[dict[str, Any]], checkpoints: Sequence[int] = (10, 
                 "pos_refined_median_mm": float(np.median([r["pos_refined_mm"] for r in finals])),
                 "ori_online_median_deg": float(np.median([r["ori_err_deg"] for r in finals])),
                 "ori_refined_median_deg": float(np.median([r["ori_refined_deg"] for r in finals])),
+                "rank_min": int(min(r["rank"] for r in finals)),
+                "condition_median": float(np.median([r["condition"] for r in finals])),
+                "o1_median": float(np.median([r["o1"] for r in finals])),
+                "o3_median": float(np.median([r["o3"] for r in finals])),
             }
         table[label] = entry
     comparisons: dict[str, Any] = {}
@@ -298,7 +306,8 @@ def format_summary(summary: dict[str, Any]) -> str:
             lines.append(
                 f"- {label}, final iteration, median of {f['runs']} runs: online {f['pos_online_median_mm']:.2f} mm / "
                 f"{f['ori_online_median_deg']:.2f} deg, refined {f['pos_refined_median_mm']:.2f} mm / "
-                f"{f['ori_refined_median_deg']:.2f} deg"
+                f"{f['ori_refined_median_deg']:.2f} deg; poses: rank >= {f['rank_min']}, condition "
+                f"{f['condition_median']:.3g}, O1 {f['o1_median']:.3g}, O3 {f['o3_median']:.3g}"
             )
     for name, c in summary["comparisons"].items():
         lines.append(f"- {name}: " + ", ".join(f"{k}={_fmt(v)}" for k, v in c.items()))
