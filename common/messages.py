@@ -34,6 +34,12 @@ class MessageError(ValueError):
     """A payload that is not a valid message; the text says why, on one line."""
 
 
+def _short(value: Any, limit: int = 40) -> str:
+    """A value as it may appear in a log line: repr, cut to ``limit`` characters, on one line."""
+    text = repr(value).replace("\n", " ")
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
 @dataclass(frozen=True)
 class Spec:
     """How one field is checked: ``kind`` is str, int, float, bool, array (nested lists with ``shape``) or
@@ -51,7 +57,7 @@ def _check(name: str, spec: Spec, value: Any) -> Any:
         if not isinstance(value, str) or len(value) > 256:
             raise MessageError(f"field {name!r} must be a string of at most 256 characters")
         if spec.choices and value not in spec.choices:
-            raise MessageError(f"field {name!r} must be one of {list(spec.choices)}, not {value!r}")
+            raise MessageError(f"field {name!r} must be one of {list(spec.choices)}, not {_short(value)}")
         if name == "run_id" and not _RUN_ID_RE.match(value):
             raise MessageError("field 'run_id' must be 1-64 characters of letters, digits, '.', '_' or '-'")
         return value
@@ -128,7 +134,7 @@ class Message:
     def decode(cls: type[M], payload: bytes | bytearray | memoryview) -> M:
         data = parse_json(payload)
         if data.get("type") != cls.__name__:
-            raise MessageError(f"expected a {cls.__name__} message, got type {data.get('type')!r}")
+            raise MessageError(f"expected a {cls.__name__} message, got type {_short(data.get('type'))}")
         _check_version(data)
         return cls._from_fields(data, exclude=("type", "v"))
 
@@ -166,7 +172,7 @@ def parse_json(payload: bytes | bytearray | memoryview) -> dict[str, Any]:
 def _check_version(data: dict[str, Any]) -> None:
     v = data.get("v")
     if v != SCHEMA_VERSION or isinstance(v, bool):
-        raise MessageError(f"unsupported schema version {v!r} (this build speaks {SCHEMA_VERSION})")
+        raise MessageError(f"unsupported schema version {_short(v)} (this build speaks {SCHEMA_VERSION})")
 
 
 _SEQ = Spec("int", lo=0, hi=MAX_SEQ)
@@ -290,7 +296,7 @@ class History(Message):
     def decode(cls, payload: bytes | bytearray | memoryview) -> History:
         data = parse_json(payload)
         if data.get("type") != cls.__name__:
-            raise MessageError(f"expected a History message, got type {data.get('type')!r}")
+            raise MessageError(f"expected a History message, got type {_short(data.get('type'))}")
         _check_version(data)
         if set(data) != {"type", "v", "run_id", "seqs", "accepted", "reasons"}:
             raise MessageError("History: wrong fields")
@@ -362,7 +368,7 @@ class CameraFrame:
             raise MessageError("camera frame header length is out of range")
         data = parse_json(raw[8 : 8 + n_head])
         if data.get("type") != "CameraFrame":
-            raise MessageError(f"expected a CameraFrame, got type {data.get('type')!r}")
+            raise MessageError(f"expected a CameraFrame, got type {_short(data.get('type'))}")
         _check_version(data)
         if set(data) - {"type", "v"} != set(cls._HEADER):
             raise MessageError("CameraFrame: wrong header fields")
@@ -387,5 +393,5 @@ def decode_any(payload: bytes | bytearray | memoryview) -> Message | CameraFrame
         return CameraFrame.decode(raw)
     kind = parse_json(raw).get("type")
     if not isinstance(kind, str) or kind not in MESSAGE_TYPES:
-        raise MessageError(f"unknown message type {kind!r}")
+        raise MessageError(f"unknown message type {_short(kind)}")
     return MESSAGE_TYPES[kind].decode(raw)

@@ -189,7 +189,11 @@ class Inbox:
 
 
 class RateLimitedLog:
-    """One log line per reason at most every ``period`` seconds, with a count of the ones held back."""
+    """One log line per kind of reason at most every ``period`` seconds, with a count of those held back.
+
+    The kind is the reason's first three words ("field 'q' has", "expected a Estimate", ...), so a flood
+    of garbage produces a handful of lines, not one per payload.
+    """
 
     def __init__(self, logger: logging.Logger, period: float = 5.0) -> None:
         self.logger, self.period = logger, period
@@ -198,7 +202,7 @@ class RateLimitedLog:
 
     def warning(self, reason: str, *detail: object) -> None:
         now = time.monotonic()
-        key = reason.split(":")[0]
+        key = " ".join(reason.split()[:3])
         if now - self.last.get(key, -1e9) >= self.period:
             held = self.held.pop(key, 0)
             suffix = f" (+{held} similar)" if held else ""
