@@ -2,6 +2,8 @@
 #   docker compose up                 (with a Docker engine)
 #   bodyschema up                     (without one: the same services as local processes)
 # Every component reads BODYSCHEMA_<SETTING> from its environment; flags in `command` come on top.
+# The router requires a user and password and enforces an ACL (deploy/router.json5, made by
+# common/access.py): make the credentials first with `bodyschema credentials secrets` (never committed).
 
 x-component: &component
   build: .
@@ -24,13 +26,21 @@ x-component: &component
 services:
   router:
     image: eclipse/zenoh:1.10.2
-    command: ["--listen", "tcp/0.0.0.0:7447", "--no-multicast-scouting"]
+    command: ["-c", "/config/router.json5"]
+    volumes:
+      - ./deploy/router.json5:/config/router.json5:ro
+      - ./secrets/router.dictionary:/secrets/router.dictionary:ro
     ports:
       - "7447:7447"
     restart: unless-stopped
 
   estimator:
     <<: *component
+    environment:
+      <<: *environment
+      BODYSCHEMA_USER: estimator
+      BODYSCHEMA_PASSWORD_FILE: /run/secrets/estimator
+    secrets: [estimator]
     command: ["python", "-m", "components.estimator", "--state-dir", "/data/state"]
 
   simulator:
@@ -38,10 +48,20 @@ services:
     depends_on:
       - router
       - estimator
+    environment:
+      <<: *environment
+      BODYSCHEMA_USER: simulator
+      BODYSCHEMA_PASSWORD_FILE: /run/secrets/simulator
+    secrets: [simulator]
     command: ["python", "-m", "components.simulator", "--setting", "geometric"]
 
   vision:
     <<: *component
+    environment:
+      <<: *environment
+      BODYSCHEMA_USER: vision
+      BODYSCHEMA_PASSWORD_FILE: /run/secrets/vision
+    secrets: [vision]
     command: ["python", "-m", "components.vision"]
 
   planner:
@@ -50,7 +70,22 @@ services:
       - router
       - estimator
       - simulator
+    environment:
+      <<: *environment
+      BODYSCHEMA_USER: planner
+      BODYSCHEMA_PASSWORD_FILE: /run/secrets/planner
+    secrets: [planner]
     command: ["python", "-m", "components.planner", "--method", "ucsal"]
 
 volumes:
   bodyschema-data:
+
+secrets:
+  estimator:
+    file: ./secrets/estimator.secret
+  simulator:
+    file: ./secrets/simulator.secret
+  vision:
+    file: ./secrets/vision.secret
+  planner:
+    file: ./secrets/planner.secret

@@ -103,6 +103,9 @@ def build_parser() -> argparse.ArgumentParser:
     up.add_argument("--run-id", default=None, help="default: a fresh id; an existing one resumes that run")
     up.add_argument("--timeout", type=float, default=900.0, help="give up after this many seconds")
     up.add_argument("--record", type=Path, default=None, help="also record every message to this MCAP file")
+    up.add_argument(
+        "--credentials", type=Path, default=None, help="folder from `bodyschema credentials` (default: fresh)"
+    )
 
     rec = sub.add_parser("record", help="record every message under a prefix to an MCAP file")
     rec.add_argument("file", type=Path)
@@ -115,6 +118,9 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--component", required=True, choices=("simulator", "vision", "estimator", "planner"))
     rep.add_argument("--connect", action="append", default=None, help="also publish its outputs via this endpoint")
     rep.add_argument("--tolerance", type=float, default=1e-9, help="largest allowed difference from the recording")
+
+    cred = sub.add_parser("credentials", help="make fresh Zenoh passwords for every user and the router")
+    cred.add_argument("dir", type=Path, nargs="?", default=Path("secrets"))
 
     bench = sub.add_parser("bench", help="speed and memory figures against their targets and baselines")
     bench.add_argument("--full", action="store_true", help="also the protocol-sized figures (minutes)")
@@ -333,7 +339,15 @@ def cmd_up(args: argparse.Namespace) -> int:
             flush=True,
         )
         result = up.run_up(
-            args.compose, args.data_dir, args.port, overrides, args.timeout, settings, args.method, args.record
+            args.compose,
+            args.data_dir,
+            args.port,
+            overrides,
+            args.timeout,
+            settings,
+            args.method,
+            args.record,
+            args.credentials,
         )
     except (up.ComposeError, StopIteration, ValueError) as exc:
         raise CliError(str(exc) or "the compose file has no planner service") from None
@@ -346,6 +360,15 @@ def cmd_up(args: argparse.Namespace) -> int:
     )
     print(f"  joint movement {result.movement_deg:.0f} deg, wall {result.wall_s:.1f} s")
     print(f"  median loop iteration {result.iteration_ms:.1f} ms, restarts {result.restarts}")
+    return 0
+
+
+def cmd_credentials(args: argparse.Namespace) -> int:
+    from common import access
+
+    for path in access.make_credentials(args.dir):
+        print(f"wrote {path}")
+    print("keep this folder out of version control; compose.yaml and bodyschema up --credentials read it")
     return 0
 
 
@@ -445,6 +468,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "record": cmd_record,
         "report": cmd_report,
         "bench": cmd_bench,
+        "credentials": cmd_credentials,
         "export": cmd_export,
         "replay": cmd_replay,
     }

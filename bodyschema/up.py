@@ -26,6 +26,7 @@ log = logging.getLogger("bodyschema.up")
 
 RESTARTING_POLICIES = ("on-failure", "always", "unless-stopped")
 VOLUME_ROOT = "/data"
+SECRETS_ROOT = "/run/secrets/"
 
 
 class ComposeError(Exception):
@@ -79,9 +80,17 @@ def _as_deps(value: Any) -> list[str]:
 
 
 def services_from_compose(
-    data: dict[str, Any], endpoint: str, data_dir: Path, env_overrides: dict[str, str], method: str | None = None
+    data: dict[str, Any],
+    endpoint: str,
+    data_dir: Path,
+    env_overrides: dict[str, str],
+    method: str | None = None,
+    credentials: Path | None = None,
 ) -> list[Service]:
-    """The non-router services in dependency order, rewritten for local processes."""
+    """The non-router services in dependency order, rewritten for local processes.
+
+    Docker secrets (``/run/secrets/<name>``) become ``<credentials>/<name>.secret``.
+    """
     out: dict[str, Service] = {}
     for name, spec in data["services"].items():
         if name == "router":
@@ -96,6 +105,13 @@ def services_from_compose(
         if "BODYSCHEMA_CONNECT" in env:
             env["BODYSCHEMA_CONNECT"] = endpoint  # the router service's address, here on loopback
         env.update(env_overrides)
+        if credentials is not None:
+            env = {
+                k: str(credentials / (v[len(SECRETS_ROOT) :] + ".secret")) if v.startswith(SECRETS_ROOT) else v
+                for k, v in env.items()
+            }
+        else:  # no credentials: an open router (tests of other things), so no password files either
+            env = {k: v for k, v in env.items() if not v.startswith(SECRETS_ROOT)}
         if method and "--method" in command:
             command[command.index("--method") + 1] = method
         deps = [d for d in _as_deps(spec.get("depends_on")) if d != "router"]
@@ -133,12 +149,19 @@ class Stack:
     def __post_init__(self) -> None:
         self.by_name = {s.name: s for s in self.services}
 
-    def start_router(self, endpoint: str) -> None:
+    def start_router(self, endpoint: str, credentials: Path | None = None, prefix: str = "bodyschema/icub") -> None:
+        """The stand-in for the router service: with credentials, user/password required and the ACL on."""
         import zenoh
 
+        from common import access
+        from common.keys import Keys
         from common.runtime import zenoh_config
 
-        self.router = zenoh.open(zenoh_config("router", [], [endpoint]))
+        if credentials is None:
+            self.router = zenoh.open(zenoh_config("router", [], [endpoint]))
+            return
+        auth = access.router_auth(credentials / access.DICTIONARY)
+        self.router = zenoh.open(zenoh_config("router", [], [endpoint], auth, access.acl_config(Keys(prefix))))
 
     def start(self, name: str) -> None:
         svc = self.by_name[name]
@@ -218,14 +241,18 @@ class UpResult:
 class RunWatcher:
     """A client session that follows the run: joint states for the movement, the final estimate."""
 
-    def __init__(self, endpoint: str, prefix: str) -> None:
+    def __init__(self, endpoint: str, prefix: str, credentials: Path | None = None) -> None:
         import zenoh
 
+        from common import access
         from common.keys import Keys
         from common.runtime import zenoh_config
 
         self.keys = Keys(prefix)
-        self.session = zenoh.open(zenoh_config("client", [endpoint], []))
+        auth = None
+        if credentials is not None:
+            auth = access.client_auth("observer", access.read_password(credentials / "observer.secret"))
+        self.session = zenoh.open(zenoh_config("client", [endpoint], [], auth))
         self.states: dict[int, Any] = {}
         self.latest_seq = 0
         self.arrivals: dict[int, float] = {}
@@ -293,19 +320,28 @@ def run_up(
     settings: dict[str, Any],
     method: str | None = None,
     record: Path | None = None,
+    credentials: Path | None = None,
 ) -> UpResult:
-    """Start the router and the services, wait for the planner to finish the run, report, stop everything."""
-    from common import metrics, run_start
+    """Start the router and the services, wait for the planner to finish the run, report, stop everything.
 
+    Without a credentials folder, fresh credentials are made in ``<data_dir>/secrets``: the router always
+    requires authentication and enforces the ACL of :mod:`common.access`.
+    """
+    from common import access, metrics, run_start
+
+    if credentials is None:
+        credentials = data_dir / "secrets"
+        if not (credentials / access.DICTIONARY).is_file():
+            access.make_credentials(credentials)
     endpoint = f"tcp/127.0.0.1:{port}"
-    services = services_from_compose(load_compose(compose), endpoint, data_dir, env_overrides, method)
+    services = services_from_compose(load_compose(compose), endpoint, data_dir, env_overrides, method, credentials)
     names = [s.name for s in services]
     if "planner" not in names or "estimator" not in names:
         raise ComposeError("the compose file needs planner and estimator services")
     stack = Stack(services, data_dir / "logs")
     t0 = time.perf_counter()
-    stack.start_router(endpoint)
-    watcher = RunWatcher(endpoint, settings["prefix"])
+    stack.start_router(endpoint, credentials, settings["prefix"])
+    watcher = RunWatcher(endpoint, settings["prefix"], credentials)
     recorder = None
     if record is not None:
         from bodyschema.recording import LiveRecorder

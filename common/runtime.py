@@ -44,6 +44,8 @@ COMMON_KEYS = {
     "run_id",
     "samples",
     "log_level",
+    "user",
+    "password_file",
 }
 
 
@@ -59,6 +61,10 @@ def add_common_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--run-id", default=None)
     parser.add_argument("--samples", type=int, default=None)
     parser.add_argument("--log-level", default=None, choices=("DEBUG", "INFO", "WARNING", "ERROR"))
+    parser.add_argument("--user", default=None, help="Zenoh user name (default: the component's name)")
+    parser.add_argument(
+        "--password-file", default=None, help="file holding the Zenoh password (or BODYSCHEMA_PASSWORD)"
+    )
 
 
 def load_settings(
@@ -122,11 +128,21 @@ def setup_logging(level: str, component: str) -> None:
     )
 
 
-def zenoh_config(mode: str, connect: Sequence[str], listen: Sequence[str]) -> Any:
-    """A Zenoh config for loopback-style deployments: no multicast scouting, explicit endpoints."""
+def zenoh_config(
+    mode: str,
+    connect: Sequence[str],
+    listen: Sequence[str],
+    auth: dict[str, str] | None = None,
+    acl: dict[str, Any] | None = None,
+) -> Any:
+    """A Zenoh config: no multicast scouting, explicit endpoints, optional user/password and ACL."""
     import zenoh
 
     conf = zenoh.Config()
+    if auth is not None:
+        conf.insert_json5("transport/auth/usrpwd", json.dumps(auth))
+    if acl is not None:
+        conf.insert_json5("access_control", json.dumps(acl))
     conf.insert_json5("mode", json.dumps(mode))
     conf.insert_json5("scouting/multicast/enabled", "false")
     if connect:
@@ -138,13 +154,29 @@ def zenoh_config(mode: str, connect: Sequence[str], listen: Sequence[str]) -> An
     return conf
 
 
-def open_session(settings: dict[str, Any]) -> Any:
-    """Open the Zenoh session; an unreachable router is a :class:`ConfigError` (one line)."""
+def session_auth(settings: dict[str, Any], component: str) -> dict[str, str] | None:
+    """User and password of a component: ``password_file`` or BODYSCHEMA_PASSWORD; None when neither is set."""
+    from common.access import client_auth, read_password
+
+    password = os.environ.get("BODYSCHEMA_PASSWORD")
+    if settings.get("password_file"):
+        try:
+            password = read_password(settings["password_file"])
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from None
+    if password is None:
+        return None
+    return client_auth(str(settings.get("user") or component), password)
+
+
+def open_session(settings: dict[str, Any], component: str = "observer") -> Any:
+    """Open the Zenoh session; an unreachable router or refused credentials are a :class:`ConfigError`."""
     import zenoh
 
     mode = settings.get("mode", "client")
+    auth = session_auth(settings, component)
     try:
-        return zenoh.open(zenoh_config(mode, settings.get("connect", []), settings.get("listen", [])))
+        return zenoh.open(zenoh_config(mode, settings.get("connect", []), settings.get("listen", []), auth))
     except Exception as exc:  # zenoh raises its own ZError; the reason is its first line
         where = ",".join(settings.get("connect", [])) or "(no endpoint)"
         raise ConfigError(f"cannot open a Zenoh session ({mode} -> {where}): {str(exc).splitlines()[0]}") from None

@@ -274,7 +274,7 @@ def serve(settings: dict[str, Any], shutdown: Shutdown) -> int:
     keys = Keys(settings["prefix"])
     rejected = RateLimitedLog(log)
     inbox = Inbox()
-    with open_session(settings) as session:
+    with open_session(settings, "estimator") as session:
         session.declare_subscriber(keys.observation, inbox.callback("observation"))
         publisher = session.declare_publisher(keys.estimate)
         session.declare_queryable(keys.latest_estimate, lambda q: q.reply(keys.latest_estimate, service.latest))

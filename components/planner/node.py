@@ -154,7 +154,7 @@ def serve(settings: dict[str, Any], shutdown: Shutdown) -> int:
     keys = Keys(settings["prefix"])
     rejected = RateLimitedLog(log)
     inbox = Inbox()
-    with open_session(settings) as session:
+    with open_session(settings, "planner") as session:
         session.declare_subscriber(keys.estimate, inbox.callback("estimate"))
         publisher = session.declare_publisher(keys.target)
         with liveliness(session, keys.alive("planner")):

@@ -131,7 +131,7 @@ def serve(settings: dict[str, Any], shutdown: Shutdown) -> int:
     keys = Keys(settings["prefix"])
     rejected = RateLimitedLog(log)
     inbox = Inbox()
-    with open_session(settings) as session:
+    with open_session(settings, "simulator") as session:
         # Re-synchronise before taking targets: the estimator knows the last sample applied.
         payload = retry(lambda: query_one(session, keys.latest_estimate, 1.0), attempts=3, wait=0.5, shutdown=shutdown)
         if payload is not None:

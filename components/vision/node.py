@@ -106,7 +106,7 @@ def serve(settings: dict[str, Any], shutdown: Shutdown) -> int:
     keys = Keys(settings["prefix"])
     rejected = RateLimitedLog(log)
     inbox = Inbox(maxsize=8)  # frames are large: keep few, drop the oldest work rather than memory
-    with open_session(settings) as session:
+    with open_session(settings, "vision") as session:
         session.declare_subscriber(keys.frame, inbox.callback("frame"))
         publisher = session.declare_publisher(keys.observation)
         with liveliness(session, keys.alive("vision")):

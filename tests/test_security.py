@@ -1,0 +1,121 @@
+"""Who may move the arm: authentication and the access-control list at the router."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zenoh
+
+from bodyschema.up import Stack
+from common import access
+from common.keys import Keys
+from common.messages import JointState, JointTarget
+from common.runtime import query_one, zenoh_config
+from components.simulator import node as simulator
+from tests.zenoh_util import Running, free_port, settings_for
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _session(port: int, user: str | None, creds: Path, password: str | None = None):  # type: ignore[no-untyped-def]
+    auth = None
+    if user is not None:
+        auth = access.client_auth(user, password or access.read_password(creds / f"{user}.secret"))
+    return zenoh.open(zenoh_config("client", [f"tcp/127.0.0.1:{port}"], [], auth))
+
+
+def test_only_authenticated_sessions_connect_and_only_the_planner_moves_the_arm(tmp_path: Path) -> None:
+    creds = tmp_path / "secrets"
+    access.make_credentials(creds)
+    assert oct((creds / "planner.secret").stat().st_mode & 0o777) == "0o600"
+    port = free_port()
+    stack = Stack([], tmp_path / "logs")
+    stack.start_router(f"tcp/127.0.0.1:{port}", creds)
+    keys = Keys()
+    try:
+        with pytest.raises(Exception, match="Unable to connect"):
+            _session(port, None, creds)  # no credentials
+        with pytest.raises(Exception, match="Unable to connect"):
+            _session(port, "planner", creds, password="not-the-password")
+        sim_settings = settings_for(
+            simulator.DEFAULTS,
+            port,
+            run_id="sec",
+            seed=1,
+            user="simulator",
+            password_file=str(creds / "simulator.secret"),
+        )
+        sim = Running(simulator.serve, sim_settings)
+        observer = _session(port, "observer", creds)
+        payload = None
+        deadline = time.monotonic() + 20  # the simulator first asks (bounded) for an estimator that is not there
+        while payload is None and time.monotonic() < deadline:
+            payload = query_one(observer, keys.current_state, 1.0)
+        assert payload is not None, "the authenticated simulator did not come up"
+        start = JointState.decode(payload)
+        assert start.seq == 0
+        target = JointTarget("sec", 1, start.q + 0.05, time.time()).encode()
+        for role in ("vision", "estimator", "observer"):  # authenticated, but not the planner
+            s = observer if role == "observer" else _session(port, role, creds)
+            s.put(keys.target, target)
+            time.sleep(0.5)
+            state = JointState.decode(query_one(observer, keys.current_state, 3.0))  # type: ignore[arg-type]
+            assert state.seq == 0, f"{role} moved the arm"
+            np.testing.assert_array_equal(state.q, start.q)
+        # ... nor may anyone but the simulator publish joint states:
+        got: list[bytes] = []
+        observer.declare_subscriber(keys.joint_state, lambda s: got.append(s.payload.to_bytes()))
+        _session(port, "planner", creds).put(keys.joint_state, JointState("sec", 5, start.q, 1.0).encode())
+        time.sleep(0.5)
+        assert got == []
+        _session(port, "planner", creds).put(keys.target, target)  # the planner may
+        deadline = time.monotonic() + 5
+        while time.monotonic() < deadline:
+            state = JointState.decode(query_one(observer, keys.current_state, 3.0))  # type: ignore[arg-type]
+            if state.seq == 1:
+                break
+            time.sleep(0.1)
+        assert state.seq == 1, "the planner's target should move the arm"
+        deadline = time.monotonic() + 5
+        while not got and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert [JointState.decode(g).seq for g in got] == [1]  # the simulator's own state does arrive
+        sim.stop()
+        observer.close()
+    finally:
+        stack.stop_all()
+
+
+def test_deployed_router_config_is_the_generated_one() -> None:
+    committed = json.loads((ROOT / "deploy" / "router.json5").read_text())
+    generated = json.loads(access.router_config_json(Keys(), "/secrets/router.dictionary", ["tcp/0.0.0.0:7447"]))
+    assert committed == generated
+    assert committed["access_control"]["default_permission"] == "allow"
+    writers = {r["key_exprs"][0] for r in committed["access_control"]["rules"]}
+    assert Keys().target in writers and Keys().joint_state in writers
+
+
+def test_missing_password_file_is_one_line(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    done = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "components.simulator",
+            "--password-file",
+            str(tmp_path / "none.secret"),
+            "--connect",
+            "tcp/127.0.0.1:1",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    assert done.returncode == 2 and done.stderr.count("\n") == 1 and "cannot read a password" in done.stderr
