@@ -119,6 +119,12 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--connect", action="append", default=None, help="also publish its outputs via this endpoint")
     rep.add_argument("--tolerance", type=float, default=1e-9, help="largest allowed difference from the recording")
 
+    flt = sub.add_parser("faults", help="kill each component and the router at random moments; print the table")
+    flt.add_argument("--samples", type=int, default=50)
+    flt.add_argument("--kills", type=int, default=5, help="kills per run")
+    flt.add_argument("--seeds", type=lambda s: _csv_list(int, s), default=[0], help="one run per seed and target")
+    flt.add_argument("--port", type=int, default=17900)
+
     cred = sub.add_parser("credentials", help="make fresh Zenoh passwords for every user and the router")
     cred.add_argument("dir", type=Path, nargs="?", default=Path("secrets"))
 
@@ -363,6 +369,15 @@ def cmd_up(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_faults(args: argparse.Namespace) -> int:
+    from bodyschema.faults import fault_table
+
+    if args.samples < 4 or not 1 <= args.kills < args.samples - 2:
+        raise CliError("need --samples >= 4 and 1 <= --kills < samples - 2")
+    print(fault_table(args.samples, args.kills, tuple(args.seeds), args.port))
+    return 0
+
+
 def cmd_credentials(args: argparse.Namespace) -> int:
     from common import access
 
@@ -469,6 +484,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "report": cmd_report,
         "bench": cmd_bench,
         "credentials": cmd_credentials,
+        "faults": cmd_faults,
         "export": cmd_export,
         "replay": cmd_replay,
     }

@@ -144,6 +144,7 @@ class Stack:
     log_dir: Path
     max_restarts: int = 5
     router: Any = None
+    _router_conf: Any = None
     by_name: dict[str, Service] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -158,10 +159,21 @@ class Stack:
         from common.runtime import zenoh_config
 
         if credentials is None:
-            self.router = zenoh.open(zenoh_config("router", [], [endpoint]))
-            return
-        auth = access.router_auth(credentials / access.DICTIONARY)
-        self.router = zenoh.open(zenoh_config("router", [], [endpoint], auth, access.acl_config(Keys(prefix))))
+            self._router_conf = lambda: zenoh_config("router", [], [endpoint])
+        else:
+            auth = access.router_auth(credentials / access.DICTIONARY)
+            acl = access.acl_config(Keys(prefix))
+            self._router_conf = lambda: zenoh_config("router", [], [endpoint], auth, acl)
+        self.router = zenoh.open(self._router_conf())
+
+    def restart_router(self, down_s: float = 0.5) -> None:
+        """The router crashes and comes back: every client reconnects by itself."""
+        import zenoh
+
+        if self.router is not None:
+            self.router.close()
+        time.sleep(down_s)
+        self.router = zenoh.open(self._router_conf())
 
     def start(self, name: str) -> None:
         svc = self.by_name[name]

@@ -156,3 +156,17 @@ def test_a_component_stops_cleanly_on_sigterm_and_refuses_bad_config(tmp_path: P
     )
     assert done.returncode == 2
     assert done.stderr.strip().count("\n") == 0 and "unknown keys ['bogus_key']" in done.stderr
+
+
+@pytest.mark.parametrize("target", ["estimator", "simulator", "vision", "planner", "router"])
+def test_faults_at_random_moments_lose_and_repeat_nothing(tmp_path: Path, target: str) -> None:
+    from bodyschema.faults import run_with_faults
+
+    samples = 14
+    rng = np.random.default_rng(["estimator", "simulator", "vision", "planner", "router"].index(target))
+    kills = sorted(rng.choice(np.arange(2, samples - 1), size=2, replace=False).tolist())
+    run = run_with_faults(target, samples, kills, seed=3, port=free_port(), work=tmp_path)
+    assert run.completed and run.applied == samples and run.duplicates == 0 and run.lost == 0, run
+    ref = run_calibration(RunConfig(samples=samples, seed=3), PlannerConfig(method="ucsal"), rep=0)[-1]
+    assert run.pos_mm == pytest.approx(ref["pos_err_mm"], rel=1e-9)
+    assert run.ori_deg == pytest.approx(ref["ori_err_deg"], rel=1e-9)
