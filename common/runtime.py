@@ -49,6 +49,22 @@ COMMON_KEYS = {
 }
 
 
+# Their defaults; each component adds its own settings to these.
+COMMON_DEFAULTS: dict[str, Any] = {
+    "mode": "client",
+    "connect": [],
+    "listen": [],
+    "prefix": "bodyschema/icub",
+    "robot": "thesis",
+    "seed": 0,
+    "run_id": "run-0",
+    "samples": 50,
+    "log_level": "INFO",
+    "user": None,
+    "password_file": None,
+}
+
+
 def add_common_arguments(parser: argparse.ArgumentParser) -> None:
     """Flags every component takes; a ``--config`` file supplies defaults for them."""
     parser.add_argument("--config", type=Path, default=None, help="YAML or JSON file with these settings")
@@ -299,10 +315,21 @@ def liveliness(session: Any, key: str) -> Iterator[None]:
             token.undeclare()
 
 
-def run_main(main: Callable[[Sequence[str] | None], int], argv: Sequence[str] | None, component: str) -> int:
-    """Run a component's main with the error contract: a ConfigError is one line and exit status 2."""
+def component_main(
+    argv: Sequence[str] | None,
+    component: str,
+    parser: argparse.ArgumentParser,
+    defaults: dict[str, Any],
+    allowed: set[str],
+    serve: Callable[[dict[str, Any], Shutdown], int],
+) -> int:
+    """Parse flags, merge the settings, set up logging and signals, serve; a ConfigError is one line, exit 2."""
     try:
-        return main(argv)
+        settings = load_settings(parser.parse_args(argv), defaults, allowed)
+        setup_logging(settings["log_level"], component)
+        shutdown = Shutdown()
+        shutdown.install()
+        return serve(settings, shutdown)
     except ConfigError as exc:
         print(f"{component}: error: {exc}", file=sys.stderr)
         return 2

@@ -17,7 +17,7 @@ from components.planner import node as planner
 from components.simulator import node as simulator
 from tests.zenoh_util import Running, free_port, open_router, settings_for
 
-COUNT = 10_000 if os.environ.get("BODYSCHEMA_LONG") else 1_500
+COUNT = 12_000 if os.environ.get("BODYSCHEMA_LONG") else 1_500  # >= 10 000 malformed after filtering
 
 
 def _payloads(valid: bytes, n: int, rng: np.random.Generator) -> list[bytes]:

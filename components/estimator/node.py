@@ -24,6 +24,7 @@ from common.messages import Estimate, HandObservation, History, MessageError
 from common.model_io import dh_table
 from common.observation import Observation, Sample
 from common.runtime import (
+    COMMON_DEFAULTS,
     COMMON_KEYS,
     ConfigError,
     Inbox,
@@ -31,11 +32,9 @@ from common.runtime import (
     Shutdown,
     add_common_arguments,
     atomic_write,
+    component_main,
     liveliness,
-    load_settings,
     open_session,
-    run_main,
-    setup_logging,
 )
 from components.estimator.core import EKF, EKFConfig, initial_covariance
 from components.estimator.refine import RefineResult, refine
@@ -43,15 +42,7 @@ from components.estimator.refine import RefineResult, refine
 log = logging.getLogger("bodyschema.estimator")
 
 DEFAULTS: dict[str, Any] = {
-    "mode": "client",
-    "connect": [],
-    "listen": [],
-    "prefix": "bodyschema/icub",
-    "robot": "thesis",
-    "seed": 0,
-    "run_id": "run-0",
-    "samples": 50,
-    "log_level": "INFO",
+    **COMMON_DEFAULTS,
     "state_dir": "state",
     "ekf_iterations": 5,
     "residual": "so3",
@@ -258,15 +249,6 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _main(argv: Sequence[str] | None) -> int:
-    args = build_parser().parse_args(argv)
-    settings = load_settings(args, DEFAULTS, ALLOWED)
-    setup_logging(settings["log_level"], "estimator")
-    shutdown = Shutdown()
-    shutdown.install()
-    return serve(settings, shutdown)
-
-
 def serve(settings: dict[str, Any], shutdown: Shutdown) -> int:
     """Run the estimator until ``shutdown`` is set (or, for the planner, the run is complete)."""
     state_path = Path(settings["state_dir"]) / f"estimator-{settings['run_id']}.json"
@@ -308,4 +290,4 @@ def serve(settings: dict[str, Any], shutdown: Shutdown) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    return run_main(_main, argv, "estimator")
+    return component_main(argv, "estimator", build_parser(), DEFAULTS, ALLOWED, serve)

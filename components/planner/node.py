@@ -21,18 +21,17 @@ from common.keys import Keys
 from common.messages import Estimate, JointTarget, MessageError
 from common.noise import GeometricNoise
 from common.runtime import (
+    COMMON_DEFAULTS,
     COMMON_KEYS,
     ConfigError,
     Inbox,
     RateLimitedLog,
     Shutdown,
     add_common_arguments,
+    component_main,
     liveliness,
-    load_settings,
     open_session,
     query_one,
-    run_main,
-    setup_logging,
 )
 from components.estimator.core import EKFConfig, initial_covariance
 from components.planner.core import ACost, PlannerConfig, criterion_weights, plan
@@ -40,15 +39,7 @@ from components.planner.core import ACost, PlannerConfig, criterion_weights, pla
 log = logging.getLogger("bodyschema.planner")
 
 DEFAULTS: dict[str, Any] = {
-    "mode": "client",
-    "connect": [],
-    "listen": [],
-    "prefix": "bodyschema/icub",
-    "robot": "thesis",
-    "seed": 0,
-    "run_id": "run-0",
-    "samples": 50,
-    "log_level": "INFO",
+    **COMMON_DEFAULTS,
     "method": "ucsal",
     "gamma": None,
     "delta": None,
@@ -138,15 +129,6 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _main(argv: Sequence[str] | None) -> int:
-    args = build_parser().parse_args(argv)
-    settings = load_settings(args, DEFAULTS, ALLOWED)
-    setup_logging(settings["log_level"], "planner")
-    shutdown = Shutdown()
-    shutdown.install()
-    return serve(settings, shutdown)
-
-
 def serve(settings: dict[str, Any], shutdown: Shutdown) -> int:
     """Run the planner until ``shutdown`` is set (or, for the planner, the run is complete)."""
     service = PlannerService(settings)
@@ -212,4 +194,4 @@ def serve(settings: dict[str, Any], shutdown: Shutdown) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    return run_main(_main, argv, "planner")
+    return component_main(argv, "planner", build_parser(), DEFAULTS, ALLOWED, serve)

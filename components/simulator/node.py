@@ -22,33 +22,24 @@ from common.keys import Keys
 from common.messages import Estimate, HandObservation, JointState, JointTarget, MessageError
 from common.noise import GeometricNoise
 from common.runtime import (
+    COMMON_DEFAULTS,
     COMMON_KEYS,
     Inbox,
     RateLimitedLog,
     Shutdown,
     add_common_arguments,
+    component_main,
     liveliness,
-    load_settings,
     open_session,
     query_one,
     retry,
-    run_main,
-    setup_logging,
 )
 from components.simulator.core import GeometricSimulator
 
 log = logging.getLogger("bodyschema.simulator")
 
 DEFAULTS: dict[str, Any] = {
-    "mode": "client",
-    "connect": [],
-    "listen": [],
-    "prefix": "bodyschema/icub",
-    "robot": "thesis",
-    "seed": 0,
-    "run_id": "run-0",
-    "samples": 50,
-    "log_level": "INFO",
+    **COMMON_DEFAULTS,
     "setting": "geometric",
     "max_step_deg": 180.0,
 }
@@ -116,15 +107,6 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _main(argv: Sequence[str] | None) -> int:
-    args = build_parser().parse_args(argv)
-    settings = load_settings(args, DEFAULTS, ALLOWED)
-    setup_logging(settings["log_level"], "simulator")
-    shutdown = Shutdown()
-    shutdown.install()
-    return serve(settings, shutdown)
-
-
 def serve(settings: dict[str, Any], shutdown: Shutdown) -> int:
     """Run the simulator until ``shutdown`` is set (or, for the planner, the run is complete)."""
     service = SimulatorService(settings)
@@ -164,4 +146,4 @@ def serve(settings: dict[str, Any], shutdown: Shutdown) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    return run_main(_main, argv, "simulator")
+    return component_main(argv, "simulator", build_parser(), DEFAULTS, ALLOWED, serve)

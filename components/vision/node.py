@@ -18,16 +18,15 @@ import numpy as np
 from common.keys import Keys
 from common.messages import CameraFrame, HandObservation, MessageError
 from common.runtime import (
+    COMMON_DEFAULTS,
     COMMON_KEYS,
     Inbox,
     RateLimitedLog,
     Shutdown,
     add_common_arguments,
+    component_main,
     liveliness,
-    load_settings,
     open_session,
-    run_main,
-    setup_logging,
 )
 from components.vision.core import MarkerDetector, NoiseModel, estimate_hand
 from components.vision.layout import icub_hand_layout
@@ -35,15 +34,7 @@ from components.vision.layout import icub_hand_layout
 log = logging.getLogger("bodyschema.vision")
 
 DEFAULTS: dict[str, Any] = {
-    "mode": "client",
-    "connect": [],
-    "listen": [],
-    "prefix": "bodyschema/icub",
-    "robot": "thesis",
-    "seed": 0,
-    "run_id": "run-0",
-    "samples": 50,
-    "log_level": "INFO",
+    **COMMON_DEFAULTS,
 }
 ALLOWED = set(COMMON_KEYS)
 
@@ -91,15 +82,6 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _main(argv: Sequence[str] | None) -> int:
-    args = build_parser().parse_args(argv)
-    settings = load_settings(args, DEFAULTS, ALLOWED)
-    setup_logging(settings["log_level"], "vision")
-    shutdown = Shutdown()
-    shutdown.install()
-    return serve(settings, shutdown)
-
-
 def serve(settings: dict[str, Any], shutdown: Shutdown) -> int:
     """Run the vision component until ``shutdown`` is set."""
     service = VisionService(settings)
@@ -129,4 +111,4 @@ def serve(settings: dict[str, Any], shutdown: Shutdown) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    return run_main(_main, argv, "vision")
+    return component_main(argv, "vision", build_parser(), DEFAULTS, ALLOWED, serve)
