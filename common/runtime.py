@@ -236,6 +236,36 @@ class Inbox:
             return None
 
 
+def serve_inbox(
+    shutdown: Shutdown,
+    inbox: Inbox,
+    decode: Callable[[bytes], Any],
+    handle: Callable[[Any], tuple[Any, str]],
+    publish: Callable[[Any], None],
+    rejected: RateLimitedLog,
+) -> None:
+    """The event loop of a shell: decode each payload, hand it to the core, publish what comes back.
+
+    A payload that does not decode, and a message the core refuses, cost one rate-limited log line each.
+    """
+    from common.messages import MessageError
+
+    while not shutdown.requested:
+        item = inbox.get(timeout=0.2)
+        if item is None:
+            continue
+        try:
+            msg = decode(item[1])
+        except MessageError as exc:
+            rejected.warning(str(exc))
+            continue
+        out, refusal = handle(msg)
+        if refusal:
+            rejected.warning(refusal)
+        if out is not None:
+            publish(out)
+
+
 class RateLimitedLog:
     """One log line per kind of reason at most every ``period`` seconds, with a count of those held back.
 

@@ -20,7 +20,7 @@ from typing import Any
 
 from common import run_start, runfile
 from common.keys import Keys
-from common.messages import Estimate, HandObservation, History, MessageError
+from common.messages import Estimate, HandObservation, History
 from common.model_io import dh_table
 from common.observation import Observation, Sample
 from common.runtime import (
@@ -35,6 +35,7 @@ from common.runtime import (
     component_main,
     liveliness,
     open_session,
+    serve_inbox,
 )
 from components.estimator.core import EKF, EKFConfig, initial_covariance
 from components.estimator.refine import RefineResult, refine
@@ -271,20 +272,7 @@ def serve(settings: dict[str, Any], shutdown: Shutdown) -> int:
         with liveliness(session, keys.alive("estimator")):
             log.info("estimator up: run %s at sample %d, prefix %s", service.run_id, service.last_seq, keys.prefix)
             publisher.put(service.latest)
-            while not shutdown.requested:
-                item = inbox.get(timeout=0.2)
-                if item is None:
-                    continue
-                try:
-                    obs = HandObservation.decode(item[1])
-                except MessageError as exc:
-                    rejected.warning(str(exc))
-                    continue
-                out, refusal = service.handle(obs)
-                if refusal:
-                    rejected.warning(refusal)
-                if out is not None:
-                    publisher.put(out)
+            serve_inbox(shutdown, inbox, HandObservation.decode, service.handle, publisher.put, rejected)
     log.info("estimator stopped at sample %d", service.last_seq)
     return 0
 

@@ -33,6 +33,7 @@ from common.runtime import (
     open_session,
     query_one,
     retry,
+    serve_inbox,
 )
 from components.simulator.core import GeometricSimulator
 
@@ -127,21 +128,12 @@ def serve(settings: dict[str, Any], shutdown: Shutdown) -> int:
         session.declare_queryable(keys.current_state, lambda q: q.reply(keys.current_state, service.state().encode()))
         with liveliness(session, keys.alive("simulator")):
             log.info("simulator up: run %s at sample %d", service.run_id, service.seq)
-            while not shutdown.requested:
-                item = inbox.get(timeout=0.2)
-                if item is None:
-                    continue
-                try:
-                    target = JointTarget.decode(item[1])
-                except MessageError as exc:
-                    rejected.warning(str(exc))
-                    continue
-                out, refusal = service.handle(target)
-                if refusal:
-                    rejected.warning(refusal)
-                if out is not None:
-                    state_pub.put(out[0])
-                    obs_pub.put(out[1])
+
+            def publish(out: tuple[bytes, bytes]) -> None:
+                state_pub.put(out[0])
+                obs_pub.put(out[1])
+
+            serve_inbox(shutdown, inbox, JointTarget.decode, service.handle, publish, rejected)
     return 0
 
 

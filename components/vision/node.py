@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from common.keys import Keys
-from common.messages import CameraFrame, HandObservation, MessageError
+from common.messages import CameraFrame, HandObservation
 from common.runtime import (
     COMMON_DEFAULTS,
     COMMON_KEYS,
@@ -27,6 +27,7 @@ from common.runtime import (
     component_main,
     liveliness,
     open_session,
+    serve_inbox,
 )
 from components.vision.core import MarkerDetector, NoiseModel, estimate_hand
 from components.vision.layout import icub_hand_layout
@@ -93,20 +94,7 @@ def serve(settings: dict[str, Any], shutdown: Shutdown) -> int:
         publisher = session.declare_publisher(keys.observation)
         with liveliness(session, keys.alive("vision")):
             log.info("vision up: run %s", service.run_id)
-            while not shutdown.requested:
-                item = inbox.get(timeout=0.2)
-                if item is None:
-                    continue
-                try:
-                    frame = CameraFrame.decode(item[1])
-                except MessageError as exc:
-                    rejected.warning(str(exc))
-                    continue
-                out, refusal = service.handle(frame)
-                if refusal:
-                    rejected.warning(refusal)
-                if out is not None:
-                    publisher.put(out)
+            serve_inbox(shutdown, inbox, CameraFrame.decode, service.handle, publisher.put, rejected)
     return 0
 
 
