@@ -61,6 +61,7 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--n-test", type=int, default=300, help="test configurations for the error metrics")
     p.add_argument("--gate", type=float, default=None, help="chi-square gate probability (e.g. 0.999); 0: off")
     p.add_argument("--outliers", type=float, default=0.0, help="fraction of gross outliers injected")
+    p.add_argument("--inflate", type=float, default=None, help="robust update: inflate R beyond this quantile")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -158,7 +159,12 @@ def _configs(args: argparse.Namespace, method: str) -> tuple[RunConfig, PlannerC
             seed=args.seed,
             n_test=args.n_test,
             prior=args.prior,
-            ekf=EKFConfig(residual=args.residual, iterations=args.ekf_iterations, **_gate(args.gate)),
+            ekf=EKFConfig(
+                residual=args.residual,
+                iterations=args.ekf_iterations,
+                inflate_probability=args.inflate,
+                **_gate(args.gate),
+            ),
             outlier_fraction=args.outliers,
         )
     except ValueError as exc:

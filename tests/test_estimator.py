@@ -159,3 +159,24 @@ def test_compiled_residual_matches_numpy(model: robots.RobotModel, rng: np.rando
         obs = sim.observe(q)
         assert fast.step(q, obs).accepted and slow.step(q, obs).accepted
     np.testing.assert_allclose(fast.x, slow.x, atol=1e-9)
+
+
+def test_robust_inflation_limits_an_outlier_and_both_paths_agree(model: robots.RobotModel) -> None:
+    rng = np.random.default_rng(4)
+    base = _filter(model, rng, inflate_probability=0.99)
+    sim = GeometricSimulator(model, GeometricNoise(), rng)
+    for _ in range(25):
+        q = model.random_joints(rng)
+        base.step(q, sim.observe(q))
+    q = model.random_joints(rng)
+    obs = sim.observe(q)
+    outlier = Observation(obs.position + np.array([0.15, 0.0, 0.0]), obs.rotation, obs.covariance)
+    plain = EKF(model, base.x, base.P, EKFConfig())
+    robust = EKF(model, base.x, base.P, base.config)
+    slow = EKF(model, base.x, base.P, base.config, compiled=False)
+    for f in (plain, robust, slow):
+        assert f.step(q, outlier).accepted
+    moved_plain = np.abs(plain.x - base.x).max()
+    moved_robust = np.abs(robust.x - base.x).max()
+    assert moved_robust < 0.2 * moved_plain  # the inflated R keeps the outlier from dragging the state
+    np.testing.assert_allclose(robust.x, slow.x, atol=1e-9)

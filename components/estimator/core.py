@@ -43,6 +43,7 @@ class EKFConfig:
     process_var: float = 1e-7  # lengths, m^2 per sample
     process_var_angle: float | None = None  # angles, rad^2 per sample; None: the same as the lengths (3.24)
     gate_probability: float | None = None  # e.g. 0.999: refuse innovations beyond that chi-square quantile
+    inflate_probability: float | None = None  # e.g. 0.99: beyond that quantile, scale R by NIS / threshold
     sigma_axis: float = 0.08  # angle_axis residual only: R of the axis components (3.21)
     sigma_angle: float = float(np.radians(5.0))  # angle_axis residual only: R of the angle
 
@@ -55,8 +56,10 @@ class EKFConfig:
             value = getattr(self, name)
             if value is not None and not (0.0 <= value < 1e-4):
                 raise ValueError(f"{name} must be in [0, 1e-4) (3.24), not {value}")
-        if self.gate_probability is not None and not (0.0 < self.gate_probability < 1.0):
-            raise ValueError(f"gate_probability must be in (0, 1), not {self.gate_probability}")
+        for name in ("gate_probability", "inflate_probability"):
+            value = getattr(self, name)
+            if value is not None and not (0.0 < value < 1.0):
+                raise ValueError(f"{name} must be in (0, 1), not {value}")
 
     @property
     def measurement_dim(self) -> int:
@@ -159,15 +162,30 @@ class EKF:
         if bad:
             self.n_rejected += 1
             return UpdateResult(False, bad)
+        # The first linearisation decides: the gate (chi-square on the NIS with the sample's own R), and
+        # for the robust update the inflation of R by NIS / threshold beyond its quantile.
+        r0, h0, cov0 = self.residual_and_jacobian(self.x, q, obs)
+        try:
+            nis = float(r0 @ np.linalg.solve(h0 @ self.P @ h0.T + cov0, r0))
+        except np.linalg.LinAlgError:
+            self.n_rejected += 1
+            return UpdateResult(False, "innovation covariance is singular")
+        threshold = self.config.gate_threshold
+        if threshold is not None and not nis <= threshold:
+            self.n_rejected += 1
+            return UpdateResult(False, f"gated: NIS {nis:.1f} > chi2 {threshold:.1f}", nis, r0)
+        scale = 1.0
+        if self.config.inflate_probability is not None:
+            tau = float(chi2.ppf(self.config.inflate_probability, df=self.config.measurement_dim))
+            scale = max(1.0, nis / tau)
         if self.compiled and self.config.residual == "so3":
-            return self._update_compiled(q, obs)
+            return self._update_compiled(q, obs, scale, nis, r0)
         x_prior, p_prior = self.x, self.P
         p_inv: Array | None = None
         cov_inv: Array | None = None
         x_iter = x_prior.copy()
-        nis = float("nan")
-        first = np.zeros(0)
-        residual, h, cov = self.residual_and_jacobian(x_iter, q, obs)
+        residual, h, cov = r0, h0, cov0 * scale
+        first = r0
         for it in range(self.config.iterations):
             ph_t = p_prior @ h.T
             s = h @ ph_t + cov
@@ -176,13 +194,6 @@ class EKF:
             except np.linalg.LinAlgError:
                 self.n_rejected += 1
                 return UpdateResult(False, "innovation covariance is singular")
-            if it == 0:
-                first = residual
-                nis = float(residual @ s_inv @ residual)
-                threshold = self.config.gate_threshold
-                if threshold is not None and not nis <= threshold:
-                    self.n_rejected += 1
-                    return UpdateResult(False, f"gated: NIS {nis:.1f} > chi2 {threshold:.1f}", nis, residual)
             gain = ph_t @ s_inv
             x_next = x_prior + gain @ (residual + h @ (x_iter - x_prior))
             if it + 1 == self.config.iterations:
@@ -197,11 +208,13 @@ class EKF:
             cost_now = _map_cost(residual, cov_inv, x_iter - x_prior, p_inv)
             step = x_next - x_iter
             r_try, h_try, cov_try = self.residual_and_jacobian(x_iter + step, q, obs)
+            cov_try = cov_try * scale
             for _ in range(6):
                 if _map_cost(r_try, cov_inv, x_iter + step - x_prior, p_inv) <= cost_now:
                     break
                 step = 0.5 * step
                 r_try, h_try, cov_try = self.residual_and_jacobian(x_iter + step, q, obs)
+                cov_try = cov_try * scale
             x_iter = x_iter + step
             residual, h, cov = r_try, h_try, cov_try
             if np.abs(step).max() < 1e-12:
@@ -212,10 +225,9 @@ class EKF:
         p_new = 0.5 * (p_new + p_new.T)
         return self._commit(x_iter, p_new, nis, first)
 
-    def _update_compiled(self, q: Array, obs: Observation) -> UpdateResult:
-        """The same iterated update as the numpy code below it, in one compiled call (so3 residual)."""
-        threshold = self.config.gate_threshold
-        x_new, p_new, nis, first, status = kernels.iterated_update_so3(
+    def _update_compiled(self, q: Array, obs: Observation, scale: float, nis: float, first: Array) -> UpdateResult:
+        """The same iterated update as the numpy code above, in one compiled call (so3 residual)."""
+        x_new, p_new, _, _, status = kernels.iterated_update_so3(
             self.x,
             self.P,
             q,
@@ -223,17 +235,14 @@ class EKF:
             self.model.tool,
             obs.position,
             obs.rotation,
-            obs.covariance,
+            obs.covariance * scale,
             self.config.iterations,
-            np.inf if threshold is None else threshold,
+            np.inf,  # the gate was applied by the caller
         )
-        if status == 1:
-            self.n_rejected += 1
-            return UpdateResult(False, f"gated: NIS {nis:.1f} > chi2 {threshold:.1f}", float(nis), first)
         if status == 2:
             self.n_rejected += 1
             return UpdateResult(False, "innovation covariance is singular")
-        return self._commit(x_new, p_new, float(nis), first)
+        return self._commit(x_new, p_new, nis, first)
 
     def _commit(self, x_iter: Array, p_new: Array, nis: float, first: Array) -> UpdateResult:
         """Take the new state unless it holds a non-finite value or an indefinite covariance."""
