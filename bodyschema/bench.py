@@ -186,10 +186,14 @@ def loop_figures(samples: int, work: Path) -> list[Figure]:
         "BODYSCHEMA_SEED": "9",
         "BODYSCHEMA_LOG_LEVEL": "WARNING",
     }
-    services = services_from_compose(load_compose(compose), endpoint, work, env, method="random")
+    from common import access
+
+    creds = work / "secrets"
+    access.make_credentials(creds)  # as `bodyschema up` runs: authenticated, with the ACL
+    services = services_from_compose(load_compose(compose), endpoint, work, env, method="random", credentials=creds)
     stack = Stack(services, work / "logs")
-    stack.start_router(endpoint)
-    watcher = RunWatcher(endpoint, "bodyschema/icub")
+    stack.start_router(endpoint, creds)
+    watcher = RunWatcher(endpoint, "bodyschema/icub", creds)
     peaks: dict[str, float] = {}
     try:
         stack.start_all()
