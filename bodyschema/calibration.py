@@ -21,7 +21,7 @@ from common.observation import Observation, Sample
 from common.rotations import so3_exp
 from common.run_start import RunStart
 from components.estimator.core import EKF, EKFConfig, PriorKind, initial_covariance
-from components.estimator.refine import identifiability, refine
+from components.estimator.refine import consecutive_gated, identifiability, reanchor, refine
 from components.planner.core import ACost, PlannerConfig, criterion_weights, plan
 from components.simulator.core import GeometricSimulator
 
@@ -42,6 +42,7 @@ class RunConfig:
     noise: GeometricNoise = field(default_factory=GeometricNoise)
     seed: int = 0
     outlier_fraction: float = 0.0  # gross outliers injected into the observations (flipped / wrong poses)
+    reanchor_after: int = 0  # > 0: after that many consecutive gated samples, restart the EKF from the batch MAP
 
     def __post_init__(self) -> None:
         if not 1 <= self.samples <= 10_000:
@@ -155,6 +156,8 @@ def calibrate(config: RunConfig, planner: PlannerConfig, rep: int) -> Calibratio
         samples.append(Sample(q.copy(), obs))
         accepted.append(result.accepted)
         reasons.append(result.reason)
+        if config.reanchor_after and consecutive_gated(reasons) >= config.reanchor_after:
+            reanchor(ekf, start.x0, p0, samples, accepted, reasons)
         row = _row(k, truth, ekf, start, movement, weights)
         row.update(
             plan_ms=(t1 - t0) * 1e3,

@@ -62,6 +62,7 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--gate", type=float, default=None, help="chi-square gate probability (e.g. 0.999); 0: off")
     p.add_argument("--outliers", type=float, default=0.0, help="fraction of gross outliers injected")
     p.add_argument("--inflate", type=float, default=None, help="robust update: inflate R beyond this quantile")
+    p.add_argument("--reanchor", type=int, default=0, help="re-solve the batch after N consecutive gated samples")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -166,6 +167,7 @@ def _configs(args: argparse.Namespace, method: str) -> tuple[RunConfig, PlannerC
                 **_gate(args.gate),
             ),
             outlier_fraction=args.outliers,
+            reanchor_after=args.reanchor,
         )
     except ValueError as exc:
         raise CliError(str(exc)) from None

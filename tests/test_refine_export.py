@@ -87,3 +87,24 @@ def test_report_and_export_commands(tmp_path: Path, capsys: pytest.CaptureFixtur
     assert "max position" in capsys.readouterr().out
     assert (out / "export" / "icub_calibrated.urdf").exists()
     assert cli.main(["report", str(tmp_path / "missing")]) == 2
+
+
+def test_gate_with_reanchoring_keeps_outliers_out() -> None:
+    """10 % gross outliers: without the gate the estimate is ruined; gate + re-anchoring stays near clean."""
+    from bodyschema.calibration import run_calibration
+
+    gate = EKFConfig(gate_probability=0.999)
+    reps = range(4)
+    planner = PlannerConfig(method="random")
+
+    def final(cfg: RunConfig) -> np.ndarray:
+        return np.array(
+            [[r["pos_err_mm"], r["ori_err_deg"]] for r in (run_calibration(cfg, planner, k)[-1] for k in reps)]
+        )
+
+    clean = final(RunConfig(samples=50, seed=7))
+    ruined = final(RunConfig(samples=50, seed=7, outlier_fraction=0.1))
+    robust = final(RunConfig(samples=50, seed=7, outlier_fraction=0.1, ekf=gate, reanchor_after=3))
+    assert np.median(ruined[:, 0]) > 3 * np.median(clean[:, 0])
+    assert np.median(robust[:, 0]) <= 1.25 * np.median(clean[:, 0])
+    assert np.median(robust[:, 1]) <= 1.25 * np.median(clean[:, 1])

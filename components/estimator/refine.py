@@ -138,3 +138,30 @@ def identifiability(ekf: EKF, x: Array, samples: list[Sample], prior_std: Array,
     o1 = float(np.exp(np.mean(np.log(np.maximum(sv, 1e-300)))) / np.sqrt(len(samples)))
     cond = float(sv[0] / sv[-1]) if sv[-1] > 0 else float("inf")
     return Identifiability(rank, cond, o1, float(sv[n - 1]), sv)
+
+
+def consecutive_gated(reasons: list[str]) -> int:
+    """How many of the latest samples in a row the gate refused."""
+    n = 0
+    for why in reversed(reasons):
+        if not why.startswith("gated"):
+            break
+        n += 1
+    return n
+
+
+def reanchor(ekf: EKF, x0: Array, p0: Array, samples: list[Sample], accepted: list[bool], reasons: list[str]) -> None:
+    """The filter refuses sample after sample: it is the filter that is wrong (an early outlier got in).
+
+    Re-solve the batch from the prior mean over every sample accepted or gated so far, dropping the worst
+    beyond the gate, and restart the filter from that solution; the samples it now explains count as
+    accepted again.
+    """
+    candidates = [i for i, why in enumerate(reasons) if accepted[i] or why.startswith("gated")]
+    start = EKF(ekf.model, x0.copy(), p0, ekf.config)
+    result = refine(start, x0, p0, [samples[i] for i in candidates], ekf.config.gate_threshold)
+    ekf.x, ekf.P = result.x_refined.copy(), result.covariance.copy()
+    dropped = {candidates[j] for j in result.gated}
+    for i in candidates:
+        accepted[i] = i not in dropped
+        reasons[i] = "gated in re-anchoring" if i in dropped else ""
