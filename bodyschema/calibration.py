@@ -42,7 +42,6 @@ class RunConfig:
     noise: GeometricNoise = field(default_factory=GeometricNoise)
     seed: int = 0
     outlier_fraction: float = 0.0  # gross outliers injected into the observations (flipped / wrong poses)
-    reanchor_after: int = 0  # > 0: after that many consecutive gated samples, restart the EKF from the batch MAP
 
     def __post_init__(self) -> None:
         if not 1 <= self.samples <= 10_000:
@@ -156,7 +155,8 @@ def calibrate(config: RunConfig, planner: PlannerConfig, rep: int) -> Calibratio
         samples.append(Sample(q.copy(), obs))
         accepted.append(result.accepted)
         reasons.append(result.reason)
-        if config.reanchor_after and consecutive_gated(reasons) >= config.reanchor_after:
+        every = config.ekf.reanchor_after
+        if every and config.ekf.gate_probability is not None and consecutive_gated(reasons) >= every:
             reanchor(ekf, start.x0, p0, samples, accepted, reasons)
         row = _row(k, truth, ekf, start, movement, weights)
         row.update(

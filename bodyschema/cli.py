@@ -59,10 +59,10 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--ekf-iterations", type=int, default=5, help="re-linearisations per update (1 = plain EKF)")
     p.add_argument("--prior", choices=("diagonal", "thesis"), default="diagonal", help="P0 variant (3.22)")
     p.add_argument("--n-test", type=int, default=300, help="test configurations for the error metrics")
-    p.add_argument("--gate", type=float, default=None, help="chi-square gate probability (e.g. 0.999); 0: off")
+    p.add_argument("--gate", type=float, default=None, help="chi-square gate probability (default 0.999); 0: off")
     p.add_argument("--outliers", type=float, default=0.0, help="fraction of gross outliers injected")
     p.add_argument("--inflate", type=float, default=None, help="robust update: inflate R beyond this quantile")
-    p.add_argument("--reanchor", type=int, default=0, help="re-solve the batch after N consecutive gated samples")
+    p.add_argument("--reanchor", type=int, default=3, help="re-solve the batch after N gated samples in a row (0: off)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -164,10 +164,10 @@ def _configs(args: argparse.Namespace, method: str) -> tuple[RunConfig, PlannerC
                 residual=args.residual,
                 iterations=args.ekf_iterations,
                 inflate_probability=args.inflate,
+                reanchor_after=args.reanchor,
                 **_gate(args.gate),
             ),
             outlier_fraction=args.outliers,
-            reanchor_after=args.reanchor,
         )
     except ValueError as exc:
         raise CliError(str(exc)) from None

@@ -13,6 +13,8 @@ from components.simulator.core import GeometricSimulator
 
 
 def _filter(model: robots.RobotModel, rng: np.random.Generator, **kw: object) -> EKF:
+    """A filter for the update mathematics: the gate off unless a test asks for it."""
+    kw.setdefault("gate_probability", None)
     widths = robots.initial_error_widths(7)
     x0 = model.x + (rng.random(28) - 0.5) * widths
     return EKF(model, x0, initial_covariance(widths), EKFConfig(**kw))  # type: ignore[arg-type]
@@ -76,8 +78,9 @@ def test_random_with_iterated_ekf_reaches_5mm_5deg_after_50_samples() -> None:
 
 
 def test_single_step_ekf_is_worse_than_iterated_from_large_errors() -> None:
-    plain = RunConfig(samples=30, seed=1, ekf=EKFConfig(iterations=1))
-    iterated = RunConfig(samples=30, seed=1, ekf=EKFConfig(iterations=5))
+    # The filters alone: no gate, hence no re-anchoring on the batch solution either.
+    plain = RunConfig(samples=30, seed=1, ekf=EKFConfig(iterations=1, gate_probability=None))
+    iterated = RunConfig(samples=30, seed=1, ekf=EKFConfig(iterations=5, gate_probability=None))
     p = np.median([run_calibration(plain, PlannerConfig(method="random"), r)[-1]["pos_err_mm"] for r in range(4)])
     i = np.median([run_calibration(iterated, PlannerConfig(method="random"), r)[-1]["pos_err_mm"] for r in range(4)])
     assert i < p
@@ -171,7 +174,7 @@ def test_robust_inflation_limits_an_outlier_and_both_paths_agree(model: robots.R
     q = model.random_joints(rng)
     obs = sim.observe(q)
     outlier = Observation(obs.position + np.array([0.15, 0.0, 0.0]), obs.rotation, obs.covariance)
-    plain = EKF(model, base.x, base.P, EKFConfig())
+    plain = EKF(model, base.x, base.P, EKFConfig(gate_probability=None))
     robust = EKF(model, base.x, base.P, base.config)
     slow = EKF(model, base.x, base.P, base.config, compiled=False)
     for f in (plain, robust, slow):

@@ -102,9 +102,10 @@ def test_gate_with_reanchoring_keeps_outliers_out() -> None:
             [[r["pos_err_mm"], r["ori_err_deg"]] for r in (run_calibration(cfg, planner, k)[-1] for k in reps)]
         )
 
-    clean = final(RunConfig(samples=50, seed=7))
-    ruined = final(RunConfig(samples=50, seed=7, outlier_fraction=0.1))
-    robust = final(RunConfig(samples=50, seed=7, outlier_fraction=0.1, ekf=gate, reanchor_after=3))
+    off = EKFConfig(gate_probability=None)
+    clean = final(RunConfig(samples=50, seed=7, ekf=off))
+    ruined = final(RunConfig(samples=50, seed=7, outlier_fraction=0.1, ekf=off))
+    robust = final(RunConfig(samples=50, seed=7, outlier_fraction=0.1, ekf=gate))
     assert np.median(ruined[:, 0]) > 3 * np.median(clean[:, 0])
     assert np.median(robust[:, 0]) <= 1.25 * np.median(clean[:, 0])
     assert np.median(robust[:, 1]) <= 1.25 * np.median(clean[:, 1])

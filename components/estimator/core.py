@@ -42,7 +42,8 @@ class EKFConfig:
     iterations: int = 5
     process_var: float = 1e-7  # lengths, m^2 per sample
     process_var_angle: float | None = None  # angles, rad^2 per sample; None: the same as the lengths (3.24)
-    gate_probability: float | None = None  # e.g. 0.999: refuse innovations beyond that chi-square quantile
+    gate_probability: float | None = 0.999  # refuse innovations beyond this chi-square quantile; None: off
+    reanchor_after: int = 3  # this many gated samples in a row: restart from the batch solution (0: never)
     inflate_probability: float | None = None  # e.g. 0.99: beyond that quantile, scale R by NIS / threshold
     sigma_axis: float = 0.08  # angle_axis residual only: R of the axis components (3.21)
     sigma_angle: float = float(np.radians(5.0))  # angle_axis residual only: R of the angle
@@ -52,6 +53,8 @@ class EKFConfig:
             raise ValueError(f"residual must be 'so3' or 'angle_axis', not {self.residual!r}")
         if not 1 <= self.iterations <= 50:
             raise ValueError(f"iterations must be in 1..50, not {self.iterations}")
+        if not (0 <= self.reanchor_after <= 1000):
+            raise ValueError(f"reanchor_after must be in 0..1000, not {self.reanchor_after}")
         for name in ("process_var", "process_var_angle"):
             value = getattr(self, name)
             if value is not None and not (0.0 <= value < 1e-4):

@@ -38,7 +38,7 @@ from common.runtime import (
     serve_inbox,
 )
 from components.estimator.core import EKF, EKFConfig, initial_covariance
-from components.estimator.refine import RefineResult, refine
+from components.estimator.refine import RefineResult, consecutive_gated, reanchor, refine
 
 log = logging.getLogger("bodyschema.estimator")
 
@@ -48,9 +48,10 @@ DEFAULTS: dict[str, Any] = {
     "ekf_iterations": 5,
     "residual": "so3",
     "prior": "diagonal",
-    "gate_probability": None,
+    "gate_probability": 0.999,
+    "reanchor_after": 3,
 }
-ALLOWED = COMMON_KEYS | {"state_dir", "ekf_iterations", "residual", "prior", "gate_probability"}
+ALLOWED = COMMON_KEYS | {"state_dir", "ekf_iterations", "residual", "prior", "gate_probability", "reanchor_after"}
 
 
 class EstimatorService:
@@ -64,6 +65,7 @@ class EstimatorService:
                 residual=settings["residual"],
                 iterations=int(settings["ekf_iterations"]),
                 gate_probability=None if settings["gate_probability"] is None else float(settings["gate_probability"]),
+                reanchor_after=int(settings["reanchor_after"]),
             )
         except (TypeError, ValueError) as exc:
             raise ConfigError(f"estimator settings: {exc}") from None
@@ -113,7 +115,10 @@ class EstimatorService:
             self.seqs = [int(v) for v in state["seqs"]]
             lines = runfile.read_journal(self.journal_path, len(self.seqs))  # type: ignore[arg-type]
             record = runfile.from_json({**state["run"], "samples": lines})
-            self.samples, self.accepted, self.reasons = record.samples, record.accepted, record.reasons
+            self.samples = record.samples
+            # Re-anchoring can change earlier verdicts: the state holds the current ones.
+            self.accepted = [bool(v) for v in state.get("accepted", record.accepted)]
+            self.reasons = [str(v) for v in state.get("reasons", record.reasons)]
             # A kill between the journal append and the state write leaves one line too many: drop it.
             atomic_write(self.journal_path, "".join(json.dumps(line) + "\n" for line in lines).encode())  # type: ignore[arg-type]
         except (OSError, ValueError, KeyError, TypeError) as exc:
@@ -144,6 +149,8 @@ class EstimatorService:
             "last_accepted": self.last_accepted,
             "last_reason": self.last_reason,
             "seqs": self.seqs,
+            "accepted": self.accepted,
+            "reasons": self.reasons,
             "run": header,
             "journal": self.journal_path.name,
         }
@@ -225,6 +232,10 @@ class EstimatorService:
             self.samples.append(sample)
             self.accepted.append(accepted)
             self.reasons.append(reason)
+            every = self.ekf.config.reanchor_after
+            if every and self.ekf.config.gate_probability is not None and consecutive_gated(self.reasons) >= every:
+                log.warning("%d samples in a row refused: re-anchoring on the batch solution", every)
+                reanchor(self.ekf, self.x0, self.p0, self.samples, self.accepted, self.reasons)
         self._checkpoint(runfile.sample_to_json(sample, accepted, reason, compact=True))
         self.latest = self._estimate().encode()
         if self.last_seq == self.samples_wanted:
@@ -247,6 +258,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--residual", choices=("so3", "angle_axis"), default=None)
     parser.add_argument("--prior", choices=("diagonal", "thesis"), default=None)
     parser.add_argument("--gate-probability", type=float, default=None)
+    parser.add_argument("--reanchor-after", type=int, default=None)
     return parser
 
 

@@ -165,3 +165,6 @@ def reanchor(ekf: EKF, x0: Array, p0: Array, samples: list[Sample], accepted: li
     for i in candidates:
         accepted[i] = i not in dropped
         reasons[i] = "gated in re-anchoring" if i in dropped else ""
+    # The counters follow the verdicts: a sample the batch takes back counts as an update again.
+    ekf.n_updates = sum(accepted)
+    ekf.n_rejected = len(accepted) - ekf.n_updates
