@@ -18,6 +18,7 @@ import numpy as np
 from bodyschema.calibration import RunConfig, calibrate
 from common import run_start
 from common.noise import GeometricNoise
+from common.runtime import write_text_atomic
 from components.estimator.core import EKF
 from components.planner.core import ACost, Method, PlannerConfig, criterion_weights, plan
 from components.planner.occlusion import OcclusionModel
@@ -257,7 +258,8 @@ def run_bench(full: bool, out: Path) -> list[Figure]:
         )
     )
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(
+    write_text_atomic(
+        out,
         json.dumps(
             [
                 {
@@ -273,7 +275,7 @@ def run_bench(full: bool, out: Path) -> list[Figure]:
             ],
             indent=2,
         )
-        + "\n"
+        + "\n",
     )
     return figures
 

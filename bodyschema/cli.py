@@ -18,6 +18,7 @@ import numpy as np
 
 from bodyschema.calibration import RunConfig
 from common import robots
+from common.runtime import write_text_atomic
 from components.estimator.core import EKFConfig
 from components.planner.core import Method, PlannerConfig
 
@@ -221,7 +222,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
             wall,
         )
         args.out.mkdir(parents=True, exist_ok=True)
-        (args.out / "run.json").write_text(json.dumps(runfile.to_json(record)) + "\n")
+        write_text_atomic(args.out / "run.json", json.dumps(runfile.to_json(record)) + "\n")
         print(f"  run written to {args.out / 'run.json'}")
     return 0
 

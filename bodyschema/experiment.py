@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from bodyschema.calibration import RunConfig, describe, run_calibration
+from common.runtime import write_text_atomic
 from components.planner.core import PlannerConfig
 
 CSV_COLUMNS = (
@@ -328,8 +329,8 @@ def save_results(
     write_csv(rows, out_dir / "results.csv")
     summary = summarise(rows)
     summary["settings"] = {v.label: describe(config, v.planner) for v in variants}
-    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=str) + "\n")
-    (out_dir / "summary.md").write_text(format_summary(summary) + "\n")
+    write_text_atomic(out_dir / "summary.json", json.dumps(summary, indent=2, default=str) + "\n")
+    write_text_atomic(out_dir / "summary.md", format_summary(summary) + "\n")
     if plots:
         from bodyschema import plots as plotting
 

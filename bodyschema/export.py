@@ -23,6 +23,7 @@ from scipy.spatial.transform import Rotation
 
 from common import dh, robots, urdf_dh
 from common.model_io import dh_table, ikin_block
+from common.runtime import write_text_atomic
 
 Array = NDArray[np.float64]
 
@@ -30,8 +31,8 @@ Array = NDArray[np.float64]
 def write_dh(table: dict[str, Any], out_dir: Path) -> list[Path]:
     out_dir.mkdir(parents=True, exist_ok=True)
     yml, js = out_dir / "dh.yaml", out_dir / "dh.json"
-    yml.write_text(yaml.safe_dump(table, sort_keys=False))
-    js.write_text(json.dumps(table, indent=2) + "\n")
+    write_text_atomic(yml, yaml.safe_dump(table, sort_keys=False))
+    write_text_atomic(js, json.dumps(table, indent=2) + "\n")
     return [yml, js]
 
 
@@ -144,8 +145,8 @@ def export_all(model: robots.RobotModel, x: Array, cov: Array | None, out_dir: P
     out_dir.mkdir(parents=True, exist_ok=True)
     written = write_dh(dh_table(model, x, cov), out_dir)
     ikin = out_dir / "ikin.ini"
-    ikin.write_text(ikin_block(model, x))
+    write_text_atomic(ikin, ikin_block(model, x))
     urdf = out_dir / "icub_calibrated.urdf"
-    urdf.write_text(calibrated_urdf(model, x))
+    write_text_atomic(urdf, calibrated_urdf(model, x))
     pos, rot = check_urdf(urdf, model, x)
     return {"files": [str(p) for p in [*written, ikin, urdf]], "urdf_check": {"max_pos_m": pos, "max_rot_rad": rot}}

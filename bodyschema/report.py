@@ -15,6 +15,7 @@ import numpy as np
 
 from common import dh, metrics, robots, run_start
 from common.runfile import RunRecord
+from common.runtime import write_text_atomic
 from components.estimator.core import EKF, EKFConfig
 from components.estimator.refine import RefineResult, identifiability, refine
 
@@ -144,6 +145,6 @@ def write_report(rec: RunRecord, out_dir: Path) -> tuple[str, Analysis]:
     a = analyse(rec)
     text = markdown(rec, a)
     out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / "report.md").write_text(text)
+    write_text_atomic(out_dir / "report.md", text)
     plot(rec, a, out_dir / "report.png")
     return text, a

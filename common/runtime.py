@@ -305,6 +305,11 @@ def atomic_write(path: Path, data: bytes, fsync: bool = True) -> None:
     os.replace(tmp, path)
 
 
+def write_text_atomic(path: Path, text: str) -> None:
+    """A result file, written so that a kill leaves the old one or the new one, never a torn one."""
+    atomic_write(path, text.encode(), fsync=False)
+
+
 def query_one(session: Any, key: str, timeout: float) -> bytes | None:
     """First OK reply payload of a query, or None when nobody answered in ``timeout`` seconds."""
     try:
