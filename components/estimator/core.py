@@ -125,6 +125,10 @@ class EKF:
         self.Q = np.diag(np.where(dh.length_mask(n // dh.PARAMS_PER_LINK), self.config.process_var, angle_var))
         self.n_updates = 0
         self.n_rejected = 0
+        # scipy's chi2.ppf costs ~0.1 ms: once per filter, not once per sample.
+        self._gate = self.config.gate_threshold
+        p_inflate = self.config.inflate_probability
+        self._inflate_tau = None if p_inflate is None else float(chi2.ppf(p_inflate, df=self.config.measurement_dim))
 
     # -- EKF steps -------------------------------------------------------------------------------------
     def predict(self) -> None:
@@ -173,14 +177,13 @@ class EKF:
         except np.linalg.LinAlgError:
             self.n_rejected += 1
             return UpdateResult(False, "innovation covariance is singular")
-        threshold = self.config.gate_threshold
+        threshold = self._gate
         if threshold is not None and not nis <= threshold:
             self.n_rejected += 1
             return UpdateResult(False, f"gated: NIS {nis:.1f} > chi2 {threshold:.1f}", nis, r0)
         scale = 1.0
-        if self.config.inflate_probability is not None:
-            tau = float(chi2.ppf(self.config.inflate_probability, df=self.config.measurement_dim))
-            scale = max(1.0, nis / tau)
+        if self._inflate_tau is not None:
+            scale = max(1.0, nis / self._inflate_tau)
         if self.compiled and self.config.residual == "so3":
             return self._update_compiled(q, obs, scale, nis, r0)
         x_prior, p_prior = self.x, self.P
