@@ -9,6 +9,7 @@ zenoh-python session in router mode stands in for the ``router`` service (listen
 
 from __future__ import annotations
 
+import json
 import logging
 import os
 import signal
@@ -308,9 +309,7 @@ class RunWatcher:
         payload = query_one(self.session, self.keys.refined, timeout)
         if payload is None:
             return None
-        import json as _json
-
-        return np.asarray(_json.loads(payload)["x"], dtype=float)
+        return np.asarray(json.loads(payload)["x"], dtype=float)
 
     def history(self, timeout: float = 5.0) -> Any:
         from common.messages import History

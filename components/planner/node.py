@@ -12,6 +12,7 @@ import argparse
 import logging
 import time
 from collections.abc import Sequence
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -85,9 +86,9 @@ class PlannerService:
                 penalty_b=float(settings["penalty_b"]),
             )
             if settings["gamma"] is not None:
-                cfg = PlannerConfig(**{**cfg.__dict__, "gamma": float(settings["gamma"])})
+                cfg = replace(cfg, gamma=float(settings["gamma"]))
             if settings["delta"] is not None:
-                cfg = PlannerConfig(**{**cfg.__dict__, "delta": float(settings["delta"])})
+                cfg = replace(cfg, delta=float(settings["delta"]))
         except (TypeError, ValueError) as exc:
             raise ConfigError(f"planner settings: {exc}") from None
         self.config = cfg
