@@ -481,9 +481,12 @@ def iterated_update_so3(
     cov: Array,
     iterations: int,
     gate: float,
+    residual0: Array,
+    h0: Array,
 ) -> tuple[Array, Array, float, Array, int]:
     """The estimator's iterated update with the so3 residual (see components.estimator.core.EKF.update).
 
+    ``residual0`` and ``h0`` are the residual and Jacobian at ``x_prior`` (the caller has them already).
     Returns (x, P, NIS of the first linearisation, first residual, status): status 0 accepted, 1 gated,
     2 singular innovation covariance.
     """
@@ -491,7 +494,7 @@ def iterated_update_so3(
     cov_inv = np.linalg.inv(cov)
     p_inv = np.linalg.inv(p_prior)
     x_iter = x_prior.copy()
-    residual, h = so3_residual(q, x_iter, base, tool, position, rotation)
+    residual, h = residual0.copy(), h0.copy()
     first = residual.copy()
     nis = 0.0
     gain = np.zeros((n, 6))
@@ -548,7 +551,10 @@ def warm_up() -> None:
     sel = direct_l_select(lmin, values, 1)
     pair_rect, pair_dim, batch = direct_sample(sel, levels, centres, 2)
     direct_divide(sel, pair_rect, pair_dim, batch, np.zeros(len(batch)), levels, lmin, centres, values, 1)
-    iterated_update_so3(model.x, p, q[0], model.base, model.tool, poses[0, :3, 3], poses[0, :3, :3], cov[0], 2, 1e9)
+    r0, h0 = so3_residual(q[0], model.x, model.base, model.tool, poses[0, :3, 3], poses[0, :3, :3])
+    iterated_update_so3(
+        model.x, p, q[0], model.base, model.tool, poses[0, :3, 3], poses[0, :3, :3], cov[0], 2, 1e9, r0, h0
+    )
 
 
 if __name__ == "__main__":

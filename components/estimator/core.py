@@ -185,7 +185,7 @@ class EKF:
         if self._inflate_tau is not None:
             scale = max(1.0, nis / self._inflate_tau)
         if self.compiled and self.config.residual == "so3":
-            return self._update_compiled(q, obs, scale, nis, r0)
+            return self._update_compiled(q, obs, scale, nis, r0, h0)
         x_prior, p_prior = self.x, self.P
         p_inv: Array | None = None
         cov_inv: Array | None = None
@@ -231,7 +231,9 @@ class EKF:
         p_new = 0.5 * (p_new + p_new.T)
         return self._commit(x_iter, p_new, nis, first)
 
-    def _update_compiled(self, q: Array, obs: Observation, scale: float, nis: float, first: Array) -> UpdateResult:
+    def _update_compiled(
+        self, q: Array, obs: Observation, scale: float, nis: float, first: Array, h0: Array
+    ) -> UpdateResult:
         """The same iterated update as the numpy code above, in one compiled call (so3 residual)."""
         x_new, p_new, _, _, status = kernels.iterated_update_so3(
             self.x,
@@ -244,6 +246,8 @@ class EKF:
             obs.covariance * scale,
             self.config.iterations,
             np.inf,  # the gate was applied by the caller
+            first,
+            h0,
         )
         if status == 2:
             self.n_rejected += 1
