@@ -10,22 +10,28 @@ from __future__ import annotations
 
 import time
 from dataclasses import asdict, dataclass, field
-from typing import Any
+from dataclasses import replace as dc_replace
+from functools import cache
+from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
 
 from common import metrics, robots, run_start
-from common.noise import GeometricNoise
+from common.noise import GeometricNoise, MarkerNoise, PredictedMarkerNoise
 from common.observation import Observation, Sample
 from common.rotations import so3_exp
 from common.run_start import RunStart
 from components.estimator.core import EKF, EKFConfig, PriorKind, initial_covariance
 from components.estimator.refine import consecutive_gated, identifiability, reanchor, refine
-from components.planner.core import ACost, PlannerConfig, criterion_weights, plan
+from components.planner.core import ACost, PlannerConfig, criterion_weights, fixation_point, plan
+from components.planner.occlusion import OcclusionModel
 from components.simulator.core import GeometricSimulator
 
 Array = NDArray[np.float64]
+Setting = Literal["geometric", "graphical"]
+NoiseUse = Literal["full", "naive-ekf", "naive-al"]
+NOISE_USES: tuple[str, ...] = ("full", "naive-ekf", "naive-al")
 
 
 @dataclass(frozen=True)
@@ -42,8 +48,25 @@ class RunConfig:
     noise: GeometricNoise = field(default_factory=GeometricNoise)
     seed: int = 0
     outlier_fraction: float = 0.0  # gross outliers injected into the observations (flipped / wrong poses)
+    setting: Setting = "geometric"
+    # Graphical setting: the marker noise model (4.4) and where it is used (Table 5.3: ``naive-ekf`` uses a
+    # constant R in the filter and the planner, ``naive-al`` the model in the filter only), the occlusion
+    # model in the planner, the renderer's wear seed (None: the nominal URDF arm).
+    marker_noise: MarkerNoise = field(default_factory=MarkerNoise)
+    noise_use: NoiseUse = "full"
+    occlusion: bool = True
+    occlusion_length: float = 0.2
+    wear_seed: int | None = None
 
     def __post_init__(self) -> None:
+        if self.setting not in ("geometric", "graphical"):
+            raise ValueError(f"setting must be 'geometric' or 'graphical', not {self.setting!r}")
+        if self.setting == "graphical" and self.robot != "urdf":
+            raise ValueError("the graphical setting's truth is the rendered URDF arm: use robot 'urdf'")
+        if self.noise_use not in NOISE_USES:
+            raise ValueError(f"noise_use must be one of {NOISE_USES}, not {self.noise_use!r}")
+        if not 0.0 < self.occlusion_length <= 10.0:
+            raise ValueError(f"occlusion_length must be in (0, 10], not {self.occlusion_length}")
         if not 1 <= self.samples <= 10_000:
             raise ValueError(f"samples must be in 1..10000, not {self.samples}")
         if not 1 <= self.n_test <= 100_000:
@@ -55,10 +78,16 @@ class RunConfig:
 
 
 def draw_start(config: RunConfig, rep: int) -> RunStart:
-    """The draws of repetition ``rep`` (see :mod:`common.run_start`)."""
-    return run_start.draw_start(
+    """The draws of repetition ``rep`` (see :mod:`common.run_start`); with wear, the worn arm is the truth."""
+    start = run_start.draw_start(
         config.robot, config.seed, rep, config.linear_width_m, config.angular_width_deg, config.n_test
     )
+    if config.setting == "graphical" and config.wear_seed is not None:
+        from components.simulator.graphical import truth_model
+        from components.simulator.scene import Wear
+
+        start = dc_replace(start, truth=truth_model(Wear(config.wear_seed)))
+    return start
 
 
 @dataclass
@@ -123,6 +152,92 @@ def accepted_samples(run: CalibrationRun) -> list[Sample]:
     return [s for s, ok in zip(run.samples, run.accepted, strict=True) if ok]
 
 
+class GeometricSensor:
+    """The geometric setting: the true hand pose with Table 4.3 noise; it never misses."""
+
+    def __init__(self, config: RunConfig, truth: robots.RobotModel, rep: int) -> None:
+        self.config, self.rep = config, rep
+        self.sim = GeometricSimulator(truth, config.noise)
+
+    def planner_noise(self) -> Any:
+        return self.config.noise.pose_covariance
+
+    def measure(self, q: Array, ekf: EKF, k: int) -> tuple[Observation | None, str, dict[str, float]]:
+        return self.sim.observe(q, run_start.noise_rng(self.config.seed, self.rep, k)), "", {}
+
+
+@cache
+def _graphical_simulator(wear_seed: int | None) -> Any:
+    """One renderer per process and wear (SAPIEN's warm-up, ~10 s, is paid once)."""
+    from components.simulator.graphical import GraphicalConfig, GraphicalSimulator
+    from components.simulator.scene import Wear
+
+    return GraphicalSimulator(GraphicalConfig(wear=None if wear_seed is None else Wear(wear_seed)))
+
+
+class GraphicalSensor:
+    """The graphical setting: render the eye's view of the true arm, find the markers, estimate the hand.
+
+    The eye fixates where the current estimate puts the hand. The covariance handed to the filter is the
+    (4.4) model at the seen markers, or a constant ``sigma^2 I`` for the Naive EKF of Table 5.3.
+    """
+
+    def __init__(self, config: RunConfig, truth: robots.RobotModel) -> None:
+        from components.simulator.gaze import neutral_eye_position
+        from components.vision.core import MarkerDetector
+
+        self.config, self.truth = config, truth
+        self.sim = _graphical_simulator(config.wear_seed)
+        self.layout = self.sim.layout
+        self.detector = MarkerDetector(self.layout.length)
+        self.eye = neutral_eye_position(self.sim.config.eye, self.sim.gaze.head)
+        self.nominal = robots.get_model("urdf")  # the robot's factory kinematics (the truth unless worn)
+
+    def planner_noise(self) -> Any:
+        markers = tuple(self.layout.markers.values())
+        constant = self.config.noise_use != "full"
+        return PredictedMarkerNoise(self.config.marker_noise, self.eye, markers, constant=constant)
+
+    def measure(self, q: Array, ekf: EKF, k: int) -> tuple[Observation | None, str, dict[str, float]]:
+        from components.vision.core import estimate_hand
+
+        t0 = time.perf_counter()
+        fixation, _ = fixation_point(self.truth, ekf.x, ekf.P, q, self.nominal)
+        frame = self.sim.capture(q, fixation)
+        t1 = time.perf_counter()
+        markers = self.detector.detect(frame.pixels, frame.intrinsics)
+        est = estimate_hand(markers, frame.t_root_cam, self.layout, self.config.marker_noise)
+        timing = {"render_ms": (t1 - t0) * 1e3, "detect_ms": (time.perf_counter() - t1) * 1e3}
+        if isinstance(est, str):
+            return None, f"{est} ({miss_cause(frame, self.layout)})", timing
+        cov = est.covariance
+        if self.config.noise_use == "naive-ekf":
+            var_p, var_r = self.config.marker_noise.variances(np.array(0.3), np.array(45.0))
+            cov = np.diag([float(var_p)] * 3 + [float(var_r)] * 3)
+        t = est.t_root_hand
+        return Observation(t[:3, 3].copy(), t[:3, :3].copy(), cov), "", timing
+
+
+def miss_cause(frame: Any, layout: Any) -> str:
+    """Why a frame showed no marker, judged from the truth (for the evaluation only, never for the filter)."""
+    from common.noise import view_geometry
+
+    cam = frame.t_root_cam
+    t_cam_hand = np.linalg.inv(cam) @ frame.t_root_hand_true
+    fx, fy, cx, cy = frame.intrinsics
+    z = t_cam_hand[2, 3]
+    h, w = frame.pixels.shape[:2]
+    if z <= 0:
+        return "truth: hand behind the eye"
+    u, v = fx * t_cam_hand[0, 3] / z + cx, fy * t_cam_hand[1, 3] / z + cy
+    if not (0 <= u < w and 0 <= v < h):
+        return "truth: hand out of view"
+    phis = [float(view_geometry(cam, frame.t_root_hand_true @ t)[1]) for t in layout.markers.values()]
+    if min(phis) >= 75.0:
+        return f"truth: markers edge-on or facing away (view angle {min(phis):.0f} deg)"
+    return f"truth: occluded or not detected (view angle {min(phis):.0f} deg)"
+
+
 def calibrate(config: RunConfig, planner: PlannerConfig, rep: int) -> CalibrationRun:
     """The loop of Fig. 4.6 with the in-process cores."""
     t_start = time.perf_counter()
@@ -130,48 +245,73 @@ def calibrate(config: RunConfig, planner: PlannerConfig, rep: int) -> Calibratio
     truth = start.truth
     p0 = initial_covariance(start.widths, config.prior)
     ekf = EKF(truth, start.x0, p0, config.ekf)
-    sim = GeometricSimulator(truth, config.noise)
+    sensor: GeometricSensor | GraphicalSensor
+    sensor = GraphicalSensor(config, truth) if config.setting == "graphical" else GeometricSensor(config, truth, rep)
+    noise = sensor.planner_noise()
+    occlusion = OcclusionModel(length_scale=config.occlusion_length)
+    use_occlusion = config.setting == "graphical" and config.occlusion
+
+    def success(qs: Array) -> Array:
+        return occlusion.success_probability(truth.normalise(qs))
+
     weights = criterion_weights(truth, p0, planner.criterion)
     q = start.q0.copy()
     movement = 0.0
-    rows = [_row(0, truth, ekf, start, movement, weights)]
+    misses = 0
+    rows = [_row(0, truth, ekf, start, movement, weights, misses)]
     samples: list[Sample] = []
     accepted: list[bool] = []
     reasons: list[str] = []
     for k in range(1, config.samples + 1):
         t0 = time.perf_counter()
         cost = ACost(
-            truth, ekf.x, ekf.P + ekf.Q, weights, config.noise.pose_covariance, planner.penalty_a, planner.penalty_b
+            truth,
+            ekf.x,
+            ekf.P + ekf.Q,
+            weights,
+            noise,
+            planner.penalty_a,
+            planner.penalty_b,
+            success=success if use_occlusion and len(occlusion) else None,
         )
         decision = plan(truth, cost, q, planner, run_start.planner_rng(config.seed, rep, k))
         t1 = time.perf_counter()
         movement += metrics.joint_movement_deg(q, decision.q)
         q = decision.q
-        obs = sim.observe(q, run_start.noise_rng(config.seed, rep, k))
-        if config.outlier_fraction:
-            obs = maybe_outlier(obs, config.outlier_fraction, np.random.default_rng([config.seed, rep, 3, k]))
-        result = ekf.step(q, obs)
+        obs, miss_reason, timing = sensor.measure(q, ekf, k)
+        occlusion.add(truth.normalise(q), obs is not None)
         t2 = time.perf_counter()
-        samples.append(Sample(q.copy(), obs))
-        accepted.append(result.accepted)
-        reasons.append(result.reason)
-        every = config.ekf.reanchor_after
-        if every and config.ekf.gate_probability is not None and consecutive_gated(reasons) >= every:
-            reanchor(ekf, start.x0, p0, samples, accepted, reasons)
-        row = _row(k, truth, ekf, start, movement, weights)
+        nis, rejected = float("nan"), 0
+        if obs is None:
+            misses += 1
+        else:
+            if config.outlier_fraction:
+                obs = maybe_outlier(obs, config.outlier_fraction, np.random.default_rng([config.seed, rep, 3, k]))
+            result = ekf.step(q, obs)
+            samples.append(Sample(q.copy(), obs))
+            accepted.append(result.accepted)
+            reasons.append(result.reason)
+            nis, rejected = result.nis, int(not result.accepted)
+            every = config.ekf.reanchor_after
+            if every and config.ekf.gate_probability is not None and consecutive_gated(reasons) >= every:
+                reanchor(ekf, start.x0, p0, samples, accepted, reasons)
+        t3 = time.perf_counter()
+        row = _row(k, truth, ekf, start, movement, weights, misses)
         row.update(
             plan_ms=(t1 - t0) * 1e3,
-            update_ms=(t2 - t1) * 1e3,
+            update_ms=(t3 - t2) * 1e3,
             evaluations=decision.evaluations,
-            nis=result.nis,
-            rejected=int(not result.accepted),
+            nis=nis,
+            rejected=rejected,
+            miss="" if obs is not None else miss_reason,
+            **timing,
         )
         rows.append(row)
     return CalibrationRun(rows, samples, accepted, reasons, start, p0, ekf, time.perf_counter() - t_start)
 
 
 def _row(
-    k: int, truth: robots.RobotModel, ekf: EKF, start: RunStart, movement: float, weights: Array
+    k: int, truth: robots.RobotModel, ekf: EKF, start: RunStart, movement: float, weights: Array, misses: int
 ) -> dict[str, Any]:
     pos, ori = metrics.pose_errors(truth, truth.x, ekf.x, start.q_test)
     return {
@@ -179,7 +319,8 @@ def _row(
         "movement_deg": movement,
         "pos_err_mm": pos,
         "ori_err_deg": ori,
-        "discarded": ekf.n_rejected,
+        "discarded": ekf.n_rejected + misses,  # samples that moved the arm but did not update the filter
+        "misses": misses,
         "trace": float(np.sum(weights * np.diag(ekf.P))),
         "plan_ms": 0.0,
         "update_ms": 0.0,

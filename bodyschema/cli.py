@@ -46,7 +46,24 @@ def _methods(text: str) -> list[str]:
 
 
 def _add_run_options(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--robot", default="thesis", choices=sorted(robots.MODELS), help="true robot model")
+    p.add_argument(
+        "--robot",
+        default=None,
+        choices=sorted(robots.MODELS),
+        help="true robot model (default thesis; urdf if graphical)",
+    )
+    p.add_argument(
+        "--setting",
+        choices=("geometric", "graphical"),
+        default="geometric",
+        help="geometric: Table 4.3 noise; graphical: SAPIEN-rendered iCub + ArUco vision (needs setup-graphical)",
+    )
+    p.add_argument("--no-occlusion", action="store_true", help="graphical: leave the occlusion model out of the cost")
+    p.add_argument("--occlusion-length", type=float, default=0.2, help="kernel length scale (normalised joints)")
+    p.add_argument("--wear-seed", type=int, default=None, help="graphical: render a worn arm (seeded joint offsets)")
+    p.add_argument(
+        "--noise-use", choices=("full", "naive-ekf", "naive-al"), default="full", help="graphical: Table 5.3 variant"
+    )
     p.add_argument("--samples", type=int, default=50, help="samples per run (Table 5.2: 50)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--evals", type=int, default=2000, help="cost evaluations per decision")
@@ -94,6 +111,9 @@ def build_parser() -> argparse.ArgumentParser:
     exp.add_argument("--out", type=Path, default=Path("results/experiment"))
     exp.add_argument("--no-plots", action="store_true")
     exp.add_argument("--refine", action="store_true", help="also report the batch-refined error of each run")
+    exp.add_argument(
+        "--noise-ablation", action="store_true", help="graphical: add Table 5.3's Naive EKF and Naive AL variants"
+    )
     _add_run_options(exp)
 
     up = sub.add_parser("up", help="run compose.yaml's services as local processes and print the result")
@@ -156,7 +176,12 @@ def _configs(args: argparse.Namespace, method: str) -> tuple[RunConfig, PlannerC
         if args.delta is not None:
             planner = replace(planner, delta=args.delta)
         run = RunConfig(
-            robot=args.robot,
+            robot=args.robot or ("urdf" if args.setting == "graphical" else "thesis"),
+            setting=args.setting,
+            occlusion=not args.no_occlusion,
+            occlusion_length=args.occlusion_length,
+            wear_seed=args.wear_seed,
+            noise_use=args.noise_use,
             samples=args.samples,
             seed=args.seed,
             n_test=args.n_test,
@@ -290,7 +315,11 @@ def cmd_experiment(args: argparse.Namespace) -> int:
             PlannerConfig(method="al", max_evals=e)
     except ValueError as exc:
         raise CliError(str(exc)) from None
-    variants = make_variants(args.methods, planner, args.gammas, args.deltas, args.evals_sweep)
+    if args.noise_ablation and run.setting != "graphical":
+        raise CliError("--noise-ablation needs --setting graphical (the geometric noise has no model to leave out)")
+    variants = make_variants(
+        args.methods, planner, args.gammas, args.deltas, args.evals_sweep, noise_ablation=args.noise_ablation
+    )
     print(f"bodyschema experiment: {len(variants)} variants x {args.reps} repetitions -> {args.out}", file=sys.stderr)
     t0 = time.perf_counter()
     rows = run_experiment(run, variants, args.reps, args.workers, refine=args.refine)

@@ -33,6 +33,7 @@ CSV_COLUMNS = (
     "pos_err_mm",
     "ori_err_deg",
     "discarded",
+    "misses",
     "trace",
     "plan_ms",
     "update_ms",
@@ -45,6 +46,8 @@ CSV_COLUMNS = (
     "condition",
     "o1",
     "o3",
+    "render_ms",
+    "detect_ms",
 )
 
 
@@ -55,6 +58,7 @@ class Variant:
     method: str
     param: str
     planner: PlannerConfig
+    noise_use: str = "full"  # graphical setting, Table 5.3: full | naive-ekf | naive-al
 
     @property
     def label(self) -> str:
@@ -67,8 +71,13 @@ def make_variants(
     gammas: Sequence[float] = (),
     deltas: Sequence[float] = (),
     evals: Sequence[int] = (),
+    noise_ablation: bool = False,
 ) -> list[Variant]:
-    """The variants of a run: each method at its default, plus the requested gamma / delta / budget sweeps."""
+    """The variants of a run: each method at its default, plus the requested gamma / delta / budget sweeps.
+
+    ``noise_ablation`` adds Table 5.3's Naive EKF and Naive AL (AL with the noise model left out of the
+    filter and the planner, or out of the planner only).
+    """
     out: list[Variant] = []
     for method in methods:
         cfg = replace(base, method=method)  # type: ignore[arg-type]
@@ -84,6 +93,9 @@ def make_variants(
         out.append(Variant("ccsal", f"delta={d:g}", replace(base, method="ccsal", delta=d)))
     for e in evals:
         out.append(Variant("al", f"evals={e}", replace(base, method="al", max_evals=e)))
+    if noise_ablation:
+        for use in ("naive-ekf", "naive-al"):
+            out.append(Variant("al", use, replace(base, method="al"), noise_use=use))
     unique: dict[str, Variant] = {}
     for v in out:
         unique.setdefault(v.label, v)
@@ -92,6 +104,8 @@ def make_variants(
 
 def _run_task(task: tuple[RunConfig, Variant, int, bool]) -> tuple[Variant, int, list[dict[str, Any]]]:
     config, variant, rep, refine = task
+    if variant.noise_use != config.noise_use:
+        config = replace(config, noise_use=variant.noise_use)  # type: ignore[arg-type]
     return variant, rep, run_calibration(config, variant.planner, rep, refine_at_end=refine)
 
 
@@ -194,7 +208,8 @@ def curves(rows: Sequence[dict[str, Any]]) -> dict[str, dict[str, np.ndarray]]:
         ordered = [sorted(v, key=lambda r: r["iteration"])[:length] for _, v in sorted(reps.items())]
         out[label] = {
             key: np.array([[float(r[key]) for r in run] for run in ordered])
-            for key in ("movement_deg", "pos_err_mm", "ori_err_deg", "discarded")
+            for key in ("movement_deg", "pos_err_mm", "ori_err_deg", "discarded", "misses")
+            if key in ordered[0][0] and ordered[0][0][key] not in (None, "")
         }
     return out
 

@@ -1,9 +1,12 @@
-"""The geometric setting's measurement noise (Table 4.3) and its first-order covariance.
+"""Measurement noise models: the geometric setting's (Table 4.3) and the markers' (4.4, graphical setting).
 
-A sample is the true hand pose with Gaussian noise added to the position (2 mm), to each component of the
+Geometric: a sample is the true hand pose with Gaussian noise added to the position (2 mm), to each component of the
 unit rotation axis (8 %, then re-normalised) and to the rotation angle (5 deg). The covariance handed to
 the estimator is that noise mapped to the pose residual the estimator uses (position + rotation vector in
 the root frame): the axis noise moves the rotation perpendicular to the axis by ``beta * sigma_axis``.
+
+Graphical: the hand pose measured from a marker is the more uncertain the farther the marker and the
+further its view angle from 45 deg (:class:`MarkerNoise`, thesis 4.4 and Fig. 4.4a).
 """
 
 from __future__ import annotations
@@ -59,3 +62,98 @@ class GeometricNoise:
         return kernels.geometric_covariance_batch(
             poses, self.sigma_pos, self.sigma_axis, self.sigma_angle, _ROT_VARIANCE_FLOOR
         )
+
+
+@dataclass(frozen=True)
+class MarkerNoise:
+    """(4.4) for position (m^2) and rotation (rad^2): ``sigma^2 = a r^2 + b (phi - 45 deg)^2 + floor``.
+
+    ``r`` in metres, ``phi`` in degrees. The defaults are a first guess from the marker studies the thesis
+    cites (error quadratic in distance, least at 45 deg); fit them to rendered data with :func:`fit_noise`.
+    """
+
+    a_pos: float = 4e-4  # (m^2 / m^2): 2 cm at 1 m
+    b_pos: float = 1e-9  # (m^2 / deg^2)
+    a_rot: float = 0.01  # (rad^2 / m^2)
+    b_rot: float = 2e-6  # (rad^2 / deg^2)
+    floor_pos: float = 1e-8
+    floor_rot: float = 1e-6
+
+    def variances(self, r: Array, phi_deg: Array) -> tuple[Array, Array]:
+        """Position and rotation variances at distance ``r`` and view angle ``phi``."""
+        r, phi = np.asarray(r, dtype=float), np.asarray(phi_deg, dtype=float)
+        var_pos = self.a_pos * r**2 + self.b_pos * (phi - 45.0) ** 2 + self.floor_pos
+        var_rot = self.a_rot * r**2 + self.b_rot * (phi - 45.0) ** 2 + self.floor_rot
+        return var_pos, var_rot
+
+    def covariance(self, r: Array, phi_deg: Array) -> Array:
+        """The 6x6 residual covariance (position, rotation vector) per (r, phi)."""
+        var_pos, var_rot = self.variances(r, phi_deg)
+        out = np.zeros((*np.shape(var_pos), 6, 6))
+        idx = np.arange(3)
+        out[..., idx, idx] = np.asarray(var_pos)[..., None]
+        out[..., idx + 3, idx + 3] = np.asarray(var_rot)[..., None]
+        return out
+
+
+def view_geometry(t_root_cam: Array, t_root_marker: Array) -> tuple[Array, Array]:
+    """Distance ``r`` (m) and view angle ``phi`` (deg) between a marker's normal and the camera (Fig. 4.4a)."""
+    to_cam = t_root_cam[..., :3, 3] - t_root_marker[..., :3, 3]
+    r = np.linalg.norm(to_cam, axis=-1)
+    normal = t_root_marker[..., :3, 2]
+    cos_phi = np.sum(normal * to_cam, axis=-1) / np.maximum(r, 1e-12)
+    return r, np.degrees(np.arccos(np.clip(cos_phi, -1.0, 1.0)))
+
+
+@dataclass(frozen=True)
+class PredictedMarkerNoise:
+    """(4.4) predicted for hand poses the camera has not seen yet (the planner's R, Section 5.3.3).
+
+    Each marker's distance and view angle are taken from a fixed viewpoint (the eye with the neck at rest:
+    the gaze moves the eye by a few centimetres, which the prediction ignores); markers facing away from
+    it (view angle >= 90 deg) contribute nothing, the others fuse by inverse variance as the vision does.
+    (4.4) is least at r = 0, but a marker closer than ``min_distance`` to the eye overflows the image (the
+    eye fixates the hand frame, not the marker) and the hand is in the face: such markers count as unseen.
+    A hand outside the gaze range (neck + eye: azimuth within ``max_azimuth_deg`` of straight ahead,
+    elevation within ``elevation_deg``; root x points backwards, z up) cannot be fixated and is unseen too.
+    A pose with no marker facing the eye would give no sample at all: its variance is ``unseen`` (1 m^2),
+    i.e. no information; the occlusion model covers the misses geometry cannot predict. ``constant``
+    replaces the model by its value at ``reference``: the Naive AL of Table 5.3.
+    """
+
+    model: MarkerNoise
+    eye: Array  # (3,) root frame
+    markers: tuple[Array, ...]  # marker -> hand transforms
+    constant: bool = False
+    reference: tuple[float, float] = (0.3, 45.0)  # r (m), phi (deg) of the constant variant
+    unseen: float = 1.0
+    min_distance: float = 0.2
+    max_azimuth_deg: float = 85.0  # neck yaw 55 + eye version 30
+    elevation_deg: tuple[float, float] = (-75.0, 45.0)  # neck pitch -40..30 + eye tilt -35..15
+
+    def __call__(self, poses: Array) -> Array:
+        n = len(poses)
+        if self.constant:
+            var_p, var_r = self.model.variances(np.full(n, self.reference[0]), np.full(n, self.reference[1]))
+        else:
+            info_p, info_r = np.zeros(n), np.zeros(n)
+            eye = np.eye(4)
+            eye[:3, 3] = self.eye
+            d = poses[:, :3, 3] - self.eye
+            azimuth = np.degrees(np.arctan2(d[:, 1], -d[:, 0]))
+            elevation = np.degrees(np.arctan2(d[:, 2], np.hypot(d[:, 0], d[:, 1])))
+            lo, hi = self.elevation_deg
+            in_range = (np.abs(azimuth) <= self.max_azimuth_deg) & (elevation >= lo) & (elevation <= hi)
+            for t_hand_marker in self.markers:
+                r, phi = view_geometry(eye, poses @ t_hand_marker)
+                vp, vr = self.model.variances(r, phi)
+                seen = (phi < 90.0) & (r >= self.min_distance) & in_range
+                info_p += np.where(seen, 1.0 / vp, 0.0)
+                info_r += np.where(seen, 1.0 / vr, 0.0)
+            var_p = np.where(info_p > 0, 1.0 / np.maximum(info_p, 1e-300), self.unseen)
+            var_r = np.where(info_r > 0, 1.0 / np.maximum(info_r, 1e-300), self.unseen)
+        out = np.zeros((n, 6, 6))
+        idx = np.arange(3)
+        out[:, idx, idx] = var_p[:, None]
+        out[:, idx + 3, idx + 3] = var_r[:, None]
+        return out

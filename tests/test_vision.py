@@ -3,8 +3,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from common.noise import MarkerNoise, view_geometry
 from common.rotations import rotation_angle, so3_exp
-from components.vision.core import MarkerDetector, NoiseModel, estimate_hand, fit_noise, view_geometry
+from components.vision.core import MarkerDetector, MarkerPose, estimate_hand, fit_noise
 from components.vision.layout import BACK_ID, PALM_ID, icub_hand_layout
 from tests.synthetic_camera import look_at, paint_marker
 
@@ -33,15 +34,16 @@ def test_view_geometry_of_a_marker_facing_the_camera() -> None:
 
 def test_marker_pose_recovered_from_a_painted_image() -> None:
     hand = np.eye(4)
-    hand[:3, :3] = so3_exp(np.array([0.3, -0.2, 0.4]))
+    # The back marker's normal is the hand's +y: turn it up, towards the camera above (view angle 38 deg;
+    # some orientations fall into IPPE's two-fold ambiguity at this size, a flip the estimator's gate catches).
+    hand[:3, :3] = so3_exp(np.array([0.6, -0.2, 0.4])) @ so3_exp(np.array([np.pi / 2, 0.0, 0.0]))
     hand[:3, 3] = [-0.25, 0.15, 0.05]
     cam = look_at(np.array([-0.05, 0.0, 0.45]), hand[:3, 3])
-    # Back marker towards the camera: the camera is above, so put the hand's +z up.
     image = _scene(hand, cam, (BACK_ID,))
     det = MarkerDetector(icub_hand_layout().length)
     markers = det.detect(image, INTRINSICS)
     assert [m.marker_id for m in markers] == [BACK_ID]
-    est = estimate_hand(markers, cam, icub_hand_layout(), NoiseModel())
+    est = estimate_hand(markers, cam, icub_hand_layout(), MarkerNoise())
     assert not isinstance(est, str)
     # A 3 cm marker at 0.4 m spans ~40 px: depth is good to about 1 % of the distance, the rest finer.
     err = est.t_root_hand[:3, 3] - hand[:3, 3]
@@ -58,26 +60,33 @@ def test_no_marker_is_a_miss() -> None:
     image = np.full((480, 640, 3), 90, np.uint8)
     markers = det.detect(image, INTRINSICS)
     assert markers == []
-    assert estimate_hand(markers, np.eye(4), icub_hand_layout(), NoiseModel()) == "no hand marker visible"
+    assert estimate_hand(markers, np.eye(4), icub_hand_layout(), MarkerNoise()) == "no hand marker visible"
 
 
-def test_two_markers_fuse_between_the_single_estimates() -> None:
+def test_two_markers_fuse_by_inverse_variance() -> None:
+    # The two faces never face one camera together, so the fusion is checked on constructed detections:
+    # the palm marker exact and near, the back marker 1 cm off and farther (larger variance).
+    layout = icub_hand_layout()
     hand = np.eye(4)
-    hand[:3, :3] = so3_exp(np.array([np.pi / 2, 0.0, 0.0]))  # hand z horizontal: both faces seen edge-on-ish
     hand[:3, 3] = [-0.3, 0.0, 0.0]
-    cam = look_at(np.array([-0.3, -0.35, 0.2]), hand[:3, 3])
-    image = _scene(hand, cam, (PALM_ID, BACK_ID))
-    det = MarkerDetector(icub_hand_layout().length)
-    markers = det.detect(image, INTRINSICS)
-    seen = {m.marker_id for m in markers}
-    assert seen, "at least one marker must be visible"
-    est = estimate_hand(markers, cam, icub_hand_layout(), NoiseModel())
+    shifted = hand.copy()
+    shifted[:3, 3] += [0.01, 0.0, 0.0]
+    noise = MarkerNoise()
+    markers = [
+        MarkerPose(PALM_ID, np.zeros((4, 2)), hand @ layout.markers[PALM_ID], 0.3, 45.0, 0.1),
+        MarkerPose(BACK_ID, np.zeros((4, 2)), shifted @ layout.markers[BACK_ID], 0.6, 45.0, 0.1),
+    ]
+    est = estimate_hand(markers, np.eye(4), layout, noise)
     assert not isinstance(est, str)
-    assert np.linalg.norm(est.t_root_hand[:3, 3] - hand[:3, 3]) < 0.005
+    vp_near, _ = noise.variances(np.array(0.3), np.array(45.0))
+    vp_far, _ = noise.variances(np.array(0.6), np.array(45.0))
+    w_far = (1 / vp_far) / (1 / vp_near + 1 / vp_far)
+    assert est.t_root_hand[0, 3] == pytest.approx(-0.3 + 0.01 * w_far, abs=1e-12)
+    assert est.covariance[0, 0] == pytest.approx(1 / (1 / vp_near + 1 / vp_far))
 
 
 def test_noise_model_values_and_fit() -> None:
-    model = NoiseModel(a_pos=2e-4, b_pos=3e-9, floor_pos=0.0)
+    model = MarkerNoise(a_pos=2e-4, b_pos=3e-9, floor_pos=0.0)
     vp, _ = model.variances(np.array([0.5]), np.array([45.0]))
     assert vp[0] == pytest.approx(2e-4 * 0.25)
     rng = np.random.default_rng(0)

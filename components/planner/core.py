@@ -180,3 +180,21 @@ def plan(
         )
     q = model.clip(model.denormalise(lo + result.x * span))
     return Decision(q, result.f, result.evaluations)
+
+
+def fixation_point(
+    model: RobotModel, x: Array, p: Array, q: Array, nominal: RobotModel, max_std_m: float = 0.02
+) -> tuple[Array, str]:
+    """Where the eye should look for the hand at joints ``q``: the estimate's prediction, once it is good.
+
+    While the filter's own 1-sigma uncertainty of the predicted hand position exceeds ``max_std_m`` (at the
+    start the initial error is tens of centimetres, more than the image spans), the robot's nominal model
+    (its factory kinematics) is the better guess; the thesis's gaze controller uses it throughout.
+    Returns the point and which model gave it.
+    """
+    poses, jac = dh.pose_jacobian(q[None], x, model.base, model.tool)
+    jp = jac[0, :3]
+    std = float(np.sqrt(np.trace(jp @ p @ jp.T) / 3.0))
+    if std <= max_std_m:
+        return poses[0, :3, 3], "estimate"
+    return nominal.fk(q[None])[0, :3, 3], "nominal"

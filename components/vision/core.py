@@ -16,51 +16,11 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from common.noise import MarkerNoise, view_geometry
 from common.rotations import so3_exp, so3_log
 
 Array = NDArray[np.float64]
 DICTIONARY = cv2.aruco.DICT_4X4_50
-
-
-@dataclass(frozen=True)
-class NoiseModel:
-    """(4.4) for position (m^2) and rotation (rad^2): ``sigma^2 = a r^2 + b (phi - 45 deg)^2 + floor``.
-
-    ``r`` in metres, ``phi`` in degrees. The defaults are a first guess from the marker studies the thesis
-    cites (error quadratic in distance, least at 45 deg); fit them to rendered data with :func:`fit_noise`.
-    """
-
-    a_pos: float = 4e-4  # (m^2 / m^2): 2 cm at 1 m
-    b_pos: float = 1e-9  # (m^2 / deg^2)
-    a_rot: float = 0.01  # (rad^2 / m^2)
-    b_rot: float = 2e-6  # (rad^2 / deg^2)
-    floor_pos: float = 1e-8
-    floor_rot: float = 1e-6
-
-    def variances(self, r: Array, phi_deg: Array) -> tuple[Array, Array]:
-        """Position and rotation variances at distance ``r`` and view angle ``phi``."""
-        r, phi = np.asarray(r, dtype=float), np.asarray(phi_deg, dtype=float)
-        var_pos = self.a_pos * r**2 + self.b_pos * (phi - 45.0) ** 2 + self.floor_pos
-        var_rot = self.a_rot * r**2 + self.b_rot * (phi - 45.0) ** 2 + self.floor_rot
-        return var_pos, var_rot
-
-    def covariance(self, r: Array, phi_deg: Array) -> Array:
-        """The 6x6 residual covariance (position, rotation vector) per (r, phi)."""
-        var_pos, var_rot = self.variances(r, phi_deg)
-        out = np.zeros((*np.shape(var_pos), 6, 6))
-        idx = np.arange(3)
-        out[..., idx, idx] = np.asarray(var_pos)[..., None]
-        out[..., idx + 3, idx + 3] = np.asarray(var_rot)[..., None]
-        return out
-
-
-def view_geometry(t_root_cam: Array, t_root_marker: Array) -> tuple[Array, Array]:
-    """Distance ``r`` (m) and view angle ``phi`` (deg) between a marker's normal and the camera (Fig. 4.4a)."""
-    to_cam = t_root_cam[..., :3, 3] - t_root_marker[..., :3, 3]
-    r = np.linalg.norm(to_cam, axis=-1)
-    normal = t_root_marker[..., :3, 2]
-    cos_phi = np.sum(normal * to_cam, axis=-1) / np.maximum(r, 1e-12)
-    return r, np.degrees(np.arccos(np.clip(cos_phi, -1.0, 1.0)))
 
 
 @dataclass(frozen=True)
@@ -128,7 +88,7 @@ class MarkerDetector:
 
 
 def estimate_hand(
-    markers: list[MarkerPose], t_root_cam: Array, layout: MarkerLayout, noise: NoiseModel, max_reproj_px: float = 2.0
+    markers: list[MarkerPose], t_root_cam: Array, layout: MarkerLayout, noise: MarkerNoise, max_reproj_px: float = 2.0
 ) -> HandEstimate | str:
     """Fuse the markers of the layout into a hand pose in the root frame, or return why not (a miss)."""
     usable = [m for m in markers if m.marker_id in layout.markers and m.reprojection_px <= max_reproj_px]

@@ -1,7 +1,10 @@
 """Where the markers sit on the iCub's right hand (marker -> hand transforms in ``r_hand_dh_frame``).
 
-Marker 0 is on the palm, marker 1 on the back of the hand, each 3 cm square, their normals pointing out
-of the hand on either side (along -/+ z of the hand frame), their centres 2 cm out along the hand's x.
+Marker 0 is on the palm, marker 1 on the back of the hand, each 3 cm square (4 cm with its white quiet
+zone), on the two large faces of the URDF's hand (a 69 x 65 x 24 mm box whose faces lie at y = 8.4 mm
+and y = 32.4 mm of the hand frame), 36 mm out from the wrist along -x (clear of the forearm), 0.3 mm proud
+of the faces so that the renderer draws them above the surface. Their normals point out of the hand:
+along -y (palm) and +y (back) of the hand frame.
 """
 
 from __future__ import annotations
@@ -23,11 +26,13 @@ def _pose(rot: np.ndarray, pos: list[float]) -> np.ndarray:
 
 def icub_hand_layout() -> MarkerLayout:
     """The default two-marker layout."""
-    flip = np.diag([1.0, -1.0, -1.0])  # marker z along -z of the hand: the palm side
+    x, y, z = np.eye(3)
+    palm = np.column_stack([x, z, -y])  # marker z (its normal) along -y of the hand
+    back = np.column_stack([x, -z, y])  # ... along +y
     return MarkerLayout(
         MARKER_LENGTH,
         {
-            PALM_ID: _pose(flip, [0.02, 0.0, -0.012]),
-            BACK_ID: _pose(np.eye(3), [0.02, 0.0, 0.012]),
+            PALM_ID: _pose(palm, [-0.036, 0.0081, -0.016]),
+            BACK_ID: _pose(back, [-0.036, 0.0327, -0.016]),
         },
     )

@@ -17,6 +17,7 @@ import numpy as np
 
 from common.keys import Keys
 from common.messages import CameraFrame, HandObservation
+from common.noise import MarkerNoise
 from common.runtime import (
     COMMON_DEFAULTS,
     COMMON_KEYS,
@@ -29,7 +30,7 @@ from common.runtime import (
     open_session,
     serve_inbox,
 )
-from components.vision.core import MarkerDetector, NoiseModel, estimate_hand
+from components.vision.core import MarkerDetector, estimate_hand
 from components.vision.layout import icub_hand_layout
 
 log = logging.getLogger("bodyschema.vision")
@@ -47,7 +48,7 @@ class VisionService:
         self.run_id = str(settings["run_id"])
         self.layout = icub_hand_layout()
         self.detector = MarkerDetector(self.layout.length)
-        self.noise = NoiseModel()
+        self.noise = MarkerNoise()
 
     def handle(self, frame: CameraFrame) -> tuple[bytes | None, str]:
         if frame.run_id != self.run_id:

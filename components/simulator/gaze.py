@@ -1,0 +1,138 @@
+"""The eye camera's pose: a gaze controller that fixates a point, within the neck and eye ranges (4.3.1).
+
+The thesis points the iCub's eyes at the roughly known hand with the Cartesian gaze controller of [31],
+which moves the neck and the eyes. Here the neck (pitch and yaw; roll held at zero) turns the head
+towards the fixation point as far as its URDF limits allow, and the eye turns the rest of the way
+within its own range (version and tilt relative to the head, iCub's +-30 deg and -35..+15 deg); a
+point outside both ranges is looked at as nearly as they allow, and may then leave the image.
+
+The head's kinematics come from the URDF (Pinocchio, the same file the rendered robot is loaded from):
+the eyes sit at fixed points of the ``head`` link, 68 mm apart, in front of the neck, as on the iCub's
+face mesh. Cameras use OpenCV axes (x right, y down, z forward).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.optimize import least_squares
+
+from common.urdf_dh import icub_urdf_path
+
+Array = NDArray[np.float64]
+
+NECK_JOINTS = ("neck_pitch", "neck_roll", "neck_yaw")
+# Eye centres in the head link frame (from the face mesh: root (-0.063, +-0.034, 0.340) at neck zero).
+EYE_IN_HEAD = {"right": np.array([-0.0552, -0.1052, 0.034]), "left": np.array([-0.0552, -0.1052, -0.034])}
+FORWARD_IN_HEAD = np.array([-1.0, 0.0, 0.0])  # the face looks along -x of the head link
+UP_IN_HEAD = np.array([0.0, -1.0, 0.0])
+
+
+@dataclass(frozen=True)
+class EyeRange:
+    """How far an eye turns relative to the head (degrees): version (left/right) and tilt (up/down)."""
+
+    version_deg: float = 30.0
+    tilt_up_deg: float = 15.0
+    tilt_down_deg: float = 35.0
+
+
+@dataclass(frozen=True)
+class Gaze:
+    """One gaze solution: neck joints (pitch, roll, yaw), eye angles (version, tilt) and the camera pose."""
+
+    neck: Array
+    version_deg: float
+    tilt_deg: float
+    t_root_cam: Array
+    on_target: bool  # False if the ranges did not let the eye look exactly at the point
+
+
+class HeadKinematics:
+    """Pose of the ``head`` link in the root frame as a function of the neck joints (Pinocchio)."""
+
+    def __init__(self, urdf: Path | None = None) -> None:
+        import pinocchio as pin
+
+        self._pin = pin
+        self.model = pin.buildModelFromUrdf(str(urdf or icub_urdf_path()))
+        self.data = self.model.createData()
+        self.frame_id = self.model.getFrameId("head")
+        self.q_index = np.array([self.model.joints[self.model.getJointId(n)].idx_q for n in NECK_JOINTS])
+        self.lower = self.model.lowerPositionLimit[self.q_index].copy()
+        self.upper = self.model.upperPositionLimit[self.q_index].copy()
+        self.q = self._pin.neutral(self.model)
+
+    def head_pose(self, neck: Array) -> Array:
+        self.q[self.q_index] = neck
+        self._pin.framesForwardKinematics(self.model, self.data, self.q)
+        return np.asarray(self.data.oMf[self.frame_id].homogeneous, dtype=float)
+
+
+def look_rotation(forward: Array, up: Array) -> Array:
+    """Camera -> root rotation (OpenCV axes) looking along ``forward`` with image-up near ``up``."""
+    z = forward / np.linalg.norm(forward)
+    x = np.cross(z, up)
+    if np.linalg.norm(x) < 1e-9:
+        x = np.cross(z, up + np.array([0.0, 0.0, 1e-3]))
+    x /= np.linalg.norm(x)
+    return np.column_stack([x, np.cross(z, x), z])
+
+
+class GazeController:
+    """Fixates points with the neck first and the eye for the rest (see the module docstring)."""
+
+    def __init__(self, head: HeadKinematics | None = None, eye_range: EyeRange = EyeRange()) -> None:
+        self.head = head or HeadKinematics()
+        self.eye_range = eye_range
+        self.neck = np.zeros(3)
+
+    def eye_position(self, neck: Array, eye: str = "right") -> Array:
+        t = self.head.head_pose(neck)
+        return t[:3, :3] @ EYE_IN_HEAD[eye] + t[:3, 3]
+
+    def fixate(self, point: Array, eye: str = "right") -> Gaze:
+        """The gaze that looks at ``point`` (root frame, metres) with ``eye``."""
+        point = np.asarray(point, dtype=float)
+        lo, hi = self.head.lower[[0, 2]], self.head.upper[[0, 2]]
+
+        def residual(v: Array) -> Array:
+            neck = np.array([v[0], 0.0, v[1]])
+            t = self.head.head_pose(neck)
+            eye_pos = t[:3, :3] @ EYE_IN_HEAD[eye] + t[:3, 3]
+            to_point = point - eye_pos
+            return t[:3, :3] @ FORWARD_IN_HEAD - to_point / max(np.linalg.norm(to_point), 1e-9)
+
+        start = np.clip(self.neck[[0, 2]], lo, hi)
+        sol = least_squares(residual, start, bounds=(lo, hi), xtol=1e-10, ftol=1e-10, max_nfev=50)
+        neck = np.array([sol.x[0], 0.0, sol.x[1]])
+        self.neck = neck
+        t_head = self.head.head_pose(neck)
+        rot = t_head[:3, :3]
+        eye_pos = rot @ EYE_IN_HEAD[eye] + t_head[:3, 3]
+        # The remaining turn, in the head frame: version about the head's up, tilt about its side.
+        d = rot.T @ (point - eye_pos)
+        fwd, up = FORWARD_IN_HEAD, UP_IN_HEAD
+        side = np.cross(fwd, up)
+        version = np.degrees(np.arctan2(d @ side, d @ fwd))
+        tilt = np.degrees(np.arctan2(d @ up, np.hypot(d @ fwd, d @ side)))
+        r = self.eye_range
+        version_c = float(np.clip(version, -r.version_deg, r.version_deg))
+        tilt_c = float(np.clip(tilt, -r.tilt_down_deg, r.tilt_up_deg))
+        on_target = abs(version_c - version) < 1e-6 and abs(tilt_c - tilt) < 1e-6
+        v, t_ = np.radians(version_c), np.radians(tilt_c)
+        direction = np.cos(t_) * (np.cos(v) * fwd + np.sin(v) * side) + np.sin(t_) * up
+        t_cam = np.eye(4)
+        t_cam[:3, :3] = look_rotation(rot @ direction, rot @ up)
+        t_cam[:3, 3] = eye_pos
+        return Gaze(neck, version_c, tilt_c, t_cam, on_target)
+
+
+def neutral_eye_position(eye: str = "right", head: HeadKinematics | None = None) -> Array:
+    """The eye centre with the neck at zero: the planner's fixed viewpoint for predicting the noise."""
+    h = head or HeadKinematics()
+    t = h.head_pose(np.zeros(3))
+    return t[:3, :3] @ EYE_IN_HEAD[eye] + t[:3, 3]

@@ -1,0 +1,263 @@
+"""The graphical setting's world (thesis 4.3, 4.5.2): the iCub of example-robot-data rendered by SAPIEN.
+
+The whole body is loaded (so that it can hide the hand), the right arm is set to the commanded joints,
+two ArUco markers are drawn as textured quads on the palm and the back of the hand, and an eye camera
+in the head looks at a fixation point. Nothing is simulated physically: the articulation is posed and
+rendered, which is what the calibration needs and costs no physics step.
+
+SAPIEN's URDF loader refuses the URDF as shipped (empty ``<texture/>`` tags, zero inertias of the frame
+links, ``package://`` mesh paths), and its material colours are black; :func:`render_urdf` writes a
+cleaned copy. The optional *wear* perturbs the arm's joint origins in that copy (seeded), so that the
+rendered arm differs from the nominal model, as a real robot's does.
+"""
+
+from __future__ import annotations
+
+import re
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from common.robots import RIGHT_ARM_JOINTS
+from common.rotations import so3_exp
+from common.urdf_dh import icub_urdf_path
+from components.vision.core import DICTIONARY, MarkerLayout
+
+Array = NDArray[np.float64]
+
+PACKAGE_PREFIX = "package://example-robot-data/robots/icub_description/"
+HAND_LINK = "r_hand"
+# r_hand -> r_hand_dh_frame, the URDF's fixed joint (read from the file at load time).
+MESH_COLOUR = "0.78 0.78 0.80 1"
+# Axes of a SAPIEN camera (x forward, y left, z up) in OpenCV camera axes (x right, y down, z forward).
+SAPIEN_FROM_OPENCV = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])
+
+
+@dataclass(frozen=True)
+class CameraSpec:
+    """Pinhole eye camera (Table 4.2); ``cx, cy`` as SAPIEN renders a 640x480 image, in OpenCV pixels."""
+
+    width: int = 640
+    height: int = 480
+    fx: float = 514.681
+    fy: float = 514.681
+    cx: float = 319.5
+    cy: float = 239.5
+    near: float = 0.02
+    far: float = 5.0
+
+    @property
+    def intrinsics(self) -> Array:
+        return np.array([self.fx, self.fy, self.cx, self.cy])
+
+
+@dataclass(frozen=True)
+class Wear:
+    """Hidden geometric error of the rendered arm: joint-origin offsets, uniform in +-``mm`` and +-``deg``."""
+
+    seed: int = 0
+    mm: float = 2.0
+    deg: float = 1.0
+
+
+def _clean_urdf_text(text: str, mesh_root: Path) -> str:
+    # Collision shapes are not needed (nothing is simulated) and only slow the loading down.
+    text = re.sub(r"<collision>.*?</collision>", "", text, flags=re.S)
+    text = re.sub(r"<texture\s*/>", "", text)
+    text = re.sub(r'<color rgba="[^"]*"\s*/>', f'<color rgba="{MESH_COLOUR}" />', text)
+    text = text.replace(PACKAGE_PREFIX, str(mesh_root) + "/")
+    # PhysX refuses zero masses and inertias (the frame links have them); nothing here is simulated.
+    text = re.sub(r'<mass value="0(\.0*)?"\s*/>', '<mass value="0.001" />', text)
+
+    def fix_inertia(m: re.Match[str]) -> str:
+        vals = {k: float(v) for k, v in re.findall(r'(i[xyz]{2})="([^"]*)"', m.group(0))}
+        diag = {k: max(abs(vals.get(k, 0.0)), 1e-6) for k in ("ixx", "iyy", "izz")}
+        return '<inertia ixx="{ixx:g}" ixy="0" ixz="0" iyy="{iyy:g}" iyz="0" izz="{izz:g}" />'.format(**diag)
+
+    text = re.sub(r"<inertia [^>]*/>", fix_inertia, text)
+
+    # The .dae files are Y-up; SAPIEN's importer ignores the declaration, so the Y-up -> Z-up turn
+    # (+90 deg about x) goes into every visual origin instead.
+    def turn_visual(m: re.Match[str]) -> str:
+        rpy = np.array([float(v) for v in m.group(2).split()])
+        rot = rpy_matrix(rpy) @ so3_exp(np.array([np.pi / 2, 0.0, 0.0]))
+        return m.group(1) + " ".join(f"{v:.9g}" for v in matrix_rpy(rot)) + '"'
+
+    return re.sub(r'(<visual>\s*<origin xyz="[^"]*" rpy=")([^"]*)"', turn_visual, text)
+
+
+def _apply_wear(text: str, wear: Wear) -> str:
+    rng = np.random.default_rng([wear.seed, 77])
+    for name in RIGHT_ARM_JOINTS[1:]:  # the first joint's origin is the base transform's business
+        pattern = re.compile(rf'(<joint name="{name}" type="revolute">\s*<origin xyz=")([^"]*)(" rpy=")([^"]*)"')
+        m = pattern.search(text)
+        if m is None:
+            raise ValueError(f"joint {name} not found in the URDF")
+        xyz = np.array([float(v) for v in m.group(2).split()]) + rng.uniform(-1, 1, 3) * wear.mm * 1e-3
+        rpy = np.array([float(v) for v in m.group(4).split()]) + np.radians(rng.uniform(-1, 1, 3) * wear.deg)
+        new = m.group(1) + " ".join(f"{v:.9g}" for v in xyz) + m.group(3) + " ".join(f"{v:.9g}" for v in rpy) + '"'
+        text = text[: m.start()] + new + text[m.end() :]
+    return text
+
+
+def render_urdf(out_dir: Path, wear: Wear | None = None) -> Path:
+    """Write the cleaned (and optionally worn) iCub URDF into ``out_dir``; meshes stay where they are."""
+    src = icub_urdf_path()
+    text = _clean_urdf_text(src.read_text(), src.parent.parent)
+    if wear is not None:
+        text = _apply_wear(text, wear)
+    out = Path(out_dir) / ("icub_render.urdf" if wear is None else f"icub_worn_{wear.seed}.urdf")
+    out.write_text(text)
+    return out
+
+
+def hand_frame_offset(urdf_text: str) -> Array:
+    """The fixed transform r_hand -> r_hand_dh_frame from the URDF."""
+    m = re.search(
+        r'<joint name="r_hand_dh_frame_fixed_joint" type="fixed">\s*<origin xyz="([^"]*)" rpy="([^"]*)"', urdf_text
+    )
+    if m is None:
+        raise ValueError("r_hand_dh_frame_fixed_joint not in the URDF")
+    t = np.eye(4)
+    t[:3, :3] = rpy_matrix(np.array([float(v) for v in m.group(2).split()]))
+    t[:3, 3] = [float(v) for v in m.group(1).split()]
+    return t
+
+
+def rpy_matrix(rpy: Array) -> Array:
+    """URDF roll-pitch-yaw (fixed axes x, y, z) as a rotation matrix."""
+    r, p, y = rpy
+    return so3_exp(np.array([0, 0, y])) @ so3_exp(np.array([0, p, 0])) @ so3_exp(np.array([r, 0, 0]))
+
+
+def matrix_rpy(rot: Array) -> Array:
+    """Inverse of :func:`rpy_matrix` (pitch in [-90, 90] deg)."""
+    pitch = np.arcsin(np.clip(-rot[2, 0], -1.0, 1.0))
+    if abs(rot[2, 0]) > 1.0 - 1e-12:  # gimbal lock: roll and yaw share one axis
+        return np.array([0.0, pitch, np.arctan2(-rot[0, 1], rot[1, 1])])
+    return np.array([np.arctan2(rot[2, 1], rot[2, 2]), pitch, np.arctan2(rot[1, 0], rot[0, 0])])
+
+
+def marker_texture(marker_id: int, side: int) -> NDArray[np.uint8]:
+    """RGBA image of a marker with its white quiet zone (one cell wide on each side)."""
+    import cv2
+
+    border = side // 6
+    marker = cv2.aruco.generateImageMarker(cv2.aruco.getPredefinedDictionary(DICTIONARY), marker_id, side)
+    tile = np.full((side + 2 * border, side + 2 * border), 255, np.uint8)
+    tile[border : border + side, border : border + side] = marker
+    rgba = np.empty((*tile.shape, 4), np.uint8)
+    rgba[..., :3] = tile[..., None]
+    rgba[..., 3] = 255
+    return rgba
+
+
+def _pose_to_sapien(t: Array):
+    import sapien
+
+    return sapien.Pose(np.asarray(t, dtype=np.float32))
+
+
+def _pose_from_sapien(pose) -> Array:
+    return np.asarray(pose.to_transformation_matrix(), dtype=float)
+
+
+class IcubScene:
+    """One SAPIEN scene with the posed iCub, the two hand markers and the right (and left) eye camera."""
+
+    def __init__(
+        self,
+        layout: MarkerLayout,
+        camera: CameraSpec = CameraSpec(),
+        wear: Wear | None = None,
+        shader: str = "default",
+        work_dir: Path | None = None,
+    ) -> None:
+        import sapien
+
+        self.camera_spec = camera
+        self.layout = layout
+        self._tmp = tempfile.TemporaryDirectory(prefix="bodyschema-scene-")
+        self.urdf = render_urdf(Path(work_dir or self._tmp.name), wear)
+        self.t_hand_link_dh = hand_frame_offset(self.urdf.read_text())
+        sapien.render.set_log_level("error")
+        if shader != "default":
+            sapien.render.set_camera_shader_dir(shader)
+        self.scene = sapien.Scene()
+        self.scene.set_ambient_light([0.45, 0.45, 0.45])
+        self.scene.add_directional_light([0.6, 0.3, -1.0], [0.9, 0.9, 0.9])
+        self.scene.add_directional_light([-0.4, -0.5, -0.3], [0.35, 0.35, 0.35])
+        loader = self.scene.create_urdf_loader()
+        loader.fix_root_link = True
+        self.robot = loader.load(str(self.urdf))
+        self.robot.set_root_pose(sapien.Pose())
+        names = [j.name for j in self.robot.get_active_joints()]
+        self.arm_index = np.array([names.index(n) for n in RIGHT_ARM_JOINTS])
+        self.neck_index = np.array([names.index(n) for n in ("neck_pitch", "neck_roll", "neck_yaw")])
+        self.qpos = np.zeros(len(names))
+        links = {link.name: link for link in self.robot.get_links()}
+        self.hand_link = links[HAND_LINK]
+        self.head_link = links["head"]
+        self.markers = {mid: self._add_marker(mid) for mid in layout.markers}
+        self.cameras = {
+            eye: self.scene.add_camera(f"{eye}_eye", camera.width, camera.height, 1.0, camera.near, camera.far)
+            for eye in ("right", "left")
+        }
+        for cam in self.cameras.values():
+            cam.set_focal_lengths(camera.fx, camera.fy)
+            cam.set_principal_point(camera.cx + 0.5, camera.cy + 0.5)
+
+    def _add_marker(self, marker_id: int):
+        import sapien
+
+        side = 240
+        tile = marker_texture(marker_id, side)
+        h = self.layout.length / 2 * tile.shape[0] / side  # the quad holds the marker and its quiet zone
+        vertices = np.array([[-h, h, 0], [h, h, 0], [h, -h, 0], [-h, -h, 0]], np.float32)
+        uvs = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], np.float32)
+        normals = np.tile(np.array([[0, 0, 1]], np.float32), (4, 1))
+        triangles = np.array([[0, 3, 2], [0, 2, 1]], np.uint32)
+        material = sapien.render.RenderMaterial(base_color=[1, 1, 1, 1], roughness=0.9, specular=0.1)
+        material.base_color_texture = sapien.render.RenderTexture2D(tile, "R8G8B8A8Unorm", filter_mode="linear")
+        shape = sapien.render.RenderShapeTriangleMesh(vertices, triangles, normals, uvs, material)
+        body = sapien.render.RenderBodyComponent()
+        body.attach(shape)
+        entity = sapien.Entity()
+        entity.add_component(body)
+        entity.name = f"marker_{marker_id}"
+        self.scene.add_entity(entity)
+        return entity
+
+    def set_arm(self, q_arm: Array, neck: Array | None = None) -> None:
+        """Pose the right arm (and the neck: pitch, roll, yaw) and move the markers with the hand."""
+        self.qpos[self.arm_index] = q_arm
+        if neck is not None:
+            self.qpos[self.neck_index] = neck
+        self.robot.set_qpos(self.qpos.astype(np.float32))
+        t_hand = self.hand_pose()
+        for mid, entity in self.markers.items():
+            entity.set_pose(_pose_to_sapien(t_hand @ self.layout.markers[mid]))
+
+    def hand_pose(self) -> Array:
+        """The rendered hand frame (r_hand_dh_frame) in the root frame: the renderer's own truth."""
+        return _pose_from_sapien(self.hand_link.entity_pose) @ self.t_hand_link_dh
+
+    def head_pose(self) -> Array:
+        return _pose_from_sapien(self.head_link.entity_pose)
+
+    def render(self, t_root_cam: Array, eye: str = "right") -> NDArray[np.uint8]:
+        """RGB image (H, W, 3) of the camera at ``t_root_cam`` (OpenCV axes, camera -> root)."""
+        cam = self.cameras[eye]
+        t = t_root_cam.copy()
+        t[:3, :3] = t_root_cam[:3, :3] @ SAPIEN_FROM_OPENCV
+        cam.entity.set_pose(_pose_to_sapien(t))
+        self.scene.update_render()
+        cam.take_picture()
+        rgba = cam.get_picture("Color")
+        return (np.clip(rgba[..., :3], 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
+
+    def close(self) -> None:
+        self._tmp.cleanup()
