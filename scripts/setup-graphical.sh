@@ -5,6 +5,10 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 ./scripts/setup.sh
+stamp=.venv/.bodyschema-graphical
+if [ -f "$stamp" ] && [ ! pyproject.toml -nt "$stamp" ] && .venv/bin/python -c "import sapien" 2>/dev/null; then
+  exit 0
+fi
 if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
   if ! grep -rqs "bookworm-backports" /etc/apt/sources.list /etc/apt/sources.list.d/; then
     cat > /etc/apt/sources.list.d/bookworm-backports.sources <<'SRC'
@@ -24,3 +28,4 @@ fi
 .venv/bin/pip uninstall --quiet -y opencv-python 2>/dev/null || true
 .venv/bin/pip install --quiet --no-deps --force-reinstall opencv-python-headless 2>&1 | grep -v "is ignored: it is neither" || true
 .venv/bin/python -c "import sapien, cv2; cv2.aruco.DICT_4X4_50; print('setup-graphical: sapien', sapien.__version__)"
+touch "$stamp"

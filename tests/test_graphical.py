@@ -1,0 +1,122 @@
+"""The graphical setting: SAPIEN scene, gaze, predicted marker noise, and a short in-process calibration."""
+
+from __future__ import annotations
+
+import re
+
+import numpy as np
+import pytest
+
+from common import robots
+from common.noise import MarkerNoise, PredictedMarkerNoise, view_geometry
+from common.rotations import rotation_angle
+from components.simulator.gaze import GazeController, neutral_eye_position
+from components.simulator.scene import _clean_urdf_text, matrix_rpy, rpy_matrix
+from components.vision.layout import PALM_ID, icub_hand_layout
+from tests.graphical import require_sapien
+
+
+@pytest.fixture(scope="module")
+def simulator():  # type: ignore[no-untyped-def]
+    require_sapien()
+    from bodyschema.calibration import _graphical_simulator
+
+    return _graphical_simulator(None)
+
+
+def test_rpy_round_trip() -> None:
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        rpy = rng.uniform([-3, -1.5, -3], [3, 1.5, 3])
+        assert np.abs(rpy_matrix(matrix_rpy(rpy_matrix(rpy))) - rpy_matrix(rpy)).max() < 1e-12
+
+
+def test_cleaned_urdf_has_no_textures_zero_inertias_or_package_paths() -> None:
+    from common.urdf_dh import icub_urdf_path
+
+    src = icub_urdf_path()
+    text = _clean_urdf_text(src.read_text(), src.parent.parent)
+    assert "<texture" not in text and "package://" not in text and "<collision>" not in text
+    assert not re.search(r'<mass value="0"', text)
+    assert not re.search(r'i(xx|yy|zz)="0"', text)
+    assert 'rgba="0 0 0 1"' not in text  # the shipped colours are black
+
+
+def test_gaze_fixates_a_reachable_point_and_clips_an_unreachable_one() -> None:
+    gaze = GazeController()
+    point = np.array([-0.25, 0.15, 0.1])  # in front, right, below the eyes
+    g = gaze.fixate(point)
+    assert g.on_target
+    d = point - g.t_root_cam[:3, 3]
+    assert np.degrees(np.arccos(g.t_root_cam[:3, 2] @ d / np.linalg.norm(d))) < 0.01
+    assert np.all(g.neck >= gaze.head.lower - 1e-9) and np.all(g.neck <= gaze.head.upper + 1e-9)
+    behind = gaze.fixate(np.array([0.5, 0.0, 0.3]))  # behind the head: out of every range
+    assert not behind.on_target
+
+
+def test_predicted_noise_is_unseen_away_close_and_out_of_range() -> None:
+    layout = icub_hand_layout()
+    eye = neutral_eye_position()
+    noise = PredictedMarkerNoise(MarkerNoise(), eye, tuple(layout.markers.values()))
+    palm = layout.markers[PALM_ID]
+    # A hand 30 cm in front of and below the eye, the palm marker turned to face it at 45 deg or so.
+    hand = np.eye(4)
+    hand[:3, 3] = eye + np.array([-0.25, 0.05, -0.15])
+    to_eye = eye - hand[:3, 3]
+    normal = to_eye / np.linalg.norm(to_eye)
+    x = np.cross(normal, [0.0, 0.0, 1.0])
+    x /= np.linalg.norm(x)
+    marker_rot = np.column_stack([x, np.cross(normal, x), normal])
+    hand[:3, :3] = marker_rot @ palm[:3, :3].T
+    seen = noise(hand[None])[0]
+    r, phi = view_geometry(np.block([[np.eye(3), eye[:, None]], [np.zeros((1, 3)), np.ones((1, 1))]]), hand @ palm)
+    vp, _ = MarkerNoise().variances(r, phi)
+    assert seen[0, 0] == pytest.approx(float(vp), rel=1e-9)
+    close = hand.copy()
+    close[:3, 3] = eye + 0.05 * (hand[:3, 3] - eye) / np.linalg.norm(hand[:3, 3] - eye)
+    behind = hand.copy()
+    behind[:3, 3] = eye + np.array([0.3, 0.0, 0.0])
+    out = noise(np.stack([close, behind]))
+    assert np.all(out[:, 0, 0] == noise.unseen)
+    const = PredictedMarkerNoise(MarkerNoise(), eye, tuple(layout.markers.values()), constant=True)
+    c = const(np.stack([hand, close]))
+    assert c[0, 0, 0] == c[1, 0, 0] == pytest.approx(float(MarkerNoise().variances(0.3, 45.0)[0]))
+
+
+def test_rendered_hand_matches_the_urdf_dh_truth_and_markers_are_recovered(simulator) -> None:  # type: ignore[no-untyped-def]
+    truth = robots.get_model("urdf")
+    layout = simulator.layout
+    from components.vision.core import MarkerDetector, estimate_hand
+
+    detector = MarkerDetector(layout.length)
+    rng = np.random.default_rng(3)
+    found = 0
+    for _ in range(40):
+        q = truth.random_joints(rng)
+        frame = simulator.capture(q, truth.fk(q[None])[0, :3, 3])
+        # The renderer's own hand frame is the DH truth (float32 poses: well below a micrometre).
+        assert np.abs(frame.t_root_hand_true - truth.fk(q[None])[0]).max() < 1e-5
+        phi = view_geometry(frame.t_root_cam, frame.t_root_hand_true @ layout.markers[PALM_ID])[1]
+        if not (20.0 < phi < 60.0 and frame.gaze.on_target):
+            continue
+        est = estimate_hand(detector.detect(frame.pixels, frame.intrinsics), frame.t_root_cam, layout, MarkerNoise())
+        assert not isinstance(est, str), est
+        assert np.linalg.norm(est.t_root_hand[:3, 3] - frame.t_root_hand_true[:3, 3]) < 0.01
+        assert np.degrees(rotation_angle(est.t_root_hand[:3, :3], frame.t_root_hand_true[:3, :3])) < 5.0
+        found += 1
+        if found == 3:
+            break
+    assert found == 3, "no well-placed palm among 40 random configurations"
+
+
+def test_short_graphical_calibration_learns_and_counts_misses(simulator) -> None:  # type: ignore[no-untyped-def]
+    from bodyschema.calibration import RunConfig, calibrate
+    from components.planner.core import PlannerConfig
+
+    run = calibrate(RunConfig(robot="urdf", setting="graphical", samples=12), PlannerConfig(method="al"), 0)
+    first, last = run.rows[0], run.rows[-1]
+    assert last["pos_err_mm"] < 0.5 * first["pos_err_mm"]
+    assert last["misses"] == sum(1 for r in run.rows[1:] if r["miss"])
+    assert last["discarded"] >= last["misses"]
+    assert len(run.samples) == 12 - last["misses"]
+    assert all(r["render_ms"] > 0 for r in run.rows[1:])
