@@ -15,6 +15,7 @@ x-component: &component
     BODYSCHEMA_MODE: client
     BODYSCHEMA_PREFIX: bodyschema/icub
     BODYSCHEMA_ROBOT: thesis
+    BODYSCHEMA_SETTING: geometric  # graphical: SAPIEN + ArUco vision (needs BODYSCHEMA_ROBOT: urdf)
     BODYSCHEMA_RUN_ID: run-0
     BODYSCHEMA_SEED: "0"
     BODYSCHEMA_SAMPLES: "50"
@@ -53,7 +54,7 @@ services:
       BODYSCHEMA_USER: simulator
       BODYSCHEMA_PASSWORD_FILE: /run/secrets/simulator
     secrets: [simulator]
-    command: ["python", "-m", "components.simulator", "--setting", "geometric"]
+    command: ["python", "-m", "components.simulator"]
 
   vision:
     <<: *component

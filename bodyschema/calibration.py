@@ -24,7 +24,14 @@ from common.rotations import so3_exp
 from common.run_start import RunStart
 from components.estimator.core import EKF, EKFConfig, PriorKind, initial_covariance
 from components.estimator.refine import consecutive_gated, identifiability, reanchor, refine
-from components.planner.core import ACost, PlannerConfig, criterion_weights, fixation_point, plan
+from components.planner.core import (
+    ACost,
+    PlannerConfig,
+    criterion_weights,
+    fixation_point,
+    plan,
+    prediction_state,
+)
 from components.planner.occlusion import OcclusionModel
 from components.simulator.core import GeometricSimulator
 
@@ -162,6 +169,9 @@ class GeometricSensor:
     def planner_noise(self) -> Any:
         return self.config.noise.pose_covariance
 
+    def prediction_state(self, ekf: EKF, q: Array) -> Array | None:
+        return None
+
     def measure(self, q: Array, ekf: EKF, k: int) -> tuple[Observation | None, str, dict[str, float]]:
         return self.sim.observe(q, run_start.noise_rng(self.config.seed, self.rep, k)), "", {}
 
@@ -197,6 +207,10 @@ class GraphicalSensor:
         markers = tuple(self.layout.markers.values())
         constant = self.config.noise_use != "full"
         return PredictedMarkerNoise(self.config.marker_noise, self.eye, markers, constant=constant)
+
+    def prediction_state(self, ekf: EKF, q: Array) -> Array | None:
+        """Visibility and noise are predicted with the nominal model until the estimate is good."""
+        return prediction_state(self.truth, ekf.x, ekf.P, q, self.nominal)
 
     def measure(self, q: Array, ekf: EKF, k: int) -> tuple[Observation | None, str, dict[str, float]]:
         from components.vision.core import estimate_hand
@@ -273,6 +287,7 @@ def calibrate(config: RunConfig, planner: PlannerConfig, rep: int) -> Calibratio
             planner.penalty_a,
             planner.penalty_b,
             success=success if use_occlusion and len(occlusion) else None,
+            x_noise=sensor.prediction_state(ekf, q),
         )
         decision = plan(truth, cost, q, planner, run_start.planner_rng(config.seed, rep, k))
         t1 = time.perf_counter()

@@ -123,6 +123,9 @@ def build_parser() -> argparse.ArgumentParser:
     up.add_argument("--samples", type=int, default=None)
     up.add_argument("--seed", type=int, default=None)
     up.add_argument("--method", choices=METHOD_CHOICES, default=None)
+    up.add_argument(
+        "--setting", choices=("geometric", "graphical"), default=None, help="graphical: SAPIEN + vision in the loop"
+    )
     up.add_argument("--run-id", default=None, help="default: a fresh id; an existing one resumes that run")
     up.add_argument("--timeout", type=float, default=900.0, help="give up after this many seconds")
     up.add_argument("--record", type=Path, default=None, help="also record every message to this MCAP file")
@@ -368,6 +371,10 @@ def cmd_up(args: argparse.Namespace) -> int:
         overrides["BODYSCHEMA_SAMPLES"] = str(args.samples)
     if args.seed is not None:
         overrides["BODYSCHEMA_SEED"] = str(args.seed)
+    if args.setting is not None:
+        overrides["BODYSCHEMA_SETTING"] = args.setting
+        if args.setting == "graphical":
+            overrides["BODYSCHEMA_ROBOT"] = "urdf"  # the rendered arm
     try:
         compose = up.load_compose(args.compose)
         services = up.services_from_compose(compose, "tcp/127.0.0.1:0", args.data_dir, overrides)

@@ -22,7 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 Array = NDArray[np.float64]
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: JointTarget.fixation, History.qs
 MAX_JSON_BYTES = 1 << 20
 MAX_FRAME_BYTES = 32 << 20
 MAX_SEQ = 10**9
@@ -183,13 +183,23 @@ _Q = Spec("array", (7,), -2 * math.pi, 2 * math.pi)
 
 @dataclass(frozen=True, eq=False)
 class JointTarget(Message):
-    """Planner -> simulator: move the arm to ``q`` (rad) for sample ``seq`` of run ``run_id``."""
+    """Planner -> simulator: move the arm to ``q`` (rad) for sample ``seq`` of run ``run_id``.
+
+    ``fixation`` (root frame, m) is where the eye should look for the hand (graphical setting).
+    """
 
     run_id: str
     seq: int
     q: Array
+    fixation: Array
     stamp: float
-    SPECS: ClassVar[dict[str, Spec]] = {"run_id": _RUN, "seq": _SEQ, "q": _Q, "stamp": _STAMP}
+    SPECS: ClassVar[dict[str, Spec]] = {
+        "run_id": _RUN,
+        "seq": _SEQ,
+        "q": _Q,
+        "fixation": Spec("array", (3,), -10.0, 10.0),
+        "stamp": _STAMP,
+    }
 
 
 @dataclass(frozen=True, eq=False)
@@ -283,11 +293,13 @@ class History(Message):
 
     run_id: str
     seqs: list[int]
+    qs: list[list[float]]
     accepted: list[bool]
     reasons: list[str]
     SPECS: ClassVar[dict[str, Spec]] = {
         "run_id": _RUN,
         "seqs": Spec("list"),
+        "qs": Spec("list"),
         "accepted": Spec("list"),
         "reasons": Spec("list"),
     }
@@ -298,17 +310,18 @@ class History(Message):
         if data.get("type") != cls.__name__:
             raise MessageError(f"expected a History message, got type {_short(data.get('type'))}")
         _check_version(data)
-        if set(data) != {"type", "v", "run_id", "seqs", "accepted", "reasons"}:
+        if set(data) != {"type", "v", "run_id", "seqs", "qs", "accepted", "reasons"}:
             raise MessageError("History: wrong fields")
         run_id = _check("run_id", _RUN, data["run_id"])
-        seqs, acc, reasons = data["seqs"], data["accepted"], data["reasons"]
-        if not (isinstance(seqs, list) and isinstance(acc, list) and isinstance(reasons, list)):
-            raise MessageError("History: seqs, accepted and reasons must be lists")
-        if not (len(seqs) == len(acc) == len(reasons)) or len(seqs) > 100_000:
+        seqs, qs, acc, reasons = data["seqs"], data["qs"], data["accepted"], data["reasons"]
+        if not all(isinstance(v, list) for v in (seqs, qs, acc, reasons)):
+            raise MessageError("History: seqs, qs, accepted and reasons must be lists")
+        if not (len(seqs) == len(qs) == len(acc) == len(reasons)) or len(seqs) > 100_000:
             raise MessageError("History: lists of different lengths or too long")
         return cls(
             run_id,
             [_check("seqs", _SEQ, s) for s in seqs],
+            [_check("qs", _Q, q).tolist() for q in qs],
             [_check("accepted", Spec("bool"), a) for a in acc],
             [_check("reasons", Spec("str"), r) for r in reasons],
         )

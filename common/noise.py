@@ -111,7 +111,7 @@ class PredictedMarkerNoise:
 
     Each marker's distance and view angle are taken from a fixed viewpoint (the eye with the neck at rest:
     the gaze moves the eye by a few centimetres, which the prediction ignores); markers facing away from
-    it (view angle >= 90 deg) contribute nothing, the others fuse by inverse variance as the vision does.
+    it or seen too obliquely to be found (view angle >= ``max_view_angle_deg``) contribute nothing, the others fuse by inverse variance as the vision does.
     (4.4) is least at r = 0, but a marker closer than ``min_distance`` to the eye overflows the image (the
     eye fixates the hand frame, not the marker) and the hand is in the face: such markers count as unseen.
     A hand outside the gaze range (neck + eye: azimuth within ``max_azimuth_deg`` of straight ahead,
@@ -128,6 +128,7 @@ class PredictedMarkerNoise:
     reference: tuple[float, float] = (0.3, 45.0)  # r (m), phi (deg) of the constant variant
     unseen: float = 1.0
     min_distance: float = 0.2
+    max_view_angle_deg: float = 75.0  # ArUco finds the 4x4 markers up to about here (rendered frames)
     max_azimuth_deg: float = 85.0  # neck yaw 55 + eye version 30
     elevation_deg: tuple[float, float] = (-75.0, 45.0)  # neck pitch -40..30 + eye tilt -35..15
 
@@ -147,7 +148,7 @@ class PredictedMarkerNoise:
             for t_hand_marker in self.markers:
                 r, phi = view_geometry(eye, poses @ t_hand_marker)
                 vp, vr = self.model.variances(r, phi)
-                seen = (phi < 90.0) & (r >= self.min_distance) & in_range
+                seen = (phi < self.max_view_angle_deg) & (r >= self.min_distance) & in_range
                 info_p += np.where(seen, 1.0 / vp, 0.0)
                 info_r += np.where(seen, 1.0 / vr, 0.0)
             var_p = np.where(info_p > 0, 1.0 / np.maximum(info_p, 1e-300), self.unseen)

@@ -35,6 +35,7 @@ class ConfigError(Exception):
 
 # Keys a config file may hold, per component; anything else is refused by name.
 COMMON_KEYS = {
+    "setting",
     "connect",
     "listen",
     "mode",
@@ -56,6 +57,7 @@ COMMON_DEFAULTS: dict[str, Any] = {
     "listen": [],
     "prefix": "bodyschema/icub",
     "robot": "thesis",
+    "setting": "geometric",
     "seed": 0,
     "run_id": "run-0",
     "samples": 50,
@@ -73,6 +75,9 @@ def add_common_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--mode", choices=("peer", "client", "router"), default=None)
     parser.add_argument("--prefix", default=None, help="key-expression prefix (default bodyschema/icub)")
     parser.add_argument("--robot", default=None, help="robot model: thesis or urdf")
+    parser.add_argument(
+        "--setting", choices=("geometric", "graphical"), default=None, help="geometric noise or rendered + vision"
+    )
     parser.add_argument("--seed", type=int, default=None)
     parser.add_argument("--run-id", default=None)
     parser.add_argument("--samples", type=int, default=None)
@@ -125,6 +130,11 @@ def load_settings(
         if not isinstance(value, list) or not all(isinstance(v, str) and "/" in v for v in value):
             raise ConfigError(f"setting {key!r} must be a list of Zenoh endpoints like tcp/127.0.0.1:7447")
         settings[key] = value
+    setting = settings.get("setting", "geometric")
+    if setting not in ("geometric", "graphical"):
+        raise ConfigError(f"setting 'setting' must be geometric or graphical, not {str(setting)[:40]!r}")
+    if setting == "graphical" and settings.get("robot") != "urdf":
+        raise ConfigError("the graphical setting's arm is the rendered URDF: set robot to urdf")
     try:
         Keys(str(settings.get("prefix", "bodyschema/icub")))
         if "robot" in settings:

@@ -36,7 +36,7 @@ def _obs(**kw: object) -> HandObservation:
 
 
 def test_round_trips() -> None:
-    t = JointTarget("r1", 4, np.linspace(-1, 1, 7), 12.5)
+    t = JointTarget("r1", 4, np.linspace(-1, 1, 7), np.array([-0.2, 0.1, 0.05]), 12.5)
     back = JointTarget.decode(t.encode())
     assert back.run_id == "r1" and back.seq == 4
     np.testing.assert_array_equal(back.q, t.q)
@@ -45,7 +45,7 @@ def test_round_trips() -> None:
     P = np.diag(np.arange(1, 29) * 1e-3)
     e = Estimate("r1", 2, np.zeros(7), np.arange(28) * 0.01, P, 2, 0, True, "", 1.0)
     np.testing.assert_array_equal(Estimate.decode(e.encode()).P, P)
-    h = History("r1", [1, 2], [True, False], ["", "miss: no marker"])
+    h = History("r1", [1, 2], [[0.0] * 7, [0.1] * 7], [True, False], ["", "miss: no marker"])
     assert History.decode(h.encode()).reasons == ["", "miss: no marker"]
     assert isinstance(decode_any(t.encode()), JointTarget)
 
@@ -78,7 +78,7 @@ def test_camera_frame_is_binary_with_a_json_header() -> None:
     ],
 )
 def test_invalid_payloads_are_refused_with_a_reason(mutate, reason: str) -> None:  # type: ignore[no-untyped-def]
-    data = json.loads(JointTarget("r1", 1, np.zeros(7), 0.0).encode())
+    data = json.loads(JointTarget("r1", 1, np.zeros(7), np.zeros(3), 0.0).encode())
     mutate(data)
     with pytest.raises(MessageError, match=reason):
         JointTarget.decode(json.dumps(data).encode())

@@ -46,7 +46,7 @@ def test_covariance_stays_spd_over_many_updates_including_singular_poses() -> No
     assert ekf.n_updates + ekf.n_rejected == n
 
 
-valid = JointTarget("r1", 1, np.zeros(7), 1.0).encode()
+valid = JointTarget("r1", 1, np.zeros(7), np.zeros(3), 1.0).encode()
 
 
 @settings(max_examples=3000 if LONG else 400, deadline=None)

@@ -58,7 +58,7 @@ def test_only_authenticated_sessions_connect_and_only_the_planner_moves_the_arm(
         assert payload is not None, "the authenticated simulator did not come up"
         start = JointState.decode(payload)
         assert start.seq == 0
-        target = JointTarget("sec", 1, start.q + 0.05, time.time()).encode()
+        target = JointTarget("sec", 1, start.q + 0.05, np.zeros(3), time.time()).encode()
         for role in ("vision", "estimator", "observer"):  # authenticated, but not the planner
             s = observer if role == "observer" else _session(port, role, creds)
             s.put(keys.target, target)

@@ -94,7 +94,7 @@ def test_malformed_payloads_change_no_state(tmp_path) -> None:  # type: ignore[n
         assert before is not None and state_before is not None
         rng = np.random.default_rng(0)
         q0 = JointState.decode(state_before).q
-        valid_target = JointTarget("fz", 1, q0, 1.0).encode()
+        valid_target = JointTarget("fz", 1, q0, np.zeros(3), 1.0).encode()
         valid_obs = HandObservation(
             "fz", 1, q0, True, np.zeros(3), np.eye(3), np.eye(6) * 1e-4, "geometric", "", 1.0
         ).encode()
@@ -111,7 +111,7 @@ def test_malformed_payloads_change_no_state(tmp_path) -> None:  # type: ignore[n
         far = q0.copy()
         far[0] = -6.0
         for q in (np.full(7, 3.0), np.full(7, -3.0), far):
-            session.put(keys.target, JointTarget("fz", 1, q, 1.0).encode())
+            session.put(keys.target, JointTarget("fz", 1, q, np.zeros(3), 1.0).encode())
         time.sleep(4.0)
         assert est.thread.is_alive() and sim.thread.is_alive()
         after = query_one(session, keys.latest_estimate, 3.0)

@@ -206,7 +206,8 @@ class EstimatorService:
         )
 
     def history(self) -> History:
-        return History(self.run_id, list(self.seqs), list(self.accepted), list(self.reasons))
+        qs = [sample.q.tolist() for sample in self.samples]
+        return History(self.run_id, list(self.seqs), qs, list(self.accepted), list(self.reasons))
 
     # -- the one thing it does ------------------------------------------------------------------------
     def handle(self, obs: HandObservation) -> tuple[bytes | None, str]:

@@ -93,8 +93,12 @@ class ACost:
         penalty_b: float = 10.0,
         success: SuccessModel | None = None,
         compiled: bool = True,
+        x_noise: Array | None = None,
     ) -> None:
         self.model, self.x, self.P = model, x, p_pred
+        # The noise (and visibility) is predicted at the poses of ``x_noise`` when given: the robot's
+        # nominal model while the estimate is still too uncertain to say where the hand will be.
+        self.x_noise = x_noise
         self.compiled = compiled
         self.noise, self.success = noise, success
         self.penalty_a, self.penalty_b = penalty_a, penalty_b
@@ -105,15 +109,20 @@ class ACost:
         """``tr(S^-1 H P W P H^T)`` per candidate and the predicted poses."""
         if self.compiled:
             poses, jac = kernels.pose_jacobian_batch(np.ascontiguousarray(q), self.x, self.model.base, self.model.tool)
-            return kernels.aopt_gain_batch(jac, self.P, self.pwp, self.noise(poses)), poses
+            return kernels.aopt_gain_batch(jac, self.P, self.pwp, self.noise(self._noise_poses(q, poses))), poses
         poses, jac = dh.pose_jacobian(q, self.x, self.model.base, self.model.tool)
         n, m, p = jac.shape
         flat = jac.reshape(n * m, p)
         jt = np.swapaxes(jac, 1, 2)
-        s = (flat @ self.P).reshape(n, m, p) @ jt + self.noise(poses)
+        s = (flat @ self.P).reshape(n, m, p) @ jt + self.noise(self._noise_poses(q, poses))
         b = (flat @ self.pwp).reshape(n, m, p) @ jt
         gain = np.trace(np.linalg.solve(s, b), axis1=1, axis2=2)
         return gain, poses
+
+    def _noise_poses(self, q: Array, poses: Array) -> Array:
+        if self.x_noise is None:
+            return poses
+        return dh.forward_kinematics(q, self.x_noise, self.model.base, self.model.tool)
 
     def __call__(self, q: Array) -> Array:
         """Cost (3.33) for joints ``q`` of shape ``(N, n)``."""
@@ -182,6 +191,21 @@ def plan(
     return Decision(q, result.f, result.evaluations)
 
 
+def hand_position_std(model: RobotModel, x: Array, p: Array, q: Array) -> float:
+    """The filter's 1-sigma uncertainty (m, per axis) of the hand position it predicts at joints ``q``."""
+    _, jac = dh.pose_jacobian(q[None], x, model.base, model.tool)
+    jp = jac[0, :3]
+    return float(np.sqrt(np.trace(jp @ p @ jp.T) / 3.0))
+
+
+def prediction_state(
+    model: RobotModel, x: Array, p: Array, q: Array, nominal: RobotModel, max_std_m: float = 0.02
+) -> Array | None:
+    """The DH state to predict visibility and noise with: None (the estimate itself) once it is good,
+    else the nominal model's (see :func:`fixation_point`)."""
+    return None if hand_position_std(model, x, p, q) <= max_std_m else nominal.x
+
+
 def fixation_point(
     model: RobotModel, x: Array, p: Array, q: Array, nominal: RobotModel, max_std_m: float = 0.02
 ) -> tuple[Array, str]:
@@ -192,9 +216,6 @@ def fixation_point(
     (its factory kinematics) is the better guess; the thesis's gaze controller uses it throughout.
     Returns the point and which model gave it.
     """
-    poses, jac = dh.pose_jacobian(q[None], x, model.base, model.tool)
-    jp = jac[0, :3]
-    std = float(np.sqrt(np.trace(jp @ p @ jp.T) / 3.0))
-    if std <= max_std_m:
-        return poses[0, :3, 3], "estimate"
+    if hand_position_std(model, x, p, q) <= max_std_m:
+        return model.fk(q[None], x)[0, :3, 3], "estimate"
     return nominal.fk(q[None])[0, :3, 3], "nominal"

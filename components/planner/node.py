@@ -17,10 +17,10 @@ from typing import Any
 
 import numpy as np
 
-from common import run_start
+from common import robots, run_start
 from common.keys import Keys
-from common.messages import Estimate, JointTarget, MessageError
-from common.noise import GeometricNoise
+from common.messages import Estimate, History, JointTarget, MessageError
+from common.noise import GeometricNoise, MarkerNoise, PredictedMarkerNoise
 from common.runtime import (
     COMMON_DEFAULTS,
     COMMON_KEYS,
@@ -35,7 +35,10 @@ from common.runtime import (
     query_one,
 )
 from components.estimator.core import EKFConfig, initial_covariance
-from components.planner.core import ACost, PlannerConfig, criterion_weights, plan
+from components.planner.core import ACost, PlannerConfig, criterion_weights, fixation_point, plan, prediction_state
+from components.planner.occlusion import OcclusionModel
+from components.simulator.gaze import neutral_eye_position
+from components.vision.layout import icub_hand_layout
 
 log = logging.getLogger("bodyschema.planner")
 
@@ -51,6 +54,9 @@ DEFAULTS: dict[str, Any] = {
     "prior": "diagonal",
     "retry_s": 3.0,
     "exit_when_done": True,
+    "occlusion": True,
+    "occlusion_length": 0.2,
+    "noise_use": "full",
 }
 ALLOWED = COMMON_KEYS | {
     "method",
@@ -63,6 +69,9 @@ ALLOWED = COMMON_KEYS | {
     "prior",
     "retry_s",
     "exit_when_done",
+    "occlusion",
+    "occlusion_length",
+    "noise_use",
 }
 
 
@@ -92,8 +101,46 @@ class PlannerService:
         except (TypeError, ValueError) as exc:
             raise ConfigError(f"planner settings: {exc}") from None
         self.config = cfg
-        self.noise = GeometricNoise()
         self.weights = criterion_weights(self.model, initial_covariance(start.widths, settings["prior"]), cfg.criterion)
+        self.graphical = settings["setting"] == "graphical"
+        self.noise: Any = GeometricNoise().pose_covariance
+        self.occlusion: OcclusionModel | None = None
+        self.occlusion_seq = 0  # the occlusion model holds the attempts of samples 1..occlusion_seq
+        if self.graphical:
+            if settings["noise_use"] not in ("full", "naive-al"):
+                raise ConfigError(f"noise_use must be full or naive-al, not {str(settings['noise_use'])[:40]!r}")
+            try:
+                length = float(settings["occlusion_length"])
+                use_occlusion = _flag(settings["occlusion"])
+            except (TypeError, ValueError) as exc:
+                raise ConfigError(f"planner occlusion settings: {exc}") from None
+            if not 0.0 < length <= 10.0:
+                raise ConfigError(f"occlusion_length must be in (0, 10], not {length}")
+            layout = icub_hand_layout()
+            markers = tuple(layout.markers.values())
+            constant = settings["noise_use"] == "naive-al"
+            self.noise = PredictedMarkerNoise(MarkerNoise(), neutral_eye_position(), markers, constant=constant)
+            self.occlusion = OcclusionModel(length_scale=length) if use_occlusion else None
+            self.nominal = robots.get_model("urdf")
+
+    def needs_history(self, est: Estimate) -> bool:
+        """Whether the occlusion model lacks attempts before ``est`` (after a restart or a lost estimate)."""
+        return self.occlusion is not None and est.seq > self.occlusion_seq + 1
+
+    def learn(self, est: Estimate, history: History | None = None) -> None:
+        """Record the attempts up to ``est.seq`` in the occlusion model: from the history, or from ``est``."""
+        if self.occlusion is None or est.seq <= self.occlusion_seq:
+            return
+        if history is not None and history.run_id == self.run_id:
+            self.occlusion = OcclusionModel(length_scale=self.occlusion.length_scale)
+            self.occlusion_seq = 0
+            for seq, q, reason in zip(history.seqs, history.qs, history.reasons, strict=True):
+                if seq == self.occlusion_seq + 1 and seq <= est.seq:
+                    self.occlusion.add(self.model.normalise(np.asarray(q)), not reason.startswith("miss"))
+                    self.occlusion_seq = seq
+        if est.seq == self.occlusion_seq + 1:
+            self.occlusion.add(self.model.normalise(est.q), not est.last_reason.startswith("miss"))
+            self.occlusion_seq = est.seq
 
     def decide(self, est: Estimate) -> JointTarget | None:
         """The target of sample ``est.seq + 1``, or None when the run has all its samples."""
@@ -102,10 +149,44 @@ class PlannerService:
         # The estimator's predict step adds Q before the update; the cost predicts from the same P + Q.
         p_pred = est.P + EKFConfig().process_var * np.eye(est.P.shape[0])
         cfg = self.config
-        cost = ACost(self.model, est.x, p_pred, self.weights, self.noise.pose_covariance, cfg.penalty_a, cfg.penalty_b)
+        occlusion = self.occlusion
+
+        def success(qs: np.ndarray) -> np.ndarray:
+            assert occlusion is not None
+            return occlusion.success_probability(self.model.normalise(qs))
+
+        use = occlusion is not None and len(occlusion) > 0
+        x_noise = prediction_state(self.model, est.x, est.P, est.q, self.nominal) if self.graphical else None
+        cost = ACost(
+            self.model,
+            est.x,
+            p_pred,
+            self.weights,
+            self.noise,
+            cfg.penalty_a,
+            cfg.penalty_b,
+            success if use else None,
+            x_noise=x_noise,
+        )
         seq = est.seq + 1
         decision = plan(self.model, cost, est.q, self.config, run_start.planner_rng(self.seed, 0, seq))
-        return JointTarget(self.run_id, seq, decision.q, time.time())
+        if self.graphical:
+            fixation, _ = fixation_point(self.model, est.x, est.P, decision.q, self.nominal)
+        else:
+            fixation = self.model.fk(decision.q[None], est.x)[0, :3, 3]
+        return JointTarget(self.run_id, seq, decision.q, fixation, time.time())
+
+
+def _flag(value: Any) -> bool:
+    """A boolean setting from YAML (bool) or the environment (text)."""
+    if isinstance(value, bool):
+        return value
+    text = str(value).strip().lower()
+    if text in ("1", "true", "yes", "on"):
+        return True
+    if text in ("0", "false", "no", "off"):
+        return False
+    raise ValueError(f"expected true or false, not {text[:40]!r}")
 
 
 def _seq_of(payload: bytes | None) -> int:
@@ -127,6 +208,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--evals", type=int, default=None)
     parser.add_argument("--criterion", choices=("scaled", "trace"), default=None)
     parser.add_argument("--retry-s", type=float, default=None, help="re-send a target after this long")
+    parser.add_argument("--occlusion-length", type=float, default=None, help="graphical: occlusion kernel scale")
+    parser.add_argument("--noise-use", choices=("full", "naive-al"), default=None, help="graphical: Table 5.3")
     return parser
 
 
@@ -183,6 +266,17 @@ def serve(settings: dict[str, Any], shutdown: Shutdown) -> int:
                     if settings["exit_when_done"]:
                         break
                     continue
+                if service.needs_history(est):
+                    raw = query_one(session, keys.history, timeout=2.0)
+                    try:
+                        service.learn(est, History.decode(raw) if raw is not None else None)
+                    except MessageError as exc:
+                        rejected.warning(f"estimator history: {exc}")
+                    if service.needs_history(est):
+                        log.warning("no history up to sample %d yet: waiting", est.seq)
+                        continue
+                else:
+                    service.learn(est)
                 t0 = time.perf_counter()
                 new_target = service.decide(est)
                 if new_target is None:

@@ -1,7 +1,9 @@
 """Simulator shell: joint targets in, joint states and observations out.
 
 Geometric setting: the observation is the true hand pose with Table 4.3 noise, drawn from a stream keyed
-by the sample number, so re-executing a sample after a restart gives the same observation. A target for
+by the sample number, so re-executing a sample after a restart gives the same observation. Graphical
+setting: the SAPIEN-rendered arm is posed, the eye fixates the target's fixation point, and the image goes
+out as a camera frame (with the camera pose) for the vision component. A target for
 the sample just executed is a duplicate: its observation is re-sent unchanged. Targets outside the joint
 limits, or further from the current pose than the arm may move in one step, are refused: the arm never
 leaves its limits, whatever it is sent.
@@ -19,7 +21,7 @@ import numpy as np
 
 from common import run_start
 from common.keys import Keys
-from common.messages import Estimate, HandObservation, JointState, JointTarget, MessageError
+from common.messages import CameraFrame, Estimate, HandObservation, JointState, JointTarget, MessageError
 from common.noise import GeometricNoise
 from common.runtime import (
     COMMON_DEFAULTS,
@@ -41,10 +43,9 @@ log = logging.getLogger("bodyschema.simulator")
 
 DEFAULTS: dict[str, Any] = {
     **COMMON_DEFAULTS,
-    "setting": "geometric",
     "max_step_deg": 180.0,
 }
-ALLOWED = COMMON_KEYS | {"setting", "max_step_deg"}
+ALLOWED = COMMON_KEYS | {"max_step_deg"}
 
 
 class SimulatorService:
@@ -60,6 +61,11 @@ class SimulatorService:
         self.seq = 0
         self.max_step = np.radians(float(settings["max_step_deg"]))
         self.last_outputs: tuple[bytes, bytes] | None = None
+        self.graphical: Any = None
+        if settings["setting"] == "graphical":
+            from components.simulator.graphical import GraphicalSimulator
+
+            self.graphical = GraphicalSimulator()  # the renderer's warm-up is paid here, once
 
     def resync(self, est: Estimate) -> None:
         """After a restart: the arm is where the last applied sample left it."""
@@ -83,6 +89,13 @@ class SimulatorService:
             return None, f"target jumps more than {np.degrees(self.max_step):.0f} deg in one step"
         self.q = self.truth.clip(target.q)
         self.seq = target.seq
+        if self.graphical is not None:
+            frame = self.graphical.capture(self.q, target.fixation)
+            message = CameraFrame(
+                self.run_id, self.seq, self.q, frame.t_root_cam, frame.intrinsics, frame.pixels, time.time()
+            )
+            self.last_outputs = (self.state().encode(), message.encode())
+            return self.last_outputs, ""
         obs = self.sim.observe(self.q, run_start.noise_rng(self.seed, 0, self.seq))
         observation = HandObservation(
             self.run_id,
@@ -103,7 +116,6 @@ class SimulatorService:
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m components.simulator", description=__doc__)
     add_common_arguments(parser)
-    parser.add_argument("--setting", choices=("geometric",), default=None)
     parser.add_argument("--max-step-deg", type=float, default=None, help="largest joint move per sample")
     return parser
 
@@ -124,7 +136,8 @@ def serve(settings: dict[str, Any], shutdown: Shutdown) -> int:
                 log.warning("ignoring the estimator's answer: %s", exc)
         session.declare_subscriber(keys.target, inbox.callback("target"))
         state_pub = session.declare_publisher(keys.joint_state)
-        obs_pub = session.declare_publisher(keys.observation)
+        # Geometric: the observation itself; graphical: the camera frame the vision turns into one.
+        obs_pub = session.declare_publisher(keys.frame if service.graphical is not None else keys.observation)
         session.declare_queryable(keys.current_state, lambda q: q.reply(keys.current_state, service.state().encode()))
         with liveliness(session, keys.alive("simulator")):
             log.info("simulator up: run %s at sample %d", service.run_id, service.seq)
