@@ -145,6 +145,12 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--connect", action="append", default=None, help="also publish its outputs via this endpoint")
     rep.add_argument("--tolerance", type=float, default=1e-9, help="largest allowed difference from the recording")
 
+    vis = sub.add_parser("vision-accuracy", help="graphical: vision error vs truth over rendered frames + noise fit")
+    vis.add_argument("--frames", type=int, default=500)
+    vis.add_argument("--seed", type=int, default=0)
+    vis.add_argument("--out", type=Path, default=Path("results/vision"))
+    vis.add_argument("--picture", type=Path, default=None, help="where the annotated example frame goes")
+
     flt = sub.add_parser("faults", help="kill each component and the router at random moments; print the table")
     flt.add_argument("--samples", type=int, default=50)
     flt.add_argument("--kills", type=int, default=5, help="kills per run")
@@ -359,6 +365,17 @@ def cmd_derive_dh(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_vision_accuracy(args: argparse.Namespace) -> int:
+    from bodyschema.vision_accuracy import format_summary, run
+
+    if not 1 <= args.frames <= 1_000_000:
+        raise CliError(f"--frames must be in 1..1000000, not {args.frames}")
+    summary = run(args.frames, args.out, args.seed, args.picture)
+    print(format_summary(summary))
+    print(f"results in {args.out}")
+    return 0
+
+
 def cmd_up(args: argparse.Namespace) -> int:
     from bodyschema import up
 
@@ -523,6 +540,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     handlers = {
         "calibrate": cmd_calibrate,
         "experiment": cmd_experiment,
+        "vision-accuracy": cmd_vision_accuracy,
         "derive-dh": cmd_derive_dh,
         "up": cmd_up,
         "record": cmd_record,

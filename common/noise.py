@@ -68,14 +68,15 @@ class GeometricNoise:
 class MarkerNoise:
     """(4.4) for position (m^2) and rotation (rad^2): ``sigma^2 = a r^2 + b (phi - 45 deg)^2 + floor``.
 
-    ``r`` in metres, ``phi`` in degrees. The defaults are a first guess from the marker studies the thesis
-    cites (error quadratic in distance, least at 45 deg); fit them to rendered data with :func:`fit_noise`.
+    ``r`` in metres, ``phi`` in degrees; variances per axis. The defaults are the least-squares fit to 600
+    rendered frames of the graphical setting (``bodyschema vision-accuracy``: 355 markers, IPPE flips
+    excluded): per axis 3.0 mm and 0.6 deg at 0.3 m and 45 deg, 5.0 mm and 1.7 deg at 80 deg.
     """
 
-    a_pos: float = 4e-4  # (m^2 / m^2): 2 cm at 1 m
-    b_pos: float = 1e-9  # (m^2 / deg^2)
-    a_rot: float = 0.01  # (rad^2 / m^2)
-    b_rot: float = 2e-6  # (rad^2 / deg^2)
+    a_pos: float = 1.0e-4  # (m^2 / m^2)
+    b_pos: float = 1.3e-8  # (m^2 / deg^2)
+    a_rot: float = 1.2e-3  # (rad^2 / m^2)
+    b_rot: float = 6.6e-7  # (rad^2 / deg^2)
     floor_pos: float = 1e-8
     floor_rot: float = 1e-6
 
@@ -111,7 +112,8 @@ class PredictedMarkerNoise:
 
     Each marker's distance and view angle are taken from a fixed viewpoint (the eye with the neck at rest:
     the gaze moves the eye by a few centimetres, which the prediction ignores); markers facing away from
-    it or seen too obliquely to be found (view angle >= ``max_view_angle_deg``) contribute nothing, the others fuse by inverse variance as the vision does.
+    it or seen too obliquely to be found (view angle >= ``max_view_angle_deg``) contribute nothing, the
+    others fuse by inverse variance as the vision does.
     (4.4) is least at r = 0, but a marker closer than ``min_distance`` to the eye overflows the image (the
     eye fixates the hand frame, not the marker) and the hand is in the face: such markers count as unseen.
     A hand outside the gaze range (neck + eye: azimuth within ``max_azimuth_deg`` of straight ahead,

@@ -120,3 +120,29 @@ def test_short_graphical_calibration_learns_and_counts_misses(simulator) -> None
     assert last["discarded"] >= last["misses"]
     assert len(run.samples) == 12 - last["misses"]
     assert all(r["render_ms"] > 0 for r in run.rows[1:])
+
+
+def test_up_runs_a_short_graphical_calibration_over_zenoh_like_the_harness(
+    tmp_path, capsys: pytest.CaptureFixture[str]
+) -> None:  # type: ignore[no-untyped-def]
+    """Four processes, rendering and vision in the loop; the result equals the in-process harness's."""
+    require_sapien()
+    from pathlib import Path
+
+    from bodyschema import cli
+    from bodyschema.calibration import RunConfig, calibrate
+    from components.planner.core import PlannerConfig
+    from tests.zenoh_util import free_port
+
+    compose = Path(__file__).resolve().parent.parent / "compose.yaml"
+    args = ["up", "--compose", str(compose), "--data-dir", str(tmp_path), "--port", str(free_port())]
+    args += ["--setting", "graphical", "--samples", "6", "--method", "al", "--timeout", "300"]
+    rc = cli.main(args)
+    out = capsys.readouterr().out
+    assert rc == 0, out
+    after = float(out.split("after:  position error ")[1].split()[0])
+    run = calibrate(RunConfig(robot="urdf", setting="graphical", samples=6), PlannerConfig(method="al"), 0)
+    counts = out.split("samples 6, updates ")[1].replace(",", " ").split()
+    assert int(counts[0]) == len([a for a in run.accepted if a])
+    # The same decisions, frames and updates; the watcher measures on its own test set.
+    assert after == pytest.approx(run.rows[-1]["pos_err_mm"], rel=0.05)

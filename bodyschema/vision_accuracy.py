@@ -1,0 +1,242 @@
+"""How well the vision measures the hand in rendered frames, and the fit of the noise model (4.4).
+
+Random arm configurations (seeded); the eye fixates the true hand (the best case for the gaze); each
+frame is rendered, its markers detected, and every marker's hand estimate compared with the renderer's
+own hand pose. Reported: median and 95th-percentile position and orientation error, the detection rate
+by distance and view angle, the rate of gross IPPE flips, the render and detect times, and the least-
+squares fit of ``sigma^2 = a r^2 + b (phi - 45)^2`` per axis for position and rotation (gross flips
+excluded: they are outliers for the estimator's gate, not noise).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from common import robots
+from common.noise import MarkerNoise, view_geometry
+from common.rotations import rotation_angle, so3_log
+from common.runtime import write_text_atomic
+
+GROSS_DEG = 20.0  # a marker whose orientation is off by more than this is an IPPE flip or a bad corner
+
+
+def measure(frames: int, seed: int = 0) -> dict[str, Any]:
+    """Render ``frames`` random configurations and collect per-frame and per-marker records."""
+    from components.simulator.graphical import GraphicalSimulator
+    from components.vision.core import MarkerDetector, estimate_hand
+
+    t0 = time.perf_counter()
+    sim = GraphicalSimulator()
+    truth = robots.get_model("urdf")
+    detector = MarkerDetector(sim.layout.length)
+    rng = np.random.default_rng([seed, 91])
+    warm = time.perf_counter()
+    first = sim.capture(truth.random_joints(rng), np.array([-0.2, 0.1, 0.1]))
+    warm_up_s = time.perf_counter() - t0
+    del first, warm
+    per_frame: list[dict[str, Any]] = []
+    per_marker: list[dict[str, Any]] = []
+    example = None
+    for i in range(frames):
+        q = truth.random_joints(rng)
+        t1 = time.perf_counter()
+        frame = sim.capture(q, truth.fk(q[None])[0, :3, 3])
+        t2 = time.perf_counter()
+        found = detector.detect(frame.pixels, frame.intrinsics)
+        t3 = time.perf_counter()
+        hand = frame.t_root_hand_true
+        geo = {mid: view_geometry(frame.t_root_cam, hand @ t) for mid, t in sim.layout.markers.items()}
+        best = min(geo, key=lambda m: float(geo[m][1]))
+        rec: dict[str, Any] = {
+            "render_ms": (t2 - t1) * 1e3,
+            "detect_ms": (t3 - t2) * 1e3,
+            "r": float(geo[best][0]),
+            "phi": float(geo[best][1]),
+            "on_target": bool(frame.gaze.on_target),
+            "detected": any(m.marker_id in sim.layout.markers for m in found),
+        }
+        for m in found:
+            if m.marker_id not in sim.layout.markers:
+                continue
+            est = frame.t_root_cam @ m.t_cam_marker @ np.linalg.inv(sim.layout.markers[m.marker_id])
+            dp = est[:3, 3] - hand[:3, 3]
+            dr = so3_log(est[:3, :3] @ hand[:3, :3].T)
+            per_marker.append(
+                {
+                    "id": m.marker_id,
+                    "r": m.r,
+                    "phi": m.phi_deg,
+                    "pos_err_mm": float(np.linalg.norm(dp) * 1e3),
+                    "rot_err_deg": float(np.degrees(np.linalg.norm(dr))),
+                    "sq_pos": float(dp @ dp / 3.0),
+                    "sq_rot": float(dr @ dr / 3.0),
+                }
+            )
+        fused = estimate_hand(found, frame.t_root_cam, sim.layout, MarkerNoise())
+        if not isinstance(fused, str):
+            rec["pos_err_mm"] = float(np.linalg.norm(fused.t_root_hand[:3, 3] - hand[:3, 3]) * 1e3)
+            rec["rot_err_deg"] = float(np.degrees(rotation_angle(fused.t_root_hand[:3, :3], hand[:3, :3])))
+            if example is None and 25 < rec["phi"] < 55 and rec["rot_err_deg"] < 5:
+                example = (frame, found)
+        per_frame.append(rec)
+        if (i + 1) % 100 == 0:
+            print(f"  {i + 1}/{frames} frames", flush=True)
+    return {"frames": per_frame, "markers": per_marker, "warm_up_s": warm_up_s, "example": example, "sim": sim}
+
+
+def fit(markers: list[dict[str, Any]]) -> dict[str, Any]:
+    """Fit (4.4) to the per-marker squared errors (per axis), gross flips excluded."""
+    from components.vision.core import fit_noise
+
+    good = [m for m in markers if m["rot_err_deg"] <= GROSS_DEG]
+    r = np.array([m["r"] for m in good])
+    phi = np.array([m["phi"] for m in good])
+    a_pos, b_pos = fit_noise(r, phi, np.array([m["sq_pos"] for m in good]))
+    a_rot, b_rot = fit_noise(r, phi, np.array([m["sq_rot"] for m in good]))
+    return {"a_pos": a_pos, "b_pos": b_pos, "a_rot": a_rot, "b_rot": b_rot, "markers_used": len(good)}
+
+
+def _pct(values: list[float], q: float) -> float:
+    return float(np.percentile(values, q)) if values else float("nan")
+
+
+def summarise(data: dict[str, Any]) -> dict[str, Any]:
+    frames, markers = data["frames"], data["markers"]
+    fused = [f for f in frames if "pos_err_mm" in f]
+    good = [f for f in fused if f["rot_err_deg"] <= GROSS_DEG]
+    out: dict[str, Any] = {
+        "frames": len(frames),
+        "warm_up_s": data["warm_up_s"],
+        "render_ms_median": _pct([f["render_ms"] for f in frames], 50),
+        "detect_ms_median": _pct([f["detect_ms"] for f in frames], 50),
+        "render_detect_ms_median": _pct([f["render_ms"] + f["detect_ms"] for f in frames], 50),
+        "detection_rate": len(fused) / max(1, len(frames)),
+        "gross_rate": 1.0 - len(good) / max(1, len(fused)),
+        "pos_err_mm": {
+            "median": _pct([f["pos_err_mm"] for f in fused], 50),
+            "p95": _pct([f["pos_err_mm"] for f in fused], 95),
+        },
+        "rot_err_deg": {
+            "median": _pct([f["rot_err_deg"] for f in fused], 50),
+            "p95": _pct([f["rot_err_deg"] for f in fused], 95),
+        },
+        "pos_err_mm_without_gross": {
+            "median": _pct([f["pos_err_mm"] for f in good], 50),
+            "p95": _pct([f["pos_err_mm"] for f in good], 95),
+        },
+        "rot_err_deg_without_gross": {
+            "median": _pct([f["rot_err_deg"] for f in good], 50),
+            "p95": _pct([f["rot_err_deg"] for f in good], 95),
+        },
+        "fit": fit(markers),
+    }
+    by_r, by_phi = [], []
+    for lo, hi in ((0.0, 0.2), (0.2, 0.25), (0.25, 0.3), (0.3, 0.35), (0.35, 0.45), (0.45, 1.0)):
+        sel = [f for f in frames if lo <= f["r"] < hi]
+        det = [f for f in sel if "pos_err_mm" in f]
+        by_r.append(_bin(f"{lo:.2f}-{hi:.2f} m", sel, det))
+    for lo, hi in ((0, 15), (15, 30), (30, 45), (45, 60), (60, 75), (75, 90), (90, 180)):
+        sel = [f for f in frames if lo <= f["phi"] < hi]
+        det = [f for f in sel if "pos_err_mm" in f]
+        by_phi.append(_bin(f"{lo}-{hi} deg", sel, det))
+    out["by_distance"], out["by_view_angle"] = by_r, by_phi
+    return out
+
+
+def _bin(label: str, sel: list[dict[str, Any]], det: list[dict[str, Any]]) -> dict[str, Any]:
+    return {
+        "bin": label,
+        "frames": len(sel),
+        "detection_rate": len(det) / len(sel) if sel else float("nan"),
+        "pos_median_mm": _pct([f["pos_err_mm"] for f in det], 50),
+        "pos_p95_mm": _pct([f["pos_err_mm"] for f in det], 95),
+        "rot_median_deg": _pct([f["rot_err_deg"] for f in det], 50),
+        "rot_p95_deg": _pct([f["rot_err_deg"] for f in det], 95),
+    }
+
+
+def format_summary(s: dict[str, Any]) -> str:
+    f = s["fit"]
+    lines = [
+        f"frames {s['frames']}, detection rate {s['detection_rate']:.1%}, "
+        f"gross flips {s['gross_rate']:.1%} of detections",
+        f"position error median {s['pos_err_mm']['median']:.2f} mm, p95 {s['pos_err_mm']['p95']:.2f} mm "
+        f"(without flips {s['pos_err_mm_without_gross']['median']:.2f} / {s['pos_err_mm_without_gross']['p95']:.2f})",
+        f"orientation error median {s['rot_err_deg']['median']:.2f} deg, p95 {s['rot_err_deg']['p95']:.2f} deg "
+        f"(without flips {s['rot_err_deg_without_gross']['median']:.2f} / {s['rot_err_deg_without_gross']['p95']:.2f})",
+        f"render {s['render_ms_median']:.1f} ms + detect {s['detect_ms_median']:.1f} ms per frame (median), "
+        f"render+detect {s['render_detect_ms_median']:.1f} ms; warm-up {s['warm_up_s']:.1f} s",
+        f"noise fit (4.4, per axis): position a = {f['a_pos']:.3g} m^2/m^2, b = {f['b_pos']:.3g} m^2/deg^2; "
+        f"rotation a = {f['a_rot']:.3g} rad^2/m^2, b = {f['b_rot']:.3g} rad^2/deg^2 ({f['markers_used']} markers)",
+        "",
+        "| bin | frames | detected | pos median / p95 mm | ori median / p95 deg |",
+        "|---|---|---|---|---|",
+    ]
+    for b in s["by_distance"] + s["by_view_angle"]:
+        lines.append(
+            f"| {b['bin']} | {b['frames']} | {b['detection_rate']:.0%} | "
+            f"{b['pos_median_mm']:.2f} / {b['pos_p95_mm']:.2f} | {b['rot_median_deg']:.2f} / {b['rot_p95_deg']:.2f} |"
+        )
+    return "\n".join(lines)
+
+
+def draw_example(frame: Any, found: list[Any], path: Path) -> None:
+    """The frame with the detected markers outlined and their axes drawn."""
+    import cv2
+
+    img = np.ascontiguousarray(frame.pixels[..., ::-1])
+    fx, fy, cx, cy = frame.intrinsics
+    k = np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]])
+    for m in found:
+        cv2.aruco.drawDetectedMarkers(img, [m.corners.reshape(1, 4, 2).astype(np.float32)], np.array([[m.marker_id]]))
+        rvec = cv2.Rodrigues(m.t_cam_marker[:3, :3])[0]
+        cv2.drawFrameAxes(img, k, None, rvec, m.t_cam_marker[:3, 3], 0.02, 2)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(path), img)
+
+
+def plot(data: dict[str, Any], fitted: dict[str, Any], out: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    markers = [m for m in data["markers"] if m["rot_err_deg"] <= GROSS_DEG]
+    r = np.array([m["r"] for m in markers])
+    phi = np.array([m["phi"] for m in markers])
+    fig, ax = plt.subplots(2, 2, figsize=(10, 7))
+    model = MarkerNoise(fitted["a_pos"], fitted["b_pos"], fitted["a_rot"], fitted["b_rot"], 0.0, 0.0)
+    for col, (key, scale, unit) in enumerate((("pos_err_mm", 1.0, "mm"), ("rot_err_deg", 1.0, "deg"))):
+        err = np.array([m[key] for m in markers]) * scale
+        ax[0, col].scatter(r, err, s=4, alpha=0.5)
+        ax[0, col].set_xlabel("distance r (m)")
+        ax[0, col].set_ylabel(f"error ({unit})")
+        ax[1, col].scatter(phi, err, s=4, alpha=0.5)
+        ax[1, col].set_xlabel("view angle phi (deg)")
+        ax[1, col].set_ylabel(f"error ({unit})")
+        rr = np.linspace(max(0.05, r.min()), r.max(), 50)
+        vp, vr = model.variances(rr, np.full_like(rr, 45.0))
+        sigma = np.sqrt(3 * (vp if col == 0 else vr)) * (1e3 if col == 0 else np.degrees(1.0))
+        ax[0, col].plot(rr, sigma, "r-", label="fit (4.4), phi = 45: sqrt(3) sigma")
+        ax[0, col].legend()
+    fig.suptitle(f"vision error per marker vs distance and view angle ({len(markers)} markers)")
+    fig.tight_layout()
+    fig.savefig(out / "vision_errors.png", dpi=100)
+    plt.close(fig)
+
+
+def run(frames: int, out: Path, seed: int = 0, picture: Path | None = None) -> dict[str, Any]:
+    data = measure(frames, seed)
+    summary = summarise(data)
+    out.mkdir(parents=True, exist_ok=True)
+    write_text_atomic(out / "vision_accuracy.json", json.dumps(summary, indent=2) + "\n")
+    write_text_atomic(out / "vision_accuracy.md", format_summary(summary) + "\n")
+    plot(data, summary["fit"], out)
+    if data["example"] is not None:
+        draw_example(*data["example"], picture or out / "frame.png")
+    return summary
