@@ -18,6 +18,7 @@ import numpy as np
 from bodyschema.calibration import RunConfig, calibrate
 from common import run_start
 from common.noise import GeometricNoise
+from common.robots import get_model
 from common.runtime import write_text_atomic
 from components.estimator.core import EKF
 from components.planner.core import ACost, Method, PlannerConfig, criterion_weights, plan
@@ -246,17 +247,48 @@ def protocol_figure() -> Figure:
     return Figure("full geometric protocol: R, AL, UCSAL, CCSAL x 50 reps x 50 samples", wall / 60, "min", "<= 10")
 
 
+def render_figures(frames: int) -> list[Figure]:
+    """Render + detect per sample in the graphical setting, after the renderer's one-time warm-up."""
+    import importlib.util
+
+    if importlib.util.find_spec("sapien") is None:
+        note = "SAPIEN not installed (scripts/setup-graphical.sh)"
+        return [Figure("graphical: render + detect per sample", float("nan"), "ms", "<= 100", None, note)]
+    from components.simulator.graphical import GraphicalSimulator
+    from components.vision.core import MarkerDetector
+
+    t0 = time.perf_counter()
+    sim = GraphicalSimulator()
+    truth = get_model("urdf")
+    rng = np.random.default_rng(7)
+    q = truth.random_joints(rng)
+    sim.capture(q, truth.fk(q[None])[0, :3, 3])
+    warm = time.perf_counter() - t0
+    detector = MarkerDetector(sim.layout.length)
+    render, total = [], []
+    for _ in range(frames):
+        q = truth.random_joints(rng)
+        t1 = time.perf_counter()
+        frame = sim.capture(q, truth.fk(q[None])[0, :3, 3])
+        t2 = time.perf_counter()
+        detector.detect(frame.pixels, frame.intrinsics)
+        t3 = time.perf_counter()
+        render.append((t2 - t1) * 1e3)
+        total.append((t3 - t1) * 1e3)
+    note = f"640x480, CPU (lavapipe), {frames} frames; render alone {np.median(render):.1f} ms"
+    return [
+        Figure("graphical: render + detect per sample (median)", float(np.median(total)), "ms", "<= 100", None, note),
+        Figure("graphical: renderer warm-up, once per process", warm, "s", "paid once", None, "first frame included"),
+    ]
+
+
 def run_bench(full: bool, out: Path) -> list[Figure]:
     figures = decision_figures(quick=not full)
     figures.append(ekf_figure())
     figures += loop_figures(50 if full else 20, out.parent / "bench-up")
     if full:
         figures.append(protocol_figure())
-    figures.append(
-        Figure(
-            "graphical: render + detect per sample", float("nan"), "ms", "<= 100", None, "graphical setting not built"
-        )
-    )
+    figures += render_figures(40 if not full else 200)
     out.parent.mkdir(parents=True, exist_ok=True)
     write_text_atomic(
         out,

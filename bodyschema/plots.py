@@ -43,18 +43,28 @@ def plot_group(
 
 def plot_all(rows: Sequence[dict[str, Any]], out_dir: Path) -> list[Path]:
     """The comparison (Figs. 5.1-5.2) and sweep (5.3-5.6) figures that the rows allow."""
+    from components.planner.core import PlannerConfig
+
     data = curves(rows)
     labels = list(data)
     main = [lab for lab in labels if lab in ("random", "al")]
-    for prefix in ("ucsal", "ccsal"):
-        first = next((lab for lab in labels if lab.startswith(prefix)), None)
+    defaults = {"ucsal": f"ucsal gamma={PlannerConfig().gamma:g}", "ccsal": f"ccsal delta={PlannerConfig().delta:g}"}
+    for prefix, default in defaults.items():
+        first = default if default in labels else next((lab for lab in labels if lab.startswith(prefix)), None)
         if first:
             main.append(first)
-    groups = {
+    groups: dict[str, tuple[list[str], str]] = {
         "methods": (main, "Joint selection methods"),
         "gamma": ([lab for lab in labels if lab.startswith("ucsal")], "UCSAL: influence of gamma"),
         "delta": ([lab for lab in labels if lab.startswith("ccsal")], "CCSAL: influence of delta"),
-        "evals": ([lab for lab in labels if lab.startswith("al")], "AL: evaluations per decision"),
+        "evals": (
+            [lab for lab in labels if lab == "al" or lab.startswith("al evals=")],
+            "AL: evaluations per decision",
+        ),
+        "noise": (
+            [lab for lab in ("al naive-ekf", "al naive-al", "al") if lab in labels],
+            "Noise model (Table 5.3): Naive EKF, Naive AL, AL",
+        ),
     }
     written: list[Path] = []
     for name, (group, title) in groups.items():
@@ -64,4 +74,27 @@ def plot_all(rows: Sequence[dict[str, Any]], out_dir: Path) -> list[Path]:
             path = out_dir / f"{name}_vs_{x_axis}.png"
             plot_group(data, group, x_axis, f"{title} (vs {x_axis})", path)
             written.append(path)
+    if any(float(np.max(c.get("misses", np.zeros(1)))) > 0 for c in data.values()):
+        path = out_dir / "discarded.png"
+        plot_discarded(data, [lab for lab in labels if "misses" in data[lab]], path)
+        written.append(path)
     return written
+
+
+def plot_discarded(data: dict[str, dict[str, np.ndarray]], labels: Sequence[str], path: Path) -> None:
+    """Fig. 5.14: mean (+-1 std) samples discarded per run, split into misses and refused updates."""
+    fig, ax = plt.subplots(figsize=(max(6, 1.1 * len(labels)), 4))
+    misses = np.array([data[lab]["misses"][:, -1].mean() for lab in labels])
+    total = np.array([data[lab]["discarded"][:, -1].mean() for lab in labels])
+    std = np.array([data[lab]["discarded"][:, -1].std() for lab in labels])
+    x = np.arange(len(labels))
+    ax.bar(x, misses, label="misses (no marker found)")
+    ax.bar(x, total - misses, bottom=misses, label="refused by the gate")
+    ax.errorbar(x, total, yerr=std, fmt="none", ecolor="k", capsize=3)
+    ax.set_xticks(x, labels, rotation=30, ha="right")
+    ax.set_ylabel("Discarded samples per run")
+    ax.legend()
+    ax.grid(True, axis="y", alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

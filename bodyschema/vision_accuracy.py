@@ -238,5 +238,6 @@ def run(frames: int, out: Path, seed: int = 0, picture: Path | None = None) -> d
     write_text_atomic(out / "vision_accuracy.md", format_summary(summary) + "\n")
     plot(data, summary["fit"], out)
     if data["example"] is not None:
-        draw_example(*data["example"], picture or out / "frame.png")
+        frame, found = data["example"]
+        draw_example(frame, found, picture or out / "frame.png")
     return summary

@@ -131,6 +131,20 @@ def read_journal(path: Path, n: int) -> list[dict[str, Any]]:
     return lines
 
 
+def read_journal_tail(path: Path, n: int) -> list[dict[str, Any]]:
+    """The complete sample lines after the first ``n`` (a torn last line is left out)."""
+    out: list[dict[str, Any]] = []
+    with path.open() as fh:
+        for i, raw in enumerate(fh):
+            if i < n:
+                continue
+            try:
+                out.append(json.loads(raw))
+            except json.JSONDecodeError:
+                break
+    return out
+
+
 def load(path: Path) -> RunRecord:
     """Read a run file, a directory holding ``run.json``, or an estimator checkpoint."""
     if path.is_dir():

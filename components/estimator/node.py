@@ -87,6 +87,10 @@ class EstimatorService:
         self.accepted: list[bool] = []
         self.reasons: list[str] = []
         self.refined: RefineResult | None = None
+        # The shell publishes each estimate before persisting its state (see persist); calls without it
+        # (replay, tests) persist inside handle.
+        self.defer_persist = False
+        self._unsynced = False
         if state_path is not None and state_path.exists():
             self._load(state_path)
         self.latest = self._estimate().encode()
@@ -113,27 +117,52 @@ class EstimatorService:
             self.last_q = runfile.decode_array(state["last_q"])
             self.last_accepted, self.last_reason = bool(state["last_accepted"]), str(state["last_reason"])
             self.seqs = [int(v) for v in state["seqs"]]
-            lines = runfile.read_journal(self.journal_path, len(self.seqs))  # type: ignore[arg-type]
+            journal = self.journal_path
+            assert journal is not None
+            lines, tail = (
+                runfile.read_journal(journal, len(self.seqs)),
+                runfile.read_journal_tail(journal, len(self.seqs)),
+            )
             record = runfile.from_json({**state["run"], "samples": lines})
             self.samples = record.samples
             # Re-anchoring can change earlier verdicts: the state holds the current ones.
             self.accepted = [bool(v) for v in state.get("accepted", record.accepted)]
             self.reasons = [str(v) for v in state.get("reasons", record.reasons)]
-            # A kill between the journal append and the state write leaves one line too many: drop it.
-            atomic_write(self.journal_path, "".join(json.dumps(line) + "\n" for line in lines).encode())  # type: ignore[arg-type]
+            # A kill after the journal append, before the state write, leaves the next sample's line: its
+            # estimate may already be out, so apply it again (deterministically: the same estimate).
+            if tail:
+                extra = runfile.from_json({**state["run"], "samples": tail[:1]})
+                reason = extra.reasons[0]
+                miss = reason if reason.startswith("miss") else None
+                self._apply(self.last_seq + 1, extra.samples[0], miss)
+                lines.append(tail[0])
+            atomic_write(journal, "".join(json.dumps(line) + "\n" for line in lines).encode())
+            if tail:
+                self._checkpoint()
         except (OSError, ValueError, KeyError, TypeError) as exc:
             raise ConfigError(f"cannot resume from checkpoint {path}: {exc}") from None
         log.info("resumed run %s from %s at sample %d", self.run_id, path, self.last_seq)
 
-    def _checkpoint(self, sample: dict[str, Any] | None) -> None:
+    def _append_journal(self, sample: dict[str, Any]) -> None:
+        """The sample's line, written (not yet fsynced) before its estimate goes out: a kill keeps it."""
+        if self.journal_path is None:
+            return
+        self.journal_path.parent.mkdir(parents=True, exist_ok=True)
+        with open(self.journal_path, "ab") as fh:
+            fh.write((json.dumps(sample) + "\n").encode())
+        self._unsynced = True
+
+    def persist(self) -> None:
+        """The state file and the journal's fsync: after the estimate is published, off the loop's path."""
+        if self._unsynced and self.journal_path is not None:
+            with open(self.journal_path, "ab") as fh:
+                os.fsync(fh.fileno())
+            self._unsynced = False
+        self._checkpoint()
+
+    def _checkpoint(self) -> None:
         if self.state_path is None or self.journal_path is None:
             return
-        if sample is not None:
-            self.state_path.parent.mkdir(parents=True, exist_ok=True)
-            with open(self.journal_path, "ab") as fh:
-                fh.write((json.dumps(sample) + "\n").encode())
-                fh.flush()
-                os.fsync(fh.fileno())
         header = runfile.to_json(self.record(with_samples=False), compact=True)
         ekf_state = {
             "x": header["x"],
@@ -210,6 +239,28 @@ class EstimatorService:
         return History(self.run_id, list(self.seqs), qs, list(self.accepted), list(self.reasons))
 
     # -- the one thing it does ------------------------------------------------------------------------
+    def _apply(self, seq: int, sample: Sample, miss: str | None) -> tuple[bool, str]:
+        """Apply sample ``seq`` (an observation, or a miss with its reason) to the filter and the record."""
+        with self.lock:
+            if miss is None:
+                result = self.ekf.step(sample.q, sample.obs)
+                accepted, reason = result.accepted, result.reason
+            else:
+                self.ekf.predict()
+                self.ekf.n_rejected += 1
+                accepted, reason = False, miss
+            self.last_seq, self.last_q = seq, sample.q.copy()
+            self.last_accepted, self.last_reason = accepted, reason
+            self.seqs.append(seq)
+            self.samples.append(sample)
+            self.accepted.append(accepted)
+            self.reasons.append(reason)
+            every = self.ekf.config.reanchor_after
+            if every and self.ekf.config.gate_probability is not None and consecutive_gated(self.reasons) >= every:
+                log.warning("%d samples in a row refused: re-anchoring on the batch solution", every)
+                reanchor(self.ekf, self.x0, self.p0, self.samples, self.accepted, self.reasons)
+        return accepted, reason
+
     def handle(self, obs: HandObservation) -> tuple[bytes | None, str]:
         """Apply ``obs`` if it is the next sample. Returns (estimate payload to publish or None, refusal)."""
         if obs.run_id != self.run_id:
@@ -218,26 +269,11 @@ class EstimatorService:
             return self.latest, ""  # duplicate: re-send the estimate, apply nothing
         if obs.seq != self.last_seq + 1:
             return None, f"observation for sample {obs.seq} while waiting for {self.last_seq + 1}"
-        with self.lock:
-            if obs.ok:
-                result = self.ekf.step(obs.q, Observation(obs.position, obs.rotation, obs.covariance))
-                accepted, reason = result.accepted, result.reason
-            else:
-                self.ekf.predict()
-                self.ekf.n_rejected += 1
-                accepted, reason = False, f"miss: {obs.reason}"
-            self.last_seq, self.last_q = obs.seq, obs.q.copy()
-            self.last_accepted, self.last_reason = accepted, reason
-            self.seqs.append(obs.seq)
-            sample = Sample(obs.q.copy(), Observation(obs.position, obs.rotation, obs.covariance))
-            self.samples.append(sample)
-            self.accepted.append(accepted)
-            self.reasons.append(reason)
-            every = self.ekf.config.reanchor_after
-            if every and self.ekf.config.gate_probability is not None and consecutive_gated(self.reasons) >= every:
-                log.warning("%d samples in a row refused: re-anchoring on the batch solution", every)
-                reanchor(self.ekf, self.x0, self.p0, self.samples, self.accepted, self.reasons)
-        self._checkpoint(runfile.sample_to_json(sample, accepted, reason, compact=True))
+        sample = Sample(obs.q.copy(), Observation(obs.position, obs.rotation, obs.covariance))
+        accepted, reason = self._apply(obs.seq, sample, None if obs.ok else f"miss: {obs.reason}")
+        self._append_journal(runfile.sample_to_json(sample, accepted, reason, compact=True))
+        if not self.defer_persist:
+            self.persist()
         self.latest = self._estimate().encode()
         if self.last_seq == self.samples_wanted:
             self.refined = self.refine_now()
@@ -285,7 +321,13 @@ def serve(settings: dict[str, Any], shutdown: Shutdown) -> int:
         with liveliness(session, keys.alive("estimator")):
             log.info("estimator up: run %s at sample %d, prefix %s", service.run_id, service.last_seq, keys.prefix)
             publisher.put(service.latest)
-            serve_inbox(shutdown, inbox, HandObservation.decode, service.handle, publisher.put, rejected)
+            service.defer_persist = True
+
+            def publish(payload: bytes) -> None:
+                publisher.put(payload)
+                service.persist()  # while the planner plans: the loop does not wait for the disk
+
+            serve_inbox(shutdown, inbox, HandObservation.decode, service.handle, publish, rejected)
     log.info("estimator stopped at sample %d", service.last_seq)
     return 0
 

@@ -1,0 +1,53 @@
+"""The estimator's checkpoint: the estimate goes out before the state is persisted, and nothing is lost."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from common import run_start
+from common.messages import Estimate, HandObservation
+from common.noise import GeometricNoise
+from components.estimator.node import DEFAULTS, EstimatorService
+from components.simulator.core import GeometricSimulator
+
+
+def _observations(n: int) -> list[HandObservation]:
+    start = run_start.draw_start("thesis", 0, 0)
+    sim = GeometricSimulator(start.truth, GeometricNoise())
+    rng = np.random.default_rng(4)
+    out = []
+    for seq in range(1, n + 1):
+        q = start.truth.random_joints(rng)
+        if seq == 3:  # one miss among them
+            out.append(
+                HandObservation("ck", seq, q, False, np.zeros(3), np.eye(3), np.eye(6), "vision", "no marker", 0.0)
+            )
+            continue
+        obs = sim.observe(q, run_start.noise_rng(0, 0, seq))
+        out.append(
+            HandObservation("ck", seq, q, True, obs.position, obs.rotation, obs.covariance, "geometric", "", 0.0)
+        )
+    return out
+
+
+def test_a_kill_after_publishing_before_persisting_resumes_at_the_published_estimate(tmp_path: Path) -> None:
+    settings = {**DEFAULTS, "run_id": "ck", "samples": 10}
+    path = tmp_path / "estimator-ck.json"
+    observations = _observations(6)
+    service = EstimatorService(settings, path)
+    service.defer_persist = True
+    for obs in observations[:5]:
+        service.handle(obs)
+        service.persist()
+    published, _ = service.handle(observations[5])  # published; then "killed" before persist()
+    assert published is not None
+    resumed = EstimatorService(settings, path)
+    assert resumed.last_seq == 6
+    sent = Estimate.decode(published)
+    for est in (Estimate.decode(resumed.latest), Estimate.decode(EstimatorService(settings, path).latest)):
+        # The same estimate, bit for bit (only the time stamp differs); the second load reads the repair.
+        assert est.seq == sent.seq and np.array_equal(est.x, sent.x) and np.array_equal(est.P, sent.P)
+        assert (est.n_updates, est.n_rejected, est.last_reason) == (sent.n_updates, sent.n_rejected, sent.last_reason)
+    assert resumed.reasons == service.reasons and resumed.accepted == service.accepted
