@@ -222,6 +222,7 @@ def replay(rec: Recording, component: str, settings: dict[str, Any], publish: An
         plan_svc = PlannerService(settings)
         for est in first_by_seq(_by_key(rec, keys.estimate), Estimate).values():
             n_in += 1
+            plan_svc.learn(est)  # the occlusion model (graphical setting) learns from every estimate in turn
             target = plan_svc.decide(est)
             if target is not None:
                 produced.setdefault(target.seq, target)
@@ -233,21 +234,34 @@ def replay(rec: Recording, component: str, settings: dict[str, Any], publish: An
         from components.simulator.node import SimulatorService
 
         sim_svc = SimulatorService(settings)
+        graphical = sim_svc.graphical is not None
+        out_key = keys.frame if graphical else keys.observation
+        out_cls: Any = CameraFrame if graphical else HandObservation
         for p in _by_key(rec, keys.target):
             n_in += 1
             outs, _ = sim_svc.handle(JointTarget.decode(p))
             if outs is not None:
-                sim_obs = HandObservation.decode(outs[1])
-                produced.setdefault(sim_obs.seq, sim_obs)
+                sim_out = out_cls.decode(outs[1])
+                produced.setdefault(sim_out.seq, sim_out)
                 if publish:
                     publish(keys.joint_state, outs[0])
-                    publish(keys.observation, outs[1])
-        recorded = first_by_seq(_by_key(rec, keys.observation), HandObservation)
-        diff = [
-            max(np.abs(produced[s].position - r.position).max(), np.abs(produced[s].rotation - r.rotation).max())
-            for s, r in recorded.items()
-            if s in produced
-        ]
+                    publish(out_key, outs[1])
+        recorded = first_by_seq(_by_key(rec, out_key), out_cls)
+        if graphical:  # the camera pose, and the pixels as a fraction of full scale
+            diff = [
+                max(
+                    np.abs(produced[s].camera_pose - r.camera_pose).max(),
+                    np.abs(produced[s].pixels.astype(int) - r.pixels.astype(int)).max() / 255.0,
+                )
+                for s, r in recorded.items()
+                if s in produced
+            ]
+        else:
+            diff = [
+                max(np.abs(produced[s].position - r.position).max(), np.abs(produced[s].rotation - r.rotation).max())
+                for s, r in recorded.items()
+                if s in produced
+            ]
     elif component == "vision":
         from components.vision.node import VisionService
 

@@ -137,6 +137,7 @@ def test_up_runs_a_short_graphical_calibration_over_zenoh_like_the_harness(
     compose = Path(__file__).resolve().parent.parent / "compose.yaml"
     args = ["up", "--compose", str(compose), "--data-dir", str(tmp_path), "--port", str(free_port())]
     args += ["--setting", "graphical", "--samples", "6", "--method", "al", "--timeout", "300"]
+    args += ["--record", str(tmp_path / "run.mcap")]
     rc = cli.main(args)
     out = capsys.readouterr().out
     assert rc == 0, out
@@ -146,3 +147,8 @@ def test_up_runs_a_short_graphical_calibration_over_zenoh_like_the_harness(
     assert int(counts[0]) == len([a for a in run.accepted if a])
     # The same decisions, frames and updates; the watcher measures on its own test set.
     assert after == pytest.approx(run.rows[-1]["pos_err_mm"], rel=0.05)
+    # Each component alone against the recording reproduces what it published, frames included.
+    for component in ("vision", "planner", "estimator", "simulator"):
+        rc = cli.main(["replay", str(tmp_path / "run.mcap"), "--component", component])
+        out = capsys.readouterr().out
+        assert rc == 0 and "equal to the recording" in out and "missing none" in out, (component, out)
