@@ -285,7 +285,7 @@ def render_figures(frames: int) -> list[Figure]:
 def run_bench(full: bool, out: Path) -> list[Figure]:
     figures = decision_figures(quick=not full)
     figures.append(ekf_figure())
-    figures += loop_figures(50 if full else 20, out.parent / "bench-up")
+    figures += loop_figures(50, out.parent / "bench-up")  # 50 samples: a steadier median than 20
     if full:
         figures.append(protocol_figure())
     figures += render_figures(40 if not full else 200)

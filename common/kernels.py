@@ -136,6 +136,14 @@ def _log_so3(r: Array, out: Array) -> None:
 
 
 @njit(cache=True)
+def rotation_vector(r: Array) -> Array:
+    """:func:`common.rotations.so3_log` of one rotation matrix, compiled (a few microseconds)."""
+    out = np.empty(3)
+    _log_so3(r, out)
+    return out
+
+
+@njit(cache=True)
 def _left_jacobian(phi: Array, out: Array) -> None:
     b2 = phi[0] * phi[0] + phi[1] * phi[1] + phi[2] * phi[2]
     b = math.sqrt(b2)
@@ -551,6 +559,7 @@ def warm_up() -> None:
     sel = direct_l_select(lmin, values, 1)
     pair_rect, pair_dim, batch = direct_sample(sel, levels, centres, 2)
     direct_divide(sel, pair_rect, pair_dim, batch, np.zeros(len(batch)), levels, lmin, centres, values, 1)
+    rotation_vector(np.ascontiguousarray(poses[0, :3, :3]))
     r0, h0 = so3_residual(q[0], model.x, model.base, model.tool, poses[0, :3, 3], poses[0, :3, :3])
     iterated_update_so3(
         model.x, p, q[0], model.base, model.tool, poses[0, :3, 3], poses[0, :3, :3], cov[0], 2, 1e9, r0, h0

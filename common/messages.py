@@ -94,9 +94,11 @@ def _check(name: str, spec: Spec, value: Any) -> Any:
         raise MessageError(f"field {name!r} must be a numeric array of shape {spec.shape}") from None
     if arr.shape != spec.shape:
         raise MessageError(f"field {name!r} has shape {arr.shape}, expected {spec.shape}")
-    if not np.all(np.isfinite(arr)):
+    # Two reductions check everything: a NaN makes min and max NaN, an infinity makes one of them infinite.
+    lo_v, hi_v = float(arr.min()), float(arr.max())
+    if not (math.isfinite(lo_v) and math.isfinite(hi_v)):
         raise MessageError(f"field {name!r} holds a non-finite value")
-    if np.any(arr < spec.lo) or np.any(arr > spec.hi):
+    if lo_v < spec.lo or hi_v > spec.hi:
         raise MessageError(f"field {name!r} is out of range [{spec.lo:g}, {spec.hi:g}]")
     return arr
 
@@ -249,8 +251,10 @@ class HandObservation(Message):
             cov = self.covariance
             if np.abs(cov - cov.T).max() > 1e-9 * max(1.0, np.abs(cov).max()):
                 raise MessageError("HandObservation: covariance is not symmetric")
-            if np.linalg.eigvalsh(0.5 * (cov + cov.T)).min() <= 0:
-                raise MessageError("HandObservation: covariance is not positive definite")
+            try:  # a Cholesky factor exists exactly when the matrix is positive definite (cheaper than eigvalsh)
+                np.linalg.cholesky(0.5 * (cov + cov.T))
+            except np.linalg.LinAlgError:
+                raise MessageError("HandObservation: covariance is not positive definite") from None
 
 
 @dataclass(frozen=True, eq=False)

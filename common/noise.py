@@ -34,8 +34,13 @@ class GeometricNoise:
 
     def sample(self, pose: Array, rng: np.random.Generator) -> tuple[Array, Array]:
         """Noisy ``(position (3,), rotation (3, 3))`` of one true pose ``(4, 4)``."""
+        from common import kernels
+
         position = pose[:3, 3] + rng.normal(0.0, self.sigma_pos, 3)
-        beta, rho = angle_axis_from_matrix(pose[:3, :3])
+        # angle and axis of the true rotation (the compiled log: this runs once per simulated sample)
+        phi = kernels.rotation_vector(np.ascontiguousarray(pose[:3, :3], dtype=float))
+        beta = float(np.sqrt(phi @ phi))
+        rho = phi / beta if beta > 1e-12 else np.array([1.0, 0.0, 0.0])
         rho = rho + rng.normal(0.0, self.sigma_axis, 3)
         rho = rho / np.linalg.norm(rho)
         beta = beta + rng.normal(0.0, self.sigma_angle)

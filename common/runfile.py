@@ -134,6 +134,8 @@ def read_journal(path: Path, n: int) -> list[dict[str, Any]]:
 def read_journal_tail(path: Path, n: int) -> list[dict[str, Any]]:
     """The complete sample lines after the first ``n`` (a torn last line is left out)."""
     out: list[dict[str, Any]] = []
+    if not path.exists():
+        return out
     with path.open() as fh:
         for i, raw in enumerate(fh):
             if i < n:

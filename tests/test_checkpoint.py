@@ -36,12 +36,13 @@ def test_a_kill_after_publishing_before_persisting_resumes_at_the_published_esti
     settings = {**DEFAULTS, "run_id": "ck", "samples": 10}
     path = tmp_path / "estimator-ck.json"
     observations = _observations(6)
-    service = EstimatorService(settings, path)
-    service.defer_persist = True
+    service = EstimatorService({**settings, "state_every": 4}, path)
+    service.defer_persist = True  # as in the shell: the state file at samples 4, 8, ...; fsync in a thread
     for obs in observations[:5]:
         service.handle(obs)
         service.persist()
     published, _ = service.handle(observations[5])  # published; then "killed" before persist()
+    # The state file is at sample 4; the journal holds 6 samples: 5 and 6 are applied again on load.
     assert published is not None
     resumed = EstimatorService(settings, path)
     assert resumed.last_seq == 6
@@ -51,3 +52,13 @@ def test_a_kill_after_publishing_before_persisting_resumes_at_the_published_esti
         assert est.seq == sent.seq and np.array_equal(est.x, sent.x) and np.array_equal(est.P, sent.P)
         assert (est.n_updates, est.n_rejected, est.last_reason) == (sent.n_updates, sent.n_rejected, sent.last_reason)
     assert resumed.reasons == service.reasons and resumed.accepted == service.accepted
+
+
+def test_a_fresh_run_writes_its_state_at_once_and_drops_a_stale_journal(tmp_path: Path) -> None:
+    settings = {**DEFAULTS, "run_id": "ck", "samples": 10}
+    path = tmp_path / "estimator-ck.json"
+    journal = path.with_suffix(".samples.jsonl")
+    journal.write_text('{"stale": true}\n')
+    service = EstimatorService(settings, path)
+    assert path.exists() and not journal.exists()
+    assert EstimatorService(settings, path).last_seq == 0 == service.last_seq

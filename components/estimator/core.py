@@ -17,6 +17,7 @@ non-finite number into the state is refused too, with a reason.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -299,18 +300,25 @@ def _map_cost(residual: Array, cov_inv: Array, dx: Array, p_inv: Array) -> float
     return float(residual @ cov_inv @ residual + dx @ p_inv @ dx)
 
 
+_EYE3 = np.eye(3)
+
+
 def _invalid_input(q: Array, obs: Observation, n_joints: int) -> str:
     """Reason why ``(q, obs)`` cannot be used, or an empty string."""
     if q.shape != (n_joints,):
         return f"joint vector has shape {q.shape}, expected ({n_joints},)"
     if obs.position.shape != (3,) or obs.rotation.shape != (3, 3) or obs.covariance.shape != (6, 6):
         return "observation has the wrong shape"
-    for name, arr in (("joints", q), ("position", obs.position), ("rotation", obs.rotation)):
-        if not np.all(np.isfinite(arr)):
+    # A sum is finite only if every term is: one reduction per array instead of isfinite + all.
+    for name, arr in (
+        ("joints", q),
+        ("position", obs.position),
+        ("rotation", obs.rotation),
+        ("covariance", obs.covariance),
+    ):
+        if not math.isfinite(float(arr.sum())) or not math.isfinite(float(np.abs(arr).max())):
             return f"{name} holds a non-finite value"
-    if not np.all(np.isfinite(obs.covariance)):
-        return "covariance holds a non-finite value"
-    if np.abs(obs.rotation.T @ obs.rotation - np.eye(3)).max() > 1e-6 or np.linalg.det(obs.rotation) < 0:
+    if np.abs(obs.rotation.T @ obs.rotation - _EYE3).max() > 1e-6 or np.linalg.det(obs.rotation) < 0:
         return "rotation is not a rotation matrix"
     try:
         np.linalg.cholesky(0.5 * (obs.covariance + obs.covariance.T))

@@ -50,8 +50,17 @@ DEFAULTS: dict[str, Any] = {
     "prior": "diagonal",
     "gate_probability": 0.999,
     "reanchor_after": 3,
+    "state_every": 10,
 }
-ALLOWED = COMMON_KEYS | {"state_dir", "ekf_iterations", "residual", "prior", "gate_probability", "reanchor_after"}
+ALLOWED = COMMON_KEYS | {
+    "state_dir",
+    "ekf_iterations",
+    "residual",
+    "prior",
+    "gate_probability",
+    "reanchor_after",
+    "state_every",
+}
 
 
 class EstimatorService:
@@ -91,8 +100,26 @@ class EstimatorService:
         # (replay, tests) persist inside handle.
         self.defer_persist = False
         self._unsynced = False
+        try:
+            self.state_every = int(settings.get("state_every", 10))
+        except (TypeError, ValueError):
+            raise ConfigError(
+                f"state_every must be an integer, not {str(settings.get('state_every'))[:40]!r}"
+            ) from None
+        if not 1 <= self.state_every <= 10_000:
+            raise ConfigError(f"state_every must be in 1..10000, not {self.state_every}")
+        self._journal: Any = None
+        self._fsync_wanted = threading.Event()
+        self._fsync_thread: threading.Thread | None = None
         if state_path is not None and state_path.exists():
             self._load(state_path)
+        elif state_path is not None:
+            # A fresh run: the state exists from the start, so the journal is never ahead of nothing.
+            journal = self.journal_path
+            if journal is not None and journal.exists():
+                log.warning("removing %s: a journal without its state file", journal)
+                journal.unlink()
+            self._checkpoint()
         self.latest = self._estimate().encode()
 
     # -- state ------------------------------------------------------------------------------------------
@@ -128,14 +155,14 @@ class EstimatorService:
             # Re-anchoring can change earlier verdicts: the state holds the current ones.
             self.accepted = [bool(v) for v in state.get("accepted", record.accepted)]
             self.reasons = [str(v) for v in state.get("reasons", record.reasons)]
-            # A kill after the journal append, before the state write, leaves the next sample's line: its
-            # estimate may already be out, so apply it again (deterministically: the same estimate).
+            # The journal runs ahead of the state (written every state_every samples, and a kill can come
+            # between a journal append and the state write): the estimates of those samples may already be
+            # out, so apply them again, in order (deterministically: the same estimates).
             if tail:
-                extra = runfile.from_json({**state["run"], "samples": tail[:1]})
-                reason = extra.reasons[0]
-                miss = reason if reason.startswith("miss") else None
-                self._apply(self.last_seq + 1, extra.samples[0], miss)
-                lines.append(tail[0])
+                extra = runfile.from_json({**state["run"], "samples": tail})
+                for sample, reason in zip(extra.samples, extra.reasons, strict=True):
+                    self._apply(self.last_seq + 1, sample, reason if reason.startswith("miss") else None)
+                lines.extend(tail)
             atomic_write(journal, "".join(json.dumps(line) + "\n" for line in lines).encode())
             if tail:
                 self._checkpoint()
@@ -147,18 +174,41 @@ class EstimatorService:
         """The sample's line, written (not yet fsynced) before its estimate goes out: a kill keeps it."""
         if self.journal_path is None:
             return
-        self.journal_path.parent.mkdir(parents=True, exist_ok=True)
-        with open(self.journal_path, "ab") as fh:
-            fh.write((json.dumps(sample) + "\n").encode())
+        if self._journal is None or self._journal.closed:
+            self.journal_path.parent.mkdir(parents=True, exist_ok=True)
+            self._journal = open(self.journal_path, "ab", buffering=0)  # noqa: SIM115 (kept open: one write each)
+        self._journal.write((json.dumps(sample) + "\n").encode())
         self._unsynced = True
 
     def persist(self) -> None:
-        """The state file and the journal's fsync: after the estimate is published, off the loop's path."""
+        """After the estimate is published: the journal's fsync (in a background thread: a killed process
+        loses nothing either way, the fsync only guards against a power loss), and every ``state_every``
+        samples and at the end the state file (loading re-applies the journal lines after it)."""
         if self._unsynced and self.journal_path is not None:
-            with open(self.journal_path, "ab") as fh:
-                os.fsync(fh.fileno())
             self._unsynced = False
-        self._checkpoint()
+            if self.defer_persist:
+                if self._fsync_thread is None:
+                    self._fsync_thread = threading.Thread(target=self._fsync_loop, name="journal-fsync", daemon=True)
+                    self._fsync_thread.start()
+                self._fsync_wanted.set()
+            else:
+                self._fsync_journal()
+        if not self.defer_persist or self.last_seq % self.state_every == 0 or self.last_seq >= self.samples_wanted:
+            self._checkpoint()
+
+    def _fsync_journal(self) -> None:
+        journal = self._journal
+        if journal is not None and not journal.closed:
+            os.fsync(journal.fileno())
+
+    def _fsync_loop(self) -> None:
+        while True:
+            self._fsync_wanted.wait()
+            self._fsync_wanted.clear()
+            try:
+                self._fsync_journal()
+            except OSError as exc:
+                log.warning("journal fsync failed: %s", exc)
 
     def _checkpoint(self) -> None:
         if self.state_path is None or self.journal_path is None:
@@ -296,6 +346,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--prior", choices=("diagonal", "thesis"), default=None)
     parser.add_argument("--gate-probability", type=float, default=None)
     parser.add_argument("--reanchor-after", type=int, default=None)
+    parser.add_argument("--state-every", type=int, default=None, help="write the state file every N samples")
     return parser
 
 

@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from common import robots, run_start
+from common import kernels, robots, run_start
 from common.keys import Keys
 from common.messages import Estimate, History, JointTarget, MessageError
 from common.noise import GeometricNoise, MarkerNoise, PredictedMarkerNoise
@@ -173,7 +173,8 @@ class PlannerService:
         if self.graphical:
             fixation, _ = fixation_point(self.model, est.x, est.P, decision.q, self.nominal)
         else:
-            fixation = self.model.fk(decision.q[None], est.x)[0, :3, 3]
+            poses, _ = kernels.pose_jacobian_batch(decision.q[None], est.x, self.model.base, self.model.tool)
+            fixation = poses[0, :3, 3]
         return JointTarget(self.run_id, seq, decision.q, fixation, time.time())
 
 

@@ -22,7 +22,11 @@ class GeometricSimulator:
 
     def true_pose(self, q: Array) -> Array:
         """Exact hand pose ``(4, 4)`` at joints ``q`` (clipped into the limits, as the arm is)."""
-        return self.truth.fk(self.truth.clip(np.asarray(q, dtype=float))[None])[0]
+        from common import kernels  # the compiled chain: a tenth of numpy's per-call cost for one pose
+
+        q = self.truth.clip(np.asarray(q, dtype=float))[None]
+        poses, _ = kernels.pose_jacobian_batch(q, self.truth.x, self.truth.base, self.truth.tool)
+        return poses[0]
 
     def observe(self, q: Array, rng: np.random.Generator | None = None) -> Observation:
         """One noisy observation of the hand at joints ``q``; the noise comes from ``rng`` (or the own stream)."""
