@@ -229,7 +229,8 @@ class GraphicalSensor:
             var_p, var_r = self.config.marker_noise.variances(np.array(0.3), np.array(45.0))
             cov = np.diag([float(var_p)] * 3 + [float(var_r)] * 3)
         t = est.t_root_hand
-        return Observation(t[:3, 3].copy(), t[:3, :3].copy(), cov), "", timing
+        alternatives = tuple((a[:3, 3].copy(), a[:3, :3].copy()) for a in est.alternatives)
+        return Observation(t[:3, 3].copy(), t[:3, :3].copy(), cov, alternatives), "", timing
 
 
 def miss_cause(frame: Any, layout: Any) -> str:
@@ -303,7 +304,7 @@ def calibrate(config: RunConfig, planner: PlannerConfig, rep: int) -> Calibratio
             if config.outlier_fraction:
                 obs = maybe_outlier(obs, config.outlier_fraction, np.random.default_rng([config.seed, rep, 3, k]))
             result = ekf.step(q, obs)
-            samples.append(Sample(q.copy(), obs))
+            samples.append(Sample(q.copy(), obs.choose(result.alternative)))
             accepted.append(result.accepted)
             reasons.append(result.reason)
             nis, rejected = result.nis, int(not result.accepted)

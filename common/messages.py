@@ -15,14 +15,14 @@ import json
 import math
 import re
 import struct
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
 
 Array = NDArray[np.float64]
-SCHEMA_VERSION = 2  # 2: JointTarget.fixation, History.qs
+SCHEMA_VERSION = 2  # 2: JointTarget.fixation, History.qs, HandObservation alternatives
 MAX_JSON_BYTES = 1 << 20
 MAX_FRAME_BYTES = 32 << 20
 MAX_SEQ = 10**9
@@ -217,7 +217,11 @@ class JointState(Message):
 
 @dataclass(frozen=True, eq=False)
 class HandObservation(Message):
-    """A hand pose in the root frame with its 6-D residual covariance, or a miss (``ok`` false)."""
+    """A hand pose in the root frame with its 6-D residual covariance, or a miss (``ok`` false).
+
+    ``has_alternative``: the image also allows ``alt_position`` / ``alt_rotation`` (a single marker's
+    IPPE ambiguity); the estimator keeps whichever its prediction explains better.
+    """
 
     run_id: str
     seq: int
@@ -229,6 +233,9 @@ class HandObservation(Message):
     source: str
     reason: str
     stamp: float
+    has_alternative: bool = False
+    alt_position: Array = field(default_factory=lambda: np.zeros(3))
+    alt_rotation: Array = field(default_factory=lambda: np.eye(3))
     SPECS: ClassVar[dict[str, Spec]] = {
         "run_id": _RUN,
         "seq": _SEQ,
@@ -240,14 +247,18 @@ class HandObservation(Message):
         "source": Spec("str", choices=("geometric", "vision")),
         "reason": Spec("str"),
         "stamp": _STAMP,
+        "has_alternative": Spec("bool"),
+        "alt_position": Spec("array", (3,), -100.0, 100.0),
+        "alt_rotation": Spec("array", (3, 3), -1.0 - 1e-6, 1.0 + 1e-6),
     }
 
     def validate(self) -> None:
         if self.seq < 1:
             raise MessageError("HandObservation: seq must be >= 1")
         if self.ok:
-            if np.abs(self.rotation.T @ self.rotation - np.eye(3)).max() > 1e-6 or np.linalg.det(self.rotation) < 0:
-                raise MessageError("HandObservation: rotation is not a rotation matrix")
+            for rot in (self.rotation, self.alt_rotation) if self.has_alternative else (self.rotation,):
+                if np.abs(rot.T @ rot - np.eye(3)).max() > 1e-6 or np.linalg.det(rot) < 0:
+                    raise MessageError("HandObservation: rotation is not a rotation matrix")
             cov = self.covariance
             if np.abs(cov - cov.T).max() > 1e-9 * max(1.0, np.abs(cov).max()):
                 raise MessageError("HandObservation: covariance is not symmetric")

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -17,6 +17,16 @@ class Observation:
     position: Array  # (3,) metres
     rotation: Array  # (3, 3)
     covariance: Array  # (6, 6): position, then root-frame rotation vector
+    # Other poses the same image allows (a single square marker's two-fold IPPE ambiguity), as
+    # (position, rotation) pairs with the same covariance: the estimator keeps the one it predicts best.
+    alternatives: tuple[tuple[Array, Array], ...] = ()
+
+    def choose(self, index: int) -> Observation:
+        """This observation (``index`` -1) or its alternative ``index``, without alternatives."""
+        if index < 0:
+            return replace(self, alternatives=())
+        position, rotation = self.alternatives[index]
+        return Observation(position, rotation, self.covariance)
 
 
 @dataclass(frozen=True)

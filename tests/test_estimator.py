@@ -183,3 +183,21 @@ def test_robust_inflation_limits_an_outlier_and_both_paths_agree(model: robots.R
     moved_robust = np.abs(robust.x - base.x).max()
     assert moved_robust < 0.2 * moved_plain  # the inflated R keeps the outlier from dragging the state
     np.testing.assert_allclose(robust.x, slow.x, atol=1e-9)
+
+
+def test_the_filter_keeps_the_alternative_it_predicts_better(model: robots.RobotModel) -> None:
+    from common.rotations import so3_exp
+
+    rng = np.random.default_rng(2)
+    q = model.random_joints(rng)
+    truth = model.fk(q[None])[0]
+    x0 = model.x + rng.normal(0.0, 1e-4, model.n_params)  # an estimate close to the truth
+    p0 = np.eye(model.n_params) * 1e-6
+    cov = np.diag([4e-6] * 3 + [1e-4] * 3)
+    flipped = so3_exp(np.array([0.0, 1.7, 0.0])) @ truth[:3, :3]  # the mirrored pose, 100 deg off
+    obs = Observation(truth[:3, 3] + 0.05, flipped, cov, ((truth[:3, 3].copy(), truth[:3, :3].copy()),))
+    ekf = EKF(model, x0, p0, EKFConfig())
+    result = ekf.step(q, obs)
+    assert result.accepted and result.alternative == 0
+    plain = EKF(model, x0, p0, EKFConfig()).step(q, obs.choose(-1))
+    assert not plain.accepted  # the primary alone is gated

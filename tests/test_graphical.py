@@ -152,3 +152,20 @@ def test_up_runs_a_short_graphical_calibration_over_zenoh_like_the_harness(
         rc = cli.main(["replay", str(tmp_path / "run.mcap"), "--component", component])
         out = capsys.readouterr().out
         assert rc == 0 and "equal to the recording" in out and "missing none" in out, (component, out)
+
+
+def test_wear_changes_the_true_arm_and_its_dh_table_stays_exact(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    from common import metrics
+    from common.urdf_dh import PinocchioArm, pose_errors
+    from components.simulator.graphical import truth_model
+    from components.simulator.scene import Wear, render_urdf
+
+    worn = truth_model(Wear(1))
+    nominal = robots.get_model("urdf")
+    rng = np.random.default_rng(0)
+    q = nominal.random_joints(rng, 200)
+    pos_mm, _ = metrics.pose_errors(nominal, nominal.x, worn.x, q)
+    assert 1.0 < pos_mm < 30.0  # a few millimetres of wear, not a different robot
+    arm = PinocchioArm(render_urdf(tmp_path, Wear(1)))
+    pos, rot = pose_errors(worn.fk(q), arm.fk(q))
+    assert pos.max() < 1e-9 and rot.max() < 1e-9

@@ -105,3 +105,20 @@ def test_keys_are_rooted_at_the_prefix() -> None:
         Keys("bad prefix/**")
     with pytest.raises(ValueError):
         k.alive("camera")
+
+
+def test_hand_observation_alternative_round_trips_and_is_validated() -> None:
+    from common.rotations import so3_exp
+
+    alt = so3_exp(np.array([0.1, 0.2, 0.3]))
+    obs = HandObservation(
+        "r1", 2, np.zeros(7), True, np.ones(3) * 0.1, np.eye(3), np.eye(6) * 1e-4, "vision", "", 1.0,
+        True, np.array([0.1, 0.2, 0.3]), alt,
+    )  # fmt: skip
+    back = HandObservation.decode(obs.encode())
+    assert back.has_alternative and np.array_equal(back.alt_rotation, alt)
+    data = json.loads(obs.encode())
+    data["alt_rotation"] = (2 * np.eye(3)).tolist()
+    data["alt_rotation"][0][0] = 1.0
+    with pytest.raises(MessageError):
+        HandObservation.decode(json.dumps(data).encode())

@@ -96,3 +96,19 @@ def test_noise_model_values_and_fit() -> None:
     sq = true_var * rng.chisquare(3, 400) / 3
     a, b = fit_noise(r, phi, sq)
     assert a == pytest.approx(2e-4, rel=0.2) and b == pytest.approx(3e-9, rel=0.35)
+
+
+def test_an_ambiguous_single_marker_offers_the_right_pose_as_its_alternative() -> None:
+    # This orientation falls into IPPE's two-fold ambiguity: the best-reprojecting solution is the mirror
+    # image (tens of degrees off), the second one is the truth; the estimate carries both.
+    hand = np.eye(4)
+    hand[:3, :3] = so3_exp(np.array([0.3, -0.2, 0.4])) @ so3_exp(np.array([np.pi / 2, 0.0, 0.0]))
+    hand[:3, 3] = [-0.25, 0.15, 0.05]
+    cam = look_at(np.array([-0.05, 0.0, 0.45]), hand[:3, 3])
+    image = _scene(hand, cam, (BACK_ID,))
+    layout = icub_hand_layout()
+    est = estimate_hand(MarkerDetector(layout.length).detect(image, INTRINSICS), cam, layout, MarkerNoise())
+    assert not isinstance(est, str)
+    candidates = [est.t_root_hand, *est.alternatives]
+    errors = [float(np.degrees(rotation_angle(c[:3, :3], hand[:3, :3]))) for c in candidates]
+    assert len(candidates) == 2 and min(errors) < 5.0 < max(errors)

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from dataclasses import replace as dataclass_replace
 from typing import Any, Literal
 
 import numpy as np
@@ -100,6 +101,7 @@ class UpdateResult:
     reason: str = ""
     nis: float = float("nan")
     innovation: Array = field(default_factory=lambda: np.zeros(0))
+    alternative: int = -1  # which of the observation's alternatives was used (-1: the observation itself)
 
 
 def predicted_measurement(model: RobotModel, x: Array, q: Array) -> tuple[Array, Array]:
@@ -268,9 +270,30 @@ class EKF:
         return UpdateResult(True, "", nis, first)
 
     def step(self, q: Array, obs: Observation) -> UpdateResult:
-        """One calibration sample: predict, then update."""
+        """One calibration sample: predict, then update (with the alternative the filter predicts best)."""
         self.predict()
-        return self.update(q, obs)
+        index = self.best_alternative(q, obs)
+        result = self.update(q, obs.choose(index))
+        return dataclass_replace(result, alternative=index) if index >= 0 else result
+
+    def best_alternative(self, q: Array, obs: Observation) -> int:
+        """-1 for the observation itself, else the index of the alternative with the smallest NIS."""
+        if not obs.alternatives:
+            return -1
+        q = np.asarray(q, dtype=float)
+        best, best_nis = -1, float("inf")
+        for index in range(-1, len(obs.alternatives)):
+            candidate = obs.choose(index)
+            if _invalid_input(q, candidate, self.model.n_joints):
+                continue
+            r, h, cov = self.residual_and_jacobian(self.x, q, candidate)
+            try:
+                nis = float(r @ np.linalg.solve(h @ self.P @ h.T + cov, r))
+            except np.linalg.LinAlgError:
+                continue
+            if nis < best_nis:
+                best, best_nis = index, nis
+        return best
 
     # -- checkpoints -------------------------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:

@@ -289,12 +289,16 @@ class EstimatorService:
         return History(self.run_id, list(self.seqs), qs, list(self.accepted), list(self.reasons))
 
     # -- the one thing it does ------------------------------------------------------------------------
-    def _apply(self, seq: int, sample: Sample, miss: str | None) -> tuple[bool, str]:
-        """Apply sample ``seq`` (an observation, or a miss with its reason) to the filter and the record."""
+    def _apply(self, seq: int, sample: Sample, miss: str | None) -> tuple[bool, str, Sample]:
+        """Apply sample ``seq`` (an observation, or a miss with its reason) to the filter and the record.
+
+        Returns the verdict and the sample as recorded: with the alternative the filter chose, if any.
+        """
         with self.lock:
             if miss is None:
                 result = self.ekf.step(sample.q, sample.obs)
                 accepted, reason = result.accepted, result.reason
+                sample = Sample(sample.q, sample.obs.choose(result.alternative))
             else:
                 self.ekf.predict()
                 self.ekf.n_rejected += 1
@@ -309,7 +313,7 @@ class EstimatorService:
             if every and self.ekf.config.gate_probability is not None and consecutive_gated(self.reasons) >= every:
                 log.warning("%d samples in a row refused: re-anchoring on the batch solution", every)
                 reanchor(self.ekf, self.x0, self.p0, self.samples, self.accepted, self.reasons)
-        return accepted, reason
+        return accepted, reason, sample
 
     def handle(self, obs: HandObservation) -> tuple[bytes | None, str]:
         """Apply ``obs`` if it is the next sample. Returns (estimate payload to publish or None, refusal)."""
@@ -319,8 +323,9 @@ class EstimatorService:
             return self.latest, ""  # duplicate: re-send the estimate, apply nothing
         if obs.seq != self.last_seq + 1:
             return None, f"observation for sample {obs.seq} while waiting for {self.last_seq + 1}"
-        sample = Sample(obs.q.copy(), Observation(obs.position, obs.rotation, obs.covariance))
-        accepted, reason = self._apply(obs.seq, sample, None if obs.ok else f"miss: {obs.reason}")
+        alternatives = ((obs.alt_position, obs.alt_rotation),) if obs.ok and obs.has_alternative else ()
+        sample = Sample(obs.q.copy(), Observation(obs.position, obs.rotation, obs.covariance, alternatives))
+        accepted, reason, sample = self._apply(obs.seq, sample, None if obs.ok else f"miss: {obs.reason}")
         self._append_journal(runfile.sample_to_json(sample, accepted, reason, compact=True))
         if not self.defer_persist:
             self.persist()

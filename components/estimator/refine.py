@@ -153,13 +153,20 @@ def consecutive_gated(reasons: list[str]) -> int:
 def reanchor(ekf: EKF, x0: Array, p0: Array, samples: list[Sample], accepted: list[bool], reasons: list[str]) -> None:
     """The filter refuses sample after sample: it is the filter that is wrong (an early outlier got in).
 
-    Re-solve the batch from the prior mean over every sample accepted or gated so far, dropping the worst
-    beyond the gate, and restart the filter from that solution; the samples it now explains count as
-    accepted again.
+    Re-solve the batch over every sample accepted or gated so far, dropping the worst beyond the gate,
+    from the prior mean and from the current estimate, and restart the filter from the solution that keeps
+    more samples; the samples it now explains count as accepted again.
     """
     candidates = [i for i, why in enumerate(reasons) if accepted[i] or why.startswith("gated")]
-    start = EKF(ekf.model, x0.copy(), p0, ekf.config)
-    result = refine(start, x0, p0, [samples[i] for i in candidates], ekf.config.gate_threshold)
+    chosen = [samples[i] for i in candidates]
+    # Two starts: the prior mean (the filter went wrong) and the filter's own estimate (the refused samples
+    # are wrong together, e.g. the same IPPE flip seen three times from nearly the same pose). The solution
+    # that explains more of the samples wins; on a tie, the lower MAP cost.
+    results = []
+    for x_start in (x0, ekf.x):
+        start = EKF(ekf.model, x_start.copy(), p0, ekf.config)
+        results.append(refine(start, x0, p0, chosen, ekf.config.gate_threshold))
+    result = min(results, key=lambda r: (len(r.gated), r.cost_refined))
     ekf.x, ekf.P = result.x_refined.copy(), result.covariance.copy()
     dropped = {candidates[j] for j in result.gated}
     for i in candidates:

@@ -41,6 +41,9 @@ class MarkerPose:
     r: float
     phi_deg: float
     reprojection_px: float
+    # IPPE's second solution for the square (its normal mirrored about the line of sight), kept when it
+    # reprojects nearly as well: a single small marker cannot tell the two apart.
+    t_cam_marker_alt: Array | None = None
 
 
 @dataclass(frozen=True)
@@ -50,12 +53,14 @@ class HandEstimate:
     t_root_hand: Array
     covariance: Array
     markers: list[MarkerPose]
+    alternatives: list[Array] = field(default_factory=list)  # other hand poses the image allows
 
 
 class MarkerDetector:
     """ArUco detection + IPPE pose for one marker dictionary and size."""
 
-    def __init__(self, length: float) -> None:
+    def __init__(self, length: float, ambiguity_px: float = 1.0) -> None:
+        self.ambiguity_px = ambiguity_px
         params = cv2.aruco.DetectorParameters()
         params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
         self.detector = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(DICTIONARY), params)
@@ -74,16 +79,27 @@ class MarkerDetector:
         out = []
         for marker_id, c in zip(ids.ravel(), corners, strict=True):
             img_pts = c.reshape(4, 2).astype(np.float64)
-            ok, rvec, tvec = cv2.solvePnP(self.object_points, img_pts, k, None, flags=cv2.SOLVEPNP_IPPE_SQUARE)
-            if not ok:
+            n_sol, rvecs, tvecs, errors = cv2.solvePnPGeneric(
+                self.object_points, img_pts, k, None, flags=cv2.SOLVEPNP_IPPE_SQUARE
+            )
+            if not n_sol:
                 continue
-            proj, _ = cv2.projectPoints(self.object_points, rvec, tvec, k, None)
+            errs = np.asarray(errors, dtype=float).ravel()
+            order = np.argsort(errs)
+            poses = []
+            for j in order:
+                t = np.eye(4)
+                t[:3, :3] = cv2.Rodrigues(rvecs[j])[0]
+                t[:3, 3] = np.asarray(tvecs[j]).ravel()
+                poses.append(t)
+            # solvePnPGeneric reports the RMS error; the mean corner distance is what max_reproj_px bounds.
+            proj, _ = cv2.projectPoints(self.object_points, rvecs[order[0]], tvecs[order[0]], k, None)
             err = float(np.linalg.norm(proj.reshape(4, 2) - img_pts, axis=1).mean())
-            t = np.eye(4)
-            t[:3, :3] = cv2.Rodrigues(rvec)[0]
-            t[:3, 3] = tvec.ravel()
-            r, phi = view_geometry(np.eye(4), t)
-            out.append(MarkerPose(int(marker_id), img_pts, t, float(r), float(phi), err))
+            alt = None
+            if len(poses) > 1 and errs[order[1]] <= max(2.0 * errs[order[0]], errs[order[0]] + self.ambiguity_px):
+                alt = poses[1]
+            r, phi = view_geometry(np.eye(4), poses[0])
+            out.append(MarkerPose(int(marker_id), img_pts, poses[0], float(r), float(phi), err, alt))
         return out
 
 
@@ -112,7 +128,11 @@ def estimate_hand(
     cov = np.zeros((6, 6))
     cov[:3, :3] = np.eye(3) / wp.sum()
     cov[3:, 3:] = np.eye(3) / wr.sum()
-    return HandEstimate(fused, cov, usable)
+    alternatives: list[Array] = []
+    alt = usable[0].t_cam_marker_alt
+    if len(usable) == 1 and alt is not None:
+        alternatives.append(t_root_cam @ alt @ np.linalg.inv(layout.markers[usable[0].marker_id]))
+    return HandEstimate(fused, cov, usable, alternatives)
 
 
 def fit_noise(r: Array, phi_deg: Array, sq_err: Array) -> tuple[float, float]:

@@ -63,6 +63,7 @@ class VisionService:
             )
         else:
             pose = est.t_root_hand
+            alt = est.alternatives[0] if est.alternatives else None
             obs = HandObservation(
                 self.run_id,
                 frame.seq,
@@ -74,6 +75,9 @@ class VisionService:
                 "vision",
                 "",
                 time.time(),
+                alt is not None,
+                alt[:3, 3] if alt is not None else np.zeros(3),
+                alt[:3, :3] if alt is not None else np.eye(3),
             )
         return obs.encode(), ""
 
