@@ -81,6 +81,12 @@ def measure(frames: int, seed: int = 0) -> dict[str, Any]:
         if not isinstance(fused, str):
             rec["pos_err_mm"] = float(np.linalg.norm(fused.t_root_hand[:3, 3] - hand[:3, 3]) * 1e3)
             rec["rot_err_deg"] = float(np.degrees(rotation_angle(fused.t_root_hand[:3, :3], hand[:3, :3])))
+            # The better of the pose and its IPPE alternative: what the estimator can recover by choosing.
+            rec["best_rot_err_deg"] = min(
+                float(np.degrees(rotation_angle(c[:3, :3], hand[:3, :3])))
+                for c in [fused.t_root_hand, *fused.alternatives]
+            )
+            rec["ambiguous"] = bool(fused.alternatives)
             if example is None and 25 < rec["phi"] < 55 and rec["rot_err_deg"] < 5:
                 example = (frame, found)
         per_frame.append(rec)
@@ -117,6 +123,8 @@ def summarise(data: dict[str, Any]) -> dict[str, Any]:
         "render_detect_ms_median": _pct([f["render_ms"] + f["detect_ms"] for f in frames], 50),
         "detection_rate": len(fused) / max(1, len(frames)),
         "gross_rate": 1.0 - len(good) / max(1, len(fused)),
+        "gross_rate_best_of_alternatives": sum(f["best_rot_err_deg"] > GROSS_DEG for f in fused) / max(1, len(fused)),
+        "ambiguous_rate": sum(f["ambiguous"] for f in fused) / max(1, len(fused)),
         "pos_err_mm": {
             "median": _pct([f["pos_err_mm"] for f in fused], 50),
             "p95": _pct([f["pos_err_mm"] for f in fused], 95),
@@ -164,7 +172,8 @@ def format_summary(s: dict[str, Any]) -> str:
     f = s["fit"]
     lines = [
         f"frames {s['frames']}, detection rate {s['detection_rate']:.1%}, "
-        f"gross flips {s['gross_rate']:.1%} of detections",
+        f"gross flips {s['gross_rate']:.1%} of detections ({s['gross_rate_best_of_alternatives']:.1%} when the "
+        f"better of a pose and its IPPE alternative is kept; {s['ambiguous_rate']:.0%} of detections carry one)",
         f"position error median {s['pos_err_mm']['median']:.2f} mm, p95 {s['pos_err_mm']['p95']:.2f} mm "
         f"(without flips {s['pos_err_mm_without_gross']['median']:.2f} / {s['pos_err_mm_without_gross']['p95']:.2f})",
         f"orientation error median {s['rot_err_deg']['median']:.2f} deg, p95 {s['rot_err_deg']['p95']:.2f} deg "

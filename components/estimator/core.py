@@ -277,7 +277,12 @@ class EKF:
         return dataclass_replace(result, alternative=index) if index >= 0 else result
 
     def best_alternative(self, q: Array, obs: Observation) -> int:
-        """-1 for the observation itself, else the index of the alternative with the smallest NIS."""
+        """-1 for the observation itself, else the index of the alternative with the smallest NIS.
+
+        The observation (the best-reprojecting solution) stands while the gate accepts it: with a large
+        P early in a run both solutions fit and the NIS cannot tell them apart. Only a refused one is
+        replaced, by the alternative its prediction explains better.
+        """
         if not obs.alternatives:
             return -1
         q = np.asarray(q, dtype=float)
@@ -291,6 +296,8 @@ class EKF:
                 nis = float(r @ np.linalg.solve(h @ self.P @ h.T + cov, r))
             except np.linalg.LinAlgError:
                 continue
+            if index == -1 and self._gate is not None and nis <= self._gate:
+                return -1
             if nis < best_nis:
                 best, best_nis = index, nis
         return best
