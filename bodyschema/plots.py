@@ -1,5 +1,6 @@
-"""Plots in the style of Figs. 5.1-5.6: mean error with a standard-deviation band, against iterations and
-against accumulated joint movement, for the method comparison and the gamma and delta sweeps."""
+"""Plots in the style of Figs. 5.1-5.14: mean error with an inter-quartile band, against iterations and
+against accumulated joint movement, for the method comparison, the gamma and delta sweeps, the noise-model
+ablation, and the discarded samples per method."""
 
 from __future__ import annotations
 
@@ -26,16 +27,18 @@ def plot_group(
     for ax, (key, ylabel) in zip(axes, _ERRORS, strict=True):
         for label in labels:
             c = data[label]
-            mean, std = c[key].mean(0), c[key].std(0)
+            mean = c[key].mean(0)
+            # The band is the inter-quartile range: +-1 std falls below zero on the log axis for skewed errors.
+            low, high = np.percentile(c[key], 25, axis=0), np.percentile(c[key], 75, axis=0)
             x = np.arange(mean.size) if x_axis == "iteration" else c["movement_deg"].mean(0)
             (line,) = ax.plot(x, mean, label=label)
-            ax.fill_between(x, np.maximum(mean - std, 1e-3), mean + std, color=line.get_color(), alpha=0.15)
+            ax.fill_between(x, low, high, color=line.get_color(), alpha=0.15)
         ax.set_yscale("log")
         ax.set_xlabel("Iteration" if x_axis == "iteration" else "Accumulated joint movement [deg]")
         ax.set_ylabel(ylabel)
         ax.grid(True, which="both", alpha=0.3)
         ax.legend()
-    fig.suptitle(title)
+    fig.suptitle(f"{title}; mean, band: 25-75 %")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
