@@ -175,7 +175,7 @@ def loop_figures(samples: int, work: Path) -> list[Figure]:
     # In-process: plan (Random, to time the distribution rather than the planner) + observe + update.
     cfg = RunConfig(samples=samples, seed=9)
     run = calibrate(cfg, PlannerConfig(method="random"), rep=0)
-    inproc = float(np.median([r["plan_ms"] + r["update_ms"] for r in run.rows[1:]]))
+    inproc = float(np.median([r["iteration_ms"] for r in run.rows[1:]]))  # plan + observe + update
     import socket
 
     with socket.socket() as sock:

@@ -316,6 +316,7 @@ def calibrate(config: RunConfig, planner: PlannerConfig, rep: int) -> Calibratio
         row.update(
             plan_ms=(t1 - t0) * 1e3,
             update_ms=(t3 - t2) * 1e3,
+            iteration_ms=(t3 - t0) * 1e3,  # plan + move and observe (render, detect) + update
             evaluations=decision.evaluations,
             nis=nis,
             rejected=rejected,
@@ -340,6 +341,7 @@ def _row(
         "trace": float(np.sum(weights * np.diag(ekf.P))),
         "plan_ms": 0.0,
         "update_ms": 0.0,
+        "iteration_ms": 0.0,
         "evaluations": 0,
         "nis": float("nan"),
         "rejected": 0,

@@ -37,6 +37,7 @@ CSV_COLUMNS = (
     "trace",
     "plan_ms",
     "update_ms",
+    "iteration_ms",
     "evaluations",
     "nis",
     "rejected",
