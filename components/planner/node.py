@@ -37,8 +37,6 @@ from common.runtime import (
 from components.estimator.core import EKFConfig, initial_covariance
 from components.planner.core import ACost, PlannerConfig, criterion_weights, fixation_point, plan, prediction_state
 from components.planner.occlusion import OcclusionModel
-from components.simulator.gaze import neutral_eye_position
-from components.vision.layout import icub_hand_layout
 
 log = logging.getLogger("bodyschema.planner")
 
@@ -116,6 +114,10 @@ class PlannerService:
                 raise ConfigError(f"planner occlusion settings: {exc}") from None
             if not 0.0 < length <= 10.0:
                 raise ConfigError(f"occlusion_length must be in (0, 10], not {length}")
+            # Imported here: the geometric setting needs neither Pinocchio's head nor OpenCV (~100 MiB).
+            from components.simulator.gaze import neutral_eye_position
+            from components.vision.layout import icub_hand_layout
+
             layout = icub_hand_layout()
             markers = tuple(layout.markers.values())
             constant = settings["noise_use"] == "naive-al"
