@@ -126,6 +126,7 @@ def build_parser() -> argparse.ArgumentParser:
     up.add_argument(
         "--setting", choices=("geometric", "graphical"), default=None, help="graphical: SAPIEN + vision in the loop"
     )
+    up.add_argument("--wear-seed", type=int, default=None, help="graphical: the rendered arm is worn (seeded)")
     up.add_argument("--run-id", default=None, help="default: a fresh id; an existing one resumes that run")
     up.add_argument("--timeout", type=float, default=900.0, help="give up after this many seconds")
     up.add_argument("--record", type=Path, default=None, help="also record every message to this MCAP file")
@@ -388,6 +389,10 @@ def cmd_up(args: argparse.Namespace) -> int:
         overrides["BODYSCHEMA_SAMPLES"] = str(args.samples)
     if args.seed is not None:
         overrides["BODYSCHEMA_SEED"] = str(args.seed)
+    if args.wear_seed is not None:
+        if args.setting != "graphical":
+            raise CliError("--wear-seed needs --setting graphical")
+        overrides["BODYSCHEMA_WEAR_SEED"] = str(args.wear_seed)
     if args.setting is not None:
         overrides["BODYSCHEMA_SETTING"] = args.setting
         if args.setting == "graphical":
@@ -400,6 +405,7 @@ def cmd_up(args: argparse.Namespace) -> int:
             "prefix": env.get("BODYSCHEMA_PREFIX", "bodyschema/icub"),
             "robot": env.get("BODYSCHEMA_ROBOT", "thesis"),
             "seed": int(env.get("BODYSCHEMA_SEED", "0")),
+            "wear_seed": None if args.wear_seed is None else int(args.wear_seed),
         }
         print(
             f"bodyschema up: {', '.join(s.name for s in services)} + router on tcp/127.0.0.1:{args.port}, "

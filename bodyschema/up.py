@@ -387,6 +387,11 @@ def run_up(
         wall = time.perf_counter() - t0
         start = run_start.draw_start(settings["robot"], int(settings["seed"]), 0)
         truth = start.truth
+        if settings.get("wear_seed") is not None:  # the errors are against the worn arm that was rendered
+            from components.simulator.graphical import truth_model
+            from components.simulator.scene import Wear
+
+            truth = truth_model(Wear(int(settings["wear_seed"])))
         pos0, ori0 = metrics.pose_errors(truth, truth.x, start.x0, start.q_test)
         pos1, ori1 = metrics.pose_errors(truth, truth.x, final.x, start.q_test)
         x_ref = watcher.refined_x()

@@ -36,6 +36,7 @@ class ConfigError(Exception):
 # Keys a config file may hold, per component; anything else is refused by name.
 COMMON_KEYS = {
     "setting",
+    "wear_seed",
     "connect",
     "listen",
     "mode",
@@ -58,6 +59,7 @@ COMMON_DEFAULTS: dict[str, Any] = {
     "prefix": "bodyschema/icub",
     "robot": "thesis",
     "setting": "geometric",
+    "wear_seed": None,
     "seed": 0,
     "run_id": "run-0",
     "samples": 50,
@@ -117,8 +119,10 @@ def load_settings(
     for key, value in vars(args).items():
         if key != "config" and value is not None and key in allowed:
             settings[key] = value
-    for key, kind in (("seed", int), ("samples", int)):
-        if key in settings:
+    if settings.get("wear_seed") in ("", "none", "None"):
+        settings["wear_seed"] = None
+    for key, kind in (("seed", int), ("samples", int), ("wear_seed", int)):
+        if key in settings and settings[key] is not None:
             try:
                 settings[key] = kind(settings[key])
             except (TypeError, ValueError):
@@ -133,6 +137,8 @@ def load_settings(
     setting = settings.get("setting", "geometric")
     if setting not in ("geometric", "graphical"):
         raise ConfigError(f"setting 'setting' must be geometric or graphical, not {str(setting)[:40]!r}")
+    if settings.get("wear_seed") is not None and setting != "graphical":
+        raise ConfigError("wear_seed needs the graphical setting (it changes the rendered arm)")
     if setting == "graphical" and settings.get("robot") != "urdf":
         raise ConfigError("the graphical setting's arm is the rendered URDF: set robot to urdf")
     try:

@@ -104,21 +104,34 @@ def pose_errors(t_a: Array, t_b: Array) -> tuple[Array, Array]:
     return pos, rot
 
 
-def derive_dh(arm: PinocchioArm, n_fit: int = 300, n_check: int = 1000, seed: int = 0) -> DerivedDH:
-    """Fit base transform + DH table to the URDF's kinematics, then check at fresh configurations."""
+def derive_dh(
+    arm: PinocchioArm,
+    n_fit: int = 300,
+    n_check: int = 1000,
+    seed: int = 0,
+    fixed_base: robots.RobotModel | None = None,
+) -> DerivedDH:
+    """Fit base transform + DH table to the URDF's kinematics, then check at fresh configurations.
+
+    With ``fixed_base`` the base transform is that model's and only the 28 DH parameters are fitted,
+    starting from its table (a worn copy of an arm keeps the nominal arm's base, as the calibration does).
+    """
     rng = np.random.default_rng(seed)
-    start = robots.thesis_model()
+    start = fixed_base or robots.thesis_model()
     q_fit = arm.lower + rng.random((n_fit, 7)) * (arm.upper - arm.lower)
     target = arm.fk(q_fit)
     free = np.ones(28, dtype=bool)
-    free[[dh.D, dh.OFFSET]] = False  # d0 and offset0: absorbed by the base transform
+    if fixed_base is None:
+        free[[dh.D, dh.OFFSET]] = False  # d0 and offset0: absorbed by the base transform
+    n_base = 0 if fixed_base is not None else 6
 
     def unpack(v: Array) -> tuple[Array, Array]:
         x = start.x.copy()
-        x[free] = v[6:]
+        x[free] = v[n_base:]
         base = start.base.copy()
-        base[:3, :3] = so3_exp(v[:3]) @ start.base[:3, :3]
-        base[:3, 3] = start.base[:3, 3] + v[3:6]
+        if n_base:
+            base[:3, :3] = so3_exp(v[:3]) @ start.base[:3, :3]
+            base[:3, 3] = start.base[:3, 3] + v[3:6]
         return x, base
 
     def residual(v: Array) -> Array:
@@ -127,7 +140,7 @@ def derive_dh(arm: PinocchioArm, n_fit: int = 300, n_check: int = 1000, seed: in
         rot = so3_log(np.swapaxes(target[:, :3, :3], -1, -2) @ t[:, :3, :3])
         return np.concatenate([(t[:, :3, 3] - target[:, :3, 3]).ravel(), rot.ravel()])
 
-    v0 = np.concatenate([np.zeros(6), start.x[free]])
+    v0 = np.concatenate([np.zeros(n_base), start.x[free]])
     sol = least_squares(residual, v0, method="lm", xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=2000)
     x, base = unpack(sol.x)
     q_check = arm.lower + rng.random((n_check, 7)) * (arm.upper - arm.lower)

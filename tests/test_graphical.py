@@ -145,8 +145,8 @@ def test_up_runs_a_short_graphical_calibration_over_zenoh_like_the_harness(
     run = calibrate(RunConfig(robot="urdf", setting="graphical", samples=6), PlannerConfig(method="al"), 0)
     counts = out.split("samples 6, updates ")[1].replace(",", " ").split()
     assert int(counts[0]) == len([a for a in run.accepted if a])
-    # The same decisions, frames and updates; the watcher measures on its own test set.
-    assert after == pytest.approx(run.rows[-1]["pos_err_mm"], rel=0.05)
+    # The same decisions, frames and updates, measured on the same test set.
+    assert after == pytest.approx(run.rows[-1]["pos_err_mm"], abs=0.006)  # printed with 2 decimals
     # Each component alone against the recording reproduces what it published, frames included.
     for component in ("vision", "planner", "estimator", "simulator"):
         rc = cli.main(["replay", str(tmp_path / "run.mcap"), "--component", component])

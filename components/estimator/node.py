@@ -300,7 +300,7 @@ class EstimatorService:
                 accepted, reason = result.accepted, result.reason
                 sample = Sample(sample.q, sample.obs.choose(result.alternative))
             else:
-                self.ekf.predict()
+                # A miss leaves the filter as it was (no predict step either), as in the in-process harness.
                 self.ekf.n_rejected += 1
                 accepted, reason = False, miss
             self.last_seq, self.last_q = seq, sample.q.copy()

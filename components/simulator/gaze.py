@@ -106,7 +106,9 @@ class GazeController:
             to_point = point - eye_pos
             return t[:3, :3] @ FORWARD_IN_HEAD - to_point / max(np.linalg.norm(to_point), 1e-9)
 
-        start = np.clip(self.neck[[0, 2]], lo, hi)
+        # From the neutral neck every time, not from the last solution: the same point gives the same gaze
+        # whatever was looked at before (a restarted or replayed simulator renders identical frames).
+        start = np.clip(np.zeros(2), lo, hi)
         sol = least_squares(residual, start, bounds=(lo, hi), xtol=1e-10, ftol=1e-10, max_nfev=50)
         neck = np.array([sol.x[0], 0.0, sol.x[1]])
         self.neck = neck

@@ -83,7 +83,10 @@ def _worn_model(wear: Wear) -> RobotModel:
     from common.urdf_dh import PinocchioArm, derive_dh
     from components.simulator.scene import render_urdf
 
-    with tempfile.TemporaryDirectory() as tmp:
-        derived = derive_dh(PinocchioArm(render_urdf(Path(tmp), wear)), n_check=200)
     nominal = robots.get_model("urdf")
-    return RobotModel(f"urdf-worn-{wear.seed}", derived.x, derived.base, nominal.lower, nominal.upper)
+    with tempfile.TemporaryDirectory() as tmp:
+        # The worn arm keeps the nominal base transform (the calibration's model does): only the table moves.
+        derived = derive_dh(PinocchioArm(render_urdf(Path(tmp), wear)), n_check=200, fixed_base=nominal)
+    if derived.max_pos_err_m > 1e-9 or derived.max_rot_err_rad > 1e-9:
+        raise ValueError(f"the worn arm is not a DH arm on the nominal base ({derived.max_pos_err_m:.2g} m off)")
+    return RobotModel(f"urdf-worn-{wear.seed}", derived.x, nominal.base, nominal.lower, nominal.upper)

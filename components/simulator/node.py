@@ -63,9 +63,13 @@ class SimulatorService:
         self.last_outputs: tuple[bytes, bytes] | None = None
         self.graphical: Any = None
         if settings["setting"] == "graphical":
-            from components.simulator.graphical import GraphicalSimulator
+            from components.simulator.graphical import GraphicalConfig, GraphicalSimulator, truth_model
+            from components.simulator.scene import Wear
 
-            self.graphical = GraphicalSimulator()  # the renderer's warm-up is paid here, once
+            wear = None if settings.get("wear_seed") is None else Wear(int(settings["wear_seed"]))
+            if wear is not None:
+                self.truth = truth_model(wear)  # the worn arm (same joint limits)
+            self.graphical = GraphicalSimulator(GraphicalConfig(wear=wear))  # the renderer's warm-up, once
 
     def resync(self, est: Estimate) -> None:
         """After a restart: the arm is where the last applied sample left it."""
