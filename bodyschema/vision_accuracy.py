@@ -111,6 +111,12 @@ def _pct(values: list[float], q: float) -> float:
     return float(np.percentile(values, q)) if values else float("nan")
 
 
+def _spread(records: list[dict[str, Any]], key: str) -> dict[str, float]:
+    """Median and 95th percentile of ``key`` over ``records``."""
+    values = [r[key] for r in records]
+    return {"median": _pct(values, 50), "p95": _pct(values, 95)}
+
+
 def summarise(data: dict[str, Any]) -> dict[str, Any]:
     frames, markers = data["frames"], data["markers"]
     fused = [f for f in frames if "pos_err_mm" in f]
@@ -125,22 +131,10 @@ def summarise(data: dict[str, Any]) -> dict[str, Any]:
         "gross_rate": 1.0 - len(good) / max(1, len(fused)),
         "gross_rate_best_of_alternatives": sum(f["best_rot_err_deg"] > GROSS_DEG for f in fused) / max(1, len(fused)),
         "ambiguous_rate": sum(f["ambiguous"] for f in fused) / max(1, len(fused)),
-        "pos_err_mm": {
-            "median": _pct([f["pos_err_mm"] for f in fused], 50),
-            "p95": _pct([f["pos_err_mm"] for f in fused], 95),
-        },
-        "rot_err_deg": {
-            "median": _pct([f["rot_err_deg"] for f in fused], 50),
-            "p95": _pct([f["rot_err_deg"] for f in fused], 95),
-        },
-        "pos_err_mm_without_gross": {
-            "median": _pct([f["pos_err_mm"] for f in good], 50),
-            "p95": _pct([f["pos_err_mm"] for f in good], 95),
-        },
-        "rot_err_deg_without_gross": {
-            "median": _pct([f["rot_err_deg"] for f in good], 50),
-            "p95": _pct([f["rot_err_deg"] for f in good], 95),
-        },
+        "pos_err_mm": _spread(fused, "pos_err_mm"),
+        "rot_err_deg": _spread(fused, "rot_err_deg"),
+        "pos_err_mm_without_gross": _spread(good, "pos_err_mm"),
+        "rot_err_deg_without_gross": _spread(good, "rot_err_deg"),
         "fit": fit(markers),
     }
     by_r, by_phi = [], []
