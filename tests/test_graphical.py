@@ -169,3 +169,14 @@ def test_wear_changes_the_true_arm_and_its_dh_table_stays_exact(tmp_path) -> Non
     arm = PinocchioArm(render_urdf(tmp_path, Wear(1)))
     pos, rot = pose_errors(worn.fk(q), arm.fk(q))
     assert pos.max() < 1e-9 and rot.max() < 1e-9
+
+
+def test_vision_accuracy_writes_its_report(tmp_path, simulator) -> None:  # type: ignore[no-untyped-def]
+    import json
+
+    from bodyschema.vision_accuracy import format_summary, run
+
+    summary = run(8, tmp_path, seed=3, picture=tmp_path / "frame.png")
+    assert summary["frames"] == 8 and 0.0 <= summary["detection_rate"] <= 1.0
+    assert json.loads((tmp_path / "vision_accuracy.json").read_text())["frames"] == 8
+    assert (tmp_path / "vision_errors.png").is_file() and "noise fit" in format_summary(summary)
