@@ -100,6 +100,9 @@ def fit(markers: list[dict[str, Any]]) -> dict[str, Any]:
     from components.vision.core import fit_noise
 
     good = [m for m in markers if m["rot_err_deg"] <= GROSS_DEG]
+    if len(good) < 3:  # too few detections to fit two coefficients
+        nan = float("nan")
+        return {"a_pos": nan, "b_pos": nan, "a_rot": nan, "b_rot": nan, "markers_used": len(good)}
     r = np.array([m["r"] for m in good])
     phi = np.array([m["phi"] for m in good])
     a_pos, b_pos = fit_noise(r, phi, np.array([m["sq_pos"] for m in good]))
