@@ -213,6 +213,8 @@ def plot(data: dict[str, Any], fitted: dict[str, Any], out: Path) -> None:
     import matplotlib.pyplot as plt
 
     markers = [m for m in data["markers"] if m["rot_err_deg"] <= GROSS_DEG]
+    if len(markers) < 3:
+        return  # nothing to plot
     r = np.array([m["r"] for m in markers])
     phi = np.array([m["phi"] for m in markers])
     fig, ax = plt.subplots(2, 2, figsize=(10, 7))
