@@ -18,12 +18,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from common import metrics, robots, run_start
-from common.noise import GeometricNoise, MarkerNoise, PredictedMarkerNoise
+from common.noise import NAIVE_REFERENCE, GeometricNoise, MarkerNoise, PredictedMarkerNoise
 from common.observation import Observation, Sample
 from common.rotations import so3_exp
 from common.run_start import RunStart
 from components.estimator.core import EKF, EKFConfig, PriorKind, initial_covariance
-from components.estimator.refine import consecutive_gated, identifiability, reanchor, refine
+from components.estimator.refine import identifiability, maybe_reanchor, refine
 from components.planner.core import (
     ACost,
     PlannerConfig,
@@ -216,7 +216,7 @@ class GraphicalSensor:
         from components.vision.core import estimate_hand
 
         t0 = time.perf_counter()
-        fixation, _ = fixation_point(self.truth, ekf.x, ekf.P, q, self.nominal)
+        fixation = fixation_point(self.truth, ekf.x, ekf.P, q, self.nominal)
         frame = self.sim.capture(q, fixation)
         t1 = time.perf_counter()
         markers = self.detector.detect(frame.pixels, frame.intrinsics)
@@ -226,8 +226,7 @@ class GraphicalSensor:
             return None, f"{est} ({miss_cause(frame, self.layout)})", timing
         cov = est.covariance
         if self.config.noise_use == "naive-ekf":
-            var_p, var_r = self.config.marker_noise.variances(np.array(0.3), np.array(45.0))
-            cov = np.diag([float(var_p)] * 3 + [float(var_r)] * 3)
+            cov = self.config.marker_noise.covariance(*NAIVE_REFERENCE)
         t = est.t_root_hand
         alternatives = tuple((a[:3, 3].copy(), a[:3, :3].copy()) for a in est.alternatives)
         return Observation(t[:3, 3].copy(), t[:3, :3].copy(), cov, alternatives), "", timing
@@ -308,9 +307,7 @@ def calibrate(config: RunConfig, planner: PlannerConfig, rep: int) -> Calibratio
             accepted.append(result.accepted)
             reasons.append(result.reason)
             nis, rejected = result.nis, int(not result.accepted)
-            every = config.ekf.reanchor_after
-            if every and config.ekf.gate_probability is not None and consecutive_gated(reasons) >= every:
-                reanchor(ekf, start.x0, p0, samples, accepted, reasons)
+            maybe_reanchor(ekf, start.x0, p0, samples, accepted, reasons)
         t3 = time.perf_counter()
         row = _row(k, truth, ekf, start, movement, weights, misses)
         row.update(

@@ -19,10 +19,10 @@ from typing import Any
 import numpy as np
 import yaml
 from numpy.typing import NDArray
-from scipy.spatial.transform import Rotation
 
 from common import dh, robots, urdf_dh
 from common.model_io import dh_table, ikin_block
+from common.rotations import matrix_from_rpy, rpy_from_matrix
 from common.runtime import write_text_atomic
 
 Array = NDArray[np.float64]
@@ -42,7 +42,7 @@ def _origin_matrix(el: ET.Element | None) -> Array:
         return t
     xyz = [float(v) for v in el.get("xyz", "0 0 0").split()]
     rpy = [float(v) for v in el.get("rpy", "0 0 0").split()]
-    t[:3, :3] = Rotation.from_euler("xyz", rpy).as_matrix()
+    t[:3, :3] = matrix_from_rpy(rpy)
     t[:3, 3] = xyz
     return t
 
@@ -51,7 +51,7 @@ def _set_origin(parent: ET.Element, t: Array) -> None:
     el = parent.find("origin")
     if el is None:
         el = ET.SubElement(parent, "origin")
-    rpy = Rotation.from_matrix(t[:3, :3]).as_euler("xyz")
+    rpy = rpy_from_matrix(t[:3, :3])
     el.set("xyz", " ".join(repr(float(v)) for v in t[:3, 3]))
     el.set("rpy", " ".join(repr(float(v)) for v in rpy))
 

@@ -14,7 +14,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from common.rotations import angle_axis_from_matrix, left_jacobian, matrix_from_angle_axis
 
@@ -85,21 +85,30 @@ class MarkerNoise:
     floor_pos: float = 1e-8
     floor_rot: float = 1e-6
 
-    def variances(self, r: Array, phi_deg: Array) -> tuple[Array, Array]:
+    def variances(self, r: ArrayLike, phi_deg: ArrayLike) -> tuple[Array, Array]:
         """Position and rotation variances at distance ``r`` and view angle ``phi``."""
         r, phi = np.asarray(r, dtype=float), np.asarray(phi_deg, dtype=float)
         var_pos = self.a_pos * r**2 + self.b_pos * (phi - 45.0) ** 2 + self.floor_pos
         var_rot = self.a_rot * r**2 + self.b_rot * (phi - 45.0) ** 2 + self.floor_rot
         return var_pos, var_rot
 
-    def covariance(self, r: Array, phi_deg: Array) -> Array:
+    def covariance(self, r: ArrayLike, phi_deg: ArrayLike) -> Array:
         """The 6x6 residual covariance (position, rotation vector) per (r, phi)."""
-        var_pos, var_rot = self.variances(r, phi_deg)
-        out = np.zeros((*np.shape(var_pos), 6, 6))
-        idx = np.arange(3)
-        out[..., idx, idx] = np.asarray(var_pos)[..., None]
-        out[..., idx + 3, idx + 3] = np.asarray(var_rot)[..., None]
-        return out
+        return pose_covariance_diagonal(*self.variances(r, phi_deg))
+
+
+# Where the constant R of Table 5.3's naive variants is taken: a marker at 0.3 m seen at 45 deg.
+NAIVE_REFERENCE = (0.3, 45.0)
+
+
+def pose_covariance_diagonal(var_pos: Array, var_rot: Array) -> Array:
+    """``(..., 6, 6)`` covariances with ``var_pos`` on the position and ``var_rot`` on the rotation axes."""
+    var_pos, var_rot = np.asarray(var_pos, dtype=float), np.asarray(var_rot, dtype=float)
+    out = np.zeros((*var_pos.shape, 6, 6))
+    idx = np.arange(3)
+    out[..., idx, idx] = var_pos[..., None]
+    out[..., idx + 3, idx + 3] = var_rot[..., None]
+    return out
 
 
 def view_geometry(t_root_cam: Array, t_root_marker: Array) -> tuple[Array, Array]:
@@ -132,7 +141,7 @@ class PredictedMarkerNoise:
     eye: Array  # (3,) root frame
     markers: tuple[Array, ...]  # marker -> hand transforms
     constant: bool = False
-    reference: tuple[float, float] = (0.3, 45.0)  # r (m), phi (deg) of the constant variant
+    reference: tuple[float, float] = NAIVE_REFERENCE  # r (m), phi (deg) of the constant variant
     unseen: float = 1.0
     min_distance: float = 0.2
     max_view_angle_deg: float = 75.0  # ArUco finds the 4x4 markers up to about here (rendered frames)
@@ -160,8 +169,4 @@ class PredictedMarkerNoise:
                 info_r += np.where(seen, 1.0 / vr, 0.0)
             var_p = np.where(info_p > 0, 1.0 / np.maximum(info_p, 1e-300), self.unseen)
             var_r = np.where(info_r > 0, 1.0 / np.maximum(info_r, 1e-300), self.unseen)
-        out = np.zeros((n, 6, 6))
-        idx = np.arange(3)
-        out[:, idx, idx] = var_p[:, None]
-        out[:, idx + 3, idx + 3] = var_r[:, None]
-        return out
+        return pose_covariance_diagonal(var_p, var_r)

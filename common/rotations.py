@@ -1,6 +1,7 @@
 """Rotation helpers on SO(3): skew matrices, exp/log maps, angle-axis (thesis 3.25-3.30).
 
-Every function accepts a single item or a leading batch dimension (``...``) and is pure numpy.
+Every function accepts a single item or a leading batch dimension (``...``) and is pure numpy, except the
+URDF roll-pitch-yaw pair, which is scipy's ``Rotation`` with fixed axes x, y, z.
 Rotation vectors are ``phi = beta * rho`` with ``beta`` in [0, pi] and ``rho`` a unit axis.
 """
 
@@ -141,3 +142,17 @@ def rotation_angle(rot_a: ArrayLike, rot_b: ArrayLike) -> Array:
     """Angle (rad) of ``R_a^T R_b``: ``sqrt(||logm(R_a^T R_b)||_F^2 / 2)`` of thesis 4.6."""
     rel = np.swapaxes(np.asarray(rot_a, dtype=float), -1, -2) @ np.asarray(rot_b, dtype=float)
     return np.linalg.norm(so3_log(rel), axis=-1)
+
+
+def matrix_from_rpy(rpy: ArrayLike) -> Array:
+    """Rotation matrix of URDF roll-pitch-yaw angles (fixed axes x, y, z: ``Rz(yaw) Ry(pitch) Rx(roll)``)."""
+    from scipy.spatial.transform import Rotation
+
+    return np.asarray(Rotation.from_euler("xyz", np.asarray(rpy, dtype=float)).as_matrix(), dtype=float)
+
+
+def rpy_from_matrix(rot: ArrayLike) -> Array:
+    """URDF roll-pitch-yaw angles of a rotation matrix (inverse of :func:`matrix_from_rpy`)."""
+    from scipy.spatial.transform import Rotation
+
+    return np.asarray(Rotation.from_matrix(np.asarray(rot, dtype=float)).as_euler("xyz"), dtype=float)

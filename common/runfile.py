@@ -116,35 +116,25 @@ def from_json(data: dict[str, Any]) -> RunRecord:
     )
 
 
-def read_journal(path: Path, n: int) -> list[dict[str, Any]]:
-    """The first ``n`` sample lines of an estimator journal (a torn line after them is ignored)."""
-    lines: list[dict[str, Any]] = []
-    if n == 0:
-        return lines
+def read_journal(path: Path, n: int) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+    """An estimator journal in one pass: its first ``n`` sample lines (the state's), and the complete lines
+    after them (written after the state; a torn last line is left out)."""
+    head: list[dict[str, Any]] = []
+    tail: list[dict[str, Any]] = []
+    if n == 0 and not path.exists():
+        return head, tail
     with path.open() as fh:
         for raw in fh:
-            if len(lines) == n:
-                break
-            lines.append(json.loads(raw))
-    if len(lines) < n:
-        raise ValueError(f"journal {path} holds {len(lines)} samples, the state says {n}")
-    return lines
-
-
-def read_journal_tail(path: Path, n: int) -> list[dict[str, Any]]:
-    """The complete sample lines after the first ``n`` (a torn last line is left out)."""
-    out: list[dict[str, Any]] = []
-    if not path.exists():
-        return out
-    with path.open() as fh:
-        for i, raw in enumerate(fh):
-            if i < n:
+            if len(head) < n:
+                head.append(json.loads(raw))
                 continue
             try:
-                out.append(json.loads(raw))
+                tail.append(json.loads(raw))
             except json.JSONDecodeError:
                 break
-    return out
+    if len(head) < n:
+        raise ValueError(f"journal {path} holds {len(head)} samples, the state says {n}")
+    return head, tail
 
 
 def load(path: Path) -> RunRecord:
@@ -161,7 +151,7 @@ def load(path: Path) -> RunRecord:
         raise ValueError(f"{path} is not a run file")
     if "run" in data and data.get("kind") != KIND:  # an estimator checkpoint: header + sample journal
         try:
-            samples = read_journal(path.with_name(str(data["journal"])), len(data["seqs"]))
+            samples, _ = read_journal(path.with_name(str(data["journal"])), len(data["seqs"]))
         except (OSError, KeyError, ValueError) as exc:
             raise ValueError(f"{path}: cannot read its sample journal ({exc})") from None
         data = {**data["run"], "samples": samples}

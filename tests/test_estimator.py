@@ -20,6 +20,18 @@ def _filter(model: robots.RobotModel, rng: np.random.Generator, **kw: object) ->
     return EKF(model, x0, initial_covariance(widths), EKFConfig(**kw))  # type: ignore[arg-type]
 
 
+def _trained(
+    model: robots.RobotModel, rng: np.random.Generator, n: int, **kw: object
+) -> tuple[EKF, GeometricSimulator]:
+    """A filter after ``n`` random geometric samples, and the simulator that made them."""
+    ekf = _filter(model, rng, **kw)
+    sim = GeometricSimulator(model, GeometricNoise(), rng)
+    for _ in range(n):
+        q = model.random_joints(rng)
+        ekf.step(q, sim.observe(q))
+    return ekf, sim
+
+
 def test_initial_covariance_variants() -> None:
     widths = robots.initial_error_widths(7)
     p_diag = initial_covariance(widths)
@@ -107,11 +119,7 @@ def test_non_finite_and_malformed_observations_are_refused(model: robots.RobotMo
 
 
 def test_gate_refuses_a_gross_outlier(model: robots.RobotModel, rng: np.random.Generator) -> None:
-    ekf = _filter(model, rng, gate_probability=0.999)
-    sim = GeometricSimulator(model, GeometricNoise(), rng)
-    for _ in range(30):
-        q = model.random_joints(rng)
-        ekf.step(q, sim.observe(q))
+    ekf, sim = _trained(model, rng, 30, gate_probability=0.999)
     q = model.random_joints(rng)
     obs = sim.observe(q)
     outlier = Observation(obs.position + np.array([0.1, 0, 0]), obs.rotation, obs.covariance)
@@ -166,11 +174,7 @@ def test_compiled_residual_matches_numpy(model: robots.RobotModel, rng: np.rando
 
 def test_robust_inflation_limits_an_outlier_and_both_paths_agree(model: robots.RobotModel) -> None:
     rng = np.random.default_rng(4)
-    base = _filter(model, rng, inflate_probability=0.99)
-    sim = GeometricSimulator(model, GeometricNoise(), rng)
-    for _ in range(25):
-        q = model.random_joints(rng)
-        base.step(q, sim.observe(q))
+    base, sim = _trained(model, rng, 25, inflate_probability=0.99)
     q = model.random_joints(rng)
     obs = sim.observe(q)
     outlier = Observation(obs.position + np.array([0.15, 0.0, 0.0]), obs.rotation, obs.covariance)

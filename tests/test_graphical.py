@@ -11,7 +11,7 @@ from common import robots
 from common.noise import MarkerNoise, PredictedMarkerNoise, view_geometry
 from common.rotations import rotation_angle
 from components.simulator.gaze import GazeController, neutral_eye_position
-from components.simulator.scene import _clean_urdf_text, matrix_rpy, rpy_matrix
+from components.simulator.scene import _clean_urdf_text
 from components.vision.layout import PALM_ID, icub_hand_layout
 from tests.graphical import require_sapien
 
@@ -22,13 +22,6 @@ def simulator():  # type: ignore[no-untyped-def]
     from bodyschema.calibration import _graphical_simulator
 
     return _graphical_simulator(None)
-
-
-def test_rpy_round_trip() -> None:
-    rng = np.random.default_rng(0)
-    for _ in range(50):
-        rpy = rng.uniform([-3, -1.5, -3], [3, 1.5, 3])
-        assert np.abs(rpy_matrix(matrix_rpy(rpy_matrix(rpy))) - rpy_matrix(rpy)).max() < 1e-12
 
 
 def test_cleaned_urdf_has_no_textures_zero_inertias_or_package_paths() -> None:

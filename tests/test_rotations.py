@@ -86,3 +86,16 @@ def test_rotation_angle_is_the_principal_logm_metric_4_6(rng: np.random.Generato
     Ra, Rb = Rotation.random(2, random_state=3).as_matrix()
     expected = np.sqrt(np.linalg.norm(logm(Ra.T @ Rb), "fro") ** 2 / 2)
     assert rotation_angle(Ra, Rb) == pytest.approx(expected, rel=1e-9)
+
+
+def test_rpy_round_trip() -> None:
+    from common.rotations import matrix_from_rpy, rpy_from_matrix
+
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        rpy = rng.uniform([-3, -1.5, -3], [3, 1.5, 3])
+        assert np.abs(matrix_from_rpy(rpy_from_matrix(matrix_from_rpy(rpy))) - matrix_from_rpy(rpy)).max() < 1e-12
+    # URDF's fixed-axis convention: Rz(yaw) Ry(pitch) Rx(roll)
+    rpy = np.array([0.3, -0.4, 1.1])
+    expected = so3_exp(np.array([0, 0, rpy[2]])) @ so3_exp(np.array([0, rpy[1], 0])) @ so3_exp(np.array([rpy[0], 0, 0]))
+    assert np.abs(matrix_from_rpy(rpy) - expected).max() < 1e-12

@@ -21,6 +21,16 @@ def _scene(t_root_hand: np.ndarray, t_root_cam: np.ndarray, ids: tuple[int, ...]
     return image
 
 
+def _back_marker_from_above(turn: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Hand, camera and image of the back marker seen from above: the marker's normal is the hand's +y,
+    turned up towards the camera, then by the rotation vector ``turn``."""
+    hand = np.eye(4)
+    hand[:3, :3] = so3_exp(turn) @ so3_exp(np.array([np.pi / 2, 0.0, 0.0]))
+    hand[:3, 3] = [-0.25, 0.15, 0.05]
+    cam = look_at(np.array([-0.05, 0.0, 0.45]), hand[:3, 3])
+    return hand, cam, _scene(hand, cam, (BACK_ID,))
+
+
 def test_view_geometry_of_a_marker_facing_the_camera() -> None:
     cam = np.eye(4)
     marker = np.eye(4)
@@ -33,13 +43,8 @@ def test_view_geometry_of_a_marker_facing_the_camera() -> None:
 
 
 def test_marker_pose_recovered_from_a_painted_image() -> None:
-    hand = np.eye(4)
-    # The back marker's normal is the hand's +y: turn it up, towards the camera above (view angle 38 deg;
-    # some orientations fall into IPPE's two-fold ambiguity at this size, a flip the estimator's gate catches).
-    hand[:3, :3] = so3_exp(np.array([0.6, -0.2, 0.4])) @ so3_exp(np.array([np.pi / 2, 0.0, 0.0]))
-    hand[:3, 3] = [-0.25, 0.15, 0.05]
-    cam = look_at(np.array([-0.05, 0.0, 0.45]), hand[:3, 3])
-    image = _scene(hand, cam, (BACK_ID,))
+    # View angle 38 deg; some orientations fall into IPPE's two-fold ambiguity at this size (next test).
+    hand, cam, image = _back_marker_from_above(np.array([0.6, -0.2, 0.4]))
     det = MarkerDetector(icub_hand_layout().length)
     markers = det.detect(image, INTRINSICS)
     assert [m.marker_id for m in markers] == [BACK_ID]
@@ -101,11 +106,7 @@ def test_noise_model_values_and_fit() -> None:
 def test_an_ambiguous_single_marker_offers_the_right_pose_as_its_alternative() -> None:
     # This orientation falls into IPPE's two-fold ambiguity: the best-reprojecting solution is the mirror
     # image (tens of degrees off), the second one is the truth; the estimate carries both.
-    hand = np.eye(4)
-    hand[:3, :3] = so3_exp(np.array([0.3, -0.2, 0.4])) @ so3_exp(np.array([np.pi / 2, 0.0, 0.0]))
-    hand[:3, 3] = [-0.25, 0.15, 0.05]
-    cam = look_at(np.array([-0.05, 0.0, 0.45]), hand[:3, 3])
-    image = _scene(hand, cam, (BACK_ID,))
+    hand, cam, image = _back_marker_from_above(np.array([0.3, -0.2, 0.4]))
     layout = icub_hand_layout()
     est = estimate_hand(MarkerDetector(layout.length).detect(image, INTRINSICS), cam, layout, MarkerNoise())
     assert not isinstance(est, str)

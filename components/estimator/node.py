@@ -38,7 +38,7 @@ from common.runtime import (
     serve_inbox,
 )
 from components.estimator.core import EKF, EKFConfig, initial_covariance
-from components.estimator.refine import RefineResult, consecutive_gated, reanchor, refine
+from components.estimator.refine import RefineResult, maybe_reanchor, refine
 
 log = logging.getLogger("bodyschema.estimator")
 
@@ -101,11 +101,9 @@ class EstimatorService:
         self.defer_persist = False
         self._unsynced = False
         try:
-            self.state_every = int(settings.get("state_every", 10))
+            self.state_every = int(settings["state_every"])
         except (TypeError, ValueError):
-            raise ConfigError(
-                f"state_every must be an integer, not {str(settings.get('state_every'))[:40]!r}"
-            ) from None
+            raise ConfigError(f"state_every must be an integer, not {str(settings['state_every'])[:40]!r}") from None
         if not 1 <= self.state_every <= 10_000:
             raise ConfigError(f"state_every must be in 1..10000, not {self.state_every}")
         self._journal: Any = None
@@ -123,12 +121,14 @@ class EstimatorService:
         self.latest = self._estimate().encode()
 
     # -- state ------------------------------------------------------------------------------------------
-    # The checkpoint is two files: a small state file rewritten atomically after every sample, and a
-    # journal of the samples with one line appended per sample (rewriting every sample each time would
-    # cost O(samples) per update). The state's last_seq says how many journal lines are valid. The journal
-    # line is fsynced before the state is replaced; the state is not fsynced: after a power loss the
-    # previous state may come back with a journal line too many, which loading drops, and the sample is
-    # applied again when the planner re-sends it (every decision and observation is deterministic).
+    # The checkpoint is two files: a journal of the samples, one line appended per sample before its
+    # estimate is published (rewriting every sample each time would cost O(samples) per update), and a
+    # small state file rewritten atomically every ``state_every`` samples and at the end. The state's
+    # last_seq says how many journal lines it covers; loading re-applies the lines after them, which gives
+    # the same estimates again (every update is deterministic). The journal is fsynced in a background
+    # thread and the state not at all: a killed process loses nothing (the page cache survives it). After a
+    # power loss the state may have reached the disk while journal lines it covers did not; loading then
+    # refuses the checkpoint with a one-line error rather than resume from an inconsistent one.
     @property
     def journal_path(self) -> Path | None:
         return None if self.state_path is None else self.state_path.with_suffix(".samples.jsonl")
@@ -146,10 +146,7 @@ class EstimatorService:
             self.seqs = [int(v) for v in state["seqs"]]
             journal = self.journal_path
             assert journal is not None
-            lines, tail = (
-                runfile.read_journal(journal, len(self.seqs)),
-                runfile.read_journal_tail(journal, len(self.seqs)),
-            )
+            lines, tail = runfile.read_journal(journal, len(self.seqs))
             record = runfile.from_json({**state["run"], "samples": lines})
             self.samples = record.samples
             # Re-anchoring can change earlier verdicts: the state holds the current ones.
@@ -309,10 +306,9 @@ class EstimatorService:
             self.samples.append(sample)
             self.accepted.append(accepted)
             self.reasons.append(reason)
-            every = self.ekf.config.reanchor_after
-            if every and self.ekf.config.gate_probability is not None and consecutive_gated(self.reasons) >= every:
-                log.warning("%d samples in a row refused: re-anchoring on the batch solution", every)
-                reanchor(self.ekf, self.x0, self.p0, self.samples, self.accepted, self.reasons)
+            if maybe_reanchor(self.ekf, self.x0, self.p0, self.samples, self.accepted, self.reasons):
+                every = self.ekf.config.reanchor_after
+                log.warning("%d samples in a row refused: re-anchored on the batch solution", every)
         return accepted, reason, sample
 
     def handle(self, obs: HandObservation) -> tuple[bytes | None, str]:

@@ -175,3 +175,14 @@ def reanchor(ekf: EKF, x0: Array, p0: Array, samples: list[Sample], accepted: li
     # The counters follow the verdicts: a sample the batch takes back counts as an update again.
     ekf.n_updates = sum(accepted)
     ekf.n_rejected = len(accepted) - ekf.n_updates
+
+
+def maybe_reanchor(
+    ekf: EKF, x0: Array, p0: Array, samples: list[Sample], accepted: list[bool], reasons: list[str]
+) -> bool:
+    """:func:`reanchor` when the gate has refused ``config.reanchor_after`` samples in a row; whether it did."""
+    every = ekf.config.reanchor_after
+    if not every or ekf.config.gate_probability is None or consecutive_gated(reasons) < every:
+        return False
+    reanchor(ekf, x0, p0, samples, accepted, reasons)
+    return True

@@ -208,14 +208,13 @@ def prediction_state(
 
 def fixation_point(
     model: RobotModel, x: Array, p: Array, q: Array, nominal: RobotModel, max_std_m: float = 0.02
-) -> tuple[Array, str]:
+) -> Array:
     """Where the eye should look for the hand at joints ``q``: the estimate's prediction, once it is good.
 
     While the filter's own 1-sigma uncertainty of the predicted hand position exceeds ``max_std_m`` (at the
     start the initial error is tens of centimetres, more than the image spans), the robot's nominal model
     (its factory kinematics) is the better guess; the thesis's gaze controller uses it throughout.
-    Returns the point and which model gave it.
     """
-    if hand_position_std(model, x, p, q) <= max_std_m:
-        return model.fk(q[None], x)[0, :3, 3], "estimate"
-    return nominal.fk(q[None])[0, :3, 3], "nominal"
+    if prediction_state(model, x, p, q, nominal, max_std_m) is None:
+        return model.fk(q[None], x)[0, :3, 3]
+    return nominal.fk(q[None])[0, :3, 3]

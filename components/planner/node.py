@@ -173,7 +173,7 @@ class PlannerService:
         seq = est.seq + 1
         decision = plan(self.model, cost, est.q, self.config, run_start.planner_rng(self.seed, 0, seq))
         if self.graphical:
-            fixation, _ = fixation_point(self.model, est.x, est.P, decision.q, self.nominal)
+            fixation = fixation_point(self.model, est.x, est.P, decision.q, self.nominal)
         else:
             poses, _ = kernels.pose_jacobian_batch(decision.q[None], est.x, self.model.base, self.model.tool)
             fixation = poses[0, :3, 3]

@@ -72,6 +72,11 @@ class HeadKinematics:
         return np.asarray(self.data.oMf[self.frame_id].homogeneous, dtype=float)
 
 
+def eye_in_root(t_root_head: Array, eye: str = "right") -> Array:
+    """Centre of ``eye`` in the root frame, given the head link's pose."""
+    return t_root_head[:3, :3] @ EYE_IN_HEAD[eye] + t_root_head[:3, 3]
+
+
 def look_rotation(forward: Array, up: Array) -> Array:
     """Camera -> root rotation (OpenCV axes) looking along ``forward`` with image-up near ``up``."""
     z = forward / np.linalg.norm(forward)
@@ -88,11 +93,6 @@ class GazeController:
     def __init__(self, head: HeadKinematics | None = None, eye_range: EyeRange = EyeRange()) -> None:
         self.head = head or HeadKinematics()
         self.eye_range = eye_range
-        self.neck = np.zeros(3)
-
-    def eye_position(self, neck: Array, eye: str = "right") -> Array:
-        t = self.head.head_pose(neck)
-        return t[:3, :3] @ EYE_IN_HEAD[eye] + t[:3, 3]
 
     def fixate(self, point: Array, eye: str = "right") -> Gaze:
         """The gaze that looks at ``point`` (root frame, metres) with ``eye``."""
@@ -102,19 +102,17 @@ class GazeController:
         def residual(v: Array) -> Array:
             neck = np.array([v[0], 0.0, v[1]])
             t = self.head.head_pose(neck)
-            eye_pos = t[:3, :3] @ EYE_IN_HEAD[eye] + t[:3, 3]
-            to_point = point - eye_pos
-            return t[:3, :3] @ FORWARD_IN_HEAD - to_point / max(np.linalg.norm(to_point), 1e-9)
+            to_point = point - eye_in_root(t, eye)
+            return t[:3, :3] @ FORWARD_IN_HEAD - to_point / max(float(np.linalg.norm(to_point)), 1e-9)
 
         # From the neutral neck every time, not from the last solution: the same point gives the same gaze
         # whatever was looked at before (a restarted or replayed simulator renders identical frames).
         start = np.clip(np.zeros(2), lo, hi)
         sol = least_squares(residual, start, bounds=(lo, hi), xtol=1e-10, ftol=1e-10, max_nfev=50)
         neck = np.array([sol.x[0], 0.0, sol.x[1]])
-        self.neck = neck
         t_head = self.head.head_pose(neck)
         rot = t_head[:3, :3]
-        eye_pos = rot @ EYE_IN_HEAD[eye] + t_head[:3, 3]
+        eye_pos = eye_in_root(t_head, eye)
         # The remaining turn, in the head frame: version about the head's up, tilt about its side.
         d = rot.T @ (point - eye_pos)
         fwd, up = FORWARD_IN_HEAD, UP_IN_HEAD
@@ -135,6 +133,4 @@ class GazeController:
 
 def neutral_eye_position(eye: str = "right", head: HeadKinematics | None = None) -> Array:
     """The eye centre with the neck at zero: the planner's fixed viewpoint for predicting the noise."""
-    h = head or HeadKinematics()
-    t = h.head_pose(np.zeros(3))
-    return t[:3, :3] @ EYE_IN_HEAD[eye] + t[:3, 3]
+    return eye_in_root((head or HeadKinematics()).head_pose(np.zeros(3)), eye)

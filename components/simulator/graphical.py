@@ -61,8 +61,7 @@ class GraphicalSimulator:
 
     def capture(self, q: Array, fixation: Array) -> Frame:
         """Move the arm to ``q`` (clipped into its limits), fixate ``fixation`` and render the eye's view."""
-        self.scene.set_arm(q)
-        gaze = self.gaze.fixate(fixation, self.config.eye)
+        gaze = self.gaze.fixate(fixation, self.config.eye)  # Pinocchio's head: the scene is posed once, below
         self.scene.set_arm(q, gaze.neck)
         pixels = self.scene.render(gaze.t_root_cam, self.config.eye)
         return Frame(pixels, gaze.t_root_cam, self.config.camera.intrinsics, gaze, self.scene.hand_pose())

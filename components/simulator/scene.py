@@ -22,7 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from common.robots import RIGHT_ARM_JOINTS
-from common.rotations import so3_exp
+from common.rotations import matrix_from_rpy, rpy_from_matrix, so3_exp
 from common.urdf_dh import icub_urdf_path
 from components.vision.core import DICTIONARY, MarkerLayout
 
@@ -83,8 +83,8 @@ def _clean_urdf_text(text: str, mesh_root: Path) -> str:
     # (+90 deg about x) goes into every visual origin instead.
     def turn_visual(m: re.Match[str]) -> str:
         rpy = np.array([float(v) for v in m.group(2).split()])
-        rot = rpy_matrix(rpy) @ so3_exp(np.array([np.pi / 2, 0.0, 0.0]))
-        return m.group(1) + " ".join(f"{v:.9g}" for v in matrix_rpy(rot)) + '"'
+        rot = matrix_from_rpy(rpy) @ so3_exp(np.array([np.pi / 2, 0.0, 0.0]))
+        return m.group(1) + " ".join(f"{v:.9g}" for v in rpy_from_matrix(rot)) + '"'
 
     return re.sub(r'(<visual>\s*<origin xyz="[^"]*" rpy=")([^"]*)"', turn_visual, text)
 
@@ -122,23 +122,9 @@ def hand_frame_offset(urdf_text: str) -> Array:
     if m is None:
         raise ValueError("r_hand_dh_frame_fixed_joint not in the URDF")
     t = np.eye(4)
-    t[:3, :3] = rpy_matrix(np.array([float(v) for v in m.group(2).split()]))
+    t[:3, :3] = matrix_from_rpy([float(v) for v in m.group(2).split()])
     t[:3, 3] = [float(v) for v in m.group(1).split()]
     return t
-
-
-def rpy_matrix(rpy: Array) -> Array:
-    """URDF roll-pitch-yaw (fixed axes x, y, z) as a rotation matrix."""
-    r, p, y = rpy
-    return so3_exp(np.array([0, 0, y])) @ so3_exp(np.array([0, p, 0])) @ so3_exp(np.array([r, 0, 0]))
-
-
-def matrix_rpy(rot: Array) -> Array:
-    """Inverse of :func:`rpy_matrix` (pitch in [-90, 90] deg)."""
-    pitch = np.arcsin(np.clip(-rot[2, 0], -1.0, 1.0))
-    if abs(rot[2, 0]) > 1.0 - 1e-12:  # gimbal lock: roll and yaw share one axis
-        return np.array([0.0, pitch, np.arctan2(-rot[0, 1], rot[1, 1])])
-    return np.array([np.arctan2(rot[2, 1], rot[2, 2]), pitch, np.arctan2(rot[1, 0], rot[0, 0])])
 
 
 def marker_texture(marker_id: int, side: int) -> NDArray[np.uint8]:

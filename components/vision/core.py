@@ -16,7 +16,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from common.noise import MarkerNoise, view_geometry
+from common.noise import MarkerNoise, pose_covariance_diagonal, view_geometry
 from common.rotations import so3_exp, so3_log
 
 Array = NDArray[np.float64]
@@ -110,9 +110,13 @@ def estimate_hand(
     usable = [m for m in markers if m.marker_id in layout.markers and m.reprojection_px <= max_reproj_px]
     if not usable:
         return "no hand marker visible" if not markers else "no usable hand marker"
+
+    def hand_pose(m: MarkerPose, t_cam_marker: Array) -> Array:
+        return t_root_cam @ t_cam_marker @ np.linalg.inv(layout.markers[m.marker_id])
+
     poses, var_p, var_r = [], [], []
     for m in usable:
-        t_root_hand = t_root_cam @ m.t_cam_marker @ np.linalg.inv(layout.markers[m.marker_id])
+        t_root_hand = hand_pose(m, m.t_cam_marker)
         vp, vr = noise.variances(np.array(m.r), np.array(m.phi_deg))
         poses.append(t_root_hand)
         var_p.append(float(vp))
@@ -125,13 +129,9 @@ def estimate_hand(
     fused = np.eye(4)
     fused[:3, :3] = so3_exp(delta) @ ref
     fused[:3, 3] = position
-    cov = np.zeros((6, 6))
-    cov[:3, :3] = np.eye(3) / wp.sum()
-    cov[3:, 3:] = np.eye(3) / wr.sum()
-    alternatives: list[Array] = []
+    cov = pose_covariance_diagonal(1.0 / wp.sum(), 1.0 / wr.sum())
     alt = usable[0].t_cam_marker_alt
-    if len(usable) == 1 and alt is not None:
-        alternatives.append(t_root_cam @ alt @ np.linalg.inv(layout.markers[usable[0].marker_id]))
+    alternatives = [hand_pose(usable[0], alt)] if len(usable) == 1 and alt is not None else []
     return HandEstimate(fused, cov, usable, alternatives)
 
 
