@@ -23,7 +23,8 @@ from common.observation import Observation, Sample
 from common.rotations import so3_exp
 from common.run_start import RunStart
 from components.estimator.core import EKF, EKFConfig, PriorKind, initial_covariance
-from components.estimator.refine import identifiability, maybe_reanchor, refine
+from components.estimator.online import OnlineEstimator
+from components.estimator.refine import identifiability, refine
 from components.planner.core import (
     ACost,
     PlannerConfig,
@@ -109,6 +110,7 @@ class CalibrationRun:
     p0: Array
     ekf: EKF
     wall_s: float
+    estimator: OnlineEstimator | None = None
 
 
 def run_calibration(
@@ -258,7 +260,8 @@ def calibrate(config: RunConfig, planner: PlannerConfig, rep: int) -> Calibratio
     start = draw_start(config, rep)
     truth = start.truth
     p0 = initial_covariance(start.widths, config.prior)
-    ekf = EKF(truth, start.x0, p0, config.ekf)
+    estimator = OnlineEstimator(truth, start.x0, p0, config.ekf)
+    ekf = estimator.ekf
     sensor: GeometricSensor | GraphicalSensor
     sensor = GraphicalSensor(config, truth) if config.setting == "graphical" else GeometricSensor(config, truth, rep)
     noise = sensor.planner_noise()
@@ -273,15 +276,12 @@ def calibrate(config: RunConfig, planner: PlannerConfig, rep: int) -> Calibratio
     movement = 0.0
     misses = 0
     rows = [_row(0, truth, ekf, start, movement, weights, misses)]
-    samples: list[Sample] = []
-    accepted: list[bool] = []
-    reasons: list[str] = []
     for k in range(1, config.samples + 1):
         t0 = time.perf_counter()
         cost = ACost(
             truth,
             ekf.x,
-            ekf.P + ekf.Q,
+            ekf.P + np.diag(estimator.process_noise),  # the covariance the estimator's next update starts from
             weights,
             noise,
             planner.penalty_a,
@@ -296,18 +296,17 @@ def calibrate(config: RunConfig, planner: PlannerConfig, rep: int) -> Calibratio
         obs, miss_reason, timing = sensor.measure(q, ekf, k)
         occlusion.add(truth.normalise(q), obs is not None)
         t2 = time.perf_counter()
-        nis, rejected = float("nan"), 0
+        nis, rejected, event, reopened = float("nan"), 0, "", ""
         if obs is None:
             misses += 1
+            # recorded as the vision component's miss message carries it, so harness and shell runs agree
+            estimator.miss(Sample(q.copy(), Observation(np.zeros(3), np.eye(3), np.eye(6))), f"miss: {miss_reason}")
         else:
             if config.outlier_fraction:
                 obs = maybe_outlier(obs, config.outlier_fraction, np.random.default_rng([config.seed, rep, 3, k]))
-            result = ekf.step(q, obs)
-            samples.append(Sample(q.copy(), obs.choose(result.alternative)))
-            accepted.append(result.accepted)
-            reasons.append(result.reason)
-            nis, rejected = result.nis, int(not result.accepted)
-            maybe_reanchor(ekf, start.x0, p0, samples, accepted, reasons)
+            result = estimator.step(q, obs)
+            nis, rejected, event = result.nis, int(not result.accepted), result.event
+            reopened = "" if result.change is None else result.change.group
         t3 = time.perf_counter()
         row = _row(k, truth, ekf, start, movement, weights, misses)
         row.update(
@@ -317,11 +316,23 @@ def calibrate(config: RunConfig, planner: PlannerConfig, rep: int) -> Calibratio
             evaluations=decision.evaluations,
             nis=nis,
             rejected=rejected,
+            event=event,
+            reopened=reopened,
             miss="" if obs is not None else miss_reason,
             **timing,
         )
         rows.append(row)
-    return CalibrationRun(rows, samples, accepted, reasons, start, p0, ekf, time.perf_counter() - t_start)
+    return CalibrationRun(
+        rows,
+        estimator.samples,
+        estimator.accepted,
+        estimator.reasons,
+        start,
+        p0,
+        ekf,
+        time.perf_counter() - t_start,
+        estimator,
+    )
 
 
 def _row(
@@ -333,7 +344,7 @@ def _row(
         "movement_deg": movement,
         "pos_err_mm": pos,
         "ori_err_deg": ori,
-        "discarded": ekf.n_rejected + misses,  # samples that moved the arm but did not update the filter
+        "discarded": ekf.n_rejected,  # samples that moved the arm but did not update the filter (misses too)
         "misses": misses,
         "trace": float(np.sum(weights * np.diag(ekf.P))),
         "plan_ms": 0.0,

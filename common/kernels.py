@@ -518,9 +518,7 @@ def iterated_update_so3(
                 return x_prior, p_prior, nis, first, 1
         gain = ph_t @ s_inv
         x_next = x_prior + gain @ (residual + h @ (x_iter - x_prior))
-        if it + 1 == iterations:
-            x_iter = x_next
-            break
+        # Every Gauss-Newton step, the last one too, is halved while the MAP cost of the sample does not drop.
         dx = x_iter - x_prior
         cost_now = residual @ cov_inv @ residual + dx @ p_inv @ dx
         step = x_next - x_iter
@@ -533,13 +531,37 @@ def iterated_update_so3(
             r_try, h_try = so3_residual(q, x_iter + step, base, tool, position, rotation)
         x_iter = x_iter + step
         residual, h = r_try, h_try
-        if np.abs(step).max() < 1e-12:
+        if it + 1 == iterations or np.abs(step).max() < 1e-12:
             break
     gain = p_prior @ h.T @ np.linalg.inv(h @ p_prior @ h.T + cov)
     ikh = np.eye(n) - gain @ h
     p_new = ikh @ p_prior @ ikh.T + gain @ cov @ gain.T
     p_new = 0.5 * (p_new + p_new.T)
     return x_iter, p_new, nis, first, 0
+
+
+@njit(cache=True)
+def normal_equations_so3(
+    qs: Array, x: Array, base: Array, tool: Array, positions: Array, rotations: Array, cov_invs: Array
+) -> tuple[Array, Array, float]:
+    """Gauss-Newton normal equations of many samples at ``x`` with the so3 residual ``r = z - h(x)``.
+
+    Returns ``(sum H^T R^-1 H, sum H^T R^-1 r, sum r^T R^-1 r)``: one compiled pass over the samples
+    instead of one Python call per sample, which is what lets the smoother re-linearise a window of a
+    few hundred samples in about a millisecond.
+    """
+    n = x.shape[0]
+    jtj = np.zeros((n, n))
+    jtr = np.zeros(n)
+    cost = 0.0
+    for i in range(qs.shape[0]):
+        r, h = so3_residual(qs[i], x, base, tool, positions[i], rotations[i])
+        wh = cov_invs[i] @ h
+        wr = cov_invs[i] @ r
+        jtj += h.T @ wh
+        jtr += h.T @ wr
+        cost += r @ wr
+    return jtj, jtr, cost
 
 
 def warm_up() -> None:
@@ -564,6 +586,7 @@ def warm_up() -> None:
     iterated_update_so3(
         model.x, p, q[0], model.base, model.tool, poses[0, :3, 3], poses[0, :3, :3], cov[0], 2, 1e9, r0, h0
     )
+    normal_equations_so3(q, model.x, model.base, model.tool, poses[:, :3, 3], poses[:, :3, :3], cov)
 
 
 if __name__ == "__main__":

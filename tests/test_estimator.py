@@ -90,9 +90,9 @@ def test_random_with_iterated_ekf_reaches_5mm_5deg_after_50_samples() -> None:
 
 
 def test_single_step_ekf_is_worse_than_iterated_from_large_errors() -> None:
-    # The filters alone: no gate, hence no re-anchoring on the batch solution either.
-    plain = RunConfig(samples=30, seed=1, ekf=EKFConfig(iterations=1, gate_probability=None))
-    iterated = RunConfig(samples=30, seed=1, ekf=EKFConfig(iterations=5, gate_probability=None))
+    # The thesis filters alone (the smoother re-solves the batch): no gate, hence no re-anchoring either.
+    plain = RunConfig(samples=30, seed=1, ekf=EKFConfig(estimator="ekf", iterations=1, gate_probability=None))
+    iterated = RunConfig(samples=30, seed=1, ekf=EKFConfig(estimator="ekf", iterations=5, gate_probability=None))
     p = np.median([run_calibration(plain, PlannerConfig(method="random"), r)[-1]["pos_err_mm"] for r in range(4)])
     i = np.median([run_calibration(iterated, PlannerConfig(method="random"), r)[-1]["pos_err_mm"] for r in range(4)])
     assert i < p

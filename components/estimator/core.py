@@ -34,12 +34,20 @@ from common.rotations import angle_axis_from_matrix, left_jacobian_inv, right_ja
 Array = NDArray[np.float64]
 Residual = Literal["so3", "angle_axis"]
 PriorKind = Literal["diagonal", "thesis"]
+EstimatorKind = Literal["smoother", "ekf"]
+ESTIMATORS: tuple[str, ...] = ("smoother", "ekf")
 
 
 @dataclass(frozen=True)
 class EKFConfig:
-    """Filter settings. ``process_var`` is sigma_Q^2 of (3.24) in SI units (m^2, rad^2)."""
+    """Filter settings. ``process_var`` is sigma_Q^2 of (3.24) in SI units (m^2, rad^2).
 
+    ``estimator`` picks the online estimator (:mod:`components.estimator.online`): ``smoother`` (the
+    default: no process noise while stationary, a re-linearised window, change detection) or ``ekf``, the
+    thesis's filter with the fixed process noise ``process_var``. ``process_var`` is the thesis filter's.
+    """
+
+    estimator: EstimatorKind = "smoother"
     residual: Residual = "so3"
     iterations: int = 5
     process_var: float = 1e-7  # lengths, m^2 per sample
@@ -49,8 +57,32 @@ class EKFConfig:
     inflate_probability: float | None = None  # e.g. 0.99: beyond that quantile, scale R by NIS / threshold
     sigma_axis: float = 0.08  # angle_axis residual only: R of the axis components (3.21)
     sigma_angle: float = float(np.radians(5.0))  # angle_axis residual only: R of the angle
+    # The smoother: samples kept for re-linearisation, re-solved after every sample up to ``warm_up``
+    # accepted ones, then every ``relinearise_every``; the change detector's false-alarm probability per
+    # sample (0: off) and how many observations in a row must exceed its threshold; a second change of the
+    # same parameters within ``drift_horizon`` samples is a drift.
+    window: int = 150
+    warm_up: int = 50
+    relinearise_every: int = 5
+    detect_false_alarm: float = 1e-4
+    detect_run: int = 3
+    drift_horizon: int = 60
 
     def __post_init__(self) -> None:
+        if self.estimator not in ESTIMATORS:
+            raise ValueError(f"estimator must be one of {ESTIMATORS}, not {self.estimator!r}")
+        for name, low, high in (
+            ("window", 10, 100_000),
+            ("warm_up", 0, 100_000),
+            ("relinearise_every", 1, 10_000),
+            ("detect_run", 1, 50),
+            ("drift_horizon", 0, 100_000),
+        ):
+            value = getattr(self, name)
+            if not low <= value <= high:
+                raise ValueError(f"{name} must be in {low}..{high}, not {value}")
+        if not 0.0 <= self.detect_false_alarm < 1.0:
+            raise ValueError(f"detect_false_alarm must be in [0, 1), not {self.detect_false_alarm}")
         if self.residual not in ("so3", "angle_axis"):
             raise ValueError(f"residual must be 'so3' or 'angle_axis', not {self.residual!r}")
         if not 1 <= self.iterations <= 50:
@@ -205,11 +237,8 @@ class EKF:
                 return UpdateResult(False, "innovation covariance is singular")
             gain = ph_t @ s_inv
             x_next = x_prior + gain @ (residual + h @ (x_iter - x_prior))
-            if it + 1 == self.config.iterations:
-                x_iter = x_next
-                break
-            # Gauss-Newton step on the MAP cost of this sample; halve it while the cost does not drop.
-            # (The measurement covariance is the same at every linearisation point of one sample.)
+            # Gauss-Newton step on the MAP cost of this sample (the last one too); halve it while the cost
+            # does not drop. (The measurement covariance is the same at every linearisation point.)
             if p_inv is None or cov_inv is None:
                 p_inv = np.asarray(np.linalg.inv(p_prior), dtype=float)
                 cov_inv = np.asarray(np.linalg.inv(cov), dtype=float)
@@ -226,7 +255,7 @@ class EKF:
                 cov_try = cov_try * scale
             x_iter = x_iter + step
             residual, h, cov = r_try, h_try, cov_try
-            if np.abs(step).max() < 1e-12:
+            if it + 1 == self.config.iterations or np.abs(step).max() < 1e-12:
                 break
         gain = p_prior @ h.T @ np.linalg.inv(h @ p_prior @ h.T + cov)
         ikh = np.eye(x_prior.size) - gain @ h

@@ -1,0 +1,456 @@
+"""The online estimator: every sample in, an estimate as good as the data allows out, and changes followed.
+
+Two estimators share this class, selected by ``EKFConfig.estimator``:
+
+- ``ekf``: the thesis's filter (3.14-3.24) with a fixed process noise Q, kept as the reference. A fixed Q
+  is the wrong tool for an arm that is stationary most of the time: large enough to follow a change it
+  caps the accuracy (about 2 mm from 50 samples on with Q = 1e-7); zero, it cannot follow anything.
+- ``smoother`` (the default): no process noise while the arm is stationary, and the linearisation errors
+  of the filter removed by re-solving the MAP problem of a window of recent samples on top of a Gaussian
+  *anchor* that summarises the older ones (a fixed-lag smoother with marginalisation, as iSAM2 or a
+  sliding-window VIO back end does). Early samples are linearised far from the answer (the Table 5.2
+  start is ~27 cm off at the hand); re-solving them around the current estimate is what makes the online
+  estimate equal the batch MAP, and marginalising the oldest ones keeps the cost bounded. A change
+  detector (:mod:`components.estimator.detector`) watches the normalised innovations; when it fires, the
+  parameters the change explains best (Bayesian evidence over parameter groups) get their prior covariance
+  back and the samples since the onset are re-solved on that re-opened anchor. A second change of the same
+  parameters soon after is taken as a drift: those parameters then get a random-walk process noise sized
+  from the detected rate.
+
+Both keep every sample's verdict (a :class:`Status`, plus a reason for people), refuse outliers with the
+chi-square gate, and re-anchor (re-solve the window from its anchor) when the gate refuses samples in a
+row that no change explains.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+from enum import StrEnum
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from common import dh, kernels
+from common.observation import Observation, Sample
+from common.robots import RobotModel
+from components.estimator import detector
+from components.estimator.core import EKF, EKFConfig
+from components.estimator.refine import refine
+
+Array = NDArray[np.float64]
+
+
+class Status(StrEnum):
+    """What became of a sample: the filter's logic reads this, people read the reason beside it."""
+
+    ACCEPTED = "accepted"
+    GATED = "gated"  # the chi-square gate refused it at its update
+    REFUSED = "refused"  # a batch re-solve (re-anchoring, a change) found it beyond the gate
+    INVALID = "invalid"  # unusable input, or an update that would break the state
+    MISS = "miss"  # nothing was observed (no marker visible)
+
+
+@dataclass(frozen=True)
+class ChangeEvent:
+    """A detected change: when it was detected, where it began, which parameters were re-opened."""
+
+    detected_at: int  # index of the sample that made the detector fire (0-based, in ``samples``)
+    onset: int  # index of the first sample the change is thought to explain
+    params: tuple[int, ...]  # the re-opened parameters (indices into the DH state)
+    group: str  # their name, e.g. "offset 4" or "link 3"
+    drift: bool = False  # a repeat on the same parameters: they now carry a random-walk process noise
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "detected_at": self.detected_at,
+            "onset": self.onset,
+            "params": list(self.params),
+            "group": self.group,
+            "drift": self.drift,
+        }
+
+    @classmethod
+    def from_json(cls, d: dict[str, Any]) -> ChangeEvent:
+        return cls(
+            int(d["detected_at"]),
+            int(d["onset"]),
+            tuple(int(p) for p in d["params"]),
+            str(d["group"]),
+            bool(d.get("drift", False)),
+        )
+
+
+@dataclass
+class StepResult:
+    """What one sample did to the estimator."""
+
+    accepted: bool
+    status: Status
+    reason: str = ""
+    nis: float = float("nan")
+    alternative: int = -1
+    event: str = ""  # "" | "reanchored" | "change" | "relinearised"
+    change: ChangeEvent | None = None
+
+
+def status_from_reason(reason: str, accepted: bool) -> Status:
+    """The status of a sample written before statuses were recorded (older run files and journals)."""
+    if accepted:
+        return Status.ACCEPTED
+    if reason.startswith("miss"):
+        return Status.MISS
+    if reason.startswith("gated in re-anchoring") or reason.startswith("refused"):
+        return Status.REFUSED
+    if reason.startswith("gated"):
+        return Status.GATED
+    return Status.INVALID
+
+
+def _empty() -> list[Any]:
+    return []
+
+
+@dataclass
+class _Window:
+    """The smoother's Gaussian anchor (older samples, marginalised) and where the window of samples begins."""
+
+    x: Array
+    info: Array
+    start: int = 0
+    since_solve: int = 0
+    snapshots: deque[tuple[int, Array, Array]] = field(default_factory=lambda: deque(maxlen=detector.MAX_BACK + 2))
+
+
+class OnlineEstimator:
+    """One run's estimator: the filter, the record of every sample and the verdicts, changes detected."""
+
+    def __init__(self, model: RobotModel, x0: Array, p0: Array, config: EKFConfig, compiled: bool = True) -> None:
+        self.ekf = EKF(model, x0, p0, config, compiled)
+        self.config = config
+        self.x0, self.p0 = np.array(x0, dtype=float), np.array(p0, dtype=float)
+        self.samples: list[Sample] = []
+        self.accepted: list[bool] = []
+        self.reasons: list[str] = []
+        self.statuses: list[Status] = []
+        self.nis: list[float] = []
+        self.changes: list[ChangeEvent] = _empty()
+        self.smoother = config.estimator == "smoother"
+        if self.smoother:
+            self.ekf.Q = np.zeros_like(self.ekf.P)  # stationary until a drift is detected
+        self.window = _Window(self.x0.copy(), np.linalg.inv(self.p0))
+        self.groups = detector.parameter_groups(self.x0.size // dh.PARAMS_PER_LINK)
+        self._threshold = detector.run_threshold(config.detect_false_alarm, config.detect_run)
+
+    # -- what the rest of the system reads ---------------------------------------------------------------
+    @property
+    def x(self) -> Array:
+        return self.ekf.x
+
+    @property
+    def P(self) -> Array:  # noqa: N802 (the filter's own name for it)
+        return self.ekf.P
+
+    @property
+    def process_noise(self) -> Array:
+        """The diagonal Q the next predict step adds: what the planner must add to P to plan as we update."""
+        return np.diag(self.ekf.Q).copy()
+
+    @property
+    def n_updates(self) -> int:
+        return self.ekf.n_updates
+
+    @property
+    def n_rejected(self) -> int:
+        return self.ekf.n_rejected
+
+    def accepted_samples(self) -> list[Sample]:
+        return [s for s, ok in zip(self.samples, self.accepted, strict=True) if ok]
+
+    # -- samples ------------------------------------------------------------------------------------------
+    def miss(self, sample: Sample, reason: str) -> StepResult:
+        """Nothing was seen: the filter stays as it was (no predict step either); the sample is recorded."""
+        self.ekf.n_rejected += 1
+        self._record(sample, False, reason, Status.MISS, float("nan"))
+        return StepResult(False, Status.MISS, reason)
+
+    def step(self, q: Array, obs: Observation) -> StepResult:
+        """Predict, update (with the IPPE alternative the filter predicts best), then detect and re-solve."""
+        if self.smoother:
+            self.window.snapshots.append((len(self.samples), self.ekf.x.copy(), self.ekf.P.copy()))
+        result = self.ekf.step(q, obs)
+        sample = Sample(np.array(q, dtype=float), obs.choose(result.alternative))
+        if result.accepted:
+            status = Status.ACCEPTED
+        elif result.reason.startswith("gated"):
+            status = Status.GATED
+        else:
+            status = Status.INVALID
+        self._record(sample, result.accepted, result.reason, status, result.nis)
+        out = StepResult(result.accepted, status, result.reason, result.nis, result.alternative)
+        change = self._detect_change() if self.smoother and self.config.detect_false_alarm > 0 else None
+        if change is not None:
+            out.event, out.change = "change", change
+        elif self._gated_streak() >= self.config.reanchor_after > 0 and self.config.gate_probability is not None:
+            self.reanchor()
+            out.event = "reanchored"
+        elif self.smoother and self._solve_due():
+            self.relinearise()
+            out.event = "relinearised"
+        last = len(self.samples) - 1
+        out.accepted, out.status, out.reason = self.accepted[last], self.statuses[last], self.reasons[last]
+        return out
+
+    def _record(self, sample: Sample, accepted: bool, reason: str, status: Status, nis: float) -> None:
+        self.samples.append(sample)
+        self.accepted.append(accepted)
+        self.reasons.append(reason)
+        self.statuses.append(status)
+        self.nis.append(float(nis))
+
+    def _gated_streak(self) -> int:
+        """Observations the gate refused in a row, the latest last; misses neither count nor break it.
+
+        Only the gate's own refusals count, not the samples a batch re-solve refused, so one re-anchoring
+        cannot set off the next.
+        """
+        n = 0
+        for status in reversed(self.statuses):
+            if status is Status.MISS:
+                continue
+            if status is not Status.GATED:
+                break
+            n += 1
+        return n
+
+    # -- the smoother -------------------------------------------------------------------------------------
+    def _solve_due(self) -> bool:
+        """Every sample while the window is young (the estimate still moves), then every few samples."""
+        if np.any(self.ekf.Q):  # a drift is being followed: the filter's random walk, not a static batch
+            return False
+        self.window.since_solve += 1
+        in_window = sum(self.accepted[self.window.start :])
+        return in_window <= self.config.warm_up or self.window.since_solve >= self.config.relinearise_every
+
+    def _window_indices(self, judged: bool) -> list[int]:
+        """The window's samples: the accepted ones, or (``judged``) every observation to judge again."""
+        keep = (Status.ACCEPTED, Status.GATED, Status.REFUSED) if judged else (Status.ACCEPTED,)
+        return [i for i in range(self.window.start, len(self.samples)) if self.statuses[i] in keep]
+
+    def relinearise(self) -> None:
+        """Re-solve the window's MAP problem around the current estimate; marginalise the oldest samples."""
+        self.window.since_solve = 0
+        idx = self._window_indices(judged=False)
+        x, info = self._solve(idx, self.ekf.x)
+        if x is not None:
+            self.ekf.x, self.ekf.P = x, _inverse(info)
+        if len(idx) > self.config.window:
+            self._marginalise(idx[: max(1, self.config.window // 4)])
+
+    def _normal(self, idx: list[int], x: Array) -> tuple[Array, Array, float]:
+        """Normal equations of the samples ``idx`` at ``x`` (compiled for the so3 residual)."""
+        n = x.size
+        if not idx:
+            return np.zeros((n, n)), np.zeros(n), 0.0
+        if self.ekf.compiled and self.config.residual == "so3":
+            qs = np.array([self.samples[i].q for i in idx])
+            pos = np.array([self.samples[i].obs.position for i in idx])
+            rot = np.array([self.samples[i].obs.rotation for i in idx])
+            cinv = np.array([_inverse(self.samples[i].obs.covariance) for i in idx])
+            m = self.ekf.model
+            return kernels.normal_equations_so3(qs, x, m.base, m.tool, pos, rot, cinv)
+        jtj, jtr, cost = np.zeros((n, n)), np.zeros(n), 0.0
+        for i in idx:
+            r, h, cov = self.ekf.residual_and_jacobian(x, self.samples[i].q, self.samples[i].obs)
+            ci = _inverse(cov)
+            jtj += h.T @ ci @ h
+            jtr += h.T @ ci @ r
+            cost += float(r @ ci @ r)
+        return jtj, jtr, cost
+
+    def _solve(self, idx: list[int], x_start: Array, iterations: int = 8) -> tuple[Array | None, Array]:
+        """Gauss-Newton with step halving on the anchor + window cost; (solution or None, its information)."""
+        anchor = self.window
+        x = x_start.copy()
+        jtj, jtr, cost = self._normal(idx, x)
+        dxa = x - anchor.x
+        total = cost + float(dxa @ anchor.info @ dxa)
+        improved = False
+        for _ in range(iterations):
+            a = anchor.info + jtj
+            try:
+                step = np.linalg.solve(a, jtr - anchor.info @ dxa)
+            except np.linalg.LinAlgError:
+                break
+            for _ in range(8):
+                x_try = x + step
+                jtj_t, jtr_t, cost_t = self._normal(idx, x_try)
+                dxa_t = x_try - anchor.x
+                total_t = cost_t + float(dxa_t @ anchor.info @ dxa_t)
+                if total_t <= total:
+                    break
+                step = 0.5 * step
+            else:
+                break
+            converged = total - total_t <= 1e-9 * max(1.0, total)
+            x, jtj, jtr, dxa, total, improved = x_try, jtj_t, jtr_t, dxa_t, total_t, True
+            if converged or np.abs(step).max() < 1e-12:
+                break
+        if not np.all(np.isfinite(x)):
+            return None, anchor.info + jtj
+        return (x if improved else x_start.copy()), anchor.info + jtj
+
+    def _marginalise(self, idx: list[int]) -> None:
+        """Fold samples ``idx`` into the anchor, linearised at the current estimate (they leave the window)."""
+        x_bar = self.ekf.x
+        jtj, jtr, _ = self._normal(idx, x_bar)
+        info = self.window.info + jtj
+        self.window.x = np.linalg.solve(info, self.window.info @ self.window.x + jtr + jtj @ x_bar)
+        self.window.info = 0.5 * (info + info.T)
+        self.window.start = idx[-1] + 1
+
+    def reanchor(self) -> None:
+        """The gate refuses sample after sample and no change explains it: the filter went wrong.
+
+        Re-solve the window's observations on its anchor, dropping the worst beyond the gate, from the
+        anchor's mean and from the current estimate, and restart from the solution that keeps more samples
+        (on a tie the lower MAP cost); the samples it explains count as accepted again.
+        """
+        idx = self._window_indices(judged=True)
+        chosen = [self.samples[i] for i in idx]
+        p_anchor = _inverse(self.window.info)
+        results = []
+        for x_start in (self.window.x, self.ekf.x):
+            start = EKF(self.ekf.model, x_start.copy(), p_anchor, self.config)
+            results.append(refine(start, self.window.x, p_anchor, chosen, self.config.gate_threshold))
+        result = min(results, key=lambda r: (len(r.gated), r.cost_refined))
+        self.ekf.x, self.ekf.P = result.x_refined.copy(), result.covariance.copy()
+        self._rejudge(idx, {idx[j] for j in result.gated}, "gated in re-anchoring")
+
+    def _rejudge(self, idx: list[int], dropped: set[int], why: str) -> None:
+        """New verdicts for the observations ``idx`` after a batch re-solve; the counters follow them."""
+        for i in idx:
+            ok = i not in dropped
+            self.accepted[i] = ok
+            self.statuses[i] = Status.ACCEPTED if ok else Status.REFUSED
+            self.reasons[i] = "" if ok else why
+        self.ekf.n_updates = sum(self.accepted)
+        self.ekf.n_rejected = len(self.accepted) - self.ekf.n_updates
+        self.window.since_solve = 0
+
+    # -- changes ------------------------------------------------------------------------------------------
+    def _detect_change(self) -> ChangeEvent | None:
+        """Fire when the last observations' NIS all exceed the run threshold; then localise and re-open."""
+        obs_idx = [i for i, s in enumerate(self.statuses) if s is not Status.MISS and i >= self.window.start]
+        onset = detector.onset(obs_idx, self.nis, self._threshold, self.config.detect_run)
+        if onset is None:
+            return None
+        snap = next((s for s in self.window.snapshots if s[0] == onset), None)
+        if snap is None:
+            return None
+        _, x_ref, p_ref = snap
+        post = [i for i in obs_idx if i >= onset]
+        residuals = []
+        for i in post:
+            r, h, cov = self.ekf.residual_and_jacobian(x_ref, self.samples[i].q, self.samples[i].obs)
+            residuals.append((r, h, h @ p_ref @ h.T + cov))
+        best = detector.best_group(residuals, self.groups, self.p0)
+        if best is None:
+            return None
+        name, params, delta = best
+        drift = any(set(params) & set(c.params) and onset - c.onset <= self.config.drift_horizon for c in self.changes)
+        event = ChangeEvent(len(self.samples) - 1, onset, tuple(params), name, drift)
+        self.changes.append(event)
+        self._reopen(x_ref, p_ref, params, delta, onset, drift)
+        return event
+
+    def _reopen(self, x_ref: Array, p_ref: Array, params: list[int], delta: Array, onset: int, drift: bool) -> None:
+        """The anchor before the change, with the changed parameters' covariance back at the prior; re-solve."""
+        p = p_ref.copy()
+        p[params, :] = 0.0
+        p[:, params] = 0.0
+        p[np.ix_(params, params)] = self.p0[np.ix_(params, params)]
+        x = x_ref.copy()
+        x[params] += delta
+        if drift:
+            # A random walk sized by the rate the detected change implies over the samples since the last one.
+            last = next(c for c in reversed(self.changes[:-1]) if set(params) & set(c.params))
+            rate = np.abs(delta) / max(1, onset - last.onset)
+            q = np.diag(self.ekf.Q).copy()
+            q[params] = np.maximum(q[params], rate**2)
+            self.ekf.Q = np.diag(q)
+        self.window.x, self.window.info, self.window.start = x, _inverse(p), onset
+        idx = self._window_indices(judged=True)
+        self.ekf.x, self.ekf.P = x, p
+        sol, info = self._solve(idx, x)
+        dropped: set[int] = set()
+        if sol is not None:
+            gate = self.config.gate_threshold
+            # The samples of the window the re-opened model still cannot explain stay refused.
+            for i in idx:
+                r, _, cov = self.ekf.residual_and_jacobian(sol, self.samples[i].q, self.samples[i].obs)
+                if gate is not None and float(r @ np.linalg.solve(cov, r)) > gate:
+                    dropped.add(i)
+            if dropped:
+                sol, info = self._solve([i for i in idx if i not in dropped], sol)
+            if sol is not None:
+                self.ekf.x, self.ekf.P = sol, _inverse(info)
+        self._rejudge(idx, dropped, "refused after the change")
+
+    # -- checkpoints --------------------------------------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        """Everything but the samples (those are in the journal), to resume bit-identically."""
+        w = self.window
+        return {
+            "ekf": self.ekf.state_dict(),
+            "Q": np.diag(self.ekf.Q).tolist(),
+            "accepted": list(self.accepted),
+            "reasons": list(self.reasons),
+            "statuses": [s.value for s in self.statuses],
+            "nis": [None if math.isnan(v) else v for v in self.nis],
+            "changes": [c.to_json() for c in self.changes],
+            "anchor_x": w.x.tolist(),
+            "anchor_info": w.info.tolist(),
+            "window_start": w.start,
+            "since_solve": w.since_solve,
+            "snapshots": [[i, x.tolist(), p.tolist()] for i, x, p in w.snapshots],
+        }
+
+    def load_state_dict(self, state: dict[str, Any], samples: list[Sample]) -> None:
+        """Restore :meth:`state_dict` output with the journal's samples; refuses what does not fit."""
+        n = len(samples)
+        self.ekf.load_state_dict(state["ekf"])
+        q = np.array(state.get("Q", np.diag(self.ekf.Q)), dtype=float)
+        if q.shape != (self.x0.size,) or not np.all(np.isfinite(q)) or np.any(q < 0):
+            raise ValueError("checkpoint's process noise does not fit the model")
+        self.ekf.Q = np.diag(q)
+        self.samples = list(samples)
+        self.accepted = [bool(v) for v in state["accepted"]]
+        self.reasons = [str(v) for v in state["reasons"]]
+        statuses = state.get("statuses")
+        if statuses is None:
+            self.statuses = [status_from_reason(r, a) for r, a in zip(self.reasons, self.accepted, strict=True)]
+        else:
+            self.statuses = [Status(v) for v in statuses]
+        self.nis = [float("nan") if v is None else float(v) for v in state.get("nis", [None] * n)]
+        if not (len(self.accepted) == len(self.reasons) == len(self.statuses) == len(self.nis) == n):
+            raise ValueError("checkpoint's verdicts do not match its samples")
+        self.changes = [ChangeEvent.from_json(c) for c in state.get("changes", [])]
+        w = self.window
+        if "anchor_x" in state:
+            w.x = np.array(state["anchor_x"], dtype=float)
+            w.info = np.array(state["anchor_info"], dtype=float)
+            w.start, w.since_solve = int(state["window_start"]), int(state["since_solve"])
+            w.snapshots.clear()
+            for i, x, p in state["snapshots"]:
+                w.snapshots.append((int(i), np.array(x, dtype=float), np.array(p, dtype=float)))
+        if w.x.shape != self.x0.shape or w.info.shape != self.p0.shape or not 0 <= w.start <= n:
+            raise ValueError("checkpoint's window does not fit the model")
+
+
+def _inverse(a: Array) -> Array:
+    """The inverse of a symmetric positive definite matrix, symmetrised."""
+    inv = np.linalg.inv(a)
+    return np.asarray(0.5 * (inv + inv.T), dtype=float)
