@@ -18,6 +18,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from common import metrics, robots, run_start
+from common.changes import Change, changed_model
 from common.noise import NAIVE_REFERENCE, GeometricNoise, MarkerNoise, PredictedMarkerNoise
 from common.observation import Observation, Sample
 from common.rotations import so3_exp
@@ -65,6 +66,9 @@ class RunConfig:
     occlusion: bool = True
     occlusion_length: float = 0.2
     wear_seed: int | None = None
+    # The true arm changes from sample ``change.at`` on (common.changes); repetition ``rep`` of an experiment
+    # uses seed ``change.seed + rep``. The errors are measured against the arm as it is at each sample.
+    change: Change | None = None
 
     def __post_init__(self) -> None:
         if self.setting not in ("geometric", "graphical"):
@@ -83,6 +87,13 @@ class RunConfig:
             raise ValueError("initial error widths must be >= 0")
         if not 0.0 <= self.outlier_fraction < 1.0:
             raise ValueError(f"outlier_fraction must be in [0, 1), not {self.outlier_fraction}")
+        if self.change is not None and self.change.at > self.samples:
+            raise ValueError(f"the change at sample {self.change.at} is beyond the run's {self.samples} samples")
+
+
+def run_change(config: RunConfig, rep: int) -> Change | None:
+    """The change of repetition ``rep``: the configured one with seed ``seed + rep`` (rep 0: as configured)."""
+    return None if config.change is None else config.change.for_repetition(rep)
 
 
 def draw_start(config: RunConfig, rep: int) -> RunStart:
@@ -123,7 +134,7 @@ def run_calibration(
     run = calibrate(config, planner, rep)
     if refine_at_end:
         result = refine(run.ekf, run.start.x0, run.p0, accepted_samples(run), config.ekf.gate_threshold)
-        truth = run.start.truth
+        truth = changed_model(run.start.truth, run_change(config, rep), config.samples)  # the arm at the end
         pos, ori = metrics.pose_errors(truth, truth.x, result.x_refined, run.start.q_test)
         ident = identifiability(run.ekf, result.x_refined, accepted_samples(run), np.sqrt(np.diag(run.p0)))
         run.rows[-1].update(
@@ -166,7 +177,7 @@ class GeometricSensor:
 
     def __init__(self, config: RunConfig, truth: robots.RobotModel, rep: int) -> None:
         self.config, self.rep = config, rep
-        self.sim = GeometricSimulator(truth, config.noise)
+        self.sim = GeometricSimulator(truth, config.noise, change=run_change(config, rep))
 
     def planner_noise(self) -> Any:
         return self.config.noise.pose_covariance
@@ -175,7 +186,7 @@ class GeometricSensor:
         return None
 
     def measure(self, q: Array, ekf: EKF, k: int) -> tuple[Observation | None, str, dict[str, float]]:
-        return self.sim.observe(q, run_start.noise_rng(self.config.seed, self.rep, k)), "", {}
+        return self.sim.observe(q, run_start.noise_rng(self.config.seed, self.rep, k), seq=k), "", {}
 
 
 @cache
@@ -194,11 +205,13 @@ class GraphicalSensor:
     (4.4) model at the seen markers, or a constant ``sigma^2 I`` for the Naive EKF of Table 5.3.
     """
 
-    def __init__(self, config: RunConfig, truth: robots.RobotModel) -> None:
+    def __init__(self, config: RunConfig, truth: robots.RobotModel, change: Change | None = None) -> None:
         from components.simulator.gaze import neutral_eye_position
+        from components.simulator.scene import Wear
         from components.vision.core import MarkerDetector
 
-        self.config, self.truth = config, truth
+        self.config, self.truth, self.change = config, truth, change
+        self.wear = None if config.wear_seed is None else Wear(config.wear_seed)
         self.sim = _graphical_simulator(config.wear_seed)
         self.layout = self.sim.layout
         self.detector = MarkerDetector(self.layout.length)
@@ -215,11 +228,12 @@ class GraphicalSensor:
         return prediction_state(self.truth, ekf.x, ekf.P, q, self.nominal)
 
     def measure(self, q: Array, ekf: EKF, k: int) -> tuple[Observation | None, str, dict[str, float]]:
+        from components.simulator.graphical import rendered_arm
         from components.vision.core import estimate_hand
 
         t0 = time.perf_counter()
         fixation = fixation_point(self.truth, ekf.x, ekf.P, q, self.nominal)
-        frame = self.sim.capture(q, fixation)
+        frame = self.sim.capture(q, fixation, rendered_arm(self.change, k, self.wear))
         t1 = time.perf_counter()
         markers = self.detector.detect(frame.pixels, frame.intrinsics)
         est = estimate_hand(markers, frame.t_root_cam, self.layout, self.config.marker_noise)
@@ -262,8 +276,12 @@ def calibrate(config: RunConfig, planner: PlannerConfig, rep: int) -> Calibratio
     p0 = initial_covariance(start.widths, config.prior)
     estimator = OnlineEstimator(truth, start.x0, p0, config.ekf)
     ekf = estimator.ekf
+    change = run_change(config, rep)
     sensor: GeometricSensor | GraphicalSensor
-    sensor = GraphicalSensor(config, truth) if config.setting == "graphical" else GeometricSensor(config, truth, rep)
+    if config.setting == "graphical":
+        sensor = GraphicalSensor(config, truth, change)
+    else:
+        sensor = GeometricSensor(config, truth, rep)
     noise = sensor.planner_noise()
     occlusion = OcclusionModel(length_scale=config.occlusion_length)
     use_occlusion = config.setting == "graphical" and config.occlusion
@@ -275,7 +293,7 @@ def calibrate(config: RunConfig, planner: PlannerConfig, rep: int) -> Calibratio
     q = start.q0.copy()
     movement = 0.0
     misses = 0
-    rows = [_row(0, truth, ekf, start, movement, weights, misses)]
+    rows = [_row(0, changed_model(truth, change, 0), ekf, start, movement, weights, misses)]
     for k in range(1, config.samples + 1):
         t0 = time.perf_counter()
         cost = ACost(
@@ -308,7 +326,7 @@ def calibrate(config: RunConfig, planner: PlannerConfig, rep: int) -> Calibratio
             nis, rejected, event = result.nis, int(not result.accepted), result.event
             reopened = "" if result.change is None else result.change.group
         t3 = time.perf_counter()
-        row = _row(k, truth, ekf, start, movement, weights, misses)
+        row = _row(k, changed_model(truth, change, k), ekf, start, movement, weights, misses)  # the arm at k
         row.update(
             plan_ms=(t1 - t0) * 1e3,
             update_ms=(t3 - t2) * 1e3,
@@ -357,5 +375,6 @@ def _row(
 
 
 def describe(config: RunConfig, planner: PlannerConfig) -> dict[str, Any]:
-    """Plain-dict view of the settings, for result files."""
-    return {"run": asdict(config), "planner": asdict(planner)}
+    """Plain-dict view of the settings, for result files (with what the change's seed picked)."""
+    change = None if config.change is None else config.change.describe()
+    return {"run": asdict(config), "planner": asdict(planner), "change": change}

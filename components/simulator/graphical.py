@@ -5,20 +5,28 @@ joints, as the thesis hands a rough 3-D position to the gaze controller); the ey
 picture shows wherever the true arm really is. The true kinematics are those of the rendered URDF: the
 Pinocchio-checked DH table (``robots.get_model("urdf")``), or with *wear* the table derived by Pinocchio
 from the worn copy the renderer loads.
+
+A change of the arm during the run (:mod:`common.changes`) is rendered exactly as the DH truth of
+:func:`common.changes.changed_model` has it (:func:`rendered_arm`): an offset or a drift turns the rendered
+joint (DH ``theta = q + offset``), a tool change (and a longer ``a`` of the last link, the same thing) moves
+the markers' mount along the hand frame's x, and any other longer link moves one joint origin of the
+rendered URDF (:func:`length_shift`, checked against the DH truth with Pinocchio).
 """
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, field
 from functools import cache
 
 import numpy as np
 from numpy.typing import NDArray
 
-from common import robots
+from common import dh, robots
+from common.changes import Change, changed_model
 from common.robots import RobotModel
 from components.simulator.gaze import Gaze, GazeController
-from components.simulator.scene import CameraSpec, IcubScene, Wear
+from components.simulator.scene import CameraSpec, IcubScene, JointShift, Wear
 from components.vision.core import MarkerLayout
 from components.vision.layout import icub_hand_layout
 
@@ -50,6 +58,15 @@ class Frame:
     t_root_hand_true: Array
 
 
+@dataclass(frozen=True)
+class RenderedArm:
+    """How the arm rendered at one sample differs from the URDF the scene loaded (a change, or nothing)."""
+
+    joint_delta: Array = field(default_factory=lambda: np.zeros(len(robots.RIGHT_ARM_JOINTS)))  # rad
+    mount: Array = field(default_factory=lambda: np.eye(4))  # observed frame in r_hand_dh_frame
+    shift: JointShift | None = None  # one joint origin of the URDF moved (a longer link)
+
+
 class GraphicalSimulator:
     """The rendered arm and its eye; one per process (the renderer's warm-up is paid once)."""
 
@@ -57,14 +74,96 @@ class GraphicalSimulator:
         self.config = config
         self.layout = layout or icub_hand_layout()
         self.scene = IcubScene(self.layout, config.camera, config.wear, config.shader)
+        self.limits = robots.get_model("urdf")  # the URDF's joint limits (wear keeps them)
         self.gaze = GazeController()
+        self._changed: tuple[JointShift, IcubScene] | None = None  # the scene of a longer link, once needed
 
-    def capture(self, q: Array, fixation: Array) -> Frame:
-        """Move the arm to ``q`` (clipped into its limits), fixate ``fixation`` and render the eye's view."""
+    def capture(self, q: Array, fixation: Array, arm: RenderedArm | None = None) -> Frame:
+        """Move the arm to ``q`` (clipped into its limits), fixate ``fixation`` and render the eye's view.
+
+        ``arm`` is the change of the true arm at this sample (:func:`rendered_arm`); the frame's
+        ``t_root_hand_true`` is the observed frame as rendered, the truth the vision is judged by.
+        """
+        arm = arm or RenderedArm()
+        scene = self._scene(arm.shift)
         gaze = self.gaze.fixate(fixation, self.config.eye)  # Pinocchio's head: the scene is posed once, below
-        self.scene.set_arm(q, gaze.neck)
-        pixels = self.scene.render(gaze.t_root_cam, self.config.eye)
-        return Frame(pixels, gaze.t_root_cam, self.config.camera.intrinsics, gaze, self.scene.hand_pose())
+        # No clipping after the change's delta: DH theta = q + offset, so clip(q) + delta is the changed arm.
+        scene.set_arm(self.limits.clip(np.asarray(q, dtype=float)) + arm.joint_delta, gaze.neck, arm.mount)
+        pixels = scene.render(gaze.t_root_cam, self.config.eye)
+        return Frame(pixels, gaze.t_root_cam, self.config.camera.intrinsics, gaze, scene.observed_pose())
+
+    def _scene(self, shift: JointShift | None) -> IcubScene:
+        """The nominal (or worn) scene, or the one with a joint origin moved (loaded once: ~0.5 s)."""
+        if shift is None:
+            return self.scene
+        if self._changed is None or self._changed[0] != shift:
+            if self._changed is not None:
+                self._changed[1].close()
+            c = self.config
+            self._changed = (shift, IcubScene(self.layout, c.camera, c.wear, c.shader, shift=shift))
+        return self._changed[1]
+
+
+def rendered_arm(change: Change | None, k: int, wear: Wear | None = None) -> RenderedArm:
+    """What to render at sample ``k`` so that the picture shows ``changed_model(truth_model(wear), change, k)``."""
+    truth = truth_model(wear)
+    changed = changed_model(truth, change, k)
+    if change is None or changed is truth:
+        return RenderedArm()
+    dx = changed.x - truth.x
+    if change.kind in ("offset", "drift"):
+        return RenderedArm(joint_delta=dx[dh.OFFSET :: dh.PARAMS_PER_LINK].copy())
+    p = int(change.parameter or 0)
+    last_a = dh.PARAMS_PER_LINK * (truth.n_joints - 1) + dh.A
+    if p == last_a:  # tool, or a longer last link: the observed frame moves along the hand's own x
+        mount = np.eye(4)
+        mount[0, 3] = dx[p]
+        return RenderedArm(mount=mount)
+    return RenderedArm(shift=length_shift(wear, p, float(dx[p])))
+
+
+@cache
+def length_shift(wear: Wear | None, parameter: int, delta_m: float) -> JointShift:
+    """The joint-origin move of the rendered URDF that makes DH length ``parameter`` ``delta_m`` longer.
+
+    A longer ``d_i`` is a translation along ``z`` of DH frame ``F_i`` (before joint ``i`` turns, which it
+    commutes with); a longer ``a_i`` one along ``x`` of ``F_{i+1}`` (``Rx(alpha)`` keeps that axis).
+    Either frame is fixed on the parent link of the URDF joint that follows it, so the move is a constant
+    vector in that link's frame: added to that joint's origin, it moves exactly the part of the arm after it.
+    """
+    import tempfile
+    from pathlib import Path
+
+    from common.urdf_dh import PinocchioArm, pose_errors
+    from components.simulator.scene import render_urdf
+
+    link, kind = divmod(parameter, dh.PARAMS_PER_LINK)
+    if kind not in (dh.A, dh.D):
+        raise ValueError(f"parameter {parameter} is not a length")
+    m = link if kind == dh.D else link + 1
+    if m >= len(robots.RIGHT_ARM_JOINTS):
+        raise ValueError("the last link's a is the markers' mount, not a joint origin")
+    truth = truth_model(wear)
+    frame = dh.chain_frames(np.zeros((1, truth.n_joints)), truth.x, truth.base)[0, m]
+    move_root = frame[:3, 2 if kind == dh.D else 0] * delta_m
+    joint = robots.RIGHT_ARM_JOINTS[m]
+    x_changed = truth.x.copy()
+    x_changed[parameter] += delta_m
+    with tempfile.TemporaryDirectory() as tmp:
+        urdf = render_urdf(Path(tmp), wear)
+        parent = re.search(rf'<joint name="{joint}" type="revolute">.*?<parent link="([^"]+)"', urdf.read_text(), re.S)
+        if parent is None:
+            raise ValueError(f"joint {joint} has no parent link in the URDF")
+        arm = PinocchioArm(urdf)
+        arm._pin.framesForwardKinematics(arm.model, arm.data, np.zeros(arm.model.nq))
+        r_parent = arm.data.oMf[arm.model.getFrameId(parent.group(1))].rotation
+        u = r_parent.T @ move_root
+        shift = JointShift(joint, (float(u[0]), float(u[1]), float(u[2])))
+        q = truth.random_joints(np.random.default_rng(0), 100)
+        pos, rot = pose_errors(PinocchioArm(render_urdf(Path(tmp), wear, shift)).fk(q), truth.fk(q, x_changed))
+    if pos.max() > 1e-9 or rot.max() > 1e-9:
+        raise ValueError(f"the longer link is not the rendered arm ({pos.max():.2g} m off)")
+    return shift
 
 
 def truth_model(wear: Wear | None) -> RobotModel:

@@ -8,7 +8,9 @@ rendered, which is what the calibration needs and costs no physics step.
 SAPIEN's URDF loader refuses the URDF as shipped (empty ``<texture/>`` tags, zero inertias of the frame
 links, ``package://`` mesh paths), and its material colours are black; :func:`render_urdf` writes a
 cleaned copy. The optional *wear* perturbs the arm's joint origins in that copy (seeded), so that the
-rendered arm differs from the nominal model, as a real robot's does.
+rendered arm differs from the nominal model, as a real robot's does; a :class:`JointShift` moves one joint
+origin on top of that (a link made longer, issue 11), and a *mount* transform moves the markers and the
+observed frame on the hand (the tool change).
 """
 
 from __future__ import annotations
@@ -63,6 +65,14 @@ class Wear:
     deg: float = 1.0
 
 
+@dataclass(frozen=True)
+class JointShift:
+    """One arm joint's origin moved by ``xyz`` (metres, in its parent link's frame): what is after it moves."""
+
+    joint: str
+    xyz: tuple[float, float, float]
+
+
 def _clean_urdf_text(text: str, mesh_root: Path) -> str:
     # Collision shapes are not needed (nothing is simulated) and only slow the loading down.
     text = re.sub(r"<collision>.*?</collision>", "", text, flags=re.S)
@@ -103,13 +113,25 @@ def _apply_wear(text: str, wear: Wear) -> str:
     return text
 
 
-def render_urdf(out_dir: Path, wear: Wear | None = None) -> Path:
-    """Write the cleaned (and optionally worn) iCub URDF into ``out_dir``; meshes stay where they are."""
+def _apply_shift(text: str, shift: JointShift) -> str:
+    pattern = re.compile(rf'(<joint name="{re.escape(shift.joint)}" type="revolute">\s*<origin xyz=")([^"]*)"')
+    m = pattern.search(text)
+    if m is None:
+        raise ValueError(f"joint {shift.joint} not found in the URDF")
+    xyz = np.array([float(v) for v in m.group(2).split()]) + np.asarray(shift.xyz, dtype=float)
+    return text[: m.start()] + m.group(1) + " ".join(f"{v:.17g}" for v in xyz) + '"' + text[m.end() :]
+
+
+def render_urdf(out_dir: Path, wear: Wear | None = None, shift: JointShift | None = None) -> Path:
+    """Write the cleaned (optionally worn, then shifted) iCub URDF into ``out_dir``; meshes stay where they are."""
     src = icub_urdf_path()
     text = _clean_urdf_text(src.read_text(), src.parent.parent)
     if wear is not None:
         text = _apply_wear(text, wear)
-    out = Path(out_dir) / ("icub_render.urdf" if wear is None else f"icub_worn_{wear.seed}.urdf")
+    if shift is not None:
+        text = _apply_shift(text, shift)
+    name = "icub_render" if wear is None else f"icub_worn_{wear.seed}"
+    out = Path(out_dir) / (name + ("" if shift is None else "_changed") + ".urdf")
     out.write_text(text)
     return out
 
@@ -161,13 +183,15 @@ class IcubScene:
         wear: Wear | None = None,
         shader: str = "default",
         work_dir: Path | None = None,
+        shift: JointShift | None = None,
     ) -> None:
         import sapien
 
         self.camera_spec = camera
         self.layout = layout
+        self.mount = np.eye(4)  # observed frame (and markers) in r_hand_dh_frame: moved by a tool change
         self._tmp = tempfile.TemporaryDirectory(prefix="bodyschema-scene-")
-        self.urdf = render_urdf(Path(work_dir or self._tmp.name), wear)
+        self.urdf = render_urdf(Path(work_dir or self._tmp.name), wear, shift)
         self.t_hand_link_dh = hand_frame_offset(self.urdf.read_text())
         sapien.render.set_log_level("error")
         if shader != "default":
@@ -217,19 +241,28 @@ class IcubScene:
         self.scene.add_entity(entity)
         return entity
 
-    def set_arm(self, q_arm: Array, neck: Array | None = None) -> None:
-        """Pose the right arm (and the neck: pitch, roll, yaw) and move the markers with the hand."""
+    def set_arm(self, q_arm: Array, neck: Array | None = None, mount: Array | None = None) -> None:
+        """Pose the right arm (and the neck: pitch, roll, yaw) and move the markers with the hand.
+
+        ``q_arm`` is rendered as given (no clipping: a changed joint offset may take it past a limit).
+        ``mount`` is where the markers' mount puts the observed frame in r_hand_dh_frame (None: there).
+        """
         self.qpos[self.arm_index] = q_arm
         if neck is not None:
             self.qpos[self.neck_index] = neck
+        self.mount = np.eye(4) if mount is None else np.asarray(mount, dtype=float)
         self.robot.set_qpos(self.qpos.astype(np.float32))
-        t_hand = self.hand_pose()
+        t_observed = self.observed_pose()
         for mid, entity in self.markers.items():
-            entity.set_pose(_pose_to_sapien(t_hand @ self.layout.markers[mid]))
+            entity.set_pose(_pose_to_sapien(t_observed @ self.layout.markers[mid]))
 
     def hand_pose(self) -> Array:
         """The rendered hand frame (r_hand_dh_frame) in the root frame: the renderer's own truth."""
         return _pose_from_sapien(self.hand_link.entity_pose) @ self.t_hand_link_dh
+
+    def observed_pose(self) -> Array:
+        """The frame the markers are laid out in (the hand frame, moved by the mount): what the vision sees."""
+        return self.hand_pose() @ self.mount
 
     def head_pose(self) -> Array:
         return _pose_from_sapien(self.head_link.entity_pose)
