@@ -21,8 +21,11 @@ from typing import Any, ClassVar, TypeVar
 import numpy as np
 from numpy.typing import NDArray
 
+from common.observation import STATUSES
+
 Array = NDArray[np.float64]
-SCHEMA_VERSION = 2  # 2: JointTarget.fixation, History.qs, HandObservation alternatives
+SCHEMA_VERSION = 3  # 2: JointTarget.fixation, History.qs, HandObservation alternatives; 3: Estimate status,
+# process noise and detected changes, History statuses
 MAX_JSON_BYTES = 1 << 20
 MAX_FRAME_BYTES = 32 << 20
 MAX_SEQ = 10**9
@@ -282,6 +285,15 @@ class Estimate(Message):
     last_accepted: bool
     last_reason: str
     stamp: float
+    # What the planner must add to P to plan from the covariance the next update starts from (the
+    # estimator's own process noise, diagonal), the last sample's status, and the latest detected change:
+    # the sample that detected it, the first sample it explains, the re-opened parameter group.
+    process_noise: Array = field(default_factory=lambda: np.zeros(28))
+    last_status: str = "initial"
+    n_changes: int = 0
+    change_seq: int = 0
+    change_onset: int = 0
+    change_group: str = ""
     SPECS: ClassVar[dict[str, Spec]] = {
         "run_id": _RUN,
         "seq": _SEQ,
@@ -293,6 +305,12 @@ class Estimate(Message):
         "last_accepted": Spec("bool"),
         "last_reason": Spec("str"),
         "stamp": _STAMP,
+        "process_noise": Spec("array", (28,), 0.0, 1e-2),
+        "last_status": Spec("str", choices=STATUSES),
+        "n_changes": _SEQ,
+        "change_seq": _SEQ,
+        "change_onset": _SEQ,
+        "change_group": Spec("str"),
     }
 
     def validate(self) -> None:
@@ -300,23 +318,31 @@ class Estimate(Message):
             raise MessageError("Estimate: P is not symmetric")
         if self.n_updates + self.n_rejected > self.seq:
             raise MessageError("Estimate: more updates than samples")
+        if self.last_accepted != (self.last_status in ("accepted", "initial")):
+            raise MessageError("Estimate: last_accepted and last_status disagree")
+        if self.change_onset > self.change_seq or self.change_seq > self.seq or self.n_changes > self.seq:
+            raise MessageError("Estimate: the change is not inside the run so far")
+        if (self.n_changes == 0) != (self.change_seq == 0):
+            raise MessageError("Estimate: a change sample without changes, or changes without one")
 
 
 @dataclass(frozen=True, eq=False)
 class History(Message):
-    """The run's samples as the estimator applied them: per sample seq, joints, accepted, reason."""
+    """The run's samples as the estimator applied them: per sample seq, joints, accepted, reason, status."""
 
     run_id: str
     seqs: list[int]
     qs: list[list[float]]
     accepted: list[bool]
     reasons: list[str]
+    statuses: list[str] = field(default_factory=list)
     SPECS: ClassVar[dict[str, Spec]] = {
         "run_id": _RUN,
         "seqs": Spec("list"),
         "qs": Spec("list"),
         "accepted": Spec("list"),
         "reasons": Spec("list"),
+        "statuses": Spec("list"),
     }
 
     @classmethod
@@ -325,20 +351,22 @@ class History(Message):
         if data.get("type") != cls.__name__:
             raise MessageError(f"expected a History message, got type {_short(data.get('type'))}")
         _check_version(data)
-        if set(data) != {"type", "v", "run_id", "seqs", "qs", "accepted", "reasons"}:
+        if set(data) != {"type", "v", "run_id", "seqs", "qs", "accepted", "reasons", "statuses"}:
             raise MessageError("History: wrong fields")
         run_id = _check("run_id", _RUN, data["run_id"])
-        seqs, qs, acc, reasons = data["seqs"], data["qs"], data["accepted"], data["reasons"]
-        if not all(isinstance(v, list) for v in (seqs, qs, acc, reasons)):
-            raise MessageError("History: seqs, qs, accepted and reasons must be lists")
-        if not (len(seqs) == len(qs) == len(acc) == len(reasons)) or len(seqs) > 100_000:
+        seqs, qs, acc, reasons, statuses = (data[k] for k in ("seqs", "qs", "accepted", "reasons", "statuses"))
+        if not all(isinstance(v, list) for v in (seqs, qs, acc, reasons, statuses)):
+            raise MessageError("History: seqs, qs, accepted, reasons and statuses must be lists")
+        if not (len(seqs) == len(qs) == len(acc) == len(reasons) == len(statuses)) or len(seqs) > 100_000:
             raise MessageError("History: lists of different lengths or too long")
+        status_spec = Spec("str", choices=STATUSES)
         return cls(
             run_id,
             [_check("seqs", _SEQ, s) for s in seqs],
             [_check("qs", _Q, q).tolist() for q in qs],
             [_check("accepted", Spec("bool"), a) for a in acc],
             [_check("reasons", Spec("str"), r) for r in reasons],
+            [_check("statuses", status_spec, v) for v in statuses],
         )
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from enum import StrEnum
 
 import numpy as np
 from numpy.typing import NDArray
@@ -35,3 +36,17 @@ class Sample:
 
     q: Array
     obs: Observation
+
+
+class Status(StrEnum):
+    """What became of a sample; the estimator's logic and the messages read this, people read the reason."""
+
+    INITIAL = "initial"  # no sample yet (the estimate of sample 0)
+    ACCEPTED = "accepted"
+    GATED = "gated"  # the chi-square gate refused it at its update
+    REFUSED = "refused"  # a batch re-solve (re-anchoring, a change) found it beyond the gate
+    INVALID = "invalid"  # unusable input, or an update that would break the state
+    MISS = "miss"  # nothing was observed (no marker visible)
+
+
+STATUSES: tuple[str, ...] = tuple(s.value for s in Status)

@@ -18,7 +18,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from common import robots
-from common.observation import Observation, Sample
+from common.observation import Observation, Sample, Status
 
 Array = NDArray[np.float64]
 KIND = "bodyschema-run"
@@ -37,6 +37,12 @@ class RunRecord:
     P: Array
     rows: list[dict[str, Any]] = field(default_factory=list)
     wall_s: float = float("nan")
+    statuses: list[Status] = field(default_factory=list)  # per sample; derived from the reasons if not given
+    changes: list[dict[str, Any]] = field(default_factory=list)  # the estimator's detected changes
+
+    def __post_init__(self) -> None:
+        if not self.statuses:
+            self.statuses = [status_from_reason(r, a) for r, a in zip(self.reasons, self.accepted, strict=True)]
 
     @property
     def model(self) -> robots.RobotModel:
@@ -64,7 +70,22 @@ def decode_array(v: Any) -> Array:
     return np.asarray(v, dtype=float)
 
 
-def sample_to_json(s: Sample, accepted: bool, reason: str, compact: bool = False) -> dict[str, Any]:
+def status_from_reason(reason: str, accepted: bool) -> Status:
+    """The status of a sample written before statuses were recorded (older run files and journals)."""
+    if accepted:
+        return Status.ACCEPTED
+    if reason.startswith("miss"):
+        return Status.MISS
+    if reason.startswith("gated in re-anchoring") or reason.startswith("refused"):
+        return Status.REFUSED
+    if reason.startswith("gated"):
+        return Status.GATED
+    return Status.INVALID
+
+
+def sample_to_json(
+    s: Sample, accepted: bool, reason: str, compact: bool = False, status: Status | None = None
+) -> dict[str, Any]:
     return {
         "q": encode_array(s.q, compact),
         "position": encode_array(s.obs.position, compact),
@@ -72,11 +93,12 @@ def sample_to_json(s: Sample, accepted: bool, reason: str, compact: bool = False
         "covariance": encode_array(s.obs.covariance, compact),
         "accepted": accepted,
         "reason": reason,
+        "status": (status or status_from_reason(reason, accepted)).value,
     }
 
 
 def to_json(rec: RunRecord, compact: bool = False) -> dict[str, Any]:
-    samples = zip(rec.samples, rec.accepted, rec.reasons, strict=True)
+    samples = zip(rec.samples, rec.accepted, rec.reasons, rec.statuses, strict=True)
     return {
         "kind": KIND,
         "version": 1,
@@ -84,7 +106,8 @@ def to_json(rec: RunRecord, compact: bool = False) -> dict[str, Any]:
         "x0": encode_array(rec.x0, compact),
         "p0": encode_array(rec.p0, compact),
         "q0": encode_array(rec.q0, compact),
-        "samples": [sample_to_json(s, a, r, compact) for s, a, r in samples],
+        "samples": [sample_to_json(s, a, r, compact, st) for s, a, r, st in samples],
+        "changes": rec.changes,
         "x": encode_array(rec.x, compact),
         "P": encode_array(rec.P, compact),
         "rows": rec.rows,
@@ -95,12 +118,14 @@ def to_json(rec: RunRecord, compact: bool = False) -> dict[str, Any]:
 def from_json(data: dict[str, Any]) -> RunRecord:
     if data.get("kind") != KIND or data.get("version") != 1:
         raise ValueError("not a bodyschema run file (kind/version)")
-    samples, accepted, reasons = [], [], []
+    samples, accepted, reasons, statuses = [], [], [], []
     for s in data["samples"]:
         obs = Observation(decode_array(s["position"]), decode_array(s["rotation"]), decode_array(s["covariance"]))
         samples.append(Sample(decode_array(s["q"]), obs))
         accepted.append(bool(s["accepted"]))
         reasons.append(str(s["reason"]))
+        status = s.get("status")
+        statuses.append(status_from_reason(reasons[-1], accepted[-1]) if status is None else Status(status))
     return RunRecord(
         dict(data["settings"]),
         decode_array(data["x0"]),
@@ -113,6 +138,8 @@ def from_json(data: dict[str, Any]) -> RunRecord:
         decode_array(data["P"]),
         list(data.get("rows", [])),
         float(data.get("wall_s", float("nan"))),
+        statuses,
+        [dict(c) for c in data.get("changes", [])],
     )
 
 
@@ -154,8 +181,27 @@ def load(path: Path) -> RunRecord:
             samples, _ = read_journal(path.with_name(str(data["journal"])), len(data["seqs"]))
         except (OSError, KeyError, ValueError) as exc:
             raise ValueError(f"{path}: cannot read its sample journal ({exc})") from None
-        data = {**data["run"], "samples": samples}
+        state, data = data, {**data["run"], "samples": samples}
+    else:
+        state = None
     try:
-        return from_json(data)
+        record = from_json(data)
+        if state is not None:
+            # The journal has each sample's verdict as it was given; re-anchoring and changes alter earlier
+            # verdicts afterwards, and the state holds the current ones.
+            n = len(record.samples)
+            record.accepted = [bool(v) for v in state.get("accepted", record.accepted)]
+            record.reasons = [str(v) for v in state.get("reasons", record.reasons)]
+            online = state.get("online", {})
+            statuses = online.get("statuses")
+            record.statuses = (
+                [Status(v) for v in statuses]
+                if statuses is not None
+                else [status_from_reason(r, a) for r, a in zip(record.reasons, record.accepted, strict=True)]
+            )
+            record.changes = [dict(c) for c in online.get("changes", [])]
+            if not len(record.accepted) == len(record.reasons) == len(record.statuses) == n:
+                raise ValueError("the state's verdicts do not match its journal")
+        return record
     except (KeyError, TypeError, ValueError, binascii.Error) as exc:
         raise ValueError(f"{path}: not a usable run file ({exc})") from None

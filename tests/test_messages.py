@@ -45,7 +45,7 @@ def test_round_trips() -> None:
     P = np.diag(np.arange(1, 29) * 1e-3)
     e = Estimate("r1", 2, np.zeros(7), np.arange(28) * 0.01, P, 2, 0, True, "", 1.0)
     np.testing.assert_array_equal(Estimate.decode(e.encode()).P, P)
-    h = History("r1", [1, 2], [[0.0] * 7, [0.1] * 7], [True, False], ["", "miss: no marker"])
+    h = History("r1", [1, 2], [[0.0] * 7, [0.1] * 7], [True, False], ["", "miss: no marker"], ["accepted", "miss"])
     assert History.decode(h.encode()).reasons == ["", "miss: no marker"]
     assert isinstance(decode_any(t.encode()), JointTarget)
 

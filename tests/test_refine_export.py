@@ -22,7 +22,8 @@ from components.planner.core import PlannerConfig
 def run():  # type: ignore[no-untyped-def]
     # The thesis filter: its online estimate is what the batch refinement improves on (the smoother's is the
     # batch solution already, tests/test_online.py).
-    return calibrate(RunConfig(samples=30, seed=2, ekf=EKFConfig(estimator="ekf")), PlannerConfig(method="random"), rep=0)
+    config = RunConfig(samples=30, seed=2, ekf=EKFConfig(estimator="ekf"))
+    return calibrate(config, PlannerConfig(method="random"), rep=0)
 
 
 def test_refinement_lowers_the_map_cost_and_the_error(run) -> None:  # type: ignore[no-untyped-def]

@@ -12,6 +12,7 @@ import argparse
 import json
 import logging
 import os
+import queue
 import threading
 import time
 from collections.abc import Sequence
@@ -22,7 +23,7 @@ from common import run_start, runfile
 from common.keys import Keys
 from common.messages import Estimate, HandObservation, History
 from common.model_io import dh_table
-from common.observation import Observation, Sample
+from common.observation import Observation, Sample, Status
 from common.runtime import (
     COMMON_DEFAULTS,
     COMMON_KEYS,
@@ -37,14 +38,16 @@ from common.runtime import (
     open_session,
     serve_inbox,
 )
-from components.estimator.core import EKF, EKFConfig, initial_covariance
-from components.estimator.refine import RefineResult, maybe_reanchor, refine
+from components.estimator.core import EKF, ESTIMATORS, EKFConfig, initial_covariance
+from components.estimator.online import OnlineEstimator
+from components.estimator.refine import RefineResult, refine
 
 log = logging.getLogger("bodyschema.estimator")
 
 DEFAULTS: dict[str, Any] = {
     **COMMON_DEFAULTS,
     "state_dir": "state",
+    "estimator": "smoother",
     "ekf_iterations": 5,
     "residual": "so3",
     "prior": "diagonal",
@@ -54,6 +57,7 @@ DEFAULTS: dict[str, Any] = {
 }
 ALLOWED = COMMON_KEYS | {
     "state_dir",
+    "estimator",
     "ekf_iterations",
     "residual",
     "prior",
@@ -70,7 +74,10 @@ class EstimatorService:
         self.run_id = str(settings["run_id"])
         start = run_start.draw_start(str(settings["robot"]), int(settings["seed"]), 0)
         try:
+            if settings["estimator"] not in ESTIMATORS:
+                raise ValueError(f"estimator must be one of {ESTIMATORS}, not {str(settings['estimator'])[:40]!r}")
             config = EKFConfig(
+                estimator=settings["estimator"],
                 residual=settings["residual"],
                 iterations=int(settings["ekf_iterations"]),
                 gate_probability=None if settings["gate_probability"] is None else float(settings["gate_probability"]),
@@ -79,22 +86,21 @@ class EstimatorService:
         except (TypeError, ValueError) as exc:
             raise ConfigError(f"estimator settings: {exc}") from None
         self.p0 = initial_covariance(start.widths, settings["prior"])
-        self.ekf = EKF(start.truth, start.x0, self.p0, config)
+        self.online = OnlineEstimator(start.truth, start.x0, self.p0, config)
+        self.ekf = self.online.ekf
         self.x0, self.q0 = start.x0, start.q0
         self.samples_wanted = int(settings["samples"])
         self.run_settings = {
-            k: settings.get(k) for k in ("run_id", "robot", "seed", "samples", "residual", "gate_probability")
+            k: settings.get(k)
+            for k in ("run_id", "robot", "seed", "samples", "estimator", "residual", "gate_probability")
         }
         self.run_settings["rep"] = 0
         self.state_path = state_path
         self.lock = threading.Lock()  # queryables read while the loop updates
         self.last_seq = 0
         self.last_q = start.q0.copy()
-        self.last_accepted, self.last_reason = True, "initial estimate"
+        self.last_accepted, self.last_reason, self.last_status = True, "initial estimate", Status.INITIAL
         self.seqs: list[int] = []
-        self.samples: list[Sample] = []
-        self.accepted: list[bool] = []
-        self.reasons: list[str] = []
         self.refined: RefineResult | None = None
         # The shell publishes each estimate before persisting its state (see persist); calls without it
         # (replay, tests) persist inside handle.
@@ -120,6 +126,18 @@ class EstimatorService:
             self._checkpoint()
         self.latest = self._estimate().encode()
 
+    @property
+    def samples(self) -> list[Sample]:
+        return self.online.samples
+
+    @property
+    def accepted(self) -> list[bool]:
+        return self.online.accepted
+
+    @property
+    def reasons(self) -> list[str]:
+        return self.online.reasons
+
     # -- state ------------------------------------------------------------------------------------------
     # The checkpoint is two files: a journal of the samples, one line appended per sample before its
     # estimate is published (rewriting every sample each time would cost O(samples) per update), and a
@@ -139,26 +157,29 @@ class EstimatorService:
             if state["run_id"] != self.run_id:
                 raise ValueError(f"checkpoint is of run {state['run_id']!r}, not {self.run_id!r}")
             ekf = state["ekf"]
-            self.ekf.load_state_dict({**ekf, "x": runfile.decode_array(ekf["x"]), "P": runfile.decode_array(ekf["P"])})
+            ekf = {**ekf, "x": runfile.decode_array(ekf["x"]), "P": runfile.decode_array(ekf["P"])}
             self.last_seq = int(state["last_seq"])
             self.last_q = runfile.decode_array(state["last_q"])
             self.last_accepted, self.last_reason = bool(state["last_accepted"]), str(state["last_reason"])
+            self.last_status = Status(state.get("last_status", "accepted" if self.last_accepted else "invalid"))
             self.seqs = [int(v) for v in state["seqs"]]
             journal = self.journal_path
             assert journal is not None
             lines, tail = runfile.read_journal(journal, len(self.seqs))
             record = runfile.from_json({**state["run"], "samples": lines})
-            self.samples = record.samples
-            # Re-anchoring can change earlier verdicts: the state holds the current ones.
-            self.accepted = [bool(v) for v in state.get("accepted", record.accepted)]
-            self.reasons = [str(v) for v in state.get("reasons", record.reasons)]
+            # Re-anchoring and changes alter earlier verdicts: the state holds the current ones (and the
+            # smoother's window and the detector's memory; an older state has the filter and verdicts only).
+            online = dict(state.get("online", {}))
+            online.setdefault("accepted", state.get("accepted", record.accepted))
+            online.setdefault("reasons", state.get("reasons", record.reasons))
+            self.online.load_state_dict({**online, "ekf": ekf}, record.samples)
             # The journal runs ahead of the state (written every state_every samples, and a kill can come
             # between a journal append and the state write): the estimates of those samples may already be
             # out, so apply them again, in order (deterministically: the same estimates).
             if tail:
                 extra = runfile.from_json({**state["run"], "samples": tail})
-                for sample, reason in zip(extra.samples, extra.reasons, strict=True):
-                    self._apply(self.last_seq + 1, sample, reason if reason.startswith("miss") else None)
+                for sample, status, reason in zip(extra.samples, extra.statuses, extra.reasons, strict=True):
+                    self._apply(self.last_seq + 1, sample, reason if status is Status.MISS else None)
                 lines.extend(tail)
             atomic_write(journal, "".join(json.dumps(line) + "\n" for line in lines).encode())
             if tail:
@@ -217,6 +238,8 @@ class EstimatorService:
             "n_updates": self.ekf.n_updates,
             "n_rejected": self.ekf.n_rejected,
         }
+        online = self.online.state_dict()
+        del online["ekf"], online["accepted"], online["reasons"]  # beside it, as older states have them
         state = {
             "run_id": self.run_id,
             "ekf": ekf_state,
@@ -224,9 +247,11 @@ class EstimatorService:
             "last_q": runfile.encode_array(self.last_q, True),
             "last_accepted": self.last_accepted,
             "last_reason": self.last_reason,
+            "last_status": self.last_status.value,
             "seqs": self.seqs,
-            "accepted": self.accepted,
-            "reasons": self.reasons,
+            "accepted": self.online.accepted,
+            "reasons": self.online.reasons,
+            "online": online,
             "run": header,
             "journal": self.journal_path.name,
         }
@@ -239,17 +264,19 @@ class EstimatorService:
             self.x0,
             self.p0,
             self.q0,
-            list(self.samples) if with_samples else [],
-            list(self.accepted) if with_samples else [],
-            list(self.reasons) if with_samples else [],
+            list(self.online.samples) if with_samples else [],
+            list(self.online.accepted) if with_samples else [],
+            list(self.online.reasons) if with_samples else [],
             self.ekf.x.copy(),
             self.ekf.P.copy(),
+            statuses=list(self.online.statuses) if with_samples else [],
+            changes=[c.to_json() for c in self.online.changes],
         )
 
     def refine_now(self) -> RefineResult:
         """Batch refinement over the accepted samples so far (at the end of the run, or on request)."""
         with self.lock:
-            used = [s for s, ok in zip(self.samples, self.accepted, strict=True) if ok]
+            used = self.online.accepted_samples()
             ekf = EKF(self.ekf.model, self.ekf.x.copy(), self.ekf.P.copy(), self.ekf.config)
         return refine(ekf, self.x0, self.p0, used, self.ekf.config.gate_threshold)
 
@@ -268,6 +295,8 @@ class EstimatorService:
         return json.dumps(table).encode()
 
     def _estimate(self) -> Estimate:
+        changes = self.online.changes
+        last = changes[-1] if changes else None
         return Estimate(
             self.run_id,
             self.last_seq,
@@ -279,11 +308,20 @@ class EstimatorService:
             self.last_accepted,
             self.last_reason,
             time.time(),
+            process_noise=self.online.process_noise,
+            last_status=self.last_status.value,
+            n_changes=len(changes),
+            change_seq=0 if last is None else self.seqs[last.detected_at],
+            change_onset=0 if last is None else self.seqs[last.onset],
+            change_group="" if last is None else last.group,
         )
 
     def history(self) -> History:
-        qs = [sample.q.tolist() for sample in self.samples]
-        return History(self.run_id, list(self.seqs), qs, list(self.accepted), list(self.reasons))
+        with self.lock:  # the loop appends while a query reads
+            online = self.online
+            qs = [sample.q.tolist() for sample in online.samples]
+            statuses = [v.value for v in online.statuses]
+            return History(self.run_id, list(self.seqs), qs, list(online.accepted), list(online.reasons), statuses)
 
     # -- the one thing it does ------------------------------------------------------------------------
     def _apply(self, seq: int, sample: Sample, miss: str | None) -> tuple[bool, str, Sample]:
@@ -293,22 +331,22 @@ class EstimatorService:
         """
         with self.lock:
             if miss is None:
-                result = self.ekf.step(sample.q, sample.obs)
-                accepted, reason = result.accepted, result.reason
-                sample = Sample(sample.q, sample.obs.choose(result.alternative))
+                result = self.online.step(sample.q, sample.obs)
+                if result.event == "reanchored":
+                    log.warning("%d samples in a row refused: re-anchored", self.ekf.config.reanchor_after)
+                elif result.change is not None:
+                    c = result.change  # sample index i is sample seq i + 1: the shell takes them in order
+                    log.warning(
+                        "change detected at sample %d (from sample %d on): re-opened %s", seq, c.onset + 1, c.group
+                    )
             else:
                 # A miss leaves the filter as it was (no predict step either), as in the in-process harness.
-                self.ekf.n_rejected += 1
-                accepted, reason = False, miss
+                result = self.online.miss(sample, miss)
+            sample = self.online.samples[-1]  # with the alternative the filter chose, if any
+            accepted, reason = result.accepted, result.reason
             self.last_seq, self.last_q = seq, sample.q.copy()
-            self.last_accepted, self.last_reason = accepted, reason
+            self.last_accepted, self.last_reason, self.last_status = accepted, reason, result.status
             self.seqs.append(seq)
-            self.samples.append(sample)
-            self.accepted.append(accepted)
-            self.reasons.append(reason)
-            if maybe_reanchor(self.ekf, self.x0, self.p0, self.samples, self.accepted, self.reasons):
-                every = self.ekf.config.reanchor_after
-                log.warning("%d samples in a row refused: re-anchored on the batch solution", every)
         return accepted, reason, sample
 
     def handle(self, obs: HandObservation) -> tuple[bytes | None, str]:
@@ -322,7 +360,8 @@ class EstimatorService:
         alternatives = ((obs.alt_position, obs.alt_rotation),) if obs.ok and obs.has_alternative else ()
         sample = Sample(obs.q.copy(), Observation(obs.position, obs.rotation, obs.covariance, alternatives))
         accepted, reason, sample = self._apply(obs.seq, sample, None if obs.ok else f"miss: {obs.reason}")
-        self._append_journal(runfile.sample_to_json(sample, accepted, reason, compact=True))
+        status = self.online.statuses[-1]
+        self._append_journal(runfile.sample_to_json(sample, accepted, reason, compact=True, status=status))
         if not self.defer_persist:
             self.persist()
         self.latest = self._estimate().encode()
@@ -364,11 +403,28 @@ def serve(settings: dict[str, Any], shutdown: Shutdown) -> int:
         session.declare_queryable(keys.latest_estimate, lambda q: q.reply(keys.latest_estimate, service.latest))
         session.declare_queryable(keys.history, lambda q: q.reply(keys.history, service.history().encode()))
 
-        def on_refined(query: Any) -> None:
-            # At the end of the run: the refinement made then. Before: one made now, on request.
-            result = service.refined or service.refine_now()
-            query.reply(keys.refined, service.refined_payload(result))
+        # At the end of the run the refinement made then; before, one made on request: a least-squares
+        # solve over the run, so a worker thread makes it and replies, not Zenoh's callback thread.
+        refine_requests: queue.Queue[Any] = queue.Queue(maxsize=16)
 
+        def refine_worker() -> None:
+            while True:
+                query = refine_requests.get()
+                try:
+                    result = service.refined or service.refine_now()
+                    query.reply(keys.refined, service.refined_payload(result))
+                except Exception as exc:  # a failed solve or a gone querier: one line, the next request goes on
+                    log.warning("refined-model query not answered: %s", exc)
+                finally:
+                    query.drop()
+
+        def on_refined(query: Any) -> None:
+            try:
+                refine_requests.put_nowait(query)
+            except queue.Full:
+                query.drop()  # the querier gets no reply and times out; the loop is not held up
+
+        threading.Thread(target=refine_worker, name="refine", daemon=True).start()
         session.declare_queryable(keys.refined, on_refined)
         with liveliness(session, keys.alive("estimator")):
             log.info("estimator up: run %s at sample %d, prefix %s", service.run_id, service.last_seq, keys.prefix)

@@ -27,30 +27,20 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass, field
-from enum import StrEnum
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from common import dh, kernels
-from common.observation import Observation, Sample
+from common.observation import Observation, Sample, Status
 from common.robots import RobotModel
+from common.runfile import status_from_reason
 from components.estimator import detector
 from components.estimator.core import EKF, EKFConfig
 from components.estimator.refine import refine
 
 Array = NDArray[np.float64]
-
-
-class Status(StrEnum):
-    """What became of a sample: the filter's logic reads this, people read the reason beside it."""
-
-    ACCEPTED = "accepted"
-    GATED = "gated"  # the chi-square gate refused it at its update
-    REFUSED = "refused"  # a batch re-solve (re-anchoring, a change) found it beyond the gate
-    INVALID = "invalid"  # unusable input, or an update that would break the state
-    MISS = "miss"  # nothing was observed (no marker visible)
 
 
 @dataclass(frozen=True)
@@ -94,19 +84,6 @@ class StepResult:
     alternative: int = -1
     event: str = ""  # "" | "reanchored" | "change" | "relinearised"
     change: ChangeEvent | None = None
-
-
-def status_from_reason(reason: str, accepted: bool) -> Status:
-    """The status of a sample written before statuses were recorded (older run files and journals)."""
-    if accepted:
-        return Status.ACCEPTED
-    if reason.startswith("miss"):
-        return Status.MISS
-    if reason.startswith("gated in re-anchoring") or reason.startswith("refused"):
-        return Status.REFUSED
-    if reason.startswith("gated"):
-        return Status.GATED
-    return Status.INVALID
 
 
 def _empty() -> list[Any]:

@@ -21,6 +21,7 @@ from common import kernels, robots, run_start
 from common.keys import Keys
 from common.messages import Estimate, History, JointTarget, MessageError
 from common.noise import GeometricNoise, MarkerNoise, PredictedMarkerNoise
+from common.observation import Status
 from common.runtime import (
     COMMON_DEFAULTS,
     COMMON_KEYS,
@@ -34,7 +35,7 @@ from common.runtime import (
     open_session,
     query_one,
 )
-from components.estimator.core import EKFConfig, initial_covariance
+from components.estimator.core import initial_covariance
 from components.planner.core import ACost, PlannerConfig, criterion_weights, fixation_point, plan, prediction_state
 from components.planner.occlusion import OcclusionModel
 
@@ -136,20 +137,21 @@ class PlannerService:
         if history is not None and history.run_id == self.run_id:
             self.occlusion = OcclusionModel(length_scale=self.occlusion.length_scale)
             self.occlusion_seq = 0
-            for seq, q, reason in zip(history.seqs, history.qs, history.reasons, strict=True):
+            for seq, q, status in zip(history.seqs, history.qs, history.statuses, strict=True):
                 if seq == self.occlusion_seq + 1 and seq <= est.seq:
-                    self.occlusion.add(self.model.normalise(np.asarray(q)), not reason.startswith("miss"))
+                    self.occlusion.add(self.model.normalise(np.asarray(q)), status != Status.MISS)
                     self.occlusion_seq = seq
         if est.seq == self.occlusion_seq + 1:
-            self.occlusion.add(self.model.normalise(est.q), not est.last_reason.startswith("miss"))
+            self.occlusion.add(self.model.normalise(est.q), est.last_status != Status.MISS)
             self.occlusion_seq = est.seq
 
     def decide(self, est: Estimate) -> JointTarget | None:
         """The target of sample ``est.seq + 1``, or None when the run has all its samples."""
         if est.seq >= self.samples:
             return None
-        # The estimator's predict step adds Q before the update; the cost predicts from the same P + Q.
-        p_pred = est.P + EKFConfig().process_var * np.eye(est.P.shape[0])
+        # The estimator's predict step adds its Q before the update; the cost predicts from the same P + Q,
+        # with the Q the estimator publishes (its own, whichever estimator and settings it runs).
+        p_pred = est.P + np.diag(est.process_noise)
         cfg = self.config
         occlusion = self.occlusion
 
