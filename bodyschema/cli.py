@@ -18,6 +18,7 @@ import numpy as np
 
 from bodyschema.calibration import RunConfig
 from common import robots
+from common.changes import Change, add_change_arguments, change_from_args, change_settings
 from common.runtime import write_text_atomic
 from components.estimator.core import EKFConfig
 from components.planner.core import Method, PlannerConfig
@@ -81,6 +82,7 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--outliers", type=float, default=0.0, help="fraction of gross outliers injected")
     p.add_argument("--inflate", type=float, default=None, help="robust update: inflate R beyond this quantile")
     p.add_argument("--reanchor", type=int, default=3, help="re-solve the batch after N gated samples in a row (0: off)")
+    add_change_arguments(p)  # experiment: repetition r uses --change-seed + r
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -127,6 +129,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--setting", choices=("geometric", "graphical"), default=None, help="graphical: SAPIEN + vision in the loop"
     )
     up.add_argument("--wear-seed", type=int, default=None, help="graphical: the rendered arm is worn (seeded)")
+    add_change_arguments(up)  # the simulator's alone
     up.add_argument("--run-id", default=None, help="default: a fresh id; an existing one resumes that run")
     up.add_argument("--timeout", type=float, default=900.0, help="give up after this many seconds")
     up.add_argument("--record", type=Path, default=None, help="also record every message to this MCAP file")
@@ -204,6 +207,7 @@ def _configs(args: argparse.Namespace, method: str) -> tuple[RunConfig, PlannerC
                 **_gate(args.gate),
             ),
             outlier_fraction=args.outliers,
+            change=change_from_args(args),
         )
     except ValueError as exc:
         raise CliError(str(exc)) from None
@@ -230,6 +234,8 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     print(f"  before: position error {first['pos_err_mm']:.2f} mm, orientation error {first['ori_err_deg']:.2f} deg")
     print(f"  after:  position error {last['pos_err_mm']:.2f} mm, orientation error {last['ori_err_deg']:.2f} deg")
     print(f"  joint movement {last['movement_deg']:.0f} deg, rejected samples {last['discarded']}, wall {wall:.1f} s")
+    if run.change is not None:
+        print(f"  the arm changed: {_change_line(run.change)} (errors against the arm at each sample)")
     if args.out:
         from common import runfile
 
@@ -242,6 +248,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
             "samples": run.samples,
             "residual": run.ekf.residual,
             "gate_probability": run.ekf.gate_probability,
+            "change": None if run.change is None else run.change.describe(),  # rep 0: the change as given
         }
         record = runfile.RunRecord(
             settings,
@@ -269,6 +276,11 @@ def _load_run(path: Path) -> object:
         return runfile.load(path)
     except ValueError as exc:
         raise CliError(str(exc)) from None
+
+
+def _change_line(change: Change) -> str:
+    d = change.describe()
+    return f"{d['kind']} {d['parameter']} {d['magnitude']:g} {d['unit']} from sample {d['at']} (seed {d['seed']})"
 
 
 def cmd_report(args: argparse.Namespace) -> int:
@@ -398,14 +410,24 @@ def cmd_up(args: argparse.Namespace) -> int:
         if args.setting == "graphical":
             overrides["BODYSCHEMA_ROBOT"] = "urdf"  # the rendered arm
     try:
+        change = change_from_args(args)
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+    # The change goes to the simulator alone: the estimator and the planner never see it.
+    sim_env = {f"BODYSCHEMA_{k.upper()}": str(v) for k, v in change_settings(change).items()}
+    try:
         compose = up.load_compose(args.compose)
         services = up.services_from_compose(compose, "tcp/127.0.0.1:0", args.data_dir, overrides)
         env = next(s.environment for s in services if s.name == "planner")
+        samples = int(env.get("BODYSCHEMA_SAMPLES", "50"))
+        if change is not None and change.at > samples:
+            raise CliError(f"the change at sample {change.at} is beyond the run's {samples} samples")
         settings = {
             "prefix": env.get("BODYSCHEMA_PREFIX", "bodyschema/icub"),
             "robot": env.get("BODYSCHEMA_ROBOT", "thesis"),
             "seed": int(env.get("BODYSCHEMA_SEED", "0")),
             "wear_seed": None if args.wear_seed is None else int(args.wear_seed),
+            "change": change,
         }
         print(
             f"bodyschema up: {', '.join(s.name for s in services)} + router on tcp/127.0.0.1:{args.port}, "
@@ -422,6 +444,7 @@ def cmd_up(args: argparse.Namespace) -> int:
             args.method,
             args.record,
             args.credentials,
+            {"simulator": sim_env} if sim_env else None,
         )
     except (up.ComposeError, StopIteration, ValueError) as exc:
         raise CliError(str(exc) or "the compose file has no planner service") from None
@@ -434,6 +457,8 @@ def cmd_up(args: argparse.Namespace) -> int:
     )
     print(f"  joint movement {result.movement_deg:.0f} deg, wall {result.wall_s:.1f} s")
     print(f"  median loop iteration {result.iteration_ms:.1f} ms, restarts {result.restarts}")
+    if change is not None:
+        print(f"  the arm changed: {_change_line(change)} (after: against the arm at the last sample)")
     return 0
 
 

@@ -3,6 +3,8 @@
 A *variant* is one method with one parameter value (``ucsal`` with ``gamma=3e-05``, say). Every variant
 runs the same repetitions (same seeds), so they are compared on the same robots and starts. Results go
 to one CSV row per (variant, repetition, iteration), a JSON summary and the PNG plots of Figs. 5.1-5.6.
+With a change of the arm (``--change``), repetition ``r`` uses change seed ``--change-seed + r`` (every
+variant the same one); the summary records what each repetition's seed picked.
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from bodyschema.calibration import RunConfig, describe, run_calibration
+from bodyschema.calibration import RunConfig, describe, run_calibration, run_change
 from common.runtime import write_text_atomic
 from components.planner.core import PlannerConfig
 
@@ -345,6 +347,12 @@ def save_results(
     write_csv(rows, out_dir / "results.csv")
     summary = summarise(rows)
     summary["settings"] = {v.label: describe(config, v.planner) for v in variants}
+    if config.change is not None:
+        reps = sorted({int(r["rep"]) for r in rows})
+        summary["change"] = {
+            "per_repetition": "seed = change seed + repetition",
+            "repetitions": {str(rep): (run_change(config, rep) or config.change).describe() for rep in reps},
+        }
     write_text_atomic(out_dir / "summary.json", json.dumps(summary, indent=2, default=str) + "\n")
     write_text_atomic(out_dir / "summary.md", format_summary(summary) + "\n")
     if plots:

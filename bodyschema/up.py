@@ -5,6 +5,10 @@ restart policy are read from it. What a container engine would provide is suppli
 zenoh-python session in router mode stands in for the ``router`` service (listening on loopback), the
 ``router`` host name in endpoints becomes 127.0.0.1, the ``/data`` volume becomes a local folder, and
 ``python`` is this interpreter.
+
+A change of the true arm (``--change``) goes into the simulator's environment only: the estimator and the
+planner learn of it only through what the arm does. The errors after the run are measured against the
+arm as it is at the last sample; the change is in the printed result, ``up-<run>.json`` and the recording.
 """
 
 from __future__ import annotations
@@ -87,10 +91,12 @@ def services_from_compose(
     env_overrides: dict[str, str],
     method: str | None = None,
     credentials: Path | None = None,
+    service_env: dict[str, dict[str, str]] | None = None,
 ) -> list[Service]:
     """The non-router services in dependency order, rewritten for local processes.
 
-    Docker secrets (``/run/secrets/<name>``) become ``<credentials>/<name>.secret``.
+    Docker secrets (``/run/secrets/<name>``) become ``<credentials>/<name>.secret``. ``service_env`` adds
+    variables to one service's environment only (the simulator's change of the arm).
     """
     out: dict[str, Service] = {}
     for name, spec in data["services"].items():
@@ -106,6 +112,7 @@ def services_from_compose(
         if "BODYSCHEMA_CONNECT" in env:
             env["BODYSCHEMA_CONNECT"] = endpoint  # the router service's address, here on loopback
         env.update(env_overrides)
+        env.update((service_env or {}).get(name, {}))
         if credentials is not None:
             env = {
                 k: str(credentials / (v[len(SECRETS_ROOT) :] + ".secret")) if v.startswith(SECRETS_ROOT) else v
@@ -249,6 +256,7 @@ class UpResult:
     wall_s: float
     iteration_ms: float
     restarts: dict[str, int]
+    change: dict[str, Any] | None = None  # what the simulator changed (common.changes), as recorded
 
 
 class RunWatcher:
@@ -322,6 +330,16 @@ class RunWatcher:
         self.session.close()
 
 
+def _write_summary(data_dir: Path, run_id: str, result: UpResult) -> None:
+    """``<data_dir>/up-<run>.json``: the printed result, with the change the simulator applied."""
+    from dataclasses import asdict
+
+    from common.runtime import write_text_atomic
+
+    name = "".join(c if c.isalnum() or c in "-_." else "_" for c in run_id)
+    write_text_atomic(data_dir / f"up-{name}.json", json.dumps(asdict(result), indent=2, default=str) + "\n")
+
+
 def run_up(
     compose: Path,
     data_dir: Path,
@@ -332,20 +350,25 @@ def run_up(
     method: str | None = None,
     record: Path | None = None,
     credentials: Path | None = None,
+    service_env: dict[str, dict[str, str]] | None = None,
 ) -> UpResult:
     """Start the router and the services, wait for the planner to finish the run, report, stop everything.
 
     Without a credentials folder, fresh credentials are made in ``<data_dir>/secrets``: the router always
-    requires authentication and enforces the ACL of :mod:`common.access`.
+    requires authentication and enforces the ACL of :mod:`common.access`. ``settings["change"]`` (a
+    :class:`common.changes.Change` or None) is the change ``service_env`` gave the simulator: the errors
+    after the run are measured against the arm at the last sample.
     """
     from common import access, metrics, run_start
+    from common.changes import changed_model
 
     if credentials is None:
         credentials = data_dir / "secrets"
         if not (credentials / access.DICTIONARY).is_file():
             access.make_credentials(credentials)
     endpoint = f"tcp/127.0.0.1:{port}"
-    services = services_from_compose(load_compose(compose), endpoint, data_dir, env_overrides, method, credentials)
+    compose_data = load_compose(compose)
+    services = services_from_compose(compose_data, endpoint, data_dir, env_overrides, method, credentials, service_env)
     names = [s.name for s in services]
     if "planner" not in names or "estimator" not in names:
         raise ComposeError("the compose file needs planner and estimator services")
@@ -365,6 +388,10 @@ def run_up(
         if "--method" in cmd:
             recorded["method"] = cmd[cmd.index("--method") + 1]
         recorded.pop("connect", None)
+        if "simulator" in stack.by_name:  # the simulator's own settings (the change), for its replay
+            for k, v in stack.by_name["simulator"].environment.items():
+                if k.startswith("BODYSCHEMA_CHANGE"):
+                    recorded[k.removeprefix("BODYSCHEMA_").lower()] = v
         recorder = LiveRecorder(watcher.session, settings["prefix"], record, recorded)
     try:
         stack.start_all()
@@ -392,15 +419,17 @@ def run_up(
             from components.simulator.scene import Wear
 
             truth = truth_model(Wear(int(settings["wear_seed"])))
-        pos0, ori0 = metrics.pose_errors(truth, truth.x, start.x0, start.q_test)
-        pos1, ori1 = metrics.pose_errors(truth, truth.x, final.x, start.q_test)
+        change = settings.get("change")
+        pos0, ori0 = metrics.pose_errors(truth, truth.x, start.x0, start.q_test)  # before: the arm unchanged
+        end = changed_model(truth, change, final.seq)  # after: the arm as it is at the last sample
+        pos1, ori1 = metrics.pose_errors(end, end.x, final.x, start.q_test)
         x_ref = watcher.refined_x()
         pos2, ori2 = (
-            (float("nan"), float("nan")) if x_ref is None else metrics.pose_errors(truth, truth.x, x_ref, start.q_test)
+            (float("nan"), float("nan")) if x_ref is None else metrics.pose_errors(end, end.x, x_ref, start.q_test)
         )
         trajectory = [start.q0] + [watcher.states[k] for k in sorted(watcher.states) if k >= 1]
         movement = float(metrics.accumulated_movement_deg(np.asarray(trajectory))[-1]) if len(trajectory) > 1 else 0.0
-        return UpResult(
+        result = UpResult(
             final.seq,
             final.n_updates,
             final.n_rejected,
@@ -414,7 +443,10 @@ def run_up(
             wall,
             watcher.iteration_ms(),
             {s.name: s.restarts for s in services},
+            None if change is None else change.describe(),
         )
+        _write_summary(data_dir, stack.by_name["planner"].environment.get("BODYSCHEMA_RUN_ID", "run"), result)
+        return result
     finally:
         if recorder is not None:
             time.sleep(0.3)  # the last estimate and its echoes

@@ -69,6 +69,12 @@ COMMON_DEFAULTS: dict[str, Any] = {
 }
 
 
+# A change of the true arm (common.changes) is the simulator's business alone: these keys are in its settings
+# only, so that the estimator and the planner cannot be handed it (a config file naming them is refused).
+CHANGE_KEYS = {"change", "change_at", "change_seed", "change_magnitude"}
+CHANGE_DEFAULTS: dict[str, Any] = {key: None for key in CHANGE_KEYS}
+
+
 def add_common_arguments(parser: argparse.ArgumentParser) -> None:
     """Flags every component takes; a ``--config`` file supplies defaults for them."""
     parser.add_argument("--config", type=Path, default=None, help="YAML or JSON file with these settings")
@@ -127,6 +133,8 @@ def load_settings(
                 settings[key] = kind(settings[key])
             except (TypeError, ValueError):
                 raise ConfigError(f"setting {key!r} must be an integer, not {settings[key]!r}") from None
+    if CHANGE_KEYS & allowed:
+        _check_change(settings)
     for key in ("connect", "listen"):
         value = settings.get(key, [])
         if isinstance(value, str):
@@ -150,6 +158,20 @@ def load_settings(
     except ValueError as exc:
         raise ConfigError(str(exc)) from None
     return settings
+
+
+def _check_change(settings: dict[str, Any]) -> None:
+    """The change settings, checked and typed in place (one-line ConfigError on garbage)."""
+    from common.changes import change_from_settings, change_settings
+
+    try:
+        change = change_from_settings(settings)
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
+    samples = settings.get("samples")
+    if change is not None and isinstance(samples, int) and change.at > samples:
+        raise ConfigError(f"the change at sample {change.at} is beyond the run's {samples} samples")
+    settings.update(dict.fromkeys(CHANGE_KEYS), **change_settings(change))
 
 
 def setup_logging(level: str, component: str) -> None:

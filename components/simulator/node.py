@@ -6,7 +6,8 @@ setting: the SAPIEN-rendered arm is posed, the eye fixates the target's fixation
 out as a camera frame (with the camera pose) for the vision component. A target for
 the sample just executed is a duplicate: its observation is re-sent unchanged. Targets outside the joint
 limits, or further from the current pose than the arm may move in one step, are refused: the arm never
-leaves its limits, whatever it is sent.
+leaves its limits, whatever it is sent. A change of the true arm (``--change KIND --change-at K``,
+:mod:`common.changes`) is applied from sample ``K`` on, in both settings; only the simulator has it.
 """
 
 from __future__ import annotations
@@ -20,10 +21,13 @@ from typing import Any
 import numpy as np
 
 from common import run_start
+from common.changes import add_change_arguments, change_from_settings
 from common.keys import Keys
 from common.messages import CameraFrame, Estimate, HandObservation, JointState, JointTarget, MessageError
 from common.noise import GeometricNoise
 from common.runtime import (
+    CHANGE_DEFAULTS,
+    CHANGE_KEYS,
     COMMON_DEFAULTS,
     COMMON_KEYS,
     Inbox,
@@ -43,9 +47,10 @@ log = logging.getLogger("bodyschema.simulator")
 
 DEFAULTS: dict[str, Any] = {
     **COMMON_DEFAULTS,
+    **CHANGE_DEFAULTS,
     "max_step_deg": 180.0,
 }
-ALLOWED = COMMON_KEYS | {"max_step_deg"}
+ALLOWED = COMMON_KEYS | CHANGE_KEYS | {"max_step_deg"}
 
 
 class SimulatorService:
@@ -56,17 +61,21 @@ class SimulatorService:
         self.seed = int(settings["seed"])
         start = run_start.draw_start(str(settings["robot"]), self.seed, 0)
         self.truth = start.truth
-        self.sim = GeometricSimulator(self.truth, GeometricNoise())
+        # Typed by load_settings, or text from a recording's settings (replay): parsed the same either way.
+        self.change = change_from_settings(settings)
+        self.sim = GeometricSimulator(self.truth, GeometricNoise(), change=self.change)
         self.q = start.q0.copy()
         self.seq = 0
         self.max_step = np.radians(float(settings["max_step_deg"]))
         self.last_outputs: tuple[bytes, bytes] | None = None
         self.graphical: Any = None
+        self.wear: Any = None
         if settings["setting"] == "graphical":
             from components.simulator.graphical import GraphicalConfig, GraphicalSimulator, truth_model
             from components.simulator.scene import Wear
 
             wear = None if settings.get("wear_seed") is None else Wear(int(settings["wear_seed"]))
+            self.wear = wear
             if wear is not None:
                 self.truth = truth_model(wear)  # the worn arm (same joint limits)
             self.graphical = GraphicalSimulator(GraphicalConfig(wear=wear))  # the renderer's warm-up, once
@@ -94,13 +103,15 @@ class SimulatorService:
         self.q = self.truth.clip(target.q)
         self.seq = target.seq
         if self.graphical is not None:
-            frame = self.graphical.capture(self.q, target.fixation)
+            from components.simulator.graphical import rendered_arm
+
+            frame = self.graphical.capture(self.q, target.fixation, rendered_arm(self.change, self.seq, self.wear))
             message = CameraFrame(
                 self.run_id, self.seq, self.q, frame.t_root_cam, frame.intrinsics, frame.pixels, time.time()
             )
             self.last_outputs = (self.state().encode(), message.encode())
             return self.last_outputs, ""
-        obs = self.sim.observe(self.q, run_start.noise_rng(self.seed, 0, self.seq))
+        obs = self.sim.observe(self.q, run_start.noise_rng(self.seed, 0, self.seq), seq=self.seq)
         observation = HandObservation(
             self.run_id,
             self.seq,
@@ -121,6 +132,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m components.simulator", description=__doc__)
     add_common_arguments(parser)
     parser.add_argument("--max-step-deg", type=float, default=None, help="largest joint move per sample")
+    add_change_arguments(parser)
     return parser
 
 
@@ -145,6 +157,8 @@ def serve(settings: dict[str, Any], shutdown: Shutdown) -> int:
         session.declare_queryable(keys.current_state, lambda q: q.reply(keys.current_state, service.state().encode()))
         with liveliness(session, keys.alive("simulator")):
             log.info("simulator up: run %s at sample %d", service.run_id, service.seq)
+            if service.change is not None:
+                log.info("the true arm changes: %s", service.change.describe())
 
             def publish(out: tuple[bytes, bytes]) -> None:
                 state_pub.put(out[0])
