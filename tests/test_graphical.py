@@ -111,7 +111,10 @@ def test_short_graphical_calibration_learns_and_counts_misses(simulator) -> None
     assert last["pos_err_mm"] < 0.5 * first["pos_err_mm"]
     assert last["misses"] == sum(1 for r in run.rows[1:] if r["miss"])
     assert last["discarded"] >= last["misses"]
-    assert len(run.samples) == 12 - last["misses"]
+    # Every sample is recorded, a miss with its status (as the estimator component records it)
+    assert len(run.samples) == 12
+    assert run.estimator is not None
+    assert sum(s.value == "miss" for s in run.estimator.statuses) == last["misses"]
     assert all(r["render_ms"] > 0 for r in run.rows[1:])
 
 

@@ -58,15 +58,19 @@ class EKFConfig:
     sigma_axis: float = 0.08  # angle_axis residual only: R of the axis components (3.21)
     sigma_angle: float = float(np.radians(5.0))  # angle_axis residual only: R of the angle
     # The smoother: samples kept for re-linearisation, re-solved after every sample up to ``warm_up``
-    # accepted ones, then every ``relinearise_every``; the change detector's false-alarm probability per
-    # sample (0: off) and how many observations in a row must exceed its threshold; a second change of the
-    # same parameters within ``drift_horizon`` samples is a drift.
+    # accepted ones, then every ``relinearise_every``; the change detector's CUSUM threshold (0: off),
+    # slack and clip of the NIS (components.estimator.detector); a second change of the same parameters
+    # within ``drift_horizon`` samples is a drift.
     window: int = 150
     warm_up: int = 50
     relinearise_every: int = 5
-    detect_false_alarm: float = 1e-4
-    detect_run: int = 3
+    detect_threshold: float = 30.0
+    detect_slack: float = 8.0
+    detect_cap: float = 20.0
+    detect_slow_every: int = 10  # every this many samples the slow test over the last 30 observations (0: off)
+    detect_slow_evidence: float = 9.2  # its threshold on the log-evidence over no change (ln 1e4)
     drift_horizon: int = 60
+    drift_evidence: float = 6.9  # a random walk explains the last 20 samples e^6.9 = 1000 times better: drift
 
     def __post_init__(self) -> None:
         if self.estimator not in ESTIMATORS:
@@ -75,14 +79,18 @@ class EKFConfig:
             ("window", 10, 100_000),
             ("warm_up", 0, 100_000),
             ("relinearise_every", 1, 10_000),
-            ("detect_run", 1, 50),
             ("drift_horizon", 0, 100_000),
+            ("detect_slow_every", 0, 10_000),
         ):
             value = getattr(self, name)
             if not low <= value <= high:
                 raise ValueError(f"{name} must be in {low}..{high}, not {value}")
-        if not 0.0 <= self.detect_false_alarm < 1.0:
-            raise ValueError(f"detect_false_alarm must be in [0, 1), not {self.detect_false_alarm}")
+        for name in ("detect_threshold", "detect_slack", "detect_cap", "detect_slow_evidence", "drift_evidence"):
+            value = getattr(self, name)
+            if not 0.0 <= value <= 1e6:
+                raise ValueError(f"{name} must be in [0, 1e6], not {value}")
+        if self.detect_threshold and self.detect_cap <= self.detect_slack:
+            raise ValueError("detect_cap must exceed detect_slack (else the detector can never fire)")
         if self.residual not in ("so3", "angle_axis"):
             raise ValueError(f"residual must be 'so3' or 'angle_axis', not {self.residual!r}")
         if not 1 <= self.iterations <= 50:

@@ -1,17 +1,19 @@
 """Change detection on the normalised innovations, and which parameters a change moved.
 
 On a stationary arm, a consistent filter's normalised innovation squared (NIS) of each observation is
-chi-square with as many degrees of freedom as the residual. The detector fires when the last ``run``
-observations *all* exceed a threshold chosen so that this happens by chance with probability
-``false_alarm`` per sample (``p^run = false_alarm``): one gross outlier, however large, cannot fire it,
-and a real change (several millimetres at the hand) fires it within ``run`` samples.
+chi-square with as many degrees of freedom as the residual (mean 6). A change adds a bias, so the NIS
+grows. The detector is Page's CUSUM on the NIS clipped at ``cap``: ``g = max(0, g + min(NIS, cap) - slack)``
+fires when ``g`` exceeds ``threshold``, and the change began where ``g`` last left zero. Clipping makes one
+gross outlier, however large, worth at most ``cap - slack``, so with the defaults (cap 20, slack 8,
+threshold 30) it takes three in a row to fire; a change of several millimetres at the hand fires within
+three samples, a smaller one (a mean NIS of 13) within about six.
 
 Which parameters changed is a model choice between parameter groups (each single DH parameter, each
-link, all joint offsets, everything): for a group ``g`` the innovations since the onset are
-``r = H_g delta + e`` with ``delta ~ N(0, P0_g)`` (a change as large as the prior allows) and
-``e ~ N(0, S)``, so their evidence is ``N(r; 0, S + H_g P0_g H_g^T)``; the group with the highest evidence
-wins (Bayesian model selection pays for the extra parameters of a larger group by itself), and
-``delta``'s posterior mean is the change.
+link, all joint offsets, everything) and no change at all: for a group ``g`` the innovations since the
+onset are ``r = H_g delta + e`` with ``delta ~ N(0, P0_g)`` (a change as large as the prior allows) and
+``e ~ N(0, S)``, so their evidence is ``N(r; 0, S + H_g P0_g H_g^T)``; the highest evidence wins
+(Bayesian model selection pays for a larger group's extra parameters by itself, and a false alarm of the
+CUSUM usually leaves "no change" the best explanation), and ``delta``'s posterior mean is the change.
 """
 
 from __future__ import annotations
@@ -20,30 +22,24 @@ import math
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.stats import chi2
 
 from common import dh
 
 Array = NDArray[np.float64]
-MAX_BACK = 10  # at most this many observations are taken to belong to the change when it fires
+MAX_BACK = 30  # a change is looked for at most this many samples back (the snapshots kept)
+SLOW_WINDOW = 30  # the slow test looks at this many observations
+MAX_ONSETS = 12  # candidate onsets tried when the detector fires (the latest observations of the excursion)
 _PARAM_NAMES = ("a", "d", "alpha", "offset")
 
 
-def run_threshold(false_alarm: float, run: int, dof: int = 6) -> float:
-    """NIS threshold that ``run`` chi-square(dof) draws in a row all exceed with probability ``false_alarm``."""
-    if not 0.0 < false_alarm < 1.0 or run < 1:
-        return math.inf
-    return float(chi2.isf(false_alarm ** (1.0 / run), dof))
-
-
-def onset(obs_idx: list[int], nis: list[float], threshold: float, run: int) -> int | None:
-    """The first sample of the current streak beyond ``threshold`` if it is at least ``run`` long, else None."""
-    if len(obs_idx) < run or not all(nis[i] > threshold for i in obs_idx[-run:]):
-        return None
-    first = len(obs_idx) - run
-    while first > 0 and len(obs_idx) - first < MAX_BACK and nis[obs_idx[first - 1]] > threshold:
-        first -= 1
-    return obs_idx[first]
+def cusum_step(g: float, start: int, nis: float, index: int, slack: float, cap: float) -> tuple[float, int]:
+    """One step of the clipped CUSUM: the new statistic and the sample where its current excursion began."""
+    if not math.isfinite(nis):
+        nis = cap  # an update that could not even be judged counts as the worst
+    value = g + min(nis, cap) - slack
+    if value <= 0.0:
+        return 0.0, index + 1
+    return value, start
 
 
 def parameter_groups(n_links: int) -> list[tuple[str, list[int]]]:
@@ -59,6 +55,11 @@ def parameter_groups(n_links: int) -> list[tuple[str, list[int]]]:
     return groups
 
 
+def log_likelihood(residual: Array, cov: Array) -> float:
+    """log N(residual; 0, cov): a sample's likelihood under no change, kept to place a change's onset."""
+    return _log_gauss(residual, cov)
+
+
 def _log_gauss(r: Array, cov: Array) -> float:
     """log N(r; 0, cov), or -inf when cov is not positive definite."""
     try:
@@ -70,33 +71,44 @@ def _log_gauss(r: Array, cov: Array) -> float:
 
 
 def best_group(
-    residuals: list[tuple[Array, Array, Array]], groups: list[tuple[str, list[int]]], p0: Array
-) -> tuple[str, list[int], Array] | None:
-    """The group whose change explains the innovations best, with the change; None if no change beats none.
+    residuals: list[tuple[Array, Array, Array]],
+    p_ref: Array,
+    groups: list[tuple[str, list[int]]],
+    p0: Array,
+    ambiguity: float = math.log(20.0),
+) -> tuple[float, float, str, list[int], Array] | None:
+    """The group whose change explains the innovations best: (log-evidence, its excess over no change,
+    name, parameters, change); None if no change explains them better than none.
 
     ``residuals`` holds, per observation since the onset, the residual at the estimate before the onset,
-    its Jacobian and its innovation covariance ``H P H^T + R`` there.
+    its Jacobian and its measurement covariance; ``p_ref`` is that estimate's covariance, which all the
+    residuals share (so their joint covariance is ``H P_ref H^T + blockdiag(R)``, not block-diagonal).
     """
     if not residuals:
         return None
     r = np.concatenate([res for res, _, _ in residuals])
     h = np.vstack([jac for _, jac, _ in residuals])
-    s = np.zeros((r.size, r.size))
+    s = h @ p_ref @ h.T
     at = 0
     for _, _, cov in residuals:
         m = cov.shape[0]
-        s[at : at + m, at : at + m] = cov
+        s[at : at + m, at : at + m] += cov
         at += m
-    best: tuple[float, str, list[int]] = (_log_gauss(r, s), "", [])
-    for name, params in groups:
-        hg = h[:, params]
-        evidence = _log_gauss(r, s + hg @ p0[np.ix_(params, params)] @ hg.T)
-        if evidence > best[0]:
-            best = (evidence, name, params)
-    _, name, params = best
-    if not params:
+    none = _log_gauss(r, s)
+    scored = []
+    for name, group in groups:
+        hg = h[:, group]
+        scored.append((_log_gauss(r, s + hg @ p0[np.ix_(group, group)] @ hg.T), name, group))
+    scored.sort(key=lambda t: -t[0])
+    if not scored or scored[0][0] <= none:
         return None
+    # A few samples rarely tell apart parameters that move the hand alike (a joint's offset and its link's
+    # length, say): re-open every group nearly as likely as the best one, so the right one is among them.
+    close = [t for t in scored if t[0] >= scored[0][0] - ambiguity and t[0] > none]
+    names = [t[1] for t in close]
+    params = sorted({p for t in close for p in t[2]})
+    name = names[0] if len(names) == 1 else " + ".join(names)
     hg = h[:, params]
     pg = p0[np.ix_(params, params)]
     delta = pg @ hg.T @ np.linalg.solve(s + hg @ pg @ hg.T, r)
-    return name, params, np.asarray(delta, dtype=float)
+    return scored[0][0], scored[0][0] - none, name, params, np.asarray(delta, dtype=float)

@@ -13,9 +13,9 @@ Two estimators share this class, selected by ``EKFConfig.estimator``:
   estimate equal the batch MAP, and marginalising the oldest ones keeps the cost bounded. A change
   detector (:mod:`components.estimator.detector`) watches the normalised innovations; when it fires, the
   parameters the change explains best (Bayesian evidence over parameter groups) get their prior covariance
-  back and the samples since the onset are re-solved on that re-opened anchor. A second change of the same
-  parameters soon after is taken as a drift: those parameters then get a random-walk process noise sized
-  from the detected rate.
+  back and the samples since the onset are re-solved on that re-opened anchor. Changes that keep coming
+  (a second one within ``drift_horizon`` samples) are taken as a drift, followed by a bank of filters with
+  different random-walk rates (:mod:`components.estimator.drift`) until it settles.
 
 Both keep every sample's verdict (a :class:`Status`, plus a reason for people), refuse outliers with the
 chi-square gate, and re-anchor (re-solve the window from its anchor) when the gate refuses samples in a
@@ -38,6 +38,7 @@ from common.robots import RobotModel
 from common.runfile import status_from_reason
 from components.estimator import detector
 from components.estimator.core import EKF, EKFConfig
+from components.estimator.drift import WATCH_RATES, DriftBank
 from components.estimator.refine import refine
 
 Array = NDArray[np.float64]
@@ -51,7 +52,7 @@ class ChangeEvent:
     onset: int  # index of the first sample the change is thought to explain
     params: tuple[int, ...]  # the re-opened parameters (indices into the DH state)
     group: str  # their name, e.g. "offset 4" or "link 3"
-    drift: bool = False  # a repeat on the same parameters: they now carry a random-walk process noise
+    drift: bool = False  # a change soon after another: a drift, followed by the bank of random-walk filters
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -113,13 +114,16 @@ class OnlineEstimator:
         self.reasons: list[str] = []
         self.statuses: list[Status] = []
         self.nis: list[float] = []
+        self.loglik: list[float] = []  # each observation's log-likelihood under no change (smoother only)
         self.changes: list[ChangeEvent] = _empty()
         self.smoother = config.estimator == "smoother"
         if self.smoother:
             self.ekf.Q = np.zeros_like(self.ekf.P)  # stationary until a drift is detected
         self.window = _Window(self.x0.copy(), np.linalg.inv(self.p0))
         self.groups = detector.parameter_groups(self.x0.size // dh.PARAMS_PER_LINK)
-        self._threshold = detector.run_threshold(config.detect_false_alarm, config.detect_run)
+        self.cusum, self.cusum_start = 0.0, 0  # the detector's statistic and where its excursion began
+        self.bank: DriftBank | None = None  # while a drift is followed
+        self.watch: DriftBank | None = None  # random-walk filters beside the smoother, to notice a drift
 
     # -- what the rest of the system reads ---------------------------------------------------------------
     @property
@@ -157,17 +161,28 @@ class OnlineEstimator:
         """Predict, update (with the IPPE alternative the filter predicts best), then detect and re-solve."""
         if self.smoother:
             self.window.snapshots.append((len(self.samples), self.ekf.x.copy(), self.ekf.P.copy()))
-        result = self.ekf.step(q, obs)
+        result = self._bank_step(q, obs) if self.bank is not None else self.ekf.step(q, obs)
         sample = Sample(np.array(q, dtype=float), obs.choose(result.alternative))
+        loglik = float("nan")
+        if self.smoother and self.window.snapshots and math.isfinite(result.nis):
+            # The sample's likelihood under "no change", given the estimate before it (to place an onset).
+            _, x_before, p_before = self.window.snapshots[-1]
+            r, h, cov = self.ekf.residual_and_jacobian(x_before, sample.q, sample.obs)
+            loglik = detector.log_likelihood(r, h @ p_before @ h.T + cov)
         if result.accepted:
             status = Status.ACCEPTED
         elif result.reason.startswith("gated"):
             status = Status.GATED
         else:
             status = Status.INVALID
-        self._record(sample, result.accepted, result.reason, status, result.nis)
+        self._record(sample, result.accepted, result.reason, status, result.nis, loglik)
         out = StepResult(result.accepted, status, result.reason, result.nis, result.alternative)
-        change = self._detect_change() if self.smoother and self.config.detect_false_alarm > 0 else None
+        detect = self.smoother and self.bank is None and self.config.detect_threshold > 0
+        change = self._detect_change() if detect else None
+        if detect and change is None:
+            change = self._watch_drift(q, obs)
+        elif change is not None:
+            self.watch = None  # a step: the random walks would now look better only for having followed it
         if change is not None:
             out.event, out.change = "change", change
         elif self._gated_streak() >= self.config.reanchor_after > 0 and self.config.gate_probability is not None:
@@ -180,7 +195,55 @@ class OnlineEstimator:
         out.accepted, out.status, out.reason = self.accepted[last], self.statuses[last], self.reasons[last]
         return out
 
-    def _record(self, sample: Sample, accepted: bool, reason: str, status: Status, nis: float) -> None:
+    def _watch_drift(self, q: Array, obs: Observation) -> ChangeEvent | None:
+        """Run the watch; a drift when a random walk explained the last samples far better than the smoother."""
+        cfg, last = self.config, len(self.samples) - 1
+        if self.watch is None:
+            if sum(self.accepted[self.window.start :]) >= cfg.warm_up:
+                self.watch = DriftBank(
+                    self.ekf.model, self.ekf.x, self.ekf.P, self.p0, cfg, self.ekf.compiled, rates=WATCH_RATES
+                )
+            return None
+        self.watch.step(q, obs)
+        n = self.watch.memory
+        mine = [v for i, v in enumerate(self.loglik) if i >= self.window.start and self.statuses[i] is not Status.MISS]
+        if len(mine) < n or len(self.watch.logliks[0]) < n:
+            return None
+        own = float(sum(v if math.isfinite(v) else -1e6 for v in mine[-n:]))
+        gains = [self.watch.recent(m, n) - own for m in range(len(self.watch.rates))]
+        best = int(np.argmax(gains))
+        if gains[best] <= cfg.drift_evidence:
+            return None
+        member = self.watch.members[best]
+        event = ChangeEvent(last, max(self.window.start, last - n + 1), tuple(range(self.x0.size)), "drift", True)
+        self.changes.append(event)
+        self.bank = DriftBank(self.ekf.model, member.x, member.P, self.p0, cfg, self.ekf.compiled)
+        self.ekf.x, self.ekf.P = member.x.copy(), member.P.copy()
+        self.watch = None
+        return event
+
+    def _bank_step(self, q: Array, obs: Observation) -> Any:
+        """A drift is followed: the bank's likeliest member gives the estimate; a settled drift ends it."""
+        assert self.bank is not None
+        result = self.bank.step(q, obs)
+        chosen = self.bank.chosen
+        self.ekf.x, self.ekf.P, self.ekf.Q = chosen.x.copy(), chosen.P.copy(), chosen.Q.copy()
+        if result.accepted:
+            self.ekf.n_updates += 1
+        else:
+            self.ekf.n_rejected += 1
+        if self.bank.settled:
+            self.bank = None
+            self.ekf.Q = np.zeros_like(self.ekf.P)
+            # The smoother again, on an anchor that is the estimate now: the drift's samples stay behind it.
+            self.window.x, self.window.info = self.ekf.x.copy(), _inverse(self.ekf.P)
+            self.window.start, self.window.since_solve = len(self.samples) + 1, 0
+        return result
+
+    def _record(
+        self, sample: Sample, accepted: bool, reason: str, status: Status, nis: float, loglik: float = math.nan
+    ) -> None:
+        self.loglik.append(loglik)
         self.samples.append(sample)
         self.accepted.append(accepted)
         self.reasons.append(reason)
@@ -205,7 +268,7 @@ class OnlineEstimator:
     # -- the smoother -------------------------------------------------------------------------------------
     def _solve_due(self) -> bool:
         """Every sample while the window is young (the estimate still moves), then every few samples."""
-        if np.any(self.ekf.Q):  # a drift is being followed: the filter's random walk, not a static batch
+        if self.bank is not None:  # a drift is being followed: random walks, not a static batch
             return False
         self.window.since_solve += 1
         in_window = sum(self.accepted[self.window.start :])
@@ -319,31 +382,58 @@ class OnlineEstimator:
 
     # -- changes ------------------------------------------------------------------------------------------
     def _detect_change(self) -> ChangeEvent | None:
-        """Fire when the last observations' NIS all exceed the run threshold; then localise and re-open."""
-        obs_idx = [i for i, s in enumerate(self.statuses) if s is not Status.MISS and i >= self.window.start]
-        onset = detector.onset(obs_idx, self.nis, self._threshold, self.config.detect_run)
-        if onset is None:
+        """Feed the latest NIS to the CUSUM; when it fires, find which parameters changed and re-open them."""
+        cfg, last = self.config, len(self.samples) - 1
+        self.cusum, self.cusum_start = detector.cusum_step(
+            self.cusum, self.cusum_start, self.nis[last], last, cfg.detect_slack, cfg.detect_cap
+        )
+        if self.cusum > cfg.detect_threshold:
+            onset = max(self.cusum_start, self.window.start, last - detector.MAX_BACK + 1)
+            self.cusum, self.cusum_start = 0.0, last + 1  # judged now, whatever the verdict
+            obs_idx = [i for i in range(onset, last + 1) if self.statuses[i] is not Status.MISS]
+            return self._localise(obs_idx, 0.0)
+        if cfg.detect_slow_every and (last + 1) % cfg.detect_slow_every == 0:
+            # The slow test: a change too small for the CUSUM (a drift) still moves the innovations along
+            # the directions of the parameters it moves; the evidence over the last observations sees that.
+            first = max(self.window.start, last - detector.MAX_BACK + 1)
+            obs_idx = [i for i in range(first, last + 1) if self.statuses[i] is not Status.MISS]
+            if len(obs_idx) >= detector.SLOW_WINDOW:
+                return self._localise(obs_idx[-detector.SLOW_WINDOW :], cfg.detect_slow_evidence, onsets=0)
+        return None
+
+    def _localise(self, obs_idx: list[int], min_gain: float, onsets: int = detector.MAX_ONSETS) -> ChangeEvent | None:
+        """The onset and the parameters of a change among the observations ``obs_idx``; re-open them."""
+        if not obs_idx:
             return None
-        snap = next((s for s in self.window.snapshots if s[0] == onset), None)
-        if snap is None:
-            return None
-        _, x_ref, p_ref = snap
-        post = [i for i in obs_idx if i >= onset]
-        residuals = []
-        for i in post:
-            r, h, cov = self.ekf.residual_and_jacobian(x_ref, self.samples[i].q, self.samples[i].obs)
-            residuals.append((r, h, h @ p_ref @ h.T + cov))
-        best = detector.best_group(residuals, self.groups, self.p0)
+        # The onset: the candidate (among the latest MAX_ONSETS observations of the excursion) that makes
+        # "no change before it, the best group's change from it on" most likely.
+        best: tuple[float, int, Array, Array, str, list[int], Array] | None = None
+        pre = 0.0
+        snapshots = {i: (x, p) for i, x, p in self.window.snapshots}
+        for k, onset in enumerate(obs_idx):
+            if k > 0:
+                pre += self.loglik[obs_idx[k - 1]] if math.isfinite(self.loglik[obs_idx[k - 1]]) else -1e6
+            if onset not in snapshots or (k > 0 and len(obs_idx) - k > onsets):  # the start, the latest few
+                continue
+            x_ref, p_ref = snapshots[onset]
+            post = obs_idx[k:]
+            res = [self.ekf.residual_and_jacobian(x_ref, self.samples[i].q, self.samples[i].obs) for i in post]
+            found = detector.best_group(res, p_ref, self.groups, self.p0)
+            if found is not None and found[1] > min_gain and (best is None or pre + found[0] > best[0]):
+                best = (pre + found[0], onset, x_ref, p_ref, *found[2:])
         if best is None:
             return None
-        name, params, delta = best
-        drift = any(set(params) & set(c.params) and onset - c.onset <= self.config.drift_horizon for c in self.changes)
+        _, onset, x_ref, p_ref, name, params, delta = best
+        # Changes that keep coming: a drift, not a sequence of steps.
+        drift = any(onset - c.onset <= self.config.drift_horizon for c in self.changes)
         event = ChangeEvent(len(self.samples) - 1, onset, tuple(params), name, drift)
         self.changes.append(event)
-        self._reopen(x_ref, p_ref, params, delta, onset, drift)
+        self._reopen(x_ref, p_ref, params, delta, onset)
+        if drift:
+            self.bank = DriftBank(self.ekf.model, self.ekf.x, self.ekf.P, self.p0, self.config, self.ekf.compiled)
         return event
 
-    def _reopen(self, x_ref: Array, p_ref: Array, params: list[int], delta: Array, onset: int, drift: bool) -> None:
+    def _reopen(self, x_ref: Array, p_ref: Array, params: list[int], delta: Array, onset: int) -> None:
         """The anchor before the change, with the changed parameters' covariance back at the prior; re-solve."""
         p = p_ref.copy()
         p[params, :] = 0.0
@@ -351,13 +441,6 @@ class OnlineEstimator:
         p[np.ix_(params, params)] = self.p0[np.ix_(params, params)]
         x = x_ref.copy()
         x[params] += delta
-        if drift:
-            # A random walk sized by the rate the detected change implies over the samples since the last one.
-            last = next(c for c in reversed(self.changes[:-1]) if set(params) & set(c.params))
-            rate = np.abs(delta) / max(1, onset - last.onset)
-            q = np.diag(self.ekf.Q).copy()
-            q[params] = np.maximum(q[params], rate**2)
-            self.ekf.Q = np.diag(q)
         self.window.x, self.window.info, self.window.start = x, _inverse(p), onset
         idx = self._window_indices(judged=True)
         self.ekf.x, self.ekf.P = x, p
@@ -387,7 +470,11 @@ class OnlineEstimator:
             "reasons": list(self.reasons),
             "statuses": [s.value for s in self.statuses],
             "nis": [None if math.isnan(v) else v for v in self.nis],
+            "loglik": [None if math.isnan(v) else v for v in self.loglik],
             "changes": [c.to_json() for c in self.changes],
+            "cusum": [self.cusum, self.cusum_start],
+            "bank": None if self.bank is None else self.bank.state_dict(),
+            "watch": None if self.watch is None else self.watch.state_dict(),
             "anchor_x": w.x.tolist(),
             "anchor_info": w.info.tolist(),
             "window_start": w.start,
@@ -412,9 +499,23 @@ class OnlineEstimator:
         else:
             self.statuses = [Status(v) for v in statuses]
         self.nis = [float("nan") if v is None else float(v) for v in state.get("nis", [None] * n)]
-        if not (len(self.accepted) == len(self.reasons) == len(self.statuses) == len(self.nis) == n):
+        self.loglik = [float("nan") if v is None else float(v) for v in state.get("loglik", [None] * n)]
+        if not (
+            len(self.accepted) == len(self.reasons) == len(self.statuses) == len(self.nis) == len(self.loglik) == n
+        ):
             raise ValueError("checkpoint's verdicts do not match its samples")
         self.changes = [ChangeEvent.from_json(c) for c in state.get("changes", [])]
+        cusum, start = state.get("cusum", [0.0, n])
+        self.cusum, self.cusum_start = float(cusum), int(start)
+        self.bank = None
+        if state.get("bank") is not None:
+            self.bank = DriftBank(self.ekf.model, self.ekf.x, self.ekf.P, self.p0, self.config, self.ekf.compiled)
+            self.bank.load_state_dict(state["bank"])
+        self.watch = None
+        if state.get("watch") is not None:
+            m, cfg = self.ekf.model, self.config
+            self.watch = DriftBank(m, self.ekf.x, self.ekf.P, self.p0, cfg, self.ekf.compiled, rates=WATCH_RATES)
+            self.watch.load_state_dict(state["watch"])
         w = self.window
         if "anchor_x" in state:
             w.x = np.array(state["anchor_x"], dtype=float)

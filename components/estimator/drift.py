@@ -1,0 +1,105 @@
+"""Following a drift: a bank of filters with different random-walk process noise, chosen by likelihood.
+
+A fixed process noise is the thesis's answer to a changing arm and the wrong one for a stationary arm;
+the smoother runs without any until changes keep coming (a second detection within the drift horizon).
+Then a drift is likelier than a sequence of steps, and how fast it goes is not known: the bank runs one
+filter per rate ``Q = q diag(P0)`` (the random walk sized by each parameter's prior width, ``q`` from
+zero up), all from the estimate of that moment, and the one whose innovations were likeliest over the
+last ``memory`` samples gives the estimate (multiple-model adaptive estimation with maximum-likelihood
+selection). When the zero-rate member has been the likeliest for ``settle`` samples in a row the drift is
+over and the smoother takes over again.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from common.observation import Observation
+from common.robots import RobotModel
+from components.estimator import detector
+from components.estimator.core import EKF, EKFConfig, UpdateResult
+
+Array = NDArray[np.float64]
+RATES = (0.0, 1e-8, 1e-7, 1e-6, 1e-5)  # q of each member, relative to diag(P0) per sample
+WATCH_RATES = (1e-7, 1e-6)  # the watch beside the smoother: would a random walk explain the samples better?
+
+
+class DriftBank:
+    """The filters of the bank and their recent log-likelihoods."""
+
+    def __init__(
+        self,
+        model: RobotModel,
+        x: Array,
+        p: Array,
+        p0: Array,
+        config: EKFConfig,
+        compiled: bool = True,
+        memory: int = 20,
+        settle: int = 40,
+        rates: tuple[float, ...] = RATES,
+    ) -> None:
+        self.rates = rates
+        self.members = []
+        for q in self.rates:
+            ekf = EKF(model, x.copy(), p.copy(), config, compiled)
+            ekf.Q = q * np.diag(np.diag(p0))
+            self.members.append(ekf)
+        self.memory, self.settle = memory, settle
+        self.logliks: list[deque[float]] = [deque(maxlen=memory) for _ in self.rates]
+        self.best = 0
+        self.still = 0  # samples in a row that the zero-rate member was the likeliest
+
+    def step(self, q: Array, obs: Observation) -> UpdateResult:
+        """Every member predicts and updates; the likeliest one's result is the bank's."""
+        results = []
+        for ekf, lls in zip(self.members, self.logliks, strict=True):
+            x_before, p_before = ekf.x.copy(), ekf.P + ekf.Q
+            result = ekf.step(q, obs)
+            chosen = obs.choose(result.alternative)
+            r, h, cov = ekf.residual_and_jacobian(x_before, q, chosen)
+            ll = detector.log_likelihood(r, h @ p_before @ h.T + cov)
+            lls.append(ll if math.isfinite(ll) else -1e6)
+            results.append(result)
+        totals = [sum(lls) for lls in self.logliks]
+        self.best = int(np.argmax(totals))
+        self.still = self.still + 1 if self.best == 0 else 0
+        return results[self.best]
+
+    def recent(self, member: int, n: int) -> float:
+        """The member's log-likelihood summed over its last ``n`` samples."""
+        lls = self.logliks[member]
+        return float(sum(list(lls)[-n:]))
+
+    @property
+    def settled(self) -> bool:
+        """The drift is over: no rate but zero has explained the samples better for a while."""
+        return self.still >= self.settle
+
+    @property
+    def chosen(self) -> EKF:
+        return self.members[self.best]
+
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "members": [ekf.state_dict() for ekf in self.members],
+            "logliks": [list(lls) for lls in self.logliks],
+            "best": self.best,
+            "still": self.still,
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        members = state["members"]
+        if len(members) != len(self.members) or len(state["logliks"]) != len(self.members):
+            raise ValueError("checkpoint's drift bank does not match this build's")
+        for ekf, member in zip(self.members, members, strict=True):
+            ekf.load_state_dict(member)
+        for lls, values in zip(self.logliks, state["logliks"], strict=True):
+            lls.clear()
+            lls.extend(float(v) for v in values)
+        self.best, self.still = int(state["best"]), int(state["still"])
