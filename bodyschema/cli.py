@@ -16,11 +16,12 @@ from typing import Any, cast
 
 import numpy as np
 
+from bodyschema import adaptation
 from bodyschema.calibration import RunConfig
 from common import robots
 from common.changes import Change, add_change_arguments, change_from_args, change_settings
-from common.runtime import write_text_atomic
-from components.estimator.core import EKFConfig
+from common.runtime import ConfigError, write_text_atomic
+from components.estimator.core import ESTIMATORS, EKFConfig
 from components.planner.core import Method, PlannerConfig
 
 METHOD_CHOICES = ("random", "al", "ucsal", "ccsal")
@@ -74,6 +75,13 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--penalty-a", type=float, default=0.0, help="a of the arctan(b p_x) term of (3.33)")
     p.add_argument("--penalty-b", type=float, default=10.0, help="b of the arctan(b p_x) term of (3.33), 1/m")
     p.add_argument("--optimizer", choices=("direct", "direct-numpy", "direct-original", "nlopt"), default="direct")
+    p.add_argument(
+        "--estimator",
+        choices=ESTIMATORS,
+        default="smoother",
+        help="smoother: re-linearised window + change detection (default); ekf: the thesis filter, fixed Q",
+    )
+    p.add_argument("--process-var", type=float, default=1e-7, help="ekf: the thesis filter's Q (3.24), m^2 / rad^2")
     p.add_argument("--residual", choices=("so3", "angle_axis"), default="so3")
     p.add_argument("--ekf-iterations", type=int, default=5, help="re-linearisations per update (1 = plain EKF)")
     p.add_argument("--prior", choices=("diagonal", "thesis"), default="diagonal", help="P0 variant (3.22)")
@@ -129,6 +137,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--setting", choices=("geometric", "graphical"), default=None, help="graphical: SAPIEN + vision in the loop"
     )
     up.add_argument("--wear-seed", type=int, default=None, help="graphical: the rendered arm is worn (seeded)")
+    up.add_argument("--estimator", choices=ESTIMATORS, default=None, help="smoother (default) or ekf (the thesis's)")
     add_change_arguments(up)  # the simulator's alone
     up.add_argument("--run-id", default=None, help="default: a fresh id; an existing one resumes that run")
     up.add_argument("--timeout", type=float, default=900.0, help="give up after this many seconds")
@@ -136,6 +145,8 @@ def build_parser() -> argparse.ArgumentParser:
     up.add_argument(
         "--credentials", type=Path, default=None, help="folder from `bodyschema credentials` (default: fresh)"
     )
+
+    adaptation.add_parser(sub)
 
     rec = sub.add_parser("record", help="record every message under a prefix to an MCAP file")
     rec.add_argument("file", type=Path)
@@ -200,6 +211,8 @@ def _configs(args: argparse.Namespace, method: str) -> tuple[RunConfig, PlannerC
             n_test=args.n_test,
             prior=args.prior,
             ekf=EKFConfig(
+                estimator=args.estimator,
+                process_var=args.process_var,
                 residual=args.residual,
                 iterations=args.ekf_iterations,
                 inflate_probability=args.inflate,
@@ -405,6 +418,8 @@ def cmd_up(args: argparse.Namespace) -> int:
         if args.setting != "graphical":
             raise CliError("--wear-seed needs --setting graphical")
         overrides["BODYSCHEMA_WEAR_SEED"] = str(args.wear_seed)
+    if args.estimator is not None:
+        overrides["BODYSCHEMA_ESTIMATOR"] = args.estimator  # read by the estimator alone
     if args.setting is not None:
         overrides["BODYSCHEMA_SETTING"] = args.setting
         if args.setting == "graphical":
@@ -581,10 +596,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         "faults": cmd_faults,
         "export": cmd_export,
         "replay": cmd_replay,
+        "adaptation": adaptation.run,
     }
     try:
         return handlers[args.command](args)
-    except CliError as exc:
+    except (CliError, ConfigError) as exc:
         print(f"bodyschema {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
