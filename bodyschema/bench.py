@@ -20,7 +20,7 @@ from common import run_start
 from common.noise import GeometricNoise
 from common.robots import get_model
 from common.runtime import write_text_atomic
-from components.estimator.core import EKF
+from components.estimator.core import EKF, EKFConfig, initial_covariance
 from components.planner.core import ACost, Method, PlannerConfig, criterion_weights, plan
 from components.planner.occlusion import OcclusionModel
 
@@ -167,6 +167,52 @@ def ekf_figure() -> Figure:
     )
 
 
+def online_figures(n: int) -> list[Figure]:
+    """The smoother's cost per sample along a long stationary run (random poses, Table 4.3 noise).
+
+    The window and its marginalised anchor bound the work per sample; the median at sample 1000 (and at
+    the end) against the median around sample 150 shows whether it grows.
+    """
+    from components.estimator.online import OnlineEstimator
+    from components.simulator.core import GeometricSimulator
+
+    start = run_start.draw_start("thesis", 17, 0)
+    est = OnlineEstimator(start.truth, start.x0, initial_covariance(start.widths), EKFConfig())
+    sim = GeometricSimulator(start.truth, GeometricNoise())
+    rng = np.random.default_rng(5)
+    times = []
+    for k in range(1, n + 1):
+        q = start.truth.random_joints(rng)
+        obs = sim.observe(q, run_start.noise_rng(17, 0, k))
+        t0 = time.perf_counter()
+        est.step(q, obs)
+        times.append(time.perf_counter() - t0)
+    t = np.array(times) * 1e3
+    early = float(np.median(t[100:200]))
+    at_1000 = t[950:1050]
+    figures = [
+        Figure("smoother per sample around sample 150 (median)", early, "ms", "printed"),
+        Figure(
+            "smoother per sample around sample 1000 (median)",
+            float(np.median(at_1000)),
+            "ms",
+            "<= 2",
+            note=f"mean {at_1000.mean():.2f}, p99 {np.percentile(at_1000, 99):.2f} ms (a re-solve every 5 samples)",
+        ),
+    ]
+    if n >= 2000:
+        figures.append(
+            Figure(
+                f"smoother per sample around sample {n} (median)",
+                float(np.median(t[-100:])),
+                "ms",
+                "no growth",
+                note=f"mean {t[-100:].mean():.2f} ms",
+            )
+        )
+    return figures
+
+
 def loop_figures(samples: int, work: Path) -> list[Figure]:
     """The loop over Zenoh (four processes) against the same cores in one process, and process memory."""
     from bodyschema.up import RunWatcher, Stack, load_compose, services_from_compose
@@ -285,6 +331,7 @@ def render_figures(frames: int) -> list[Figure]:
 def run_bench(full: bool, out: Path) -> list[Figure]:
     figures = decision_figures(quick=not full)
     figures.append(ekf_figure())
+    figures += online_figures(2000 if full else 1100)
     figures += loop_figures(50, out.parent / "bench-up")  # 50 samples: a steadier median than 20
     if full:
         figures.append(protocol_figure())

@@ -261,8 +261,13 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
             "samples": run.samples,
             "residual": run.ekf.residual,
             "gate_probability": run.ekf.gate_probability,
+            "estimator": run.ekf.estimator,
+            "setting": run.setting,
+            "wear_seed": run.wear_seed,
+            "n_test": run.n_test,
             "change": None if run.change is None else run.change.describe(),  # rep 0: the change as given
         }
+        assert result.estimator is not None
         record = runfile.RunRecord(
             settings,
             result.start.x0,
@@ -275,6 +280,8 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
             result.ekf.P,
             rows,
             wall,
+            statuses=list(result.estimator.statuses),
+            changes=[c.to_json() for c in result.estimator.changes],
         )
         args.out.mkdir(parents=True, exist_ok=True)
         write_text_atomic(args.out / "run.json", json.dumps(runfile.to_json(record)) + "\n")

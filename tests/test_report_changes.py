@@ -101,7 +101,12 @@ def test_report_lists_the_detection_and_the_recovery(cli_run: Path) -> None:
     assert f"Position error just before the change (after sample 19): {err[19]:.3f} mm" in text
     assert f"{rv.samples} samples with the changed arm" in text
     # The refinement is staged at the detection: the samples before it no longer pull the refined estimate.
-    assert a.refine_from == events[-1] - 1 and "refined in stages at the detected changes" in text
+    # calibrate --out records the estimator's changes: the last stage starts at the last onset
+    assert (
+        rec.changes
+        and a.refine_from == rec.changes[-1]["onset"]
+        and "refined in stages at the detected changes" in text
+    )
     assert a.errors["refined"][0] < 1.5 * a.errors["online"][0] + 0.5
     ekf = EKF(rec.model, rec.x, rec.P, EKFConfig())
     one_batch = refine(ekf, rec.x0, rec.p0, rec.accepted_samples(), EKFConfig().gate_threshold).x_refined

@@ -64,6 +64,7 @@ class EKFConfig:
     window: int = 150
     warm_up: int = 50
     relinearise_every: int = 5
+    detect_after: int = 20  # accepted samples before changes are looked for
     detect_threshold: float = 30.0
     detect_slack: float = 8.0
     detect_cap: float = 20.0
@@ -80,6 +81,7 @@ class EKFConfig:
             ("warm_up", 0, 100_000),
             ("relinearise_every", 1, 10_000),
             ("drift_horizon", 0, 100_000),
+            ("detect_after", 0, 100_000),
             ("detect_slow_every", 0, 10_000),
         ):
             value = getattr(self, name)

@@ -28,6 +28,8 @@ from common import dh
 Array = NDArray[np.float64]
 MAX_BACK = 30  # a change is looked for at most this many samples back (the snapshots kept)
 SLOW_WINDOW = 30  # the slow test looks at this many observations
+MIN_POST = 3  # a change is accepted only with at least this many observations after its onset
+MAX_REOPEN = 8  # at most this many parameters re-opened together (else only the best group's)
 MAX_ONSETS = 12  # candidate onsets tried when the detector fires (the latest observations of the excursion)
 _PARAM_NAMES = ("a", "d", "alpha", "offset")
 
@@ -43,7 +45,7 @@ def cusum_step(g: float, start: int, nis: float, index: int, slack: float, cap: 
 
 
 def parameter_groups(n_links: int) -> list[tuple[str, list[int]]]:
-    """The candidate changes: each parameter, each link, all offsets, every parameter."""
+    """The candidate changes: each parameter, each link, all offsets."""
     groups: list[tuple[str, list[int]]] = []
     for link in range(n_links):
         for k, name in enumerate(_PARAM_NAMES):
@@ -51,7 +53,8 @@ def parameter_groups(n_links: int) -> list[tuple[str, list[int]]]:
     for link in range(n_links):
         groups.append((f"link {link + 1}", list(range(link * dh.PARAMS_PER_LINK, (link + 1) * dh.PARAMS_PER_LINK))))
     groups.append(("offsets", [link * dh.PARAMS_PER_LINK + dh.OFFSET for link in range(n_links)]))
-    groups.append(("all", list(range(n_links * dh.PARAMS_PER_LINK))))
+    # Not "every parameter": re-opening all of them is a restart from the prior, which a handful of samples
+    # (or a few gross outliers) would then have to carry; a drift that moves everything is the bank's.
     return groups
 
 
@@ -76,6 +79,7 @@ def best_group(
     groups: list[tuple[str, list[int]]],
     p0: Array,
     ambiguity: float = math.log(20.0),
+    gate: float | None = None,
 ) -> tuple[float, float, str, list[int], Array] | None:
     """The group whose change explains the innovations best: (log-evidence, its excess over no change,
     name, parameters, change); None if no change explains them better than none.
@@ -94,21 +98,52 @@ def best_group(
         m = cov.shape[0]
         s[at : at + m, at : at + m] += cov
         at += m
-    none = _log_gauss(r, s)
+    # Every group's evidence from two products with S^-1 (Woodbury): with A = H^T S^-1 H and
+    # c = H^T S^-1 r, a group g adds 0.5 c_g^T (P0_g^-1 + A_gg)^-1 c_g - 0.5 log det(I + P0_g A_gg) to the
+    # log-evidence of no change, so forty groups cost forty small solves instead of forty big factorisations.
+    try:
+        chol = np.linalg.cholesky(s)
+    except np.linalg.LinAlgError:
+        return None
+    w_h = np.linalg.solve(chol, h)
+    w_r = np.linalg.solve(chol, r)
+    none = float(-0.5 * w_r @ w_r - np.log(np.diag(chol)).sum() - 0.5 * r.size * math.log(2 * math.pi))
+    a_all, c_all = w_h.T @ w_h, w_h.T @ w_r
     scored = []
     for name, group in groups:
-        hg = h[:, group]
-        scored.append((_log_gauss(r, s + hg @ p0[np.ix_(group, group)] @ hg.T), name, group))
+        a_g, c_g = a_all[np.ix_(group, group)], c_all[group]
+        p_g = p0[np.ix_(group, group)]
+        try:
+            m = np.linalg.inv(p_g) + a_g
+            gain = 0.5 * float(c_g @ np.linalg.solve(m, c_g)) - 0.5 * float(
+                np.linalg.slogdet(np.eye(len(group)) + p_g @ a_g)[1]
+            )
+        except np.linalg.LinAlgError:
+            continue
+        scored.append((none + gain, name, group))
     scored.sort(key=lambda t: -t[0])
     if not scored or scored[0][0] <= none:
         return None
     # A few samples rarely tell apart parameters that move the hand alike (a joint's offset and its link's
     # length, say): re-open every group nearly as likely as the best one, so the right one is among them.
     close = [t for t in scored if t[0] >= scored[0][0] - ambiguity and t[0] > none]
+    if len({p for t in close for p in t[2]}) > MAX_REOPEN:
+        close = close[:1]
     names = [t[1] for t in close]
     params = sorted({p for t in close for p in t[2]})
     name = names[0] if len(names) == 1 else " + ".join(names)
-    hg = h[:, params]
-    pg = p0[np.ix_(params, params)]
-    delta = pg @ hg.T @ np.linalg.solve(s + hg @ pg @ hg.T, r)
+    # The change's posterior mean under the chosen group: (P0_g^-1 + A_gg)^-1 c_g.
+    delta = np.linalg.solve(np.linalg.inv(p0[np.ix_(params, params)]) + a_all[np.ix_(params, params)], c_all[params])
+    # A change explains the samples since its onset; gross outliers it cannot: if, moved by the change,
+    # a third of them or more still lie beyond the gate, it was not a change.
+    if gate is not None:
+        fitted = r - h[:, params] @ delta
+        at, beyond = 0, 0
+        for _, _, cov in residuals:
+            m = cov.shape[0]
+            e = fitted[at : at + m]
+            beyond += float(e @ np.linalg.solve(cov, e)) > gate
+            at += m
+        if 3 * beyond >= len(residuals):
+            return None
     return scored[0][0], scored[0][0] - none, name, params, np.asarray(delta, dtype=float)

@@ -115,6 +115,7 @@ class OnlineEstimator:
         self.statuses: list[Status] = []
         self.nis: list[float] = []
         self.loglik: list[float] = []  # each observation's log-likelihood under no change (smoother only)
+        self._cinv: list[Array] = []  # inverse measurement covariances, filled as the re-solves need them
         self.changes: list[ChangeEvent] = _empty()
         self.smoother = config.estimator == "smoother"
         if self.smoother:
@@ -177,7 +178,9 @@ class OnlineEstimator:
             status = Status.INVALID
         self._record(sample, result.accepted, result.reason, status, result.nis, loglik)
         out = StepResult(result.accepted, status, result.reason, result.nis, result.alternative)
-        detect = self.smoother and self.bank is None and self.config.detect_threshold > 0
+        # Changes are looked for once the filter has learnt the arm: before, its covariance takes them in.
+        learnt = self.ekf.n_updates >= self.config.detect_after
+        detect = self.smoother and self.bank is None and self.config.detect_threshold > 0 and learnt
         change = self._detect_change() if detect else None
         if detect and change is None:
             change = self._watch_drift(q, obs)
@@ -283,7 +286,8 @@ class OnlineEstimator:
         """Re-solve the window's MAP problem around the current estimate; marginalise the oldest samples."""
         self.window.since_solve = 0
         idx = self._window_indices(judged=False)
-        x, info = self._solve(idx, self.ekf.x)
+        # From the filter's estimate, a few Gauss-Newton steps reach the window's optimum: it moved little.
+        x, info = self._solve(idx, self.ekf.x, iterations=4)
         if x is not None:
             self.ekf.x, self.ekf.P = x, _inverse(info)
         if len(idx) > self.config.window:
@@ -298,7 +302,7 @@ class OnlineEstimator:
             qs = np.array([self.samples[i].q for i in idx])
             pos = np.array([self.samples[i].obs.position for i in idx])
             rot = np.array([self.samples[i].obs.rotation for i in idx])
-            cinv = np.array([_inverse(self.samples[i].obs.covariance) for i in idx])
+            cinv = np.array([self._cov_inv(i) for i in idx])
             m = self.ekf.model
             return kernels.normal_equations_so3(qs, x, m.base, m.tool, pos, rot, cinv)
         jtj, jtr, cost = np.zeros((n, n)), np.zeros(n), 0.0
@@ -309,6 +313,12 @@ class OnlineEstimator:
             jtr += h.T @ ci @ r
             cost += float(r @ ci @ r)
         return jtj, jtr, cost
+
+    def _cov_inv(self, i: int) -> Array:
+        """Sample ``i``'s inverse measurement covariance, computed once (every re-solve needs it)."""
+        while len(self._cinv) <= i:
+            self._cinv.append(_inverse(self.samples[len(self._cinv)].obs.covariance))
+        return self._cinv[i]
 
     def _solve(self, idx: list[int], x_start: Array, iterations: int = 8) -> tuple[Array | None, Array]:
         """Gauss-Newton with step halving on the anchor + window cost; (solution or None, its information)."""
@@ -417,8 +427,10 @@ class OnlineEstimator:
                 continue
             x_ref, p_ref = snapshots[onset]
             post = obs_idx[k:]
+            if len(post) < detector.MIN_POST:  # a group of several parameters fits one or two samples anyhow
+                continue
             res = [self.ekf.residual_and_jacobian(x_ref, self.samples[i].q, self.samples[i].obs) for i in post]
-            found = detector.best_group(res, p_ref, self.groups, self.p0)
+            found = detector.best_group(res, p_ref, self.groups, self.p0, gate=self.config.gate_threshold)
             if found is not None and found[1] > min_gain and (best is None or pre + found[0] > best[0]):
                 best = (pre + found[0], onset, x_ref, p_ref, *found[2:])
         if best is None:
@@ -491,6 +503,7 @@ class OnlineEstimator:
             raise ValueError("checkpoint's process noise does not fit the model")
         self.ekf.Q = np.diag(q)
         self.samples = list(samples)
+        self._cinv = []
         self.accepted = [bool(v) for v in state["accepted"]]
         self.reasons = [str(v) for v in state["reasons"]]
         statuses = state.get("statuses")
