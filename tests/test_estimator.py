@@ -169,6 +169,8 @@ def test_compiled_residual_matches_numpy(model: robots.RobotModel, rng: np.rando
         q = model.random_joints(rng)
         obs = sim.observe(q)
         assert fast.step(q, obs).accepted and slow.step(q, obs).accepted
+        # the covariance too, at every step (the last Gauss-Newton step and its Jacobian included)
+        np.testing.assert_allclose(fast.P, slow.P, rtol=1e-7, atol=1e-14)
     np.testing.assert_allclose(fast.x, slow.x, atol=1e-9)
 
 

@@ -1,0 +1,141 @@
+"""The online estimator: the smoother equals the batch MAP, notices changes, resumes exactly; the verdicts."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from bodyschema.calibration import RunConfig, calibrate
+from common import dh, robots, run_start
+from common.changes import Change
+from common.noise import GeometricNoise
+from common.observation import Observation, Sample, Status
+from components.estimator.core import EKF, EKFConfig, initial_covariance
+from components.estimator.online import OnlineEstimator
+from components.estimator.refine import map_cost, refine
+from components.planner.core import PlannerConfig
+from components.simulator.core import GeometricSimulator
+
+A7 = dh.PARAMS_PER_LINK * 6 + dh.A  # the tool change moves the hand frame along x: the last link's a
+
+
+def _stream(seed: int, n: int, change: Change | None = None) -> tuple[run_start.RunStart, list[Sample]]:
+    """A geometric run's start and ``n`` samples at random joints (with the arm changed as ``change`` says)."""
+    start = run_start.draw_start("thesis", seed, 0)
+    sim = GeometricSimulator(start.truth, GeometricNoise(), change=change)
+    rng = np.random.default_rng([seed, 9])
+    samples = []
+    for k in range(1, n + 1):
+        q = start.truth.random_joints(rng)
+        samples.append(Sample(q, sim.observe(q, run_start.noise_rng(seed, 0, k), seq=k)))
+    return start, samples
+
+
+def _estimator(start: run_start.RunStart, **kw: object) -> OnlineEstimator:
+    return OnlineEstimator(start.truth, start.x0, initial_covariance(start.widths), EKFConfig(**kw))  # type: ignore[arg-type]
+
+
+def test_the_smoother_is_the_batch_map_of_its_samples() -> None:
+    start, samples = _stream(31, 80)
+    est = _estimator(start)
+    for s in samples:
+        est.step(s.q, s.obs)
+    assert not est.changes
+    used = est.accepted_samples()
+    p0 = initial_covariance(start.widths)
+    ekf = EKF(start.truth, est.x.copy(), p0, est.config)
+    batch = refine(ekf, start.x0, p0, used, est.config.gate_threshold)
+    online_cost = map_cost(ekf, est.x, start.x0, p0, used)
+    # Within the last re-solve's few samples of the optimum (a re-solve every 5 samples after 50).
+    assert online_cost <= batch.cost_refined * 1.02
+    thesis = _estimator(start, estimator="ekf")
+    for s in samples:
+        thesis.step(s.q, s.obs)
+    assert map_cost(ekf, thesis.x, start.x0, p0, used) > 1.1 * batch.cost_refined  # what the smoother fixes
+
+
+def test_a_tool_change_is_detected_and_its_parameter_reopened() -> None:
+    start, samples = _stream(32, 90, Change("tool", 60))
+    est = _estimator(start)
+    for s in samples:
+        est.step(s.q, s.obs)
+    assert len(est.changes) >= 1
+    first = est.changes[0]
+    assert 59 <= first.detected_at <= 59 + 5 and first.onset == 59  # sample 60 is index 59
+    assert A7 in first.params and not first.drift
+    truth_after = start.truth.x.copy()
+    truth_after[A7] += 0.02
+    assert abs(est.x[A7] - truth_after[A7]) < 0.003  # re-learnt: 20 mm moved, within 3 mm
+
+
+def test_no_change_is_seen_on_a_stationary_arm_and_the_nis_is_consistent() -> None:
+    start, samples = _stream(33, 200)
+    est = _estimator(start)
+    for s in samples:
+        est.step(s.q, s.obs)
+    assert est.changes == []
+    nis = np.array(est.nis[19:])
+    assert 5.0 < nis.mean() < 7.0  # chi-square(6) has mean 6
+
+
+def test_the_thesis_ekf_is_still_the_reference_by_name() -> None:
+    config = RunConfig(samples=30, seed=34, ekf=EKFConfig(estimator="ekf"))
+    run = calibrate(config, PlannerConfig(method="random"), 0)
+    assert run.estimator is not None and np.allclose(run.estimator.process_noise, 1e-7)
+    smoother = calibrate(RunConfig(samples=30, seed=34), PlannerConfig(method="random"), 0)
+    assert smoother.estimator is not None and not np.any(smoother.estimator.process_noise)
+
+
+def _resumed_matches(est: OnlineEstimator, start: run_start.RunStart, samples: list[Sample], at: int) -> None:
+    """Checkpoint at sample ``at`` (through JSON, as the shell's state file), resume, compare every step."""
+    state = json.loads(json.dumps(est.state_dict()))
+    again = _estimator(start, **{})
+    again.config = est.config
+    again.load_state_dict(state, list(est.samples))
+    for s in samples[at:]:
+        a, b = est.step(s.q, s.obs), again.step(s.q, s.obs)
+        assert (a.accepted, a.status, a.event) == (b.accepted, b.status, b.event)
+        assert np.array_equal(est.x, again.x) and np.array_equal(est.P, again.P)
+    assert [c.to_json() for c in est.changes] == [c.to_json() for c in again.changes]
+
+
+def test_a_resumed_estimator_carries_on_bit_identically_through_a_change() -> None:
+    start, samples = _stream(35, 75, Change("offset", 40, seed=1, magnitude=4.0))
+    est = _estimator(start)
+    for s in samples[:41]:  # mid-excursion: the detector's statistic is not zero
+        est.step(s.q, s.obs)
+    _resumed_matches(est, start, samples, 41)
+    assert est.changes  # the change was found after the resume
+
+
+def test_a_resumed_estimator_carries_on_bit_identically_while_following_a_drift() -> None:
+    start, samples = _stream(36, 160, Change("drift", 30, magnitude=0.05))
+    est = _estimator(start)
+    k = 0
+    while est.bank is None and k < 140:
+        est.step(samples[k].q, samples[k].obs)
+        k += 1
+    assert est.bank is not None and est.changes[-1].drift  # the drift was noticed
+    _resumed_matches(est, start, samples[: k + 15], k)
+
+
+def test_the_gated_streak_ignores_misses_and_batch_refusals(model: robots.RobotModel) -> None:
+    start = run_start.draw_start("thesis", 37, 0)
+    est = _estimator(start, estimator="ekf")
+    miss = Sample(np.zeros(7), Observation(np.zeros(3), np.eye(3), np.eye(6)))
+    est.statuses = [Status.GATED, Status.MISS, Status.GATED, Status.REFUSED, Status.GATED, Status.MISS]
+    assert est._gated_streak() == 1  # the batch's refusal ends it, the misses neither count nor end it
+    est.statuses = [Status.ACCEPTED, Status.GATED, Status.MISS, Status.GATED]
+    assert est._gated_streak() == 2
+    est.statuses, est.samples, est.accepted, est.reasons, est.nis, est.loglik = [], [], [], [], [], []
+    result = est.miss(miss, "miss: no marker")
+    assert result.status is Status.MISS and est.n_rejected == 1 and est.samples == [miss]
+
+
+@pytest.mark.parametrize("bad", [{"window": 3}, {"estimator": "kalman"}, {"detect_cap": 1.0}])
+def test_bad_estimator_settings_are_one_line_errors(bad: dict[str, object]) -> None:
+    with pytest.raises(ValueError) as err:
+        EKFConfig(**bad)  # type: ignore[arg-type]
+    assert "\n" not in str(err.value)
