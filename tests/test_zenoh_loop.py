@@ -15,6 +15,7 @@ from common.keys import Keys
 from common.messages import Estimate, History
 from common.runtime import query_one, zenoh_config
 from components.estimator import node as estimator
+from components.estimator.core import EKFConfig
 from components.planner import node as planner
 from components.planner.core import PlannerConfig
 from components.simulator import node as simulator
@@ -29,9 +30,12 @@ def router_port():  # type: ignore[no-untyped-def]
     router.close()
 
 
-def _run_loop(port: int, state_dir: Path, samples: int, method: str = "al", evals: int = 300) -> Estimate:
+def _run_loop(
+    port: int, state_dir: Path, samples: int, method: str = "al", evals: int = 300, **estimator_settings: object
+) -> Estimate:
     common = {"run_id": "t1", "samples": samples, "seed": 3}
-    est = Running(estimator.serve, settings_for(estimator.DEFAULTS, port, state_dir=str(state_dir), **common))
+    settings = settings_for(estimator.DEFAULTS, port, state_dir=str(state_dir), **common, **estimator_settings)
+    est = Running(estimator.serve, settings)
     sim = Running(simulator.serve, settings_for(simulator.DEFAULTS, port, **common))
     time.sleep(0.5)
     plan = Running(planner.serve, settings_for(planner.DEFAULTS, port, method=method, evals=evals, **common))
@@ -58,3 +62,16 @@ def test_three_shells_finish_a_calibration_equal_to_the_in_process_loop(router_p
     assert pos == pytest.approx(rows[-1]["pos_err_mm"], rel=1e-9)
     assert ori == pytest.approx(rows[-1]["ori_err_deg"], rel=1e-9)
     assert np.isfinite(final.P).all()
+
+
+def test_the_planner_plans_with_the_estimators_own_process_noise(router_port: int, tmp_path: Path) -> None:
+    # The thesis filter with a Q the planner has no default for: only the Q the estimate carries makes the
+    # planner's decisions, hence the run, equal to the in-process loop's.
+    final = _run_loop(router_port, tmp_path, samples=6, estimator="ekf", process_var=3e-6)
+    assert np.allclose(final.process_noise, 3e-6)
+    config = RunConfig(samples=6, seed=3, ekf=EKFConfig(estimator="ekf", process_var=3e-6))
+    rows = run_calibration(config, PlannerConfig(method="al", max_evals=300), rep=0)
+    start = run_start.draw_start("thesis", 3, 0)
+    pos, _ = metrics.pose_errors(start.truth, start.truth.x, final.x, start.q_test)
+    assert pos == pytest.approx(rows[-1]["pos_err_mm"], rel=1e-9)
+    assert rows[-1]["movement_deg"] > 0

@@ -48,6 +48,7 @@ DEFAULTS: dict[str, Any] = {
     **COMMON_DEFAULTS,
     "state_dir": "state",
     "estimator": "smoother",
+    "process_var": 1e-7,
     "ekf_iterations": 5,
     "residual": "so3",
     "prior": "diagonal",
@@ -58,6 +59,7 @@ DEFAULTS: dict[str, Any] = {
 ALLOWED = COMMON_KEYS | {
     "state_dir",
     "estimator",
+    "process_var",
     "ekf_iterations",
     "residual",
     "prior",
@@ -78,6 +80,7 @@ class EstimatorService:
                 raise ValueError(f"estimator must be one of {ESTIMATORS}, not {str(settings['estimator'])[:40]!r}")
             config = EKFConfig(
                 estimator=settings["estimator"],
+                process_var=float(settings["process_var"]),
                 residual=settings["residual"],
                 iterations=int(settings["ekf_iterations"]),
                 gate_probability=None if settings["gate_probability"] is None else float(settings["gate_probability"]),
@@ -381,6 +384,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m components.estimator", description=__doc__)
     add_common_arguments(parser)
     parser.add_argument("--state-dir", default=None, help="where the checkpoint lives (survives restarts)")
+    parser.add_argument("--estimator", choices=ESTIMATORS, default=None, help="smoother (default) or ekf (thesis)")
+    parser.add_argument("--process-var", type=float, default=None, help="ekf: its fixed process noise Q (3.24)")
     parser.add_argument("--ekf-iterations", type=int, default=None)
     parser.add_argument("--residual", choices=("so3", "angle_axis"), default=None)
     parser.add_argument("--prior", choices=("diagonal", "thesis"), default=None)
