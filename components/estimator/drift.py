@@ -4,7 +4,8 @@ A fixed process noise is the thesis's answer to a changing arm and the wrong one
 the smoother runs without any until changes keep coming (a second detection within the drift horizon).
 Then a drift is likelier than a sequence of steps, and how fast it goes is not known: the bank runs one
 filter per rate ``Q = q diag(P0)`` (the random walk sized by each parameter's prior width, ``q`` from
-zero up), all from the estimate of that moment, and the one whose innovations were likeliest over the
+zero up; of the joint offsets alone or of every parameter), all from the estimate of that moment, and the
+one whose innovations were likeliest over the
 last ``memory`` samples gives the estimate (multiple-model adaptive estimation with maximum-likelihood
 selection). When the zero-rate member has been the likeliest for ``settle`` samples in a row the drift is
 over and the smoother takes over again.
@@ -19,14 +20,25 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from common import dh
 from common.observation import Observation
 from common.robots import RobotModel
 from components.estimator import detector
 from components.estimator.core import EKF, EKFConfig, UpdateResult
 
 Array = NDArray[np.float64]
-RATES = (0.0, 1e-8, 1e-7, 1e-6, 1e-5)  # q of each member, relative to diag(P0) per sample
-WATCH_RATES = (1e-7, 1e-6)  # the watch beside the smoother: would a random walk explain the samples better?
+# The members: (which parameters walk, q relative to their diag(P0) per sample). The joint offsets are
+# what drifts most on a real arm (an encoder or a joint slipping), so they also walk alone, which costs
+# less accuracy on the rest than a walk of every parameter.
+RATES: tuple[tuple[str, float], ...] = (
+    ("all", 0.0),
+    ("offsets", 1e-7),
+    ("offsets", 1e-6),
+    ("offsets", 1e-5),
+    ("all", 1e-7),
+    ("all", 1e-6),
+)
+WATCH_RATES: tuple[tuple[str, float], ...] = (("offsets", 1e-6), ("all", 1e-6))  # beside the smoother
 
 
 class DriftBank:
@@ -42,13 +54,16 @@ class DriftBank:
         compiled: bool = True,
         memory: int = 20,
         settle: int = 40,
-        rates: tuple[float, ...] = RATES,
+        rates: tuple[tuple[str, float], ...] = RATES,
     ) -> None:
         self.rates = rates
         self.members = []
-        for q in self.rates:
+        offsets = np.zeros(x.size, dtype=bool)
+        offsets[dh.OFFSET :: dh.PARAMS_PER_LINK] = True
+        for which, q in self.rates:
             ekf = EKF(model, x.copy(), p.copy(), config, compiled)
-            ekf.Q = q * np.diag(np.diag(p0))
+            walks = offsets if which == "offsets" else np.ones(x.size, dtype=bool)
+            ekf.Q = np.diag(np.where(walks, q * np.diag(p0), 0.0))
             self.members.append(ekf)
         self.memory, self.settle = memory, settle
         self.logliks: list[deque[float]] = [deque(maxlen=memory) for _ in self.rates]

@@ -42,6 +42,7 @@ from components.estimator.drift import WATCH_RATES, DriftBank
 from components.estimator.refine import refine
 
 Array = NDArray[np.float64]
+DRIFT_CLIP = 2.0  # nats: the most one sample adds to the evidence for a drift
 
 
 @dataclass(frozen=True)
@@ -180,9 +181,9 @@ class OnlineEstimator:
         out = StepResult(result.accepted, status, result.reason, result.nis, result.alternative)
         # Changes are looked for once the filter has learnt the arm: before, its covariance takes them in.
         learnt = self.ekf.n_updates >= self.config.detect_after
-        detect = self.smoother and self.bank is None and self.config.detect_threshold > 0 and learnt
+        detect = self.smoother and self.config.detect_threshold > 0 and learnt
         change = self._detect_change() if detect else None
-        if detect and change is None:
+        if detect and change is None and self.bank is None:
             change = self._watch_drift(q, obs)
         elif change is not None:
             self.watch = None  # a step: the random walks would now look better only for having followed it
@@ -209,11 +210,21 @@ class OnlineEstimator:
             return None
         self.watch.step(q, obs)
         n = self.watch.memory
-        mine = [v for i, v in enumerate(self.loglik) if i >= self.window.start and self.statuses[i] is not Status.MISS]
+        mine: list[float] = []  # the smoother's log-likelihoods of the same (latest n) observations
+        for i in range(last, self.window.start - 1, -1):
+            if len(mine) == n:
+                break
+            if self.statuses[i] is not Status.MISS:
+                mine.append(self.loglik[i] if math.isfinite(self.loglik[i]) else -1e6)
         if len(mine) < n or len(self.watch.logliks[0]) < n:
             return None
-        own = float(sum(v if math.isfinite(v) else -1e6 for v in mine[-n:]))
-        gains = [self.watch.recent(m, n) - own for m in range(len(self.watch.rates))]
+        own = np.array(mine[::-1])
+        # Each sample's gain is clipped: one large residual (a step change the CUSUM is about to catch, an
+        # outlier) is likelier under any inflated covariance and must not decide alone; a drift gains a
+        # little on most samples.
+        gains = [
+            float(np.clip(np.array(list(lls)[-n:]) - own, -DRIFT_CLIP, DRIFT_CLIP).sum()) for lls in self.watch.logliks
+        ]
         best = int(np.argmax(gains))
         if gains[best] <= cfg.drift_evidence:
             return None
@@ -223,6 +234,7 @@ class OnlineEstimator:
         self.bank = DriftBank(self.ekf.model, member.x, member.P, self.p0, cfg, self.ekf.compiled)
         self.ekf.x, self.ekf.P = member.x.copy(), member.P.copy()
         self.watch = None
+        self.window.snapshots.clear()  # they describe the estimate before the switch
         return event
 
     def _bank_step(self, q: Array, obs: Observation) -> Any:
@@ -377,6 +389,7 @@ class OnlineEstimator:
             results.append(refine(start, self.window.x, p_anchor, chosen, self.config.gate_threshold))
         result = min(results, key=lambda r: (len(r.gated), r.cost_refined))
         self.ekf.x, self.ekf.P = result.x_refined.copy(), result.covariance.copy()
+        self.window.snapshots.clear()  # they describe the estimate the re-anchoring replaced
         self._rejudge(idx, {idx[j] for j in result.gated}, "gated in re-anchoring")
 
     def _rejudge(self, idx: list[int], dropped: set[int], why: str) -> None:
@@ -402,7 +415,7 @@ class OnlineEstimator:
             self.cusum, self.cusum_start = 0.0, last + 1  # judged now, whatever the verdict
             obs_idx = [i for i in range(onset, last + 1) if self.statuses[i] is not Status.MISS]
             return self._localise(obs_idx, 0.0)
-        if cfg.detect_slow_every and (last + 1) % cfg.detect_slow_every == 0:
+        if cfg.detect_slow_every and (last + 1) % cfg.detect_slow_every == 0 and self.bank is None:
             # The slow test: a change too small for the CUSUM (a drift) still moves the innovations along
             # the directions of the parameters it moves; the evidence over the last observations sees that.
             first = max(self.window.start, last - detector.MAX_BACK + 1)
@@ -438,6 +451,9 @@ class OnlineEstimator:
         _, onset, x_ref, p_ref, name, params, delta = best
         # Changes that keep coming: a drift, not a sequence of steps.
         drift = any(onset - c.onset <= self.config.drift_horizon for c in self.changes)
+        if self.bank is not None:  # a step while a drift was followed: the step first, then look again
+            self.bank, drift = None, False
+            self.ekf.Q = np.zeros_like(self.ekf.P)
         event = ChangeEvent(len(self.samples) - 1, onset, tuple(params), name, drift)
         self.changes.append(event)
         self._reopen(x_ref, p_ref, params, delta, onset)
@@ -454,6 +470,7 @@ class OnlineEstimator:
         x = x_ref.copy()
         x[params] += delta
         self.window.x, self.window.info, self.window.start = x, _inverse(p), onset
+        self.window.snapshots.clear()  # they describe the estimate before the change
         idx = self._window_indices(judged=True)
         self.ekf.x, self.ekf.P = x, p
         sol, info = self._solve(idx, x)
