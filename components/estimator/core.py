@@ -69,7 +69,7 @@ class EKFConfig:
     detect_slack: float = 8.0
     detect_cap: float = 20.0
     detect_slow_every: int = 10  # every this many samples the slow test over the last 30 observations (0: off)
-    detect_slow_evidence: float = 9.2  # its threshold on the log-evidence over no change (ln 1e4)
+    detect_slow_evidence: float = 13.8  # its threshold on the log-evidence over no change (ln 1e6)
     drift_horizon: int = 60
     drift_evidence: float = 4.6  # a random walk explains the last 20 samples e^4.6 = 100 times better: drift
 

@@ -33,7 +33,9 @@ Array = NDArray[np.float64]
 RATES: tuple[tuple[str, float], ...] = (
     ("all", 0.0),
     ("offsets", 1e-7),
+    ("offsets", 3e-7),
     ("offsets", 1e-6),
+    ("offsets", 3e-6),
     ("offsets", 1e-5),
     ("all", 1e-7),
     ("all", 1e-6),

@@ -125,6 +125,7 @@ class OnlineEstimator:
         self.groups = detector.parameter_groups(self.x0.size // dh.PARAMS_PER_LINK)
         self.cusum, self.cusum_start = 0.0, 0  # the detector's statistic and where its excursion began
         self.bank: DriftBank | None = None  # while a drift is followed
+        self._deferred = False  # the last localisation waits for more samples after its likeliest onset
         self.watch: DriftBank | None = None  # random-walk filters beside the smoother, to notice a drift
 
     # -- what the rest of the system reads ---------------------------------------------------------------
@@ -228,6 +229,14 @@ class OnlineEstimator:
         best = int(np.argmax(gains))
         if gains[best] <= cfg.drift_evidence:
             return None
+        # A step explains a run of large innovations as well as a random walk does: look for one first.
+        obs_idx = [
+            i for i in range(max(self.window.start, last - n + 1), last + 1) if self.statuses[i] is not Status.MISS
+        ]
+        step = self._localise(obs_idx, cfg.detect_slow_evidence)
+        if step is not None:
+            self.watch = None
+            return step
         member = self.watch.members[best]
         event = ChangeEvent(last, max(self.window.start, last - n + 1), tuple(range(self.x0.size)), "drift", True)
         self.changes.append(event)
@@ -412,9 +421,11 @@ class OnlineEstimator:
         )
         if self.cusum > cfg.detect_threshold:
             onset = max(self.cusum_start, self.window.start, last - detector.MAX_BACK + 1)
-            self.cusum, self.cusum_start = 0.0, last + 1  # judged now, whatever the verdict
             obs_idx = [i for i in range(onset, last + 1) if self.statuses[i] is not Status.MISS]
-            return self._localise(obs_idx, 0.0)
+            found = self._localise(obs_idx, 0.0)
+            if found is not None or not self._deferred:
+                self.cusum, self.cusum_start = 0.0, last + 1  # judged now, whatever the verdict
+            return found
         if cfg.detect_slow_every and (last + 1) % cfg.detect_slow_every == 0 and self.bank is None:
             # The slow test: a change too small for the CUSUM (a drift) still moves the innovations along
             # the directions of the parameters it moves; the evidence over the last observations sees that.
@@ -426,11 +437,12 @@ class OnlineEstimator:
 
     def _localise(self, obs_idx: list[int], min_gain: float, onsets: int = detector.MAX_ONSETS) -> ChangeEvent | None:
         """The onset and the parameters of a change among the observations ``obs_idx``; re-open them."""
+        self._deferred = False
         if not obs_idx:
             return None
         # The onset: the candidate (among the latest MAX_ONSETS observations of the excursion) that makes
         # "no change before it, the best group's change from it on" most likely.
-        best: tuple[float, int, Array, Array, str, list[int], Array] | None = None
+        best: tuple[int, float, int, Array, Array, str, list[int], Array] | None = None
         pre = 0.0
         snapshots = {i: (x, p) for i, x, p in self.window.snapshots}
         for k, onset in enumerate(obs_idx):
@@ -440,15 +452,18 @@ class OnlineEstimator:
                 continue
             x_ref, p_ref = snapshots[onset]
             post = obs_idx[k:]
-            if len(post) < detector.MIN_POST:  # a group of several parameters fits one or two samples anyhow
-                continue
             res = [self.ekf.residual_and_jacobian(x_ref, self.samples[i].q, self.samples[i].obs) for i in post]
             found = detector.best_group(res, p_ref, self.groups, self.p0, gate=self.config.gate_threshold)
-            if found is not None and found[1] > min_gain and (best is None or pre + found[0] > best[0]):
-                best = (pre + found[0], onset, x_ref, p_ref, *found[2:])
+            if found is not None and found[1] > min_gain and (best is None or pre + found[0] > best[1]):
+                best = (len(post), pre + found[0], onset, x_ref, p_ref, *found[2:])
         if best is None:
             return None
-        _, onset, x_ref, p_ref, name, params, delta = best
+        n_post, _, onset, x_ref, p_ref, name, params, delta = best
+        if n_post < detector.MIN_POST:
+            # The likeliest onset is among the last samples: too few to tell the change (a group of several
+            # parameters fits one or two samples anyhow). Wait for more rather than take an earlier onset.
+            self._deferred = True
+            return None
         # Changes that keep coming: a drift, not a sequence of steps.
         drift = any(onset - c.onset <= self.config.drift_horizon for c in self.changes)
         if self.bank is not None:  # a step while a drift was followed: the step first, then look again
