@@ -375,7 +375,10 @@ def run(args: Any) -> int:
     if args.plots is not None:
         from bodyschema.adaptation_plots import plot_all
 
-        for path in plot_all(results, summary, args.plots):
+        plots = plot_all(results, summary, args.plots)
+        for path in plots:
             print(f"plot: {path}")
+        pictures = "".join(f"\n![{p.stem}]({p.name})\n" for p in plots)
+        write_text_atomic(args.plots / "README.md", markdown(summary) + pictures)
     print(f"wall time {summary['wall_s']:.0f} s; results in {args.out}")
     return 0

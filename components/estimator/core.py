@@ -68,10 +68,10 @@ class EKFConfig:
     detect_threshold: float = 30.0
     detect_slack: float = 8.0
     detect_cap: float = 20.0
-    detect_slow_every: int = 10  # every this many samples the slow test over the last 30 observations (0: off)
+    detect_slow_every: int = 0  # every this many samples a structured test over the last 30 observations (0: off)
     detect_slow_evidence: float = 13.8  # its threshold on the log-evidence over no change (ln 1e6)
     drift_horizon: int = 60
-    drift_evidence: float = 4.6  # a random walk explains the last 20 samples e^4.6 = 100 times better: drift
+    drift_evidence: float = 6.9  # a random walk explains the last 20 samples e^6.9 = 1000 times better: drift
 
     def __post_init__(self) -> None:
         if self.estimator not in ESTIMATORS:
