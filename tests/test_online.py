@@ -102,7 +102,7 @@ def _resumed_matches(est: OnlineEstimator, start: run_start.RunStart, samples: l
 
 
 def test_a_resumed_estimator_carries_on_bit_identically_through_a_change() -> None:
-    start, samples = _stream(35, 75, Change("offset", 40, seed=1, magnitude=4.0))
+    start, samples = _stream(35, 75, Change("tool", 40))
     est = _estimator(start)
     for s in samples[:41]:  # mid-excursion: the detector's statistic is not zero
         est.step(s.q, s.obs)
