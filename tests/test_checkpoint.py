@@ -62,3 +62,40 @@ def test_a_fresh_run_writes_its_state_at_once_and_drops_a_stale_journal(tmp_path
     service = EstimatorService(settings, path)
     assert path.exists() and not journal.exists()
     assert EstimatorService(settings, path).last_seq == 0 == service.last_seq
+
+
+def test_every_state_write_follows_an_fsync_of_the_journal(tmp_path: Path, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    # After a power loss the state must not claim journal lines the disk never got: each state write is
+    # preceded by a synchronous fsync of the journal, whatever the background thread has done.
+    from components.estimator import node
+
+    events: list[str] = []
+    real_fsync, real_write = node.os.fsync, node.atomic_write
+    monkeypatch.setattr(node.os, "fsync", lambda fd: (events.append("fsync"), real_fsync(fd))[1])
+
+    def write(path: Path, data: bytes, fsync: bool = True) -> None:
+        events.append("journal-rewrite" if path.suffix == ".jsonl" else "state")
+        real_write(path, data, fsync=fsync)
+
+    monkeypatch.setattr(node, "atomic_write", write)
+
+    class Idle:  # the background fsync thread never gets to run: only the synchronous fsyncs count
+        def __init__(self, *args: object, **kwargs: object) -> None:
+            pass
+
+        def start(self) -> None:
+            pass
+
+    monkeypatch.setattr(node.threading, "Thread", Idle)
+    settings = {**DEFAULTS, "run_id": "ck", "samples": 10, "state_every": 4}
+    service = EstimatorService(settings, tmp_path / "estimator-ck.json")
+    service.defer_persist = True
+    events.clear()
+    for obs in _observations(9):
+        service.handle(obs)
+        service.persist()
+        if obs.seq % 4 == 0:
+            # the state of this sample was written, and the last thing before it was an fsync
+            states = [i for i, e in enumerate(events) if e == "state"]
+            assert states and events[states[-1] - 1] == "fsync"
+    assert events.count("state") == 2  # samples 4 and 8

@@ -147,9 +147,8 @@ class EstimatorService:
     # small state file rewritten atomically every ``state_every`` samples and at the end. The state's
     # last_seq says how many journal lines it covers; loading re-applies the lines after them, which gives
     # the same estimates again (every update is deterministic). The journal is fsynced in a background
-    # thread and the state not at all: a killed process loses nothing (the page cache survives it). After a
-    # power loss the state may have reached the disk while journal lines it covers did not; loading then
-    # refuses the checkpoint with a one-line error rather than resume from an inconsistent one.
+    # thread, and synchronously just before each state write, so the state never covers journal lines that
+    # a power loss could take; a killed process loses nothing either way (the page cache survives it).
     @property
     def journal_path(self) -> Path | None:
         return None if self.state_path is None else self.state_path.with_suffix(".samples.jsonl")
@@ -215,6 +214,9 @@ class EstimatorService:
             else:
                 self._fsync_journal()
         if not self.defer_persist or self.last_seq % self.state_every == 0 or self.last_seq >= self.samples_wanted:
+            # The journal lines the state covers reach the disk first (one fsync per state write, off the
+            # publish path): after a power loss the state never claims samples the journal lost.
+            self._fsync_journal()
             self._checkpoint()
 
     def _fsync_journal(self) -> None:
