@@ -160,6 +160,18 @@ def load_settings(
     return settings
 
 
+def parse_flag(value: Any) -> bool:
+    """A boolean setting from YAML (bool) or the environment or a flag (text): "false" is false."""
+    if isinstance(value, bool):
+        return value
+    text = str(value).strip().lower()
+    if text in ("1", "true", "yes", "on"):
+        return True
+    if text in ("0", "false", "no", "off"):
+        return False
+    raise ValueError(f"expected true or false, not {text[:40]!r}")
+
+
 def _check_change(settings: dict[str, Any]) -> None:
     """The change settings, checked and typed in place (one-line ConfigError on garbage)."""
     from common.changes import change_from_settings, change_settings

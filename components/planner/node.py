@@ -33,6 +33,7 @@ from common.runtime import (
     component_main,
     liveliness,
     open_session,
+    parse_flag,
     query_one,
 )
 from components.estimator.core import initial_covariance
@@ -110,7 +111,7 @@ class PlannerService:
                 raise ConfigError(f"noise_use must be full or naive-al, not {str(settings['noise_use'])[:40]!r}")
             try:
                 length = float(settings["occlusion_length"])
-                use_occlusion = _flag(settings["occlusion"])
+                use_occlusion = parse_flag(settings["occlusion"])
             except (TypeError, ValueError) as exc:
                 raise ConfigError(f"planner occlusion settings: {exc}") from None
             if not 0.0 < length <= 10.0:
@@ -182,18 +183,6 @@ class PlannerService:
         return JointTarget(self.run_id, seq, decision.q, fixation, time.time())
 
 
-def _flag(value: Any) -> bool:
-    """A boolean setting from YAML (bool) or the environment (text)."""
-    if isinstance(value, bool):
-        return value
-    text = str(value).strip().lower()
-    if text in ("1", "true", "yes", "on"):
-        return True
-    if text in ("0", "false", "no", "off"):
-        return False
-    raise ValueError(f"expected true or false, not {text[:40]!r}")
-
-
 def _seq_of(payload: bytes | None) -> int:
     """Sample number of an estimate payload; -1 for none or an invalid one."""
     if payload is None:
@@ -221,7 +210,11 @@ def build_parser() -> argparse.ArgumentParser:
 def serve(settings: dict[str, Any], shutdown: Shutdown) -> int:
     """Run the planner until ``shutdown`` is set (or, for the planner, the run is complete)."""
     service = PlannerService(settings)
-    retry_s = float(settings["retry_s"])
+    try:
+        retry_s = float(settings["retry_s"])
+        exit_when_done = parse_flag(settings["exit_when_done"])  # "false" from the environment is false
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"planner settings: {exc}") from None
     keys = Keys(settings["prefix"])
     rejected = RateLimitedLog(log)
     inbox = Inbox()
@@ -268,7 +261,7 @@ def serve(settings: dict[str, Any], shutdown: Shutdown) -> int:
                     if not done:
                         log.info("run %s complete: %d samples, %d updates", est.run_id, est.seq, est.n_updates)
                         done = True
-                    if settings["exit_when_done"]:
+                    if exit_when_done:
                         break
                     continue
                 if service.needs_history(est):
