@@ -130,6 +130,7 @@ def test_the_gated_streak_ignores_misses_and_batch_refusals(model: robots.RobotM
     est.statuses = [Status.ACCEPTED, Status.GATED, Status.MISS, Status.GATED]
     assert est._gated_streak() == 2
     est.statuses, est.samples, est.accepted, est.reasons, est.nis, est.loglik = [], [], [], [], [], []
+    est.ambiguous = []
     result = est.miss(miss, "miss: no marker")
     assert result.status is Status.MISS and est.n_rejected == 1 and est.samples == [miss]
 

@@ -43,6 +43,7 @@ from components.estimator.refine import refine
 
 Array = NDArray[np.float64]
 DRIFT_CLIP = 2.0  # nats: the most one sample adds to the evidence for a drift
+AMBIGUOUS_WEIGHT = 3.0  # the most an ambiguous observation adds to the change detector's statistic
 
 
 @dataclass(frozen=True)
@@ -117,6 +118,7 @@ class OnlineEstimator:
         self.nis: list[float] = []
         self.loglik: list[float] = []  # each observation's log-likelihood under no change (smoother only)
         self._cinv: list[Array] = []  # inverse measurement covariances, filled as the re-solves need them
+        self.ambiguous: list[bool] = []  # the image allowed another pose (a single marker's IPPE ambiguity)
         self.changes: list[ChangeEvent] = _empty()
         self.smoother = config.estimator == "smoother"
         if self.smoother:
@@ -178,7 +180,7 @@ class OnlineEstimator:
             status = Status.GATED
         else:
             status = Status.INVALID
-        self._record(sample, result.accepted, result.reason, status, result.nis, loglik)
+        self._record(sample, result.accepted, result.reason, status, result.nis, loglik, bool(obs.alternatives))
         out = StepResult(result.accepted, status, result.reason, result.nis, result.alternative)
         # Changes are looked for once the filter has learnt the arm: before, its covariance takes them in.
         learnt = self.ekf.n_updates >= self.config.detect_after
@@ -265,9 +267,17 @@ class OnlineEstimator:
         return result
 
     def _record(
-        self, sample: Sample, accepted: bool, reason: str, status: Status, nis: float, loglik: float = math.nan
+        self,
+        sample: Sample,
+        accepted: bool,
+        reason: str,
+        status: Status,
+        nis: float,
+        loglik: float = math.nan,
+        ambiguous: bool = False,
     ) -> None:
         self.loglik.append(loglik)
+        self.ambiguous.append(ambiguous)
         self.samples.append(sample)
         self.accepted.append(accepted)
         self.reasons.append(reason)
@@ -416,8 +426,12 @@ class OnlineEstimator:
     def _detect_change(self) -> ChangeEvent | None:
         """Feed the latest NIS to the CUSUM; when it fires, find which parameters changed and re-open them."""
         cfg, last = self.config, len(self.samples) - 1
+        # An ambiguous observation (IPPE's mirrored solution) that the filter finds far off is likelier the
+        # vision's flip than a change of the arm; the same flip is seen again from a similar pose, so it
+        # counts for little: several such in a row do not make a change.
+        cap = min(cfg.detect_cap, cfg.detect_slack + AMBIGUOUS_WEIGHT) if self.ambiguous[last] else cfg.detect_cap
         self.cusum, self.cusum_start = detector.cusum_step(
-            self.cusum, self.cusum_start, self.nis[last], last, cfg.detect_slack, cfg.detect_cap
+            self.cusum, self.cusum_start, self.nis[last], last, cfg.detect_slack, cap
         )
         if self.cusum > cfg.detect_threshold:
             onset = max(self.cusum_start, self.window.start, last - detector.MAX_BACK + 1)
@@ -515,6 +529,7 @@ class OnlineEstimator:
             "statuses": [s.value for s in self.statuses],
             "nis": [None if math.isnan(v) else v for v in self.nis],
             "loglik": [None if math.isnan(v) else v for v in self.loglik],
+            "ambiguous": list(self.ambiguous),
             "changes": [c.to_json() for c in self.changes],
             "cusum": [self.cusum, self.cusum_start],
             "bank": None if self.bank is None else self.bank.state_dict(),
@@ -545,8 +560,15 @@ class OnlineEstimator:
             self.statuses = [Status(v) for v in statuses]
         self.nis = [float("nan") if v is None else float(v) for v in state.get("nis", [None] * n)]
         self.loglik = [float("nan") if v is None else float(v) for v in state.get("loglik", [None] * n)]
+        self.ambiguous = [bool(v) for v in state.get("ambiguous", [False] * n)]
         if not (
-            len(self.accepted) == len(self.reasons) == len(self.statuses) == len(self.nis) == len(self.loglik) == n
+            len(self.accepted)
+            == len(self.reasons)
+            == len(self.statuses)
+            == len(self.nis)
+            == len(self.loglik)
+            == len(self.ambiguous)
+            == n
         ):
             raise ValueError("checkpoint's verdicts do not match its samples")
         self.changes = [ChangeEvent.from_json(c) for c in state.get("changes", [])]
