@@ -84,9 +84,16 @@ def status_from_reason(reason: str, accepted: bool) -> Status:
 
 
 def sample_to_json(
-    s: Sample, accepted: bool, reason: str, compact: bool = False, status: Status | None = None
+    s: Sample,
+    accepted: bool,
+    reason: str,
+    compact: bool = False,
+    status: Status | None = None,
+    given: Observation | None = None,
 ) -> dict[str, Any]:
-    return {
+    """One sample's line; ``given``, the observation as it came when it had IPPE alternatives (the sample
+    holds the one the filter chose), so that re-applying the line (a resumed estimator) chooses alike."""
+    line = {
         "q": encode_array(s.q, compact),
         "position": encode_array(s.obs.position, compact),
         "rotation": encode_array(s.obs.rotation, compact),
@@ -95,6 +102,24 @@ def sample_to_json(
         "reason": reason,
         "status": (status or status_from_reason(reason, accepted)).value,
     }
+    if given is not None and given.alternatives:
+        line["given"] = {
+            "position": encode_array(given.position, compact),
+            "rotation": encode_array(given.rotation, compact),
+            "alternatives": [[encode_array(p, compact), encode_array(r, compact)] for p, r in given.alternatives],
+        }
+    return line
+
+
+def input_observation(line: dict[str, Any]) -> Observation | None:
+    """The observation as it came, from a line :func:`sample_to_json` wrote with ``given`` (else None)."""
+    given = line.get("given")
+    if not given:
+        return None
+    alternatives = tuple((decode_array(p), decode_array(r)) for p, r in given["alternatives"])
+    return Observation(
+        decode_array(given["position"]), decode_array(given["rotation"]), decode_array(line["covariance"]), alternatives
+    )
 
 
 def to_json(rec: RunRecord, compact: bool = False) -> dict[str, Any]:

@@ -99,3 +99,43 @@ def test_every_state_write_follows_an_fsync_of_the_journal(tmp_path: Path, monke
             states = [i for i, e in enumerate(events) if e == "state"]
             assert states and events[states[-1] - 1] == "fsync"
     assert events.count("state") == 2  # samples 4 and 8
+
+
+def test_a_resume_reapplies_the_journal_with_the_observations_as_they_came(tmp_path: Path) -> None:
+    # Observations with an IPPE alternative: the journal keeps the one the filter chose and the one that
+    # came, so re-applying its tail after the last state write gives the same state as the run that went on.
+    from common.rotations import so3_exp
+
+    settings = {**DEFAULTS, "run_id": "ck", "samples": 12, "state_every": 4}
+    path = tmp_path / "estimator-ck.json"
+    observations = []
+    for obs in _observations(10):
+        if obs.ok and obs.seq % 2 == 0:
+            flipped = so3_exp(np.array([0.0, 2.5, 0.0])) @ obs.rotation
+            obs = HandObservation(  # the mirrored pose first: the filter has to choose
+                "ck",
+                obs.seq,
+                obs.q,
+                True,
+                obs.position + 0.01,
+                flipped,
+                obs.covariance,
+                "vision",
+                "",
+                0.0,
+                True,
+                obs.position,
+                obs.rotation,
+            )
+        observations.append(obs)
+    service = EstimatorService(settings, path)
+    service.defer_persist = True  # the state at samples 4 and 8; 9 and 10 only in the journal
+    for obs in observations:
+        service.handle(obs)
+        service.persist()
+    resumed = EstimatorService(settings, path)
+    assert resumed.last_seq == 10
+    a, b = service.online, resumed.online
+    assert np.array_equal(a.x, b.x) and np.array_equal(a.P, b.P)
+    assert a.ambiguous == b.ambiguous and any(a.ambiguous[8:])
+    assert a.statuses == b.statuses and np.array_equal(a.nis, b.nis, equal_nan=True)

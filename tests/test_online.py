@@ -140,3 +140,16 @@ def test_bad_estimator_settings_are_one_line_errors(bad: dict[str, object]) -> N
     with pytest.raises(ValueError) as err:
         EKFConfig(**bad)  # type: ignore[arg-type]
     assert "\n" not in str(err.value)
+
+
+def test_invalid_observations_neither_crash_the_smoother_nor_look_like_a_change() -> None:
+    start, samples = _stream(38, 60)
+    est = _estimator(start)
+    for k, s in enumerate(samples):
+        if 30 <= k < 34:  # four malformed observations in a row (a singular covariance)
+            result = est.step(s.q, Observation(s.obs.position, s.obs.rotation, np.zeros((6, 6))))
+            assert result.status is Status.INVALID
+        else:
+            est.step(s.q, s.obs)
+    assert est.changes == [] and est.bank is None
+    assert sum(st is Status.INVALID for st in est.statuses) == 4

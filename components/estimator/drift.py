@@ -78,6 +78,10 @@ class DriftBank:
         for ekf, lls in zip(self.members, self.logliks, strict=True):
             x_before, p_before = ekf.x.copy(), ekf.P + ekf.Q
             result = ekf.step(q, obs)
+            if not (result.accepted or result.reason.startswith("gated")):
+                lls.append(0.0)  # unusable input: no evidence for any member (the same for all of them)
+                results.append(result)
+                continue
             chosen = obs.choose(result.alternative)
             r, h, cov = ekf.residual_and_jacobian(x_before, q, chosen)
             ll = detector.log_likelihood(r, h @ p_before @ h.T + cov)

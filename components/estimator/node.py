@@ -180,7 +180,10 @@ class EstimatorService:
             # out, so apply them again, in order (deterministically: the same estimates).
             if tail:
                 extra = runfile.from_json({**state["run"], "samples": tail})
-                for sample, status, reason in zip(extra.samples, extra.statuses, extra.reasons, strict=True):
+                rows = zip(extra.samples, extra.statuses, extra.reasons, tail, strict=True)
+                for sample, status, reason, line in rows:
+                    # with the observation as it came (its IPPE alternatives too), so it is applied as it was
+                    sample = Sample(sample.q, runfile.input_observation(line) or sample.obs)
                     self._apply(self.last_seq + 1, sample, reason if status is Status.MISS else None)
                 lines.extend(tail)
             atomic_write(journal, "".join(json.dumps(line) + "\n" for line in lines).encode())
@@ -363,10 +366,11 @@ class EstimatorService:
         if obs.seq != self.last_seq + 1:
             return None, f"observation for sample {obs.seq} while waiting for {self.last_seq + 1}"
         alternatives = ((obs.alt_position, obs.alt_rotation),) if obs.ok and obs.has_alternative else ()
-        sample = Sample(obs.q.copy(), Observation(obs.position, obs.rotation, obs.covariance, alternatives))
-        accepted, reason, sample = self._apply(obs.seq, sample, None if obs.ok else f"miss: {obs.reason}")
+        given = Sample(obs.q.copy(), Observation(obs.position, obs.rotation, obs.covariance, alternatives))
+        accepted, reason, sample = self._apply(obs.seq, given, None if obs.ok else f"miss: {obs.reason}")
         status = self.online.statuses[-1]
-        self._append_journal(runfile.sample_to_json(sample, accepted, reason, compact=True, status=status))
+        line = runfile.sample_to_json(sample, accepted, reason, compact=True, status=status, given=given.obs)
+        self._append_journal(line)
         if not self.defer_persist:
             self.persist()
         self.latest = self._estimate().encode()

@@ -43,6 +43,8 @@ from components.estimator.refine import refine
 
 Array = NDArray[np.float64]
 DRIFT_CLIP = 2.0  # nats: the most one sample adds to the evidence for a drift
+# The samples the filter judged (an invalid one is no observation: the detectors and the watch skip it).
+OBSERVED = (Status.ACCEPTED, Status.GATED, Status.REFUSED)
 AMBIGUOUS_WEIGHT = 3.0  # the most an ambiguous observation adds to the change detector's statistic
 
 
@@ -117,7 +119,7 @@ class OnlineEstimator:
         self.statuses: list[Status] = []
         self.nis: list[float] = []
         self.loglik: list[float] = []  # each observation's log-likelihood under no change (smoother only)
-        self._cinv: list[Array] = []  # inverse measurement covariances, filled as the re-solves need them
+        self._cinv: dict[int, Array] = {}  # inverse measurement covariances, as the re-solves need them
         self.ambiguous: list[bool] = []  # the image allowed another pose (a single marker's IPPE ambiguity)
         self.changes: list[ChangeEvent] = _empty()
         self.smoother = config.estimator == "smoother"
@@ -184,7 +186,8 @@ class OnlineEstimator:
         out = StepResult(result.accepted, status, result.reason, result.nis, result.alternative)
         # Changes are looked for once the filter has learnt the arm: before, its covariance takes them in.
         learnt = self.ekf.n_updates >= self.config.detect_after
-        detect = self.smoother and self.config.detect_threshold > 0 and learnt
+        # An invalid sample is no observation: the detectors and the watch do not see it.
+        detect = self.smoother and self.config.detect_threshold > 0 and learnt and status is not Status.INVALID
         change = self._detect_change() if detect else None
         if detect and change is None and self.bank is None:
             change = self._watch_drift(q, obs)
@@ -192,7 +195,11 @@ class OnlineEstimator:
             self.watch = None  # a step: the random walks would now look better only for having followed it
         if change is not None:
             out.event, out.change = "change", change
-        elif self._gated_streak() >= self.config.reanchor_after > 0 and self.config.gate_probability is not None:
+        elif (
+            self.bank is None  # while a drift is followed the bank's filters judge their own samples
+            and self._gated_streak() >= self.config.reanchor_after > 0
+            and self.config.gate_probability is not None
+        ):
             self.reanchor()
             out.event = "reanchored"
         elif self.smoother and self._solve_due():
@@ -217,7 +224,7 @@ class OnlineEstimator:
         for i in range(last, self.window.start - 1, -1):
             if len(mine) == n:
                 break
-            if self.statuses[i] is not Status.MISS:
+            if self.statuses[i] in OBSERVED:
                 mine.append(self.loglik[i] if math.isfinite(self.loglik[i]) else -1e6)
         if len(mine) < n or len(self.watch.logliks[0]) < n:
             return None
@@ -232,13 +239,13 @@ class OnlineEstimator:
         if gains[best] <= cfg.drift_evidence:
             return None
         # A step explains a run of large innovations as well as a random walk does: look for one first.
-        obs_idx = [
-            i for i in range(max(self.window.start, last - n + 1), last + 1) if self.statuses[i] is not Status.MISS
-        ]
+        obs_idx = [i for i in range(max(self.window.start, last - n + 1), last + 1) if self.statuses[i] in OBSERVED]
         step = self._localise(obs_idx, cfg.detect_slow_evidence)
         if step is not None:
             self.watch = None
             return step
+        if self._deferred:  # a step is likeliest but began too recently to tell: wait, as the CUSUM does
+            return None
         member = self.watch.members[best]
         event = ChangeEvent(last, max(self.window.start, last - n + 1), tuple(range(self.x0.size)), "drift", True)
         self.changes.append(event)
@@ -347,8 +354,8 @@ class OnlineEstimator:
 
     def _cov_inv(self, i: int) -> Array:
         """Sample ``i``'s inverse measurement covariance, computed once (every re-solve needs it)."""
-        while len(self._cinv) <= i:
-            self._cinv.append(_inverse(self.samples[len(self._cinv)].obs.covariance))
+        if i not in self._cinv:  # only observations the filter judged get here: their covariance is valid
+            self._cinv[i] = _inverse(self.samples[i].obs.covariance)
         return self._cinv[i]
 
     def _solve(self, idx: list[int], x_start: Array, iterations: int = 8) -> tuple[Array | None, Array]:
@@ -403,8 +410,9 @@ class OnlineEstimator:
         chosen = [self.samples[i] for i in idx]
         p_anchor = _inverse(self.window.info)
         results = []
-        for x_start in (self.window.x, self.ekf.x):
-            start = EKF(self.ekf.model, x_start.copy(), p_anchor, self.config)
+        # Each start with its own covariance: a refinement that finds nothing better keeps it.
+        for x_start, p_start in ((self.window.x, p_anchor), (self.ekf.x, self.ekf.P)):
+            start = EKF(self.ekf.model, x_start.copy(), p_start.copy(), self.config, self.ekf.compiled)
             results.append(refine(start, self.window.x, p_anchor, chosen, self.config.gate_threshold))
         result = min(results, key=lambda r: (len(r.gated), r.cost_refined))
         self.ekf.x, self.ekf.P = result.x_refined.copy(), result.covariance.copy()
@@ -435,7 +443,7 @@ class OnlineEstimator:
         )
         if self.cusum > cfg.detect_threshold:
             onset = max(self.cusum_start, self.window.start, last - detector.MAX_BACK + 1)
-            obs_idx = [i for i in range(onset, last + 1) if self.statuses[i] is not Status.MISS]
+            obs_idx = [i for i in range(onset, last + 1) if self.statuses[i] in OBSERVED]
             found = self._localise(obs_idx, 0.0)
             if found is not None or not self._deferred:
                 self.cusum, self.cusum_start = 0.0, last + 1  # judged now, whatever the verdict
@@ -444,7 +452,7 @@ class OnlineEstimator:
             # The slow test: a change too small for the CUSUM (a drift) still moves the innovations along
             # the directions of the parameters it moves; the evidence over the last observations sees that.
             first = max(self.window.start, last - detector.MAX_BACK + 1)
-            obs_idx = [i for i in range(first, last + 1) if self.statuses[i] is not Status.MISS]
+            obs_idx = [i for i in range(first, last + 1) if self.statuses[i] in OBSERVED]
             if len(obs_idx) >= detector.SLOW_WINDOW:
                 return self._localise(obs_idx[-detector.SLOW_WINDOW :], cfg.detect_slow_evidence, onsets=0)
         return None
@@ -550,7 +558,7 @@ class OnlineEstimator:
             raise ValueError("checkpoint's process noise does not fit the model")
         self.ekf.Q = np.diag(q)
         self.samples = list(samples)
-        self._cinv = []
+        self._cinv = {}
         self.accepted = [bool(v) for v in state["accepted"]]
         self.reasons = [str(v) for v in state["reasons"]]
         statuses = state.get("statuses")
