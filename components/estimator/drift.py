@@ -23,6 +23,7 @@ from numpy.typing import NDArray
 from common import dh
 from common.observation import Observation
 from common.robots import RobotModel
+from common.runfile import decode_array, encode_array
 from components.estimator import detector
 from components.estimator.core import EKF, EKFConfig, UpdateResult
 
@@ -108,7 +109,10 @@ class DriftBank:
 
     def state_dict(self) -> dict[str, Any]:
         return {
-            "members": [ekf.state_dict() for ekf in self.members],
+            "members": [
+                {**ekf.state_dict(), "x": encode_array(ekf.x, True), "P": encode_array(ekf.P, True)}
+                for ekf in self.members
+            ],
             "logliks": [list(lls) for lls in self.logliks],
             "best": self.best,
             "still": self.still,
@@ -119,7 +123,7 @@ class DriftBank:
         if len(members) != len(self.members) or len(state["logliks"]) != len(self.members):
             raise ValueError("checkpoint's drift bank does not match this build's")
         for ekf, member in zip(self.members, members, strict=True):
-            ekf.load_state_dict(member)
+            ekf.load_state_dict({**member, "x": decode_array(member["x"]), "P": decode_array(member["P"])})
         for lls, values in zip(self.logliks, state["logliks"], strict=True):
             lls.clear()
             lls.extend(float(v) for v in values)

@@ -35,7 +35,7 @@ from numpy.typing import NDArray
 from common import dh, kernels
 from common.observation import Observation, Sample, Status
 from common.robots import RobotModel
-from common.runfile import status_from_reason
+from common.runfile import decode_array, encode_array, status_from_reason
 from components.estimator import detector
 from components.estimator.core import EKF, EKFConfig
 from components.estimator.drift import WATCH_RATES, DriftBank
@@ -531,7 +531,7 @@ class OnlineEstimator:
         w = self.window
         return {
             "ekf": self.ekf.state_dict(),
-            "Q": np.diag(self.ekf.Q).tolist(),
+            "Q": encode_array(np.diag(self.ekf.Q), True),
             "accepted": list(self.accepted),
             "reasons": list(self.reasons),
             "statuses": [s.value for s in self.statuses],
@@ -542,18 +542,19 @@ class OnlineEstimator:
             "cusum": [self.cusum, self.cusum_start],
             "bank": None if self.bank is None else self.bank.state_dict(),
             "watch": None if self.watch is None else self.watch.state_dict(),
-            "anchor_x": w.x.tolist(),
-            "anchor_info": w.info.tolist(),
+            "anchor_x": encode_array(w.x, True),
+            "anchor_info": encode_array(w.info, True),
             "window_start": w.start,
             "since_solve": w.since_solve,
-            "snapshots": [[i, x.tolist(), p.tolist()] for i, x, p in w.snapshots],
+            # base64 of the float64 bytes: exact, and the state file is written every few samples
+            "snapshots": [[i, encode_array(x, True), encode_array(p, True)] for i, x, p in w.snapshots],
         }
 
     def load_state_dict(self, state: dict[str, Any], samples: list[Sample]) -> None:
         """Restore :meth:`state_dict` output with the journal's samples; refuses what does not fit."""
         n = len(samples)
         self.ekf.load_state_dict(state["ekf"])
-        q = np.array(state.get("Q", np.diag(self.ekf.Q)), dtype=float)
+        q = decode_array(state["Q"]) if "Q" in state else np.diag(self.ekf.Q)
         if q.shape != (self.x0.size,) or not np.all(np.isfinite(q)) or np.any(q < 0):
             raise ValueError("checkpoint's process noise does not fit the model")
         self.ekf.Q = np.diag(q)
@@ -593,12 +594,12 @@ class OnlineEstimator:
             self.watch.load_state_dict(state["watch"])
         w = self.window
         if "anchor_x" in state:
-            w.x = np.array(state["anchor_x"], dtype=float)
-            w.info = np.array(state["anchor_info"], dtype=float)
+            w.x = decode_array(state["anchor_x"])
+            w.info = decode_array(state["anchor_info"])
             w.start, w.since_solve = int(state["window_start"]), int(state["since_solve"])
             w.snapshots.clear()
             for i, x, p in state["snapshots"]:
-                w.snapshots.append((int(i), np.array(x, dtype=float), np.array(p, dtype=float)))
+                w.snapshots.append((int(i), decode_array(x), decode_array(p)))
         if w.x.shape != self.x0.shape or w.info.shape != self.p0.shape or not 0 <= w.start <= n:
             raise ValueError("checkpoint's window does not fit the model")
 
