@@ -181,7 +181,7 @@ def geometric_covariance_batch(
         else:
             rx, ry, rz = 1.0, 0.0, 0.0
         rho = (rx, ry, rz)
-        perp = (beta * sigma_axis) ** 2
+        perp = (beta**2 + sigma_angle**2) * sigma_axis**2  # E[(beta + e)^2] sigma_axis^2, e the angle noise
         for r in range(3):
             for c in range(3):
                 o = rho[r] * rho[c]

@@ -3,7 +3,7 @@
 Geometric: a sample is the true hand pose with Gaussian noise added to the position (2 mm), to each component of the
 unit rotation axis (8 %, then re-normalised) and to the rotation angle (5 deg). The covariance handed to
 the estimator is that noise mapped to the pose residual the estimator uses (position + rotation vector in
-the root frame): the axis noise moves the rotation perpendicular to the axis by ``beta * sigma_axis``.
+the root frame): the axis noise moves the rotation perpendicular to the axis by ``(beta + e) * sigma_axis``.
 
 Graphical: the hand pose measured from a marker is the more uncertain the farther the marker and the
 further its view angle from 45 deg (:class:`MarkerNoise`, thesis 4.4 and Fig. 4.4a).
@@ -51,7 +51,11 @@ class GeometricNoise:
         beta, rho = angle_axis_from_matrix(rotation)
         outer = rho[..., :, None] * rho[..., None, :]
         perp = np.eye(3) - outer
-        cov_phi = self.sigma_angle**2 * outer + (beta[..., None, None] * self.sigma_axis) ** 2 * perp
+        # The axis noise turns the measured rotation by the measured angle beta + e, not by beta: its
+        # variance is E[(beta + e)^2] sigma_axis^2, which stays sigma_angle^2 sigma_axis^2 at beta = 0 (a
+        # hand near the identity orientation; (beta sigma_axis)^2 alone gave a rotation NIS of 6 for 3 dof).
+        perp_var = (beta[..., None, None] ** 2 + self.sigma_angle**2) * self.sigma_axis**2
+        cov_phi = self.sigma_angle**2 * outer + perp_var * perp
         jl = left_jacobian(beta[..., None] * rho)
         cov_rot = jl @ cov_phi @ np.swapaxes(jl, -1, -2) + _ROT_VARIANCE_FLOOR * np.eye(3)
         out = np.zeros((*rotation.shape[:-2], 6, 6))

@@ -52,3 +52,21 @@ def test_movement_is_l1_in_degrees() -> None:
     traj = np.radians([[0, 0], [10, -5], [10, 5]])
     np.testing.assert_allclose(metrics.accumulated_movement_deg(traj), [0, 15, 25])
     assert metrics.joint_movement_deg(traj[0], traj[1]) == pytest.approx(15)
+
+
+@pytest.mark.parametrize("beta_deg", [0.1, 30.0, 175.0])
+def test_the_geometric_noise_covariance_is_consistent_at_every_rotation_angle(beta_deg: float) -> None:
+    # The hand near the identity orientation included: there the axis noise still turns the rotation by
+    # the measured angle's noise (variance sigma_angle^2 sigma_axis^2), which (beta sigma_axis)^2 left out.
+    from common.rotations import so3_exp, so3_log
+
+    noise, rng = GeometricNoise(), np.random.default_rng(21)
+    pose = np.eye(4)
+    pose[:3, :3] = so3_exp(np.radians(beta_deg) * np.array([0.6, 0.0, 0.8]))
+    inv = np.linalg.inv(noise.pose_covariance(pose[None])[0])
+    nis = []
+    for _ in range(4000):
+        p, rot = noise.sample(pose, rng)
+        r = np.concatenate([p - pose[:3, 3], so3_log(rot @ pose[:3, :3].T)])
+        nis.append(r @ inv @ r)
+    assert 5.7 < np.mean(nis) < 6.3  # chi-square(6): mean 6, standard error of 4000 draws 0.055
