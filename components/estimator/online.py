@@ -130,6 +130,7 @@ class OnlineEstimator:
         self.cusum, self.cusum_start = 0.0, 0  # the detector's statistic and where its excursion began
         self.bank: DriftBank | None = None  # while a drift is followed
         self._deferred = False  # the last localisation waits for more samples after its likeliest onset
+        self._observed = 0  # observations judged so far (accepted, gated or refused)
         self.watch: DriftBank | None = None  # random-walk filters beside the smoother, to notice a drift
 
     # -- what the rest of the system reads ---------------------------------------------------------------
@@ -185,7 +186,9 @@ class OnlineEstimator:
         self._record(sample, result.accepted, result.reason, status, result.nis, loglik, bool(obs.alternatives))
         out = StepResult(result.accepted, status, result.reason, result.nis, result.alternative)
         # Changes are looked for once the filter has learnt the arm: before, its covariance takes them in.
-        learnt = self.ekf.n_updates >= self.config.detect_after
+        # (Counted in observations judged, not updates: a change that the gate refuses must not hold it off.)
+        self._observed += status in OBSERVED
+        learnt = self._observed > self.config.detect_after
         # An invalid sample is no observation: the detectors and the watch do not see it.
         detect = self.smoother and self.config.detect_threshold > 0 and learnt and status is not Status.INVALID
         change = self._detect_change() if detect else None
@@ -570,6 +573,7 @@ class OnlineEstimator:
         self.nis = [float("nan") if v is None else float(v) for v in state.get("nis", [None] * n)]
         self.loglik = [float("nan") if v is None else float(v) for v in state.get("loglik", [None] * n)]
         self.ambiguous = [bool(v) for v in state.get("ambiguous", [False] * n)]
+        self._observed = sum(st in OBSERVED for st in self.statuses)
         if not (
             len(self.accepted)
             == len(self.reasons)
