@@ -25,7 +25,7 @@ from common.rotations import so3_exp
 from common.run_start import RunStart
 from components.estimator.core import EKF, EKFConfig, PriorKind, initial_covariance
 from components.estimator.online import OnlineEstimator
-from components.estimator.refine import identifiability, refine
+from components.estimator.refine import identifiability
 from components.planner.core import (
     ACost,
     PlannerConfig,
@@ -133,7 +133,8 @@ def run_calibration(
     """
     run = calibrate(config, planner, rep)
     if refine_at_end:
-        result = refine(run.ekf, run.start.x0, run.p0, accepted_samples(run), config.ekf.gate_threshold)
+        assert run.estimator is not None  # the samples since the last detected change, on the anchor
+        result = run.estimator.refine()
         truth = changed_model(run.start.truth, run_change(config, rep), config.samples)  # the arm at the end
         pos, ori = metrics.pose_errors(truth, truth.x, result.x_refined, run.start.q_test)
         ident = identifiability(run.ekf, result.x_refined, accepted_samples(run), np.sqrt(np.diag(run.p0)))

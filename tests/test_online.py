@@ -153,3 +153,22 @@ def test_invalid_observations_neither_crash_the_smoother_nor_look_like_a_change(
             est.step(s.q, s.obs)
     assert est.changes == [] and est.bank is None
     assert sum(st is Status.INVALID for st in est.statuses) == 4
+
+
+def test_the_refinement_after_a_change_stands_on_the_changed_arm() -> None:
+    # The end-of-run batch (the estimator's refined model, what export writes) must not mix both arms.
+    from common import metrics
+    from common.changes import changed_model
+
+    change = Change("tool", 40)
+    start, samples = _stream(39, 80, change)
+    est = _estimator(start)
+    for s in samples:
+        est.step(s.q, s.obs)
+    assert est.changes
+    arm = changed_model(start.truth, change, 80)
+    refined, _ = metrics.pose_errors(arm, arm.x, est.refine().x_refined, start.q_test)
+    p0 = initial_covariance(start.widths)
+    mixed = refine(EKF(start.truth, est.x.copy(), p0, est.config), start.x0, p0, est.accepted_samples())
+    mixed_err, _ = metrics.pose_errors(arm, arm.x, mixed.x_refined, start.q_test)
+    assert refined < 3.0 < mixed_err

@@ -38,9 +38,9 @@ from common.runtime import (
     open_session,
     serve_inbox,
 )
-from components.estimator.core import EKF, ESTIMATORS, EKFConfig, initial_covariance
+from components.estimator.core import ESTIMATORS, EKFConfig, initial_covariance
 from components.estimator.online import OnlineEstimator
-from components.estimator.refine import RefineResult, refine
+from components.estimator.refine import RefineResult
 
 log = logging.getLogger("bodyschema.estimator")
 
@@ -282,11 +282,9 @@ class EstimatorService:
         )
 
     def refine_now(self) -> RefineResult:
-        """Batch refinement over the accepted samples so far (at the end of the run, or on request)."""
+        """Batch refinement over what the estimate stands on (at the end of the run, or on request)."""
         with self.lock:
-            used = self.online.accepted_samples()
-            ekf = EKF(self.ekf.model, self.ekf.x.copy(), self.ekf.P.copy(), self.ekf.config)
-        return refine(ekf, self.x0, self.p0, used, self.ekf.config.gate_threshold)
+            return self.online.refine()
 
     def refined_payload(self, result: RefineResult) -> bytes:
         """The refined model as JSON: DH table with standard deviations, and the MAP costs."""

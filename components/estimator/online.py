@@ -39,7 +39,7 @@ from common.runfile import decode_array, encode_array, status_from_reason
 from components.estimator import detector
 from components.estimator.core import EKF, EKFConfig
 from components.estimator.drift import WATCH_RATES, DriftBank
-from components.estimator.refine import refine
+from components.estimator.refine import RefineResult, refine
 
 Array = NDArray[np.float64]
 DRIFT_CLIP = 2.0  # nats: the most one sample adds to the evidence for a drift
@@ -527,6 +527,19 @@ class OnlineEstimator:
             if sol is not None:
                 self.ekf.x, self.ekf.P = sol, _inverse(info)
         self._rejudge(idx, dropped, "refused after the change")
+
+    def refine(self) -> RefineResult:
+        """The batch MAP of what the estimate stands on: the accepted samples of the window on its anchor.
+
+        Without a change and within the window that is every accepted sample on the prior (the refinement
+        of the thesis filter); after a change, the samples before its onset speak of the arm as it was, and
+        the anchor keeps of them only what the change left (a batch over all samples would mix both arms).
+        """
+        start = self.window.start
+        used = [s for i, s in enumerate(self.samples) if i >= start and self.accepted[i]]
+        p_anchor = _inverse(self.window.info)
+        ekf = EKF(self.ekf.model, self.ekf.x.copy(), self.ekf.P.copy(), self.config, self.ekf.compiled)
+        return refine(ekf, self.window.x, p_anchor, used, self.config.gate_threshold)
 
     # -- checkpoints --------------------------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:
