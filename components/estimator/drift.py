@@ -21,9 +21,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from common import dh
-from common.observation import Observation
+from common.observation import Observation, Status
 from common.robots import RobotModel
-from common.runfile import decode_array, encode_array
+from common.runfile import decode_array, encode_array, status_from_reason
 from components.estimator import detector
 from components.estimator.core import EKF, EKFConfig, UpdateResult
 
@@ -79,7 +79,7 @@ class DriftBank:
         for ekf, lls in zip(self.members, self.logliks, strict=True):
             x_before, p_before = ekf.x.copy(), ekf.P + ekf.Q
             result = ekf.step(q, obs)
-            if not (result.accepted or result.reason.startswith("gated")):
+            if status_from_reason(result.reason, result.accepted) is Status.INVALID:
                 lls.append(0.0)  # unusable input: no evidence for any member (the same for all of them)
                 results.append(result)
                 continue

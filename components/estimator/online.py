@@ -177,12 +177,7 @@ class OnlineEstimator:
             _, x_before, p_before = self.window.snapshots[-1]
             r, h, cov = self.ekf.residual_and_jacobian(x_before, sample.q, sample.obs)
             loglik = detector.log_likelihood(r, h @ p_before @ h.T + cov)
-        if result.accepted:
-            status = Status.ACCEPTED
-        elif result.reason.startswith("gated"):
-            status = Status.GATED
-        else:
-            status = Status.INVALID
+        status = status_from_reason(result.reason, result.accepted)  # an update's own: accepted, gated, invalid
         self._record(sample, result.accepted, result.reason, status, result.nis, loglik, bool(obs.alternatives))
         out = StepResult(result.accepted, status, result.reason, result.nis, result.alternative)
         # Changes are looked for once the filter has learnt the arm: before, its covariance takes them in.
@@ -320,7 +315,7 @@ class OnlineEstimator:
 
     def _window_indices(self, judged: bool) -> list[int]:
         """The window's samples: the accepted ones, or (``judged``) every observation to judge again."""
-        keep = (Status.ACCEPTED, Status.GATED, Status.REFUSED) if judged else (Status.ACCEPTED,)
+        keep = OBSERVED if judged else (Status.ACCEPTED,)
         return [i for i in range(self.window.start, len(self.samples)) if self.statuses[i] in keep]
 
     def relinearise(self) -> None:
