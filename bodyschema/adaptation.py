@@ -229,6 +229,13 @@ def summarise(s: Settings, results: list[dict[str, Any]]) -> dict[str, Any]:
     return summary
 
 
+def _table(columns: list[str], rows: list[list[str]]) -> list[str]:
+    """A markdown table: header, separator, one line per row."""
+    return ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)] + [
+        "| " + " | ".join(row) + " |" for row in rows
+    ]
+
+
 def markdown(summary: dict[str, Any]) -> str:
     """The tables as markdown."""
     s = summary["settings"]
@@ -239,51 +246,89 @@ def markdown(summary: dict[str, Any]) -> str:
     ]
     if s["setting"] == "graphical":
         lines += ["The rendered arm is the unworn URDF: the robot's nominal model equals the truth here.", ""]
-    if summary["stationary"]:
-        lines += [
-            "## Stationary arm: online median error vs the batch MAP over the same accepted samples",
-            "",
-            "| estimator | method | k | online pos mm [IQR] | batch pos mm | ratio | online ori deg [IQR] "
-            "| batch ori deg | ratio |",
-            "|---|---|---|---|---|---|---|---|---|",
+    stationary = summary["stationary"]
+    if stationary:
+        lines += ["## Stationary arm: online median error vs the batch MAP over the same accepted samples", ""]
+        rows = [
+            [
+                est,
+                method,
+                str(k),
+                c["online_pos_iqr"],
+                f"{c['batch_pos']:.2f}",
+                f"{c['ratio_pos']:.2f}",
+                c["online_ori_iqr"],
+                f"{c['batch_ori']:.2f}",
+                f"{c['ratio_ori']:.2f}",
+            ]
+            for est, methods in stationary.items()
+            for method, row in methods.items()
+            for k in CHECKPOINTS
+            if (c := row.get(str(k))) is not None
         ]
-        for est, methods in summary["stationary"].items():
-            for method, row in methods.items():
-                for k in CHECKPOINTS:
-                    c = row.get(str(k))
-                    if c is None:
-                        continue
-                    lines.append(
-                        f"| {est} | {method} | {k} | {c['online_pos_iqr']} | {c['batch_pos']:.2f} | "
-                        f"{c['ratio_pos']:.2f} | {c['online_ori_iqr']} | {c['batch_ori']:.2f} | {c['ratio_ori']:.2f} |"
-                    )
-        lines += [
-            "",
-            "| estimator | method | mean NIS (median of runs) | runs inside the 95 % band | "
-            "false alarms per 1000 samples |",
-            "|---|---|---|---|---|",
+        lines += _table(
+            [
+                "estimator",
+                "method",
+                "k",
+                "online pos mm [IQR]",
+                "batch pos mm",
+                "ratio",
+                "online ori deg [IQR]",
+                "batch ori deg",
+                "ratio",
+            ],
+            rows,
+        )
+        rows = [
+            [
+                est,
+                method,
+                f"{row['mean_nis_median']:.2f}",
+                f"{100 * row['nis_inside_band']:.0f} %",
+                f"{row['false_alarms_per_1000']:.2f}",
+            ]
+            for est, methods in stationary.items()
+            for method, row in methods.items()
         ]
-        for est, methods in summary["stationary"].items():
-            for method, row in methods.items():
-                lines.append(
-                    f"| {est} | {method} | {row['mean_nis_median']:.2f} | {100 * row['nis_inside_band']:.0f} % | "
-                    f"{row['false_alarms_per_1000']:.2f} |"
-                )
+        lines.append("")
+        lines += _table(
+            [
+                "estimator",
+                "method",
+                "mean NIS (median of runs)",
+                "runs inside the 95 % band",
+                "false alarms per 1000 samples",
+            ],
+            rows,
+        )
     if summary["changes"]:
-        lines += [
-            "",
-            f"## Abrupt change at sample {s['change_at']} (AL)",
-            "",
-            "| estimator | change | samples to < 2x the error before [IQR] | never | detected | delay (median) "
-            "| right parameter re-opened |",
-            "|---|---|---|---|---|---|---|",
+        lines += ["", f"## Abrupt change at sample {s['change_at']} (AL)", ""]
+        rows = [
+            [
+                est,
+                kind,
+                c["recovery_iqr"],
+                f"{c['never_recovered']}/{c['reps']}",
+                f"{c['detected']}/{c['reps']}",
+                f"{c['delay_median']:.1f}",
+                f"{c['right_parameter_reopened']:.2f}",
+            ]
+            for est, kinds in summary["changes"].items()
+            for kind, c in kinds.items()
         ]
-        for est, kinds in summary["changes"].items():
-            for kind, c in kinds.items():
-                lines.append(
-                    f"| {est} | {kind} | {c['recovery_iqr']} | {c['never_recovered']}/{c['reps']} | "
-                    f"{c['detected']}/{c['reps']} | {c['delay_median']:.1f} | {c['right_parameter_reopened']:.2f} |"
-                )
+        lines += _table(
+            [
+                "estimator",
+                "change",
+                "samples to < 2x the error before [IQR]",
+                "never",
+                "detected",
+                "delay (median)",
+                "right parameter re-opened",
+            ],
+            rows,
+        )
     if summary["drift"]:
         ref = summary.get("drift_reference_stationary_smoother_al", float("nan"))
         lines += [
@@ -293,11 +338,9 @@ def markdown(summary: dict[str, Any]) -> str:
             "",
             f"Stationary reference (smoother, AL, same repetitions, same samples): {ref:.2f} mm",
             "",
-            "| estimator | median error mm [IQR] | ratio to the stationary |",
-            "|---|---|---|",
         ]
-        for est, d in summary["drift"].items():
-            lines.append(f"| {est} | {d['iqr']} | {d['median_err_100_to_end'] / ref:.2f} |")
+        rows = [[est, d["iqr"], f"{d['median_err_100_to_end'] / ref:.2f}"] for est, d in summary["drift"].items()]
+        lines += _table(["estimator", "median error mm [IQR]", "ratio to the stationary"], rows)
     return "\n".join(lines) + "\n"
 
 
