@@ -13,6 +13,7 @@ from common.changes import Change
 from common.noise import GeometricNoise
 from common.observation import Observation, Sample, Status
 from components.estimator.core import EKF, EKFConfig, initial_covariance
+from components.estimator.drift import RampEKF
 from components.estimator.online import OnlineEstimator
 from components.estimator.refine import map_cost, refine
 from components.planner.core import PlannerConfig
@@ -172,3 +173,41 @@ def test_the_refinement_after_a_change_stands_on_the_changed_arm() -> None:
     mixed = refine(EKF(start.truth, est.x.copy(), p0, est.config), start.x0, p0, est.accepted_samples())
     mixed_err, _ = metrics.pose_errors(arm, arm.x, mixed.x_refined, start.q_test)
     assert refined < 3.0 < mixed_err
+
+
+def test_the_ramp_filter_is_the_joint_kalman_update_of_parameters_and_rates() -> None:
+    # One linearisation (iterations=1): the marginal update plus the rates' conditional must equal the
+    # Kalman update of the joint (parameters, rates) state, which is what the ramp model claims to be.
+    # (The filter's covariance update is linearised at the updated estimate, so the reference's is too.)
+    start, samples = _stream(38, 3)
+    p0 = initial_covariance(start.widths)
+    cfg = EKFConfig(iterations=1, gate_probability=None)
+    ramp = RampEKF(start.truth, start.x0, p0, p0, 1e-8, cfg, compiled=False)
+    n = start.x0.size
+    for s in samples:
+        ramp.predict()
+        z, zc, v = np.concatenate([ramp.x, ramp.v]), ramp.Z.copy(), ramp.v.copy()
+        r, h, cov = ramp.residual_and_jacobian(ramp.x, s.q, s.obs)
+        hz = np.hstack([h, np.zeros((6, v.size))])
+        gain = zc @ hz.T @ np.linalg.inv(hz @ zc @ hz.T + cov)
+        z_new = z + gain @ r
+        _, h_post, _ = ramp.residual_and_jacobian(z_new[:n], s.q, s.obs)
+        hz = np.hstack([h_post, np.zeros((6, v.size))])
+        gain = zc @ hz.T @ np.linalg.inv(hz @ zc @ hz.T + cov)
+        ikh = np.eye(z.size) - gain @ hz
+        zc_new = ikh @ zc @ ikh.T + gain @ cov @ gain.T
+        assert ramp.update(s.q, s.obs).accepted
+        np.testing.assert_allclose(ramp.x, z_new[:n], atol=1e-10)
+        np.testing.assert_allclose(ramp.v, z_new[n:], atol=1e-12)
+        np.testing.assert_allclose(ramp.Z, zc_new, atol=1e-12, rtol=1e-6)
+
+
+def test_the_ramp_filter_learns_a_drift_rate() -> None:
+    # Every offset drifts at 0.05 deg/sample from the start; the ramp learns the rate, a still filter cannot.
+    start, samples = _stream(39, 160, Change("drift", 1, magnitude=0.05))
+    p0 = initial_covariance(start.widths)
+    ramp = RampEKF(start.truth, start.x0, p0, p0, 0.0, EKFConfig(), compiled=True)
+    for s in samples:
+        ramp.step(s.q, s.obs)
+    rate = np.radians(0.05)
+    assert np.median(np.abs(ramp.v - rate)) < 0.2 * rate

@@ -180,6 +180,10 @@ class EKF:
         """(3.14)-(3.15): the parameters stay, their covariance grows by Q."""
         self.P = self.P + self.Q
 
+    def predicted(self) -> tuple[Array, Array]:
+        """The state and covariance :meth:`predict` would give, without changing the filter."""
+        return self.x.copy(), self.P + self.Q
+
     def residual_and_jacobian(self, x: Array, q: Array, obs: Observation) -> tuple[Array, Array, Array]:
         """Residual ``z - h(x)``, the measurement Jacobian ``H = dh/dx`` and the measurement covariance."""
         if self.config.residual == "so3" and self.compiled:

@@ -31,8 +31,13 @@ Array = NDArray[np.float64]
 # The members: (which parameters walk, q relative to their diag(P0) per sample). The joint offsets are
 # what drifts most on a real arm (an encoder or a joint slipping), so they also walk alone, which costs
 # less accuracy on the rest than a walk of every parameter.
+# "ramp" members model a steady drift (wear that goes on at a rate): the offsets move by a rate that is
+# itself estimated (prior width RAMP_RATE_WIDTH of diag(P0) per sample), and the rate walks by q. A random
+# walk follows a ramp only with a lag; a ramp model follows it with none once its rate is learnt.
 RATES: tuple[tuple[str, float], ...] = (
     ("all", 0.0),
+    ("ramp", 0.0),
+    ("ramp", 1e-10),
     ("offsets", 1e-7),
     ("offsets", 3e-7),
     ("offsets", 1e-6),
@@ -41,7 +46,86 @@ RATES: tuple[tuple[str, float], ...] = (
     ("all", 1e-7),
     ("all", 1e-6),
 )
-WATCH_RATES: tuple[tuple[str, float], ...] = (("offsets", 1e-6), ("all", 1e-6))  # beside the smoother
+# Beside the smoother, to notice a drift; the ramp learns a drift's rate before it is declared, and the
+# bank's ramps start from what it learnt.
+WATCH_RATES: tuple[tuple[str, float], ...] = (("offsets", 1e-6), ("all", 1e-6), ("ramp", 0.0))
+RAMP_RATE_WIDTH = 1e-6  # the rates' prior variance relative to diag(P0): about 0.03 deg/sample for the iCub
+
+
+class RampEKF(EKF):
+    """The filter with a rate for each joint offset: ``offset(k + 1) = offset(k) + rate(k)``.
+
+    The measurement depends on the DH parameters alone, so the update is the filter's own on their
+    marginal, and the rates follow from the joint Gaussian's conditional (exact for a linear update):
+    with ``A = P_vx P_xx^-1``, ``v += A (x' - x)``, ``P_vx' = A P_xx'``, ``P_vv' -= A (P_xx - P_xx') A^T``.
+    ``x`` and ``P`` stay the DH parameters' marginal, so everything that reads a filter reads this one.
+    """
+
+    def __init__(
+        self, model: RobotModel, x0: Array, p0: Array, prior_p0: Array, q: float, config: EKFConfig, compiled: bool
+    ) -> None:
+        super().__init__(model, x0, p0, config, compiled)
+        n = self.x.size
+        self.offsets = np.arange(dh.OFFSET, n, dh.PARAMS_PER_LINK)
+        m = self.offsets.size
+        self.v = np.zeros(m)
+        self.Z = np.zeros((n + m, n + m))  # the joint covariance of (parameters, rates)
+        self.Z[:n, :n] = self.P
+        width = np.diag(prior_p0)[self.offsets]
+        self.Z[n:, n:] = np.diag(RAMP_RATE_WIDTH * width)
+        self.q_rate = q * width
+        self.Q = np.zeros((n, n))
+
+    def _transition(self) -> Array:
+        n, m = self.x.size, self.v.size
+        f = np.eye(n + m)
+        f[self.offsets, n + np.arange(m)] = 1.0
+        return f
+
+    def predict(self) -> None:
+        n = self.x.size
+        f = self._transition()
+        z = f @ self.Z @ f.T
+        z[n:, n:] += np.diag(self.q_rate)
+        growth = np.diag(z[:n, :n]) - np.diag(self.Z[:n, :n])
+        self.Q = np.diag(np.maximum(growth, 0.0))  # what the planner adds to P: the marginal's growth
+        self.Z = 0.5 * (z + z.T)
+        self.x = self.x.copy()
+        self.x[self.offsets] += self.v
+        self.P = self.Z[:n, :n].copy()
+
+    def predicted(self) -> tuple[Array, Array]:
+        n, f = self.x.size, self._transition()
+        x = self.x.copy()
+        x[self.offsets] += self.v
+        z = f @ self.Z @ f.T
+        return x, z[:n, :n]
+
+    def update(self, q: Array, obs: Observation) -> UpdateResult:
+        x_prior, p_prior = self.x.copy(), self.P.copy()
+        result = super().update(q, obs)
+        if not result.accepted:
+            return result
+        n = x_prior.size
+        gain = np.linalg.solve(p_prior, self.Z[:n, n:]).T  # A = P_vx P_xx^-1 (P_xx symmetric)
+        self.v = self.v + gain @ (self.x - x_prior)
+        z = self.Z.copy()
+        z[:n, :n] = self.P
+        z[n:, :n] = gain @ self.P
+        z[:n, n:] = z[n:, :n].T
+        z[n:, n:] = self.Z[n:, n:] - gain @ (p_prior - self.P) @ gain.T
+        self.Z = 0.5 * (z + z.T)
+        return result
+
+    def state_dict(self) -> dict[str, Any]:
+        return {**super().state_dict(), "v": encode_array(self.v, True), "Z": encode_array(self.Z, True)}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        super().load_state_dict(state)
+        v, z = decode_array(state["v"]), decode_array(state["Z"])
+        if v.shape != self.v.shape or z.shape != self.Z.shape:
+            raise ValueError("checkpoint's drift rates do not match the model")
+        self.v, self.Z = v, z
 
 
 class DriftBank:
@@ -60,10 +144,13 @@ class DriftBank:
         rates: tuple[tuple[str, float], ...] = RATES,
     ) -> None:
         self.rates = rates
-        self.members = []
+        self.members: list[EKF] = []
         offsets = np.zeros(x.size, dtype=bool)
         offsets[dh.OFFSET :: dh.PARAMS_PER_LINK] = True
         for which, q in self.rates:
+            if which == "ramp":
+                self.members.append(RampEKF(model, x.copy(), p.copy(), p0, q, config, compiled))
+                continue
             ekf = EKF(model, x.copy(), p.copy(), config, compiled)
             walks = offsets if which == "offsets" else np.ones(x.size, dtype=bool)
             ekf.Q = np.diag(np.where(walks, q * np.diag(p0), 0.0))
@@ -77,7 +164,7 @@ class DriftBank:
         """Every member predicts and updates; the likeliest one's result is the bank's."""
         results = []
         for ekf, lls in zip(self.members, self.logliks, strict=True):
-            x_before, p_before = ekf.x.copy(), ekf.P + ekf.Q
+            x_before, p_before = ekf.predicted()
             result = ekf.step(q, obs)
             if status_from_reason(result.reason, result.accepted) is Status.INVALID:
                 lls.append(0.0)  # unusable input: no evidence for any member (the same for all of them)
@@ -92,6 +179,16 @@ class DriftBank:
         self.best = int(np.argmax(totals))
         self.still = self.still + 1 if self.best == 0 else 0
         return results[self.best]
+
+    def seed_ramps(self, other: DriftBank) -> None:
+        """Start this bank's ramps from ``other``'s (the watch's): its rates were learnt over its samples."""
+        source = next((m for m in other.members if isinstance(m, RampEKF)), None)
+        if source is None:
+            return
+        for member in self.members:
+            if isinstance(member, RampEKF):
+                member.x, member.P = source.x.copy(), source.P.copy()
+                member.v, member.Z = source.v.copy(), source.Z.copy()
 
     def recent(self, member: int, n: int) -> float:
         """The member's log-likelihood summed over its last ``n`` samples."""

@@ -248,6 +248,7 @@ class OnlineEstimator:
         event = ChangeEvent(last, max(self.window.start, last - n + 1), tuple(range(self.x0.size)), "drift", True)
         self.changes.append(event)
         self.bank = DriftBank(self.ekf.model, member.x, member.P, self.p0, cfg, self.ekf.compiled)
+        self.bank.seed_ramps(self.watch)
         self.ekf.x, self.ekf.P = member.x.copy(), member.P.copy()
         self.watch = None
         self.window.snapshots.clear()  # they describe the estimate before the switch
