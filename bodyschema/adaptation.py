@@ -96,7 +96,7 @@ def _run(args: tuple[Settings, Task]) -> dict[str, Any]:
     out["changes"] = [c.to_json() for c in est.changes]
     if task.part == "stationary":
         batch = {}
-        truth = run.start.truth
+        truth = run.truth.arm
         for k in CHECKPOINTS:
             if k > s.samples:
                 continue
@@ -105,11 +105,11 @@ def _run(args: tuple[Settings, Task]) -> dict[str, Any]:
             # online estimate (near the truth, so the solver does not stop in a local minimum).
             ekf = EKF(truth, run.ekf.x.copy(), run.p0, config.ekf)
             res = refine(ekf, run.start.x0, run.p0, used, config.ekf.gate_threshold)
-            batch[str(k)] = metrics.pose_errors(truth, truth.x, res.x_refined, run.start.q_test)
+            batch[str(k)] = metrics.pose_errors(truth, truth.x, res.x_refined, run.truth.q_test)
         out["batch"] = batch
     if change is not None:
         out["changed_parameter"] = change.parameter
-        out["truth_changed"] = changed_model(run.start.truth, change, s.samples).name
+        out["truth_changed"] = changed_model(run.truth.arm, change, s.samples).name
     return out
 
 

@@ -18,9 +18,11 @@ import numpy as np
 from bodyschema.calibration import RunConfig, calibrate
 from common import run_start
 from common.noise import GeometricNoise
+from common.priors import initial_covariance
 from common.robots import get_model
 from common.runtime import write_text_atomic
-from components.estimator.core import EKF, EKFConfig, initial_covariance
+from common.truth import draw_truth
+from components.estimator.core import EKF, EKFConfig
 from components.planner.core import ACost, Method, PlannerConfig, criterion_weights, plan
 from components.planner.occlusion import OcclusionModel
 
@@ -55,7 +57,7 @@ def _median_ms(fn: Callable[[], Any], repeats: int) -> float:
 def _states(n: int) -> list[tuple[Any, np.ndarray]]:
     """Filter states along a real calibration (after 1..40 samples), each with a previous pose."""
     run = calibrate(RunConfig(samples=40, seed=11), PlannerConfig(method="random"), rep=0)
-    model = run.start.truth
+    model = run.start.robot
     states = []
     replay = EKF(model, run.start.x0, run.p0, run.ekf.config)
     checkpoints = set(np.linspace(1, 40, n).astype(int))
@@ -68,7 +70,7 @@ def _states(n: int) -> list[tuple[Any, np.ndarray]]:
 
 
 def decision_figures(quick: bool) -> list[Figure]:
-    model = run_start.draw_start("thesis", 0, 0).truth
+    model = run_start.draw_start("thesis", 0, 0).robot
     p0 = calibrate(RunConfig(samples=1), PlannerConfig(method="random"), 0).p0
     weights = criterion_weights(model, p0, "scaled")
     noise = GeometricNoise()
@@ -152,7 +154,7 @@ def decision_figures(quick: bool) -> list[Figure]:
 
 def ekf_figure() -> Figure:
     run = calibrate(RunConfig(samples=60, seed=4), PlannerConfig(method="random"), rep=0)
-    ekf = EKF(run.start.truth, run.start.x0, run.p0, run.ekf.config)
+    ekf = EKF(run.start.robot, run.start.x0, run.p0, run.ekf.config)
     ekf.step(run.samples[0].q, run.samples[0].obs)  # warm-up
     times = []
     for s in run.samples[1:]:
@@ -177,12 +179,12 @@ def online_figures(n: int) -> list[Figure]:
     from components.simulator.core import GeometricSimulator
 
     start = run_start.draw_start("thesis", 17, 0)
-    est = OnlineEstimator(start.truth, start.x0, initial_covariance(start.widths), EKFConfig())
-    sim = GeometricSimulator(start.truth, GeometricNoise())
+    est = OnlineEstimator(start.robot, start.x0, initial_covariance(start.widths), EKFConfig())
+    sim = GeometricSimulator(draw_truth("thesis", 17, 0).arm, GeometricNoise())
     rng = np.random.default_rng(5)
     times = []
     for k in range(1, n + 1):
-        q = start.truth.random_joints(rng)
+        q = start.robot.random_joints(rng)
         obs = sim.observe(q, run_start.noise_rng(17, 0, k))
         t0 = time.perf_counter()
         est.step(q, obs)
@@ -308,14 +310,14 @@ def render_figures(frames: int) -> list[Figure]:
     truth = get_model("urdf")
     rng = np.random.default_rng(7)
     q = truth.random_joints(rng)
-    sim.capture(q, truth.fk(q[None])[0, :3, 3])
+    sim.capture(q, truth.fk(q[None], truth.x)[0, :3, 3])
     warm = time.perf_counter() - t0
     detector = MarkerDetector(sim.layout.length)
     render, total = [], []
     for _ in range(frames):
         q = truth.random_joints(rng)
         t1 = time.perf_counter()
-        frame = sim.capture(q, truth.fk(q[None])[0, :3, 3])
+        frame = sim.capture(q, truth.fk(q[None], truth.x)[0, :3, 3])
         t2 = time.perf_counter()
         detector.detect(frame.pixels, frame.intrinsics)
         t3 = time.perf_counter()

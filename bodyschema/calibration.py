@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import time
 from dataclasses import asdict, dataclass, field
-from dataclasses import replace as dc_replace
 from functools import cache
 from typing import Any, Literal
 
@@ -21,9 +20,11 @@ from common import metrics, robots, run_start
 from common.changes import Change, changed_model
 from common.noise import NAIVE_REFERENCE, GeometricNoise, MarkerNoise, PredictedMarkerNoise
 from common.observation import Observation, Sample
+from common.priors import PriorKind, initial_covariance
 from common.rotations import so3_exp
 from common.run_start import RunStart
-from components.estimator.core import EKF, EKFConfig, PriorKind, initial_covariance
+from common.truth import RunTruth, draw_truth
+from components.estimator.core import EKF, EKFConfig
 from components.estimator.online import OnlineEstimator
 from components.estimator.refine import identifiability
 from components.planner.core import (
@@ -97,16 +98,24 @@ def run_change(config: RunConfig, rep: int) -> Change | None:
 
 
 def draw_start(config: RunConfig, rep: int) -> RunStart:
-    """The draws of repetition ``rep`` (see :mod:`common.run_start`); with wear, the worn arm is the truth."""
-    start = run_start.draw_start(
-        config.robot, config.seed, rep, config.linear_width_m, config.angular_width_deg, config.n_test
+    """What the robot knows at the start of repetition ``rep`` (see :mod:`common.run_start`)."""
+    return run_start.draw_start(
+        config.robot, config.seed, rep, config.linear_width_m, config.angular_width_deg, config.setting
     )
+
+
+def draw_run_truth(config: RunConfig, rep: int) -> RunTruth:
+    """The arm the simulator renders in repetition ``rep`` (for the simulator and the metrics only)."""
     if config.setting == "graphical" and config.wear_seed is not None:
         from components.simulator.graphical import truth_model
         from components.simulator.scene import Wear
 
-        start = dc_replace(start, truth=truth_model(Wear(config.wear_seed)))
-    return start
+        arm = truth_model(Wear(config.wear_seed))
+        return draw_truth(
+            config.robot, config.seed, rep, config.n_test, arm, f"worn arm (wear seed {config.wear_seed})"
+        )
+    label = "nominal = truth (unworn URDF)" if config.setting == "graphical" else ""
+    return draw_truth(config.robot, config.seed, rep, config.n_test, label=label)
 
 
 @dataclass
@@ -118,6 +127,7 @@ class CalibrationRun:
     accepted: list[bool]
     reasons: list[str]
     start: RunStart
+    truth: RunTruth
     p0: Array
     ekf: EKF
     wall_s: float
@@ -135,8 +145,8 @@ def run_calibration(
     if refine_at_end:
         assert run.estimator is not None  # the samples since the last detected change, on the anchor
         result = run.estimator.refine()
-        truth = changed_model(run.start.truth, run_change(config, rep), config.samples)  # the arm at the end
-        pos, ori = metrics.pose_errors(truth, truth.x, result.x_refined, run.start.q_test)
+        truth = changed_model(run.truth.arm, run_change(config, rep), config.samples)  # the arm at the end
+        pos, ori = metrics.pose_errors(truth, truth.x, result.x_refined, run.truth.q_test)
         ident = identifiability(run.ekf, result.x_refined, accepted_samples(run), np.sqrt(np.diag(run.p0)))
         run.rows[-1].update(
             pos_refined_mm=pos,
@@ -206,18 +216,18 @@ class GraphicalSensor:
     (4.4) model at the seen markers, or a constant ``sigma^2 I`` for the Naive EKF of Table 5.3.
     """
 
-    def __init__(self, config: RunConfig, truth: robots.RobotModel, change: Change | None = None) -> None:
-        from components.simulator.gaze import neutral_eye_position
+    def __init__(self, config: RunConfig, robot: robots.RobotDescription, change: Change | None = None) -> None:
+        from common.gaze import neutral_eye_position
         from components.simulator.scene import Wear
         from components.vision.core import MarkerDetector
 
-        self.config, self.truth, self.change = config, truth, change
+        # The robot's side (fixation, predictions) sees only its description; the renderer holds the truth.
+        self.config, self.robot, self.change = config, robot, change
         self.wear = None if config.wear_seed is None else Wear(config.wear_seed)
         self.sim = _graphical_simulator(config.wear_seed)
         self.layout = self.sim.layout
         self.detector = MarkerDetector(self.layout.length)
         self.eye = neutral_eye_position(self.sim.config.eye, self.sim.gaze.head)
-        self.nominal = robots.get_model("urdf")  # the robot's factory kinematics (the truth unless worn)
 
     def planner_noise(self) -> Any:
         markers = tuple(self.layout.markers.values())
@@ -226,14 +236,14 @@ class GraphicalSensor:
 
     def prediction_state(self, ekf: EKF, q: Array) -> Array | None:
         """Visibility and noise are predicted with the nominal model until the estimate is good."""
-        return prediction_state(self.truth, ekf.x, ekf.P, q, self.nominal)
+        return prediction_state(self.robot, ekf.x, ekf.P, q)
 
     def measure(self, q: Array, ekf: EKF, k: int) -> tuple[Observation | None, str, dict[str, float]]:
         from components.simulator.graphical import rendered_arm
         from components.vision.core import estimate_hand
 
         t0 = time.perf_counter()
-        fixation = fixation_point(self.truth, ekf.x, ekf.P, q, self.nominal)
+        fixation = fixation_point(self.robot, ekf.x, ekf.P, q)
         frame = self.sim.capture(q, fixation, rendered_arm(self.change, k, self.wear))
         t1 = time.perf_counter()
         markers = self.detector.detect(frame.pixels, frame.intrinsics)
@@ -273,14 +283,16 @@ def calibrate(config: RunConfig, planner: PlannerConfig, rep: int) -> Calibratio
     """The loop of Fig. 4.6 with the in-process cores."""
     t_start = time.perf_counter()
     start = draw_start(config, rep)
-    truth = start.truth
+    robot = start.robot  # what the planner and the estimator know
+    run_truth = draw_run_truth(config, rep)
+    truth = run_truth.arm  # what the simulator renders and the metrics measure against
     p0 = initial_covariance(start.widths, config.prior)
-    estimator = OnlineEstimator(truth, start.x0, p0, config.ekf)
+    estimator = OnlineEstimator(robot, start.x0, p0, config.ekf)
     ekf = estimator.ekf
     change = run_change(config, rep)
     sensor: GeometricSensor | GraphicalSensor
     if config.setting == "graphical":
-        sensor = GraphicalSensor(config, truth, change)
+        sensor = GraphicalSensor(config, robot, change)
     else:
         sensor = GeometricSensor(config, truth, rep)
     noise = sensor.planner_noise()
@@ -288,17 +300,17 @@ def calibrate(config: RunConfig, planner: PlannerConfig, rep: int) -> Calibratio
     use_occlusion = config.setting == "graphical" and config.occlusion
 
     def success(qs: Array) -> Array:
-        return occlusion.success_probability(truth.normalise(qs))
+        return occlusion.success_probability(robot.normalise(qs))
 
-    weights = criterion_weights(truth, p0, planner.criterion)
+    weights = criterion_weights(robot, p0, planner.criterion)
     q = start.q0.copy()
     movement = 0.0
     misses = 0
-    rows = [_row(0, changed_model(truth, change, 0), ekf, start, movement, weights, misses)]
+    rows = [_row(0, changed_model(truth, change, 0), ekf, run_truth, movement, weights, misses)]
     for k in range(1, config.samples + 1):
         t0 = time.perf_counter()
         cost = ACost(
-            truth,
+            robot,
             ekf.x,
             ekf.P + np.diag(estimator.process_noise),  # the covariance the estimator's next update starts from
             weights,
@@ -308,12 +320,12 @@ def calibrate(config: RunConfig, planner: PlannerConfig, rep: int) -> Calibratio
             success=success if use_occlusion and len(occlusion) else None,
             x_noise=sensor.prediction_state(ekf, q),
         )
-        decision = plan(truth, cost, q, planner, run_start.planner_rng(config.seed, rep, k))
+        decision = plan(robot, cost, q, planner, run_start.planner_rng(config.seed, rep, k))
         t1 = time.perf_counter()
         movement += metrics.joint_movement_deg(q, decision.q)
         q = decision.q
         obs, miss_reason, timing = sensor.measure(q, ekf, k)
-        occlusion.add(truth.normalise(q), obs is not None)
+        occlusion.add(robot.normalise(q), obs is not None)
         t2 = time.perf_counter()
         nis, rejected, event, reopened = float("nan"), 0, "", ""
         if obs is None:
@@ -327,7 +339,7 @@ def calibrate(config: RunConfig, planner: PlannerConfig, rep: int) -> Calibratio
             nis, rejected, event = result.nis, int(not result.accepted), result.event
             reopened = "" if result.change is None else result.change.group
         t3 = time.perf_counter()
-        row = _row(k, changed_model(truth, change, k), ekf, start, movement, weights, misses)  # the arm at k
+        row = _row(k, changed_model(truth, change, k), ekf, run_truth, movement, weights, misses)  # the arm at k
         row.update(
             plan_ms=(t1 - t0) * 1e3,
             update_ms=(t3 - t2) * 1e3,
@@ -347,6 +359,7 @@ def calibrate(config: RunConfig, planner: PlannerConfig, rep: int) -> Calibratio
         estimator.accepted,
         estimator.reasons,
         start,
+        run_truth,
         p0,
         ekf,
         time.perf_counter() - t_start,
@@ -355,9 +368,9 @@ def calibrate(config: RunConfig, planner: PlannerConfig, rep: int) -> Calibratio
 
 
 def _row(
-    k: int, truth: robots.RobotModel, ekf: EKF, start: RunStart, movement: float, weights: Array, misses: int
+    k: int, truth: robots.RobotModel, ekf: EKF, run_truth: RunTruth, movement: float, weights: Array, misses: int
 ) -> dict[str, Any]:
-    pos, ori = metrics.pose_errors(truth, truth.x, ekf.x, start.q_test)
+    pos, ori = metrics.pose_errors(truth, truth.x, ekf.x, run_truth.q_test)
     return {
         "iteration": k,
         "movement_deg": movement,

@@ -16,7 +16,8 @@ import numpy as np
 
 from bodyschema.calibration import RunConfig, run_calibration
 from bodyschema.up import RunWatcher, Stack, load_compose, services_from_compose
-from common import access, metrics, run_start
+from common import access, metrics
+from common.truth import draw_truth
 from components.planner.core import PlannerConfig
 
 COMPOSE = Path(__file__).resolve().parent.parent / "compose.yaml"
@@ -77,11 +78,11 @@ def run_with_faults(target: str, samples: int, kills: list[int], seed: int, port
     finally:
         watcher.close()
         stack.stop_all()
-    start = run_start.draw_start("thesis", seed, 0)
+    truth = draw_truth("thesis", seed, 0)
     seqs = [] if history is None else history.seqs
     pos, ori = (float("nan"), float("nan"))
     if final is not None:
-        pos, ori = metrics.pose_errors(start.truth, start.truth.x, final.x, start.q_test)
+        pos, ori = metrics.pose_errors(truth.arm, truth.arm.x, final.x, truth.q_test)
     restarts = sum(s.restarts for s in services)
     return FaultRun(
         target,

@@ -20,11 +20,12 @@ from typing import Any
 
 import numpy as np
 
-from common import dh, metrics, robots, run_start
+from common import dh, metrics, robots
 from common.changes import Change, change_from_description, changed_model
 from common.observation import Status
 from common.runfile import RunRecord
 from common.runtime import write_text_atomic
+from common.truth import draw_truth
 from components.estimator import detector
 from components.estimator.core import EKF, EKFConfig
 from components.estimator.refine import RefineResult, identifiability, refine
@@ -242,12 +243,12 @@ def analyse(rec: RunRecord) -> Analysis:
     ekf = EKF(model, rec.x, rec.P, config)
     found = detections(rec)
     result, refine_from = refine_staged(ekf, rec, found, config.gate_threshold)
-    start = run_start.draw_start(
+    q_test = draw_truth(
         model.name, int(settings.get("seed", 0)), int(settings.get("rep", 0)), n_test=int(settings.get("n_test", 300))
-    )
+    ).q_test
     truth = run_truth(rec)
     errors = {
-        name: metrics.pose_errors(arm, arm.x, x, start.q_test)
+        name: metrics.pose_errors(arm, arm.x, x, q_test)
         for name, arm, x in (
             ("initial", truth.start, rec.x0),
             ("online", truth.end, result.x_online),

@@ -361,6 +361,7 @@ def run_up(
     """
     from common import access, metrics, run_start
     from common.changes import changed_model
+    from common.truth import draw_truth
 
     if credentials is None:
         credentials = data_dir / "secrets"
@@ -412,20 +413,21 @@ def run_up(
         if final is None:
             raise ComposeError("the estimator did not answer with the final estimate")
         wall = time.perf_counter() - t0
-        start = run_start.draw_start(settings["robot"], int(settings["seed"]), 0)
-        truth = start.truth
+        start = run_start.draw_start(settings["robot"], int(settings["seed"]), 0)  # its x0 and q0
+        run_truth = draw_truth(settings["robot"], int(settings["seed"]), 0)
+        truth = run_truth.arm
         if settings.get("wear_seed") is not None:  # the errors are against the worn arm that was rendered
             from components.simulator.graphical import truth_model
             from components.simulator.scene import Wear
 
             truth = truth_model(Wear(int(settings["wear_seed"])))
         change = settings.get("change")
-        pos0, ori0 = metrics.pose_errors(truth, truth.x, start.x0, start.q_test)  # before: the arm unchanged
+        pos0, ori0 = metrics.pose_errors(truth, truth.x, start.x0, run_truth.q_test)  # before: the arm unchanged
         end = changed_model(truth, change, final.seq)  # after: the arm as it is at the last sample
-        pos1, ori1 = metrics.pose_errors(end, end.x, final.x, start.q_test)
+        pos1, ori1 = metrics.pose_errors(end, end.x, final.x, run_truth.q_test)
         x_ref = watcher.refined_x()
         pos2, ori2 = (
-            (float("nan"), float("nan")) if x_ref is None else metrics.pose_errors(end, end.x, x_ref, start.q_test)
+            (float("nan"), float("nan")) if x_ref is None else metrics.pose_errors(end, end.x, x_ref, run_truth.q_test)
         )
         trajectory = [start.q0] + [watcher.states[k] for k in sorted(watcher.states) if k >= 1]
         movement = float(metrics.accumulated_movement_deg(np.asarray(trajectory))[-1]) if len(trajectory) > 1 else 0.0

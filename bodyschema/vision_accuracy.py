@@ -45,7 +45,7 @@ def measure(frames: int, seed: int = 0) -> dict[str, Any]:
     for i in range(frames):
         q = truth.random_joints(rng)
         t1 = time.perf_counter()
-        frame = sim.capture(q, truth.fk(q[None])[0, :3, 3])
+        frame = sim.capture(q, truth.fk(q[None], truth.x)[0, :3, 3])
         t2 = time.perf_counter()
         found = detector.detect(frame.pixels, frame.intrinsics)
         t3 = time.perf_counter()

@@ -7,13 +7,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from common import dh
-from common.robots import RobotModel
+from common.robots import Chain
 from common.rotations import rotation_angle
 
 Array = NDArray[np.float64]
 
 
-def pose_errors(model: RobotModel, x_true: Array, x_est: Array, q_test: Array) -> tuple[float, float]:
+def pose_errors(model: Chain, x_true: Array, x_est: Array, q_test: Array) -> tuple[float, float]:
     """Mean position error (mm, 4.5) and mean orientation error (deg, 4.6-4.7) over ``q_test`` (N, n)."""
     t_true = dh.forward_kinematics(q_test, x_true, model.base, model.tool)
     t_est = dh.forward_kinematics(q_test, x_est, model.base, model.tool)

@@ -12,7 +12,7 @@ from common import dh, robots
 Array = NDArray[np.float64]
 
 
-def dh_table(model: robots.RobotModel, x: Array, cov: Array | None) -> dict[str, Any]:
+def dh_table(model: robots.Chain, x: Array, cov: Array | None) -> dict[str, Any]:
     """The calibrated model as plain data: per link a, d (mm), alpha, offset (deg), with 1-sigma."""
     table = robots.state_to_table(x)
     std = np.full(x.size, np.nan) if cov is None else np.sqrt(np.maximum(np.diag(cov), 0.0))

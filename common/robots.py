@@ -82,11 +82,15 @@ def state_to_table(x: Array) -> Array:
 
 
 @dataclass(frozen=True)
-class RobotModel:
-    """A serial arm as the calibration sees it: DH state, fixed base/tool transforms, joint limits."""
+class Chain:
+    """A serial arm's structure: the base and tool transforms, the joint names and limits; no parameters.
+
+    Forward kinematics takes the DH parameters explicitly: nothing here can stand in for them, so the
+    estimator and the planner, which get a :class:`RobotDescription`, have no way to the parameters the
+    simulator renders (those live in a :class:`RobotModel` held by the simulator and the metrics).
+    """
 
     name: str
-    x: Array  # flat DH state (n_links * 4), SI units
     base: Array  # (4, 4) root -> frame 0
     lower: Array  # joint limits, rad
     upper: Array
@@ -99,11 +103,11 @@ class RobotModel:
 
     @property
     def n_params(self) -> int:
-        return self.x.size
+        return self.n_joints * dh.PARAMS_PER_LINK
 
-    def fk(self, q: Array, x: Array | None = None) -> Array:
-        """Pose ``(N, 4, 4)`` of the hand frame for joints ``q`` under state ``x`` (default: the model's)."""
-        return dh.forward_kinematics(q, self.x if x is None else x, self.base, self.tool)
+    def fk(self, q: Array, x: Array) -> Array:
+        """Pose ``(N, 4, 4)`` of the hand frame for joints ``q`` under the DH state ``x``."""
+        return dh.forward_kinematics(q, x, self.base, self.tool)
 
     def normalise(self, q: Array) -> Array:
         """Joint angles to the unit hypercube (4.1)."""
@@ -122,6 +126,35 @@ class RobotModel:
         size = (self.n_joints,) if n is None else (n, self.n_joints)
         return self.lower + rng.random(size) * (self.upper - self.lower)
 
+    def chain(self) -> Chain:
+        """The structure alone (a model or a description without its parameters)."""
+        return Chain(self.name, self.base, self.lower, self.upper, self.joint_names, self.tool)
+
+
+@dataclass(frozen=True, kw_only=True)
+class RobotModel(Chain):
+    """An arm with its DH parameters ``x``: the simulator's truth, a preset's table, a derived model."""
+
+    x: Array  # flat DH state (n_links * 4), SI units
+
+    def describe(self, nominal: Array | None = None) -> RobotDescription:
+        """What a robot with this structure knows: the structure and ``nominal`` (default: this ``x``)."""
+        x = self.x if nominal is None else np.asarray(nominal, dtype=float)
+        return RobotDescription(
+            self.name, self.base, self.lower, self.upper, self.joint_names, self.tool, nominal=x.copy()
+        )
+
+
+@dataclass(frozen=True, kw_only=True)
+class RobotDescription(Chain):
+    """What the robot knows about itself: its structure and its nominal parameters (the factory model).
+
+    The nominal model is a belief, not the truth: the parameters being estimated are a separate value
+    (the estimator's), and the rendered ones only the simulator has.
+    """
+
+    nominal: Array  # flat DH state the robot believes before calibrating (its factory kinematics)
+
 
 def ikin_base() -> Array:
     """iKin's root -> shoulder transform: ``H0`` times the three torso links at zero."""
@@ -137,7 +170,7 @@ def _limits() -> tuple[Array, Array]:
 def thesis_model() -> RobotModel:
     """Table 4.1 behind iKin's base transform."""
     lower, upper = _limits()
-    return RobotModel("thesis", table_to_state(TABLE_4_1), ikin_base(), lower, upper)
+    return RobotModel("thesis", ikin_base(), lower, upper, x=table_to_state(TABLE_4_1))
 
 
 def urdf_model(path: Path = URDF_MODEL_FILE) -> RobotModel:
@@ -155,7 +188,7 @@ def urdf_model(path: Path = URDF_MODEL_FILE) -> RobotModel:
         raise ValueError(f"{path}: expected 28 finite DH values, a 4x4 base transform and 7 joint limits")
     if np.any(lower >= upper):
         raise ValueError(f"{path}: a lower joint limit is not below its upper limit")
-    return RobotModel("urdf", x, base, lower, upper)
+    return RobotModel("urdf", base, lower, upper, x=x)
 
 
 MODELS = {"thesis": thesis_model, "urdf": urdf_model}

@@ -5,7 +5,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from components.vision.core import DICTIONARY
+from common.markers import DICTIONARY
 
 
 def paint_marker(

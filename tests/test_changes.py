@@ -35,7 +35,7 @@ def test_each_kind_changes_the_truth_from_its_sample_on_and_not_before(change: C
         changed = changed_model(truth, change, k)
         assert changed.x is not truth.x and np.array_equal(changed.base, truth.base)
         assert np.array_equal(changed.tool, truth.tool) and np.array_equal(changed.lower, truth.lower)
-        moved = np.linalg.norm(changed.fk(q)[:, :3, 3] - truth.fk(q)[:, :3, 3], axis=-1)
+        moved = np.linalg.norm(changed.fk(q, changed.x)[:, :3, 3] - truth.fk(q, truth.x)[:, :3, 3], axis=-1)
         assert moved.max() > 1e-4  # every kind moves the hand somewhere (drift: 0.01 deg of every joint)
     dx = changed_model(truth, change, 4).x - truth.x
     if change.kind == "offset":
@@ -55,7 +55,7 @@ def test_tool_change_is_the_observed_frame_moved_along_its_own_x() -> None:
     shift = np.eye(4)
     shift[0, 3] = 0.020
     changed = changed_model(truth, Change("tool", 1), 1)
-    assert np.abs(changed.fk(q) - truth.fk(q) @ shift).max() < 1e-12
+    assert np.abs(changed.fk(q, changed.x) - truth.fk(q, truth.x) @ shift).max() < 1e-12
 
 
 def test_drift_grows_linearly_from_its_sample() -> None:
@@ -104,8 +104,12 @@ def test_geometric_simulator_observes_the_arm_of_the_sample() -> None:
     sim = GeometricSimulator(truth, GeometricNoise(), change=change)
     q = truth.random_joints(np.random.default_rng(2))
     assert np.array_equal(sim.true_pose(q, seq=2), sim.true_pose(q))
-    assert np.allclose(sim.true_pose(q, seq=2), truth.fk(q[None])[0], atol=1e-12)
-    assert np.allclose(sim.true_pose(q, seq=3), changed_model(truth, change, 3).fk(q[None])[0], atol=1e-12)
+    assert np.allclose(sim.true_pose(q, seq=2), truth.fk(q[None], truth.x)[0], atol=1e-12)
+    assert np.allclose(
+        sim.true_pose(q, seq=3),
+        changed_model(truth, change, 3).fk(q[None], changed_model(truth, change, 3).x)[0],
+        atol=1e-12,
+    )
     assert not np.allclose(sim.true_pose(q, seq=3), sim.true_pose(q, seq=2), atol=1e-6)
     # the noise is drawn as before: the same stream gives the changed pose plus the same error
     a = sim.observe(q, np.random.default_rng(5), seq=3)
@@ -130,14 +134,15 @@ def test_harness_rows_are_measured_against_the_arm_of_each_sample(monkeypatch: p
     config = RunConfig(samples=5, n_test=20, change=change)
     planner = PlannerConfig(method="random")
     run = calibrate(config, planner, rep=0)
-    truth = run.start.truth
+    truth = run.truth.arm
     assert [k for k, _ in seen] == [0, 1, 2, 3, 4, 5]
     for k, x in seen:
         assert np.array_equal(x, changed_model(truth, change, k).x)
     assert not np.array_equal(seen[2][1], seen[3][1])
     # The observations themselves come from the changed arm from sample 3 on.
     q3 = run.samples[2].q
-    t3 = changed_model(truth, change, 3).fk(q3[None])[0]
+    arm3 = changed_model(truth, change, 3)
+    t3 = arm3.fk(q3[None], arm3.x)[0]
     assert np.linalg.norm(run.samples[2].obs.position - t3[:3, 3]) < 0.01
     # Repetition r uses seed + r; the run files record the change and what it picked.
     seen.clear()
@@ -232,10 +237,10 @@ def test_rendered_arm_is_the_changed_truth() -> None:
     """The renderer's own observed frame equals changed_model's FK, and the vision sees the moved mount."""
     require_sapien()
     from bodyschema.calibration import _graphical_simulator
+    from common.markers import PALM_ID
     from common.noise import MarkerNoise, view_geometry
     from components.simulator.graphical import rendered_arm, truth_model
     from components.vision.core import MarkerDetector, estimate_hand
-    from components.vision.layout import PALM_ID
 
     sim = _graphical_simulator(None)
     truth = truth_model(None)
@@ -249,15 +254,15 @@ def test_rendered_arm_is_the_changed_truth() -> None:
         for k in (2, 3, 6):
             arm = changed_model(truth, change, k)
             for q in (truth.upper.copy(), *truth.random_joints(rng, 2)):
-                frame = sim.capture(q, truth.fk(q[None])[0, :3, 3], rendered_arm(change, k, None))
-                assert np.abs(frame.t_root_hand_true - arm.fk(q[None])[0]).max() < 1e-5, (change, k)
+                frame = sim.capture(q, truth.fk(q[None], truth.x)[0, :3, 3], rendered_arm(change, k, None))
+                assert np.abs(frame.t_root_hand_true - arm.fk(q[None], arm.x)[0]).max() < 1e-5, (change, k)
     # The tool change is what the vision reports: the markers' mount moved 20 mm along the hand's x.
     change = Change("tool", 1)
     arm = changed_model(truth, change, 1)
     detector = MarkerDetector(sim.layout.length)
     for _ in range(60):
         q = truth.random_joints(rng)
-        frame = sim.capture(q, arm.fk(q[None])[0, :3, 3], rendered_arm(change, 1, None))
+        frame = sim.capture(q, arm.fk(q[None], arm.x)[0, :3, 3], rendered_arm(change, 1, None))
         phi = view_geometry(frame.t_root_cam, frame.t_root_hand_true @ sim.layout.markers[PALM_ID])[1]
         if not (20.0 < phi < 60.0 and frame.gaze.on_target):
             continue
@@ -266,8 +271,8 @@ def test_rendered_arm_is_the_changed_truth() -> None:
         )
         assert not isinstance(est, str), est
         p = est.t_root_hand[:3, 3]
-        assert np.linalg.norm(p - arm.fk(q[None])[0, :3, 3]) < 0.006
-        assert np.linalg.norm(p - truth.fk(q[None])[0, :3, 3]) > 0.012
+        assert np.linalg.norm(p - arm.fk(q[None], arm.x)[0, :3, 3]) < 0.006
+        assert np.linalg.norm(p - truth.fk(q[None], truth.x)[0, :3, 3]) > 0.012
         break
     else:
         pytest.fail("no well-placed palm among 60 random configurations")

@@ -9,17 +9,18 @@ import numpy as np
 from common import run_start
 from common.messages import Estimate, HandObservation
 from common.noise import GeometricNoise
+from common.truth import draw_truth
 from components.estimator.node import DEFAULTS, EstimatorService
 from components.simulator.core import GeometricSimulator
 
 
 def _observations(n: int) -> list[HandObservation]:
     start = run_start.draw_start("thesis", 0, 0)
-    sim = GeometricSimulator(start.truth, GeometricNoise())
+    sim = GeometricSimulator(draw_truth("thesis", 0, 0).arm, GeometricNoise())
     rng = np.random.default_rng(4)
     out = []
     for seq in range(1, n + 1):
-        q = start.truth.random_joints(rng)
+        q = start.robot.random_joints(rng)
         if seq == 3:  # one miss among them
             out.append(
                 HandObservation("ck", seq, q, False, np.zeros(3), np.eye(3), np.eye(6), "vision", "no marker", 0.0)

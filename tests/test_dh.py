@@ -15,7 +15,7 @@ def _dh_matrix(theta: float, a: float, d: float, alpha: float) -> np.ndarray:
 
 def test_fk_is_the_product_of_3_7_matrices(model: robots.RobotModel, rng: np.random.Generator) -> None:
     q = model.random_joints(rng, 5)
-    got = model.fk(q)
+    got = model.fk(q, model.x)
     table = model.x.reshape(-1, 4)
     for k in range(5):
         T = model.base.copy()
@@ -26,7 +26,7 @@ def test_fk_is_the_product_of_3_7_matrices(model: robots.RobotModel, rng: np.ran
 
 def test_fk_at_zero_matches_table_4_1_hand_position(model: robots.RobotModel) -> None:
     # The arm is ~0.3 m long: shoulder-elbow-wrist distances come from d0, d2, d4 and a6.
-    T = model.fk(np.zeros((1, 7)))[0]
+    T = model.fk(np.zeros((1, 7)), model.x)[0]
     assert 0.2 < np.linalg.norm(T[:3, 3] - model.base[:3, 3]) < 0.5
     np.testing.assert_allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-12)
 
@@ -56,7 +56,7 @@ def test_joint_jacobian_matches_differences_in_q(model: robots.RobotModel, rng: 
     for i in range(7):
         dq = np.zeros(7)
         dq[i] = h
-        dp = (model.fk(q + dq)[:, :3, 3] - model.fk(q - dq)[:, :3, 3]) / (2 * h)
+        dp = (model.fk(q + dq, model.x)[:, :3, 3] - model.fk(q - dq, model.x)[:, :3, 3]) / (2 * h)
         np.testing.assert_allclose(dp, Jq[:, :3, i], atol=1e-8)
 
 

@@ -7,7 +7,8 @@ from bodyschema.calibration import RunConfig, run_calibration
 from common import robots
 from common.noise import GeometricNoise
 from common.observation import Observation
-from components.estimator.core import EKF, EKFConfig, initial_covariance
+from common.priors import initial_covariance
+from components.estimator.core import EKF, EKFConfig
 from components.planner.core import PlannerConfig
 from components.simulator.core import GeometricSimulator
 
@@ -196,7 +197,7 @@ def test_the_filter_keeps_the_alternative_it_predicts_better(model: robots.Robot
 
     rng = np.random.default_rng(2)
     q = model.random_joints(rng)
-    truth = model.fk(q[None])[0]
+    truth = model.fk(q[None], model.x)[0]
     x0 = model.x + rng.normal(0.0, 1e-4, model.n_params)  # an estimate close to the truth
     p0 = np.eye(model.n_params) * 1e-6
     cov = np.diag([4e-6] * 3 + [1e-4] * 3)

@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 
 from common import robots
+from common.gaze import GazeController, neutral_eye_position
+from common.markers import PALM_ID, icub_hand_layout
 from common.noise import MarkerNoise, PredictedMarkerNoise, view_geometry
 from common.rotations import rotation_angle
-from components.simulator.gaze import GazeController, neutral_eye_position
 from components.simulator.scene import _clean_urdf_text
-from components.vision.layout import PALM_ID, icub_hand_layout
 from tests.graphical import require_sapien
 
 
@@ -86,9 +86,9 @@ def test_rendered_hand_matches_the_urdf_dh_truth_and_markers_are_recovered(simul
     found = 0
     for _ in range(40):
         q = truth.random_joints(rng)
-        frame = simulator.capture(q, truth.fk(q[None])[0, :3, 3])
+        frame = simulator.capture(q, truth.fk(q[None], truth.x)[0, :3, 3])
         # The renderer's own hand frame is the DH truth (float32 poses: well below a micrometre).
-        assert np.abs(frame.t_root_hand_true - truth.fk(q[None])[0]).max() < 1e-5
+        assert np.abs(frame.t_root_hand_true - truth.fk(q[None], truth.x)[0]).max() < 1e-5
         phi = view_geometry(frame.t_root_cam, frame.t_root_hand_true @ layout.markers[PALM_ID])[1]
         if not (20.0 < phi < 60.0 and frame.gaze.on_target):
             continue
@@ -163,7 +163,7 @@ def test_wear_changes_the_true_arm_and_its_dh_table_stays_exact(tmp_path) -> Non
     pos_mm, _ = metrics.pose_errors(nominal, nominal.x, worn.x, q)
     assert 1.0 < pos_mm < 30.0  # a few millimetres of wear, not a different robot
     arm = PinocchioArm(render_urdf(tmp_path, Wear(1)))
-    pos, rot = pose_errors(worn.fk(q), arm.fk(q))
+    pos, rot = pose_errors(worn.fk(q, worn.x), arm.fk(q))
     assert pos.max() < 1e-9 and rot.max() < 1e-9
 
 

@@ -12,7 +12,7 @@ def test_sampled_noise_has_table_4_3_statistics_and_the_predicted_covariance(
     model: robots.RobotModel, rng: np.random.Generator
 ) -> None:
     noise = GeometricNoise()
-    pose = model.fk(model.random_joints(rng)[None])[0]
+    pose = model.fk(model.random_joints(rng)[None], model.x)[0]
     samples = [noise.sample(pose, rng) for _ in range(20000)]
     dp = np.array([s[0] for s in samples]) - pose[:3, 3]
     np.testing.assert_allclose(dp.std(axis=0), 0.002, rtol=0.03)
@@ -25,7 +25,7 @@ def test_sampled_noise_has_table_4_3_statistics_and_the_predicted_covariance(
 
 
 def test_covariance_is_positive_definite_everywhere(model: robots.RobotModel, rng: np.random.Generator) -> None:
-    poses = model.fk(model.random_joints(rng, 100))
+    poses = model.fk(model.random_joints(rng, 100), model.x)
     cov = GeometricNoise().pose_covariance(poses)
     assert cov.shape == (100, 6, 6)
     assert np.linalg.eigvalsh(cov).min() > 0

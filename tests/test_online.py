@@ -12,7 +12,9 @@ from common import dh, robots, run_start
 from common.changes import Change
 from common.noise import GeometricNoise
 from common.observation import Observation, Sample, Status
-from components.estimator.core import EKF, EKFConfig, initial_covariance
+from common.priors import initial_covariance
+from common.truth import draw_truth
+from components.estimator.core import EKF, EKFConfig
 from components.estimator.drift import RampEKF
 from components.estimator.online import OnlineEstimator
 from components.estimator.refine import map_cost, refine
@@ -25,17 +27,17 @@ A7 = dh.PARAMS_PER_LINK * 6 + dh.A  # the tool change moves the hand frame along
 def _stream(seed: int, n: int, change: Change | None = None) -> tuple[run_start.RunStart, list[Sample]]:
     """A geometric run's start and ``n`` samples at random joints (with the arm changed as ``change`` says)."""
     start = run_start.draw_start("thesis", seed, 0)
-    sim = GeometricSimulator(start.truth, GeometricNoise(), change=change)
+    sim = GeometricSimulator(draw_truth("thesis", seed, 0).arm, GeometricNoise(), change=change)
     rng = np.random.default_rng([seed, 9])
     samples = []
     for k in range(1, n + 1):
-        q = start.truth.random_joints(rng)
+        q = start.robot.random_joints(rng)
         samples.append(Sample(q, sim.observe(q, run_start.noise_rng(seed, 0, k), seq=k)))
     return start, samples
 
 
 def _estimator(start: run_start.RunStart, **kw: object) -> OnlineEstimator:
-    return OnlineEstimator(start.truth, start.x0, initial_covariance(start.widths), EKFConfig(**kw))  # type: ignore[arg-type]
+    return OnlineEstimator(start.robot, start.x0, initial_covariance(start.widths), EKFConfig(**kw))  # type: ignore[arg-type]
 
 
 def test_the_smoother_is_the_batch_map_of_its_samples() -> None:
@@ -46,7 +48,7 @@ def test_the_smoother_is_the_batch_map_of_its_samples() -> None:
     assert not est.changes
     used = est.accepted_samples()
     p0 = initial_covariance(start.widths)
-    ekf = EKF(start.truth, est.x.copy(), p0, est.config)
+    ekf = EKF(start.robot, est.x.copy(), p0, est.config)
     batch = refine(ekf, start.x0, p0, used, est.config.gate_threshold)
     online_cost = map_cost(ekf, est.x, start.x0, p0, used)
     # Within the last re-solve's few samples of the optimum (a re-solve every 5 samples after 50).
@@ -66,7 +68,7 @@ def test_a_tool_change_is_detected_and_its_parameter_reopened() -> None:
     first = est.changes[0]
     assert 59 <= first.detected_at <= 59 + 5 and first.onset == 59  # sample 60 is index 59
     assert A7 in first.params and not first.drift
-    truth_after = start.truth.x.copy()
+    truth_after = draw_truth("thesis", 32, 0).arm.x.copy()
     truth_after[A7] += 0.02
     assert abs(est.x[A7] - truth_after[A7]) < 0.003  # re-learnt: 20 mm moved, within 3 mm
 
@@ -167,11 +169,12 @@ def test_the_refinement_after_a_change_stands_on_the_changed_arm() -> None:
     for s in samples:
         est.step(s.q, s.obs)
     assert est.changes
-    arm = changed_model(start.truth, change, 80)
-    refined, _ = metrics.pose_errors(arm, arm.x, est.refine().x_refined, start.q_test)
+    truth = draw_truth("thesis", 39, 0)
+    arm = changed_model(truth.arm, change, 80)
+    refined, _ = metrics.pose_errors(arm, arm.x, est.refine().x_refined, truth.q_test)
     p0 = initial_covariance(start.widths)
-    mixed = refine(EKF(start.truth, est.x.copy(), p0, est.config), start.x0, p0, est.accepted_samples())
-    mixed_err, _ = metrics.pose_errors(arm, arm.x, mixed.x_refined, start.q_test)
+    mixed = refine(EKF(start.robot, est.x.copy(), p0, est.config), start.x0, p0, est.accepted_samples())
+    mixed_err, _ = metrics.pose_errors(arm, arm.x, mixed.x_refined, truth.q_test)
     assert refined < 3.0 < mixed_err
 
 
@@ -182,7 +185,7 @@ def test_the_ramp_filter_is_the_joint_kalman_update_of_parameters_and_rates() ->
     start, samples = _stream(38, 3)
     p0 = initial_covariance(start.widths)
     cfg = EKFConfig(iterations=1, gate_probability=None)
-    ramp = RampEKF(start.truth, start.x0, p0, p0, 1e-8, cfg, compiled=False)
+    ramp = RampEKF(start.robot, start.x0, p0, p0, 1e-8, cfg, compiled=False)
     n = start.x0.size
     for s in samples:
         ramp.predict()
@@ -206,7 +209,7 @@ def test_the_ramp_filter_learns_a_drift_rate() -> None:
     # Every offset drifts at 0.05 deg/sample from the start; the ramp learns the rate, a still filter cannot.
     start, samples = _stream(39, 160, Change("drift", 1, magnitude=0.05))
     p0 = initial_covariance(start.widths)
-    ramp = RampEKF(start.truth, start.x0, p0, p0, 0.0, EKFConfig(), compiled=True)
+    ramp = RampEKF(start.robot, start.x0, p0, p0, 0.0, EKFConfig(), compiled=True)
     for s in samples:
         ramp.step(s.q, s.obs)
     rate = np.radians(0.05)

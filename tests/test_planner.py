@@ -5,7 +5,8 @@ import pytest
 
 from common import robots
 from common.noise import GeometricNoise
-from components.estimator.core import EKF, EKFConfig, initial_covariance
+from common.priors import initial_covariance
+from components.estimator.core import EKF, EKFConfig
 from components.planner import direct
 from components.planner.core import ACost, PlannerConfig, criterion_weights, plan, search_box
 from components.simulator.core import GeometricSimulator

@@ -11,7 +11,8 @@ import pytest
 from bodyschema import cli
 from bodyschema.calibration import RunConfig, run_calibration
 from bodyschema.up import RunWatcher, Stack, load_compose, services_from_compose
-from common import metrics, run_start
+from common import metrics
+from common.truth import draw_truth
 from components.planner.core import PlannerConfig
 from tests.zenoh_util import free_port
 
@@ -90,8 +91,8 @@ def test_killing_each_component_once_loses_and_repeats_nothing(tmp_path: Path) -
     assert restarts == {"estimator": 1, "simulator": 1, "vision": 1, "planner": 1}
     # The uninterrupted run with the same seed and settings, in one process: the same estimate.
     rows = run_calibration(RunConfig(samples=samples, seed=5), PlannerConfig(method="ucsal"), rep=0)
-    start = run_start.draw_start("thesis", 5, 0)
-    pos, ori = metrics.pose_errors(start.truth, start.truth.x, x, start.q_test)
+    truth = draw_truth("thesis", 5, 0)
+    pos, ori = metrics.pose_errors(truth.arm, truth.arm.x, x, truth.q_test)
     assert pos == pytest.approx(rows[-1]["pos_err_mm"], rel=1e-9)
     assert ori == pytest.approx(rows[-1]["ori_err_deg"], rel=1e-9)
 

@@ -31,9 +31,9 @@ def test_refinement_lowers_the_map_cost_and_the_error(run) -> None:  # type: ign
     res = refine(run.ekf, run.start.x0, run.p0, samples)
     assert res.improved and res.cost_refined < res.cost_online
     assert res.cost_refined == pytest.approx(map_cost(run.ekf, res.x_refined, run.start.x0, run.p0, samples))
-    truth = run.start.truth
-    online = metrics.pose_errors(truth, truth.x, res.x_online, run.start.q_test)
-    refined = metrics.pose_errors(truth, truth.x, res.x_refined, run.start.q_test)
+    truth = run.truth.arm
+    online = metrics.pose_errors(truth, truth.x, res.x_online, run.truth.q_test)
+    refined = metrics.pose_errors(truth, truth.x, res.x_refined, run.truth.q_test)
     assert refined[0] < online[0] and refined[1] < online[1]
     assert np.linalg.eigvalsh(res.covariance).min() > 0
 

@@ -13,9 +13,10 @@ import pytest
 
 from bodyschema import cli, report
 from bodyschema.calibration import RunConfig, calibrate
-from common import metrics, robots, run_start, runfile
+from common import metrics, robots, runfile
 from common.changes import Change, changed_model
 from common.observation import Status
+from common.truth import draw_truth
 from components.estimator.core import EKF, EKFConfig
 from components.estimator.refine import refine
 from components.planner.core import PlannerConfig
@@ -68,7 +69,7 @@ def test_report_measures_against_the_changed_arm(cli_run: Path, capsys: pytest.C
     assert "| refined |" in text and "Identifiability" in text
     assert "Truth: the arm at sample 40: nominal `thesis` model, changed: tool (a6 +20 mm) at sample 20" in text
     rec = runfile.load(cli_run)
-    start = run_start.draw_start("thesis", 0, 0)
+    start = draw_truth("thesis", 0, 0)
     thesis = robots.get_model("thesis")
     end = changed_model(thesis, CHANGE, 40)
     online = metrics.pose_errors(end, end.x, rec.x, start.q_test)
@@ -111,7 +112,7 @@ def test_report_lists_the_detection_and_the_recovery(cli_run: Path) -> None:
     ekf = EKF(rec.model, rec.x, rec.P, EKFConfig())
     one_batch = refine(ekf, rec.x0, rec.p0, rec.accepted_samples(), EKFConfig().gate_threshold).x_refined
     end = changed_model(rec.model, CHANGE, 40)
-    q_test = run_start.draw_start("thesis", 0, 0).q_test
+    q_test = draw_truth("thesis", 0, 0).q_test
     assert metrics.pose_errors(end, end.x, one_batch, q_test)[0] > 3 * a.errors["refined"][0]  # what it avoids
 
 
@@ -175,7 +176,7 @@ def test_truth_of_a_worn_arm() -> None:
     assert truth.label.startswith("worn `urdf` arm (wear seed 1), changed: offset (")
     assert truth.label.endswith("+2 deg) at sample 2")
     a = report.analyse(worn)
-    q_test = run_start.draw_start("urdf", 0, 0, n_test=20).q_test
+    q_test = draw_truth("urdf", 0, 0, n_test=20).q_test
     assert a.errors["online"] == pytest.approx(metrics.pose_errors(expected, expected.x, run.ekf.x, q_test))
     unworn = report.run_truth(runfile.RunRecord(base, *args))  # no wear seed recorded: said so
     assert "nominal `urdf` model" in unworn.label and any("wear seed" in n for n in unworn.notes)

@@ -13,7 +13,8 @@ from hypothesis import strategies as st
 from common import robots
 from common.messages import MESSAGE_TYPES, CameraFrame, HandObservation, JointTarget, MessageError, decode_any
 from common.noise import GeometricNoise
-from components.estimator.core import EKF, initial_covariance
+from common.priors import initial_covariance
+from components.estimator.core import EKF
 from components.simulator.core import GeometricSimulator
 
 LONG = bool(os.environ.get("BODYSCHEMA_LONG"))

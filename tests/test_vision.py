@@ -3,10 +3,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from common.markers import BACK_ID, PALM_ID, icub_hand_layout
 from common.noise import MarkerNoise, view_geometry
 from common.rotations import rotation_angle, so3_exp
 from components.vision.core import MarkerDetector, MarkerPose, estimate_hand, fit_noise
-from components.vision.layout import BACK_ID, PALM_ID, icub_hand_layout
 from tests.synthetic_camera import look_at, paint_marker
 
 INTRINSICS = np.array([514.681, 514.681, 319.5, 239.5])  # Table 4.2, principal point as SAPIEN renders

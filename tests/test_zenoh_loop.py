@@ -10,10 +10,11 @@ import pytest
 import zenoh
 
 from bodyschema.calibration import RunConfig, run_calibration
-from common import metrics, run_start
+from common import metrics
 from common.keys import Keys
 from common.messages import Estimate, History
 from common.runtime import query_one, zenoh_config
+from common.truth import draw_truth
 from components.estimator import node as estimator
 from components.estimator.core import EKFConfig
 from components.planner import node as planner
@@ -57,8 +58,8 @@ def test_three_shells_finish_a_calibration_equal_to_the_in_process_loop(router_p
     assert final.seq == 8 and final.n_updates == 8 and final.n_rejected == 0
     # The same cores in one process, same seed and settings: the same estimate, to the last bit of noise.
     rows = run_calibration(RunConfig(samples=8, seed=3), PlannerConfig(method="al", max_evals=300), rep=0)
-    start = run_start.draw_start("thesis", 3, 0)
-    pos, ori = metrics.pose_errors(start.truth, start.truth.x, final.x, start.q_test)
+    truth = draw_truth("thesis", 3, 0)
+    pos, ori = metrics.pose_errors(truth.arm, truth.arm.x, final.x, truth.q_test)
     assert pos == pytest.approx(rows[-1]["pos_err_mm"], rel=1e-9)
     assert ori == pytest.approx(rows[-1]["ori_err_deg"], rel=1e-9)
     assert np.isfinite(final.P).all()
@@ -71,7 +72,7 @@ def test_the_planner_plans_with_the_estimators_own_process_noise(router_port: in
     assert np.allclose(final.process_noise, 3e-6)
     config = RunConfig(samples=6, seed=3, ekf=EKFConfig(estimator="ekf", process_var=3e-6))
     rows = run_calibration(config, PlannerConfig(method="al", max_evals=300), rep=0)
-    start = run_start.draw_start("thesis", 3, 0)
-    pos, _ = metrics.pose_errors(start.truth, start.truth.x, final.x, start.q_test)
+    truth = draw_truth("thesis", 3, 0)
+    pos, _ = metrics.pose_errors(truth.arm, truth.arm.x, final.x, truth.q_test)
     assert pos == pytest.approx(rows[-1]["pos_err_mm"], rel=1e-9)
     assert rows[-1]["movement_deg"] > 0

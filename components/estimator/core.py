@@ -28,12 +28,11 @@ from scipy.stats import chi2
 
 from common import dh, kernels
 from common.observation import Observation
-from common.robots import RobotModel
+from common.robots import Chain
 from common.rotations import angle_axis_from_matrix, left_jacobian_inv, right_jacobian_inv, so3_log
 
 Array = NDArray[np.float64]
 Residual = Literal["so3", "angle_axis"]
-PriorKind = Literal["diagonal", "thesis"]
 EstimatorKind = Literal["smoother", "ekf"]
 ESTIMATORS: tuple[str, ...] = ("smoother", "ekf")
 
@@ -120,21 +119,6 @@ class EKFConfig:
         return float(chi2.ppf(self.gate_probability, df=self.measurement_dim))
 
 
-def initial_covariance(widths: Array, kind: PriorKind = "diagonal") -> Array:
-    """P0 from the width ``x_u - x_l`` of each parameter's plausible interval (3.22-3.23).
-
-    ``diagonal`` (the default) gives every parameter the variance ``(0.5 (x_u - x_l))^2`` of its own
-    interval. ``thesis`` is (3.22) as written: the scalar ``e^T e`` with ``e = 0.5 (x_u - x_l)`` on the whole
-    diagonal, which hands every angle the variance of all lengths and angles together.
-    """
-    half = 0.5 * np.asarray(widths, dtype=float)
-    if kind == "diagonal":
-        return np.diag(half**2)
-    if kind == "thesis":
-        return float(half @ half) * np.eye(half.size)
-    raise ValueError(f"prior must be 'diagonal' or 'thesis', not {kind!r}")
-
-
 @dataclass
 class UpdateResult:
     """What one update did: accepted or refused (with why), the innovation and its NIS."""
@@ -146,7 +130,7 @@ class UpdateResult:
     alternative: int = -1  # which of the observation's alternatives was used (-1: the observation itself)
 
 
-def predicted_measurement(model: RobotModel, x: Array, q: Array) -> tuple[Array, Array]:
+def predicted_measurement(model: Chain, x: Array, q: Array) -> tuple[Array, Array]:
     """Hand pose ``(4, 4)`` and its DH Jacobian ``(6, n_params)`` at joints ``q``."""
     pose, jac = dh.pose_jacobian(q[None], x, model.base, model.tool)
     return pose[0], jac[0]
@@ -156,7 +140,7 @@ class EKF:
     """The filter; ``x`` and ``P`` are public so the planner can read them and checkpoints can store them."""
 
     def __init__(
-        self, model: RobotModel, x0: Array, p0: Array, config: EKFConfig | None = None, compiled: bool = True
+        self, model: Chain, x0: Array, p0: Array, config: EKFConfig | None = None, compiled: bool = True
     ) -> None:
         self.model = model
         self.compiled = compiled  # the numba kernel for the so3 residual; False: the numpy reference

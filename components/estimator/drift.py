@@ -22,7 +22,7 @@ from numpy.typing import NDArray
 
 from common import dh
 from common.observation import Observation, Status
-from common.robots import RobotModel
+from common.robots import Chain
 from common.runfile import decode_array, encode_array, status_from_reason
 from components.estimator import detector
 from components.estimator.core import EKF, EKFConfig, UpdateResult
@@ -62,7 +62,7 @@ class RampEKF(EKF):
     """
 
     def __init__(
-        self, model: RobotModel, x0: Array, p0: Array, prior_p0: Array, q: float, config: EKFConfig, compiled: bool
+        self, model: Chain, x0: Array, p0: Array, prior_p0: Array, q: float, config: EKFConfig, compiled: bool
     ) -> None:
         super().__init__(model, x0, p0, config, compiled)
         n = self.x.size
@@ -133,7 +133,7 @@ class DriftBank:
 
     def __init__(
         self,
-        model: RobotModel,
+        model: Chain,
         x: Array,
         p: Array,
         p0: Array,

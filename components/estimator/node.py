@@ -24,6 +24,7 @@ from common.keys import Keys
 from common.messages import Estimate, HandObservation, History
 from common.model_io import dh_table
 from common.observation import Observation, Sample, Status
+from common.priors import initial_covariance
 from common.runtime import (
     COMMON_DEFAULTS,
     COMMON_KEYS,
@@ -38,7 +39,7 @@ from common.runtime import (
     open_session,
     serve_inbox,
 )
-from components.estimator.core import ESTIMATORS, EKFConfig, initial_covariance
+from components.estimator.core import ESTIMATORS, EKFConfig
 from components.estimator.online import OnlineEstimator
 from components.estimator.refine import RefineResult
 
@@ -74,7 +75,7 @@ class EstimatorService:
 
     def __init__(self, settings: dict[str, Any], state_path: Path | None) -> None:
         self.run_id = str(settings["run_id"])
-        start = run_start.draw_start(str(settings["robot"]), int(settings["seed"]), 0)
+        start = run_start.draw_start(str(settings["robot"]), int(settings["seed"]), 0, setting=str(settings["setting"]))
         try:
             if settings["estimator"] not in ESTIMATORS:
                 raise ValueError(f"estimator must be one of {ESTIMATORS}, not {str(settings['estimator'])[:40]!r}")
@@ -89,7 +90,7 @@ class EstimatorService:
         except (TypeError, ValueError) as exc:
             raise ConfigError(f"estimator settings: {exc}") from None
         self.p0 = initial_covariance(start.widths, settings["prior"])
-        self.online = OnlineEstimator(start.truth, start.x0, self.p0, config)
+        self.online = OnlineEstimator(start.robot, start.x0, self.p0, config)
         self.ekf = self.online.ekf
         self.x0, self.q0 = start.x0, start.q0
         self.samples_wanted = int(settings["samples"])

@@ -34,7 +34,7 @@ from numpy.typing import NDArray
 
 from common import dh, kernels
 from common.observation import Observation, Sample, Status
-from common.robots import RobotModel
+from common.robots import Chain
 from common.runfile import decode_array, encode_array, status_from_reason
 from components.estimator import detector
 from components.estimator.core import EKF, EKFConfig
@@ -109,7 +109,7 @@ class _Window:
 class OnlineEstimator:
     """One run's estimator: the filter, the record of every sample and the verdicts, changes detected."""
 
-    def __init__(self, model: RobotModel, x0: Array, p0: Array, config: EKFConfig, compiled: bool = True) -> None:
+    def __init__(self, model: Chain, x0: Array, p0: Array, config: EKFConfig, compiled: bool = True) -> None:
         self.ekf = EKF(model, x0, p0, config, compiled)
         self.config = config
         self.x0, self.p0 = np.array(x0, dtype=float), np.array(p0, dtype=float)

@@ -27,7 +27,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from common import dh, kernels
-from common.robots import RobotModel
+from common.robots import Chain, RobotDescription
 from components.planner import direct
 
 Array = NDArray[np.float64]
@@ -72,7 +72,7 @@ class PlannerConfig:
             raise ValueError("penalty_a and penalty_b must be >= 0")
 
 
-def criterion_weights(model: RobotModel, p0: Array, criterion: Criterion) -> Array:
+def criterion_weights(model: Chain, p0: Array, criterion: Criterion) -> Array:
     """Diagonal of ``W``: ``trace`` in mm^2 + rad^2 (thesis), or ``scaled`` by the prior variances."""
     if criterion == "trace":
         return np.where(dh.length_mask(model.n_joints), 1e6, 1.0)
@@ -84,7 +84,7 @@ class ACost:
 
     def __init__(
         self,
-        model: RobotModel,
+        model: Chain,
         x: Array,
         p_pred: Array,
         weights: Array,
@@ -144,7 +144,7 @@ class Decision:
     evaluations: int
 
 
-def search_box(model: RobotModel, q_prev: Array, config: PlannerConfig) -> tuple[Array, Array]:
+def search_box(model: Chain, q_prev: Array, config: PlannerConfig) -> tuple[Array, Array]:
     """Normalised search bounds: the whole cube, or CCSAL's box ``u_prev +- delta`` clipped to it (3.36)."""
     if config.method != "ccsal":
         return np.zeros(model.n_joints), np.ones(model.n_joints)
@@ -153,7 +153,7 @@ def search_box(model: RobotModel, q_prev: Array, config: PlannerConfig) -> tuple
 
 
 def plan(
-    model: RobotModel,
+    model: Chain,
     cost: ACost,
     q_prev: Array,
     config: PlannerConfig,
@@ -191,30 +191,25 @@ def plan(
     return Decision(q, result.f, result.evaluations)
 
 
-def hand_position_std(model: RobotModel, x: Array, p: Array, q: Array) -> float:
+def hand_position_std(model: Chain, x: Array, p: Array, q: Array) -> float:
     """The filter's 1-sigma uncertainty (m, per axis) of the hand position it predicts at joints ``q``."""
     _, jac = dh.pose_jacobian(q[None], x, model.base, model.tool)
     jp = jac[0, :3]
     return float(np.sqrt(np.trace(jp @ p @ jp.T) / 3.0))
 
 
-def prediction_state(
-    model: RobotModel, x: Array, p: Array, q: Array, nominal: RobotModel, max_std_m: float = 0.02
-) -> Array | None:
+def prediction_state(robot: RobotDescription, x: Array, p: Array, q: Array, max_std_m: float = 0.02) -> Array | None:
     """The DH state to predict visibility and noise with: None (the estimate itself) once it is good,
-    else the nominal model's (see :func:`fixation_point`)."""
-    return None if hand_position_std(model, x, p, q) <= max_std_m else nominal.x
+    else the robot's nominal model (see :func:`fixation_point`)."""
+    return None if hand_position_std(robot, x, p, q) <= max_std_m else robot.nominal
 
 
-def fixation_point(
-    model: RobotModel, x: Array, p: Array, q: Array, nominal: RobotModel, max_std_m: float = 0.02
-) -> Array:
+def fixation_point(robot: RobotDescription, x: Array, p: Array, q: Array, max_std_m: float = 0.02) -> Array:
     """Where the eye should look for the hand at joints ``q``: the estimate's prediction, once it is good.
 
     While the filter's own 1-sigma uncertainty of the predicted hand position exceeds ``max_std_m`` (at the
     start the initial error is tens of centimetres, more than the image spans), the robot's nominal model
     (its factory kinematics) is the better guess; the thesis's gaze controller uses it throughout.
     """
-    if prediction_state(model, x, p, q, nominal, max_std_m) is None:
-        return model.fk(q[None], x)[0, :3, 3]
-    return nominal.fk(q[None])[0, :3, 3]
+    state = prediction_state(robot, x, p, q, max_std_m)
+    return robot.fk(q[None], x if state is None else state)[0, :3, 3]

@@ -17,11 +17,12 @@ from typing import Any
 
 import numpy as np
 
-from common import kernels, robots, run_start
+from common import kernels, run_start
 from common.keys import Keys
 from common.messages import Estimate, History, JointTarget, MessageError
 from common.noise import GeometricNoise, MarkerNoise, PredictedMarkerNoise
 from common.observation import Status
+from common.priors import initial_covariance
 from common.runtime import (
     COMMON_DEFAULTS,
     COMMON_KEYS,
@@ -36,7 +37,6 @@ from common.runtime import (
     parse_flag,
     query_one,
 )
-from components.estimator.core import initial_covariance
 from components.planner.core import ACost, PlannerConfig, criterion_weights, fixation_point, plan, prediction_state
 from components.planner.occlusion import OcclusionModel
 
@@ -84,8 +84,8 @@ class PlannerService:
         self.samples = int(settings["samples"])
         if self.samples < 1:
             raise ConfigError("samples must be >= 1")
-        start = run_start.draw_start(str(settings["robot"]), self.seed, 0)
-        self.model = start.truth
+        start = run_start.draw_start(str(settings["robot"]), self.seed, 0, setting=str(settings["setting"]))
+        self.model = start.robot
         try:
             cfg = PlannerConfig(
                 method=settings["method"],
@@ -117,15 +117,14 @@ class PlannerService:
             if not 0.0 < length <= 10.0:
                 raise ConfigError(f"occlusion_length must be in (0, 10], not {length}")
             # Imported here: the geometric setting needs neither Pinocchio's head nor OpenCV (~100 MiB).
-            from components.simulator.gaze import neutral_eye_position
-            from components.vision.layout import icub_hand_layout
+            from common.gaze import neutral_eye_position
+            from common.markers import icub_hand_layout
 
             layout = icub_hand_layout()
             markers = tuple(layout.markers.values())
             constant = settings["noise_use"] == "naive-al"
             self.noise = PredictedMarkerNoise(MarkerNoise(), neutral_eye_position(), markers, constant=constant)
             self.occlusion = OcclusionModel(length_scale=length) if use_occlusion else None
-            self.nominal = robots.get_model("urdf")
 
     def needs_history(self, est: Estimate) -> bool:
         """Whether the occlusion model lacks attempts before ``est`` (after a restart or a lost estimate)."""
@@ -161,7 +160,7 @@ class PlannerService:
             return occlusion.success_probability(self.model.normalise(qs))
 
         use = occlusion is not None and len(occlusion) > 0
-        x_noise = prediction_state(self.model, est.x, est.P, est.q, self.nominal) if self.graphical else None
+        x_noise = prediction_state(self.model, est.x, est.P, est.q) if self.graphical else None
         cost = ACost(
             self.model,
             est.x,
@@ -176,7 +175,7 @@ class PlannerService:
         seq = est.seq + 1
         decision = plan(self.model, cost, est.q, self.config, run_start.planner_rng(self.seed, 0, seq))
         if self.graphical:
-            fixation = fixation_point(self.model, est.x, est.P, decision.q, self.nominal)
+            fixation = fixation_point(self.model, est.x, est.P, decision.q)
         else:
             poses, _ = kernels.pose_jacobian_batch(decision.q[None], est.x, self.model.base, self.model.tool)
             fixation = poses[0, :3, 3]

@@ -24,11 +24,10 @@ from numpy.typing import NDArray
 
 from common import dh, robots
 from common.changes import Change, changed_model
+from common.gaze import Gaze, GazeController
+from common.markers import MarkerLayout, icub_hand_layout
 from common.robots import RobotModel
-from components.simulator.gaze import Gaze, GazeController
 from components.simulator.scene import CameraSpec, IcubScene, JointShift, Wear
-from components.vision.core import MarkerLayout
-from components.vision.layout import icub_hand_layout
 
 Array = NDArray[np.float64]
 
@@ -187,4 +186,4 @@ def _worn_model(wear: Wear) -> RobotModel:
         derived = derive_dh(PinocchioArm(render_urdf(Path(tmp), wear)), n_check=200, fixed_base=nominal)
     if derived.max_pos_err_m > 1e-9 or derived.max_rot_err_rad > 1e-9:
         raise ValueError(f"the worn arm is not a DH arm on the nominal base ({derived.max_pos_err_m:.2g} m off)")
-    return RobotModel(f"urdf-worn-{wear.seed}", derived.x, nominal.base, nominal.lower, nominal.upper)
+    return RobotModel(f"urdf-worn-{wear.seed}", nominal.base, nominal.lower, nominal.upper, x=derived.x)

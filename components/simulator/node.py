@@ -41,6 +41,7 @@ from common.runtime import (
     retry,
     serve_inbox,
 )
+from common.truth import draw_truth
 from components.simulator.core import GeometricSimulator
 
 log = logging.getLogger("bodyschema.simulator")
@@ -59,8 +60,8 @@ class SimulatorService:
     def __init__(self, settings: dict[str, Any]) -> None:
         self.run_id = str(settings["run_id"])
         self.seed = int(settings["seed"])
-        start = run_start.draw_start(str(settings["robot"]), self.seed, 0)
-        self.truth = start.truth
+        start = run_start.draw_start(str(settings["robot"]), self.seed, 0, setting=str(settings["setting"]))
+        self.truth = draw_truth(str(settings["robot"]), self.seed, 0).arm
         # Typed by load_settings, or text from a recording's settings (replay): parsed the same either way.
         self.change = change_from_settings(settings)
         self.sim = GeometricSimulator(self.truth, GeometricNoise(), change=self.change)

@@ -23,10 +23,10 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
+from common.markers import DICTIONARY, MarkerLayout
 from common.robots import RIGHT_ARM_JOINTS
 from common.rotations import matrix_from_rpy, rpy_from_matrix, so3_exp
 from common.urdf_dh import icub_urdf_path
-from components.vision.core import DICTIONARY, MarkerLayout
 
 Array = NDArray[np.float64]
 

@@ -16,19 +16,13 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from common.markers import DICTIONARY, MarkerLayout
 from common.noise import MarkerNoise, pose_covariance_diagonal, view_geometry
 from common.rotations import so3_exp, so3_log
 
 Array = NDArray[np.float64]
-DICTIONARY = cv2.aruco.DICT_4X4_50
-
-
-@dataclass(frozen=True)
-class MarkerLayout:
-    """The hand's markers: side length and, per marker id, its pose in the hand frame (marker -> hand)."""
-
-    length: float = 0.03
-    markers: dict[int, Array] = field(default_factory=dict)
+if cv2.aruco.DICT_4X4_50 != DICTIONARY:  # common names the dictionary without importing OpenCV
+    raise ImportError("common.markers.DICTIONARY is not OpenCV's DICT_4X4_50")
 
 
 @dataclass(frozen=True)

@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from common.keys import Keys
+from common.markers import icub_hand_layout
 from common.messages import CameraFrame, HandObservation
 from common.noise import MarkerNoise
 from common.runtime import (
@@ -31,7 +32,6 @@ from common.runtime import (
     serve_inbox,
 )
 from components.vision.core import MarkerDetector, estimate_hand
-from components.vision.layout import icub_hand_layout
 
 log = logging.getLogger("bodyschema.vision")
 

@@ -1,4 +1,9 @@
-"""Where the markers sit on the iCub's right hand (marker -> hand transforms in ``r_hand_dh_frame``).
+"""The markers on the hand: the layout type (which marker, where on the hand) and the iCub's layout.
+
+Shared by the simulator (which draws them), the vision (which finds them) and the planner (which predicts
+how they are seen), so it lives here and none of them imports another.
+
+Where the markers sit on the iCub's right hand (marker -> hand transforms in ``r_hand_dh_frame``).
 
 Marker 0 is on the palm, marker 1 on the back of the hand, each 3 cm square (4 cm with its white quiet
 zone), on the two large faces of the URDF's hand (a 69 x 65 x 24 mm box whose faces lie at y = 8.4 mm
@@ -9,12 +14,23 @@ along -y (palm) and +y (back) of the hand frame.
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
+
 import numpy as np
+from numpy.typing import NDArray
 
-from components.vision.core import MarkerLayout
-
+Array = NDArray[np.float64]
+DICTIONARY = 0  # OpenCV's cv2.aruco.DICT_4X4_50 (checked where OpenCV is imported)
 PALM_ID, BACK_ID = 0, 1
 MARKER_LENGTH = 0.03
+
+
+@dataclass(frozen=True)
+class MarkerLayout:
+    """The hand's markers: side length and, per marker id, its pose in the hand frame (marker -> hand)."""
+
+    length: float = 0.03
+    markers: dict[int, Array] = field(default_factory=dict)
 
 
 def _pose(rot: np.ndarray, pos: list[float]) -> np.ndarray:
