@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import asdict, dataclass, field
-from functools import cache
+from functools import lru_cache
 from typing import Any, Literal
 
 import numpy as np
@@ -23,7 +23,7 @@ from common.observation import Observation, Sample
 from common.priors import PriorKind, initial_covariance
 from common.rotations import so3_exp
 from common.run_start import RunStart
-from common.truth import RunTruth, draw_truth
+from common.truth import RunTruth, Wear, draw_truth, run_wear
 from components.estimator.core import EKF, EKFConfig
 from components.estimator.online import OnlineEstimator
 from components.estimator.refine import identifiability
@@ -61,12 +61,16 @@ class RunConfig:
     setting: Setting = "geometric"
     # Graphical setting: the marker noise model (4.4) and where it is used (Table 5.3: ``naive-ekf`` uses a
     # constant R in the filter and the planner, ``naive-al`` the model in the filter only), the occlusion
-    # model in the planner, the renderer's wear seed (None: the nominal URDF arm).
+    # model in the planner, the rendered arm's wear (common.truth.run_wear: worn unless ``wear`` is off, the
+    # thesis's case of nominal = truth; repetition ``rep`` wears with seed ``(wear_seed or seed) + rep``).
     marker_noise: MarkerNoise = field(default_factory=MarkerNoise)
     noise_use: NoiseUse = "full"
     occlusion: bool = True
     occlusion_length: float = 0.2
+    wear: bool = True
     wear_seed: int | None = None
+    wear_mm: float = 2.0
+    wear_deg: float = 1.0
     # The true arm changes from sample ``change.at`` on (common.changes); repetition ``rep`` of an experiment
     # uses seed ``change.seed + rep``. The errors are measured against the arm as it is at each sample.
     change: Change | None = None
@@ -104,17 +108,20 @@ def draw_start(config: RunConfig, rep: int) -> RunStart:
     )
 
 
+def repetition_wear(config: RunConfig, rep: int) -> Wear | None:
+    """The wear of the arm rendered in repetition ``rep`` (None: the unworn URDF, or the geometric setting)."""
+    return run_wear(config.setting, config.wear, config.wear_seed, config.seed, rep, config.wear_mm, config.wear_deg)
+
+
 def draw_run_truth(config: RunConfig, rep: int) -> RunTruth:
     """The arm the simulator renders in repetition ``rep`` (for the simulator and the metrics only)."""
-    if config.setting == "graphical" and config.wear_seed is not None:
+    wear = repetition_wear(config, rep)
+    if wear is not None:
         from components.simulator.graphical import truth_model
-        from components.simulator.scene import Wear
 
-        arm = truth_model(Wear(config.wear_seed))
-        return draw_truth(
-            config.robot, config.seed, rep, config.n_test, arm, f"worn arm (wear seed {config.wear_seed})"
-        )
-    label = "nominal = truth (unworn URDF)" if config.setting == "graphical" else ""
+        label = f"worn arm (wear seed {wear.seed}, {wear.mm:g} mm / {wear.deg:g} deg)"
+        return draw_truth(config.robot, config.seed, rep, config.n_test, truth_model(wear), label)
+    label = "nominal = truth (unworn URDF, --no-wear)" if config.setting == "graphical" else ""
     return draw_truth(config.robot, config.seed, rep, config.n_test, label=label)
 
 
@@ -200,13 +207,13 @@ class GeometricSensor:
         return self.sim.observe(q, run_start.noise_rng(self.config.seed, self.rep, k), seq=k), "", {}
 
 
-@cache
-def _graphical_simulator(wear_seed: int | None) -> Any:
-    """One renderer per process and wear (SAPIEN's warm-up, ~10 s, is paid once)."""
+@lru_cache(maxsize=2)
+def _graphical_simulator(wear: Wear | None) -> Any:
+    """One scene per process and wear (SAPIEN's warm-up, ~5-10 s, is paid once a process; a scene for
+    another wear ~0.1 s, so each repetition's arm gets its own)."""
     from components.simulator.graphical import GraphicalConfig, GraphicalSimulator
-    from components.simulator.scene import Wear
 
-    return GraphicalSimulator(GraphicalConfig(wear=None if wear_seed is None else Wear(wear_seed)))
+    return GraphicalSimulator(GraphicalConfig(wear=wear))
 
 
 class GraphicalSensor:
@@ -216,15 +223,16 @@ class GraphicalSensor:
     (4.4) model at the seen markers, or a constant ``sigma^2 I`` for the Naive EKF of Table 5.3.
     """
 
-    def __init__(self, config: RunConfig, robot: robots.RobotDescription, change: Change | None = None) -> None:
+    def __init__(
+        self, config: RunConfig, robot: robots.RobotDescription, wear: Wear | None, change: Change | None = None
+    ) -> None:
         from common.gaze import neutral_eye_position
-        from components.simulator.scene import Wear
         from components.vision.core import MarkerDetector
 
         # The robot's side (fixation, predictions) sees only its description; the renderer holds the truth.
         self.config, self.robot, self.change = config, robot, change
-        self.wear = None if config.wear_seed is None else Wear(config.wear_seed)
-        self.sim = _graphical_simulator(config.wear_seed)
+        self.wear = wear
+        self.sim = _graphical_simulator(wear)
         self.layout = self.sim.layout
         self.detector = MarkerDetector(self.layout.length)
         self.eye = neutral_eye_position(self.sim.config.eye, self.sim.gaze.head)
@@ -292,7 +300,7 @@ def calibrate(config: RunConfig, planner: PlannerConfig, rep: int) -> Calibratio
     change = run_change(config, rep)
     sensor: GeometricSensor | GraphicalSensor
     if config.setting == "graphical":
-        sensor = GraphicalSensor(config, robot, change)
+        sensor = GraphicalSensor(config, robot, repetition_wear(config, rep), change)
     else:
         sensor = GeometricSensor(config, truth, rep)
     noise = sensor.planner_noise()

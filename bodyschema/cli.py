@@ -17,10 +17,11 @@ from typing import Any, cast
 import numpy as np
 
 from bodyschema import adaptation
-from bodyschema.calibration import RunConfig
+from bodyschema.calibration import RunConfig, repetition_wear
 from common import robots
 from common.changes import Change, add_change_arguments, change_from_args, change_settings
 from common.runtime import ConfigError, write_text_atomic
+from common.truth import MAX_WEAR_DEG, MAX_WEAR_MM, run_wear
 from components.estimator.core import ESTIMATORS, EKFConfig
 from components.planner.core import Method, PlannerConfig
 
@@ -62,7 +63,7 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--no-occlusion", action="store_true", help="graphical: leave the occlusion model out of the cost")
     p.add_argument("--occlusion-length", type=float, default=0.2, help="kernel length scale (normalised joints)")
-    p.add_argument("--wear-seed", type=int, default=None, help="graphical: render a worn arm (seeded joint offsets)")
+    add_wear_arguments(p)
     p.add_argument(
         "--noise-use", choices=("full", "naive-ekf", "naive-al"), default="full", help="graphical: Table 5.3 variant"
     )
@@ -136,7 +137,7 @@ def build_parser() -> argparse.ArgumentParser:
     up.add_argument(
         "--setting", choices=("geometric", "graphical"), default=None, help="graphical: SAPIEN + vision in the loop"
     )
-    up.add_argument("--wear-seed", type=int, default=None, help="graphical: the rendered arm is worn (seeded)")
+    add_wear_arguments(up)
     up.add_argument("--estimator", choices=ESTIMATORS, default=None, help="smoother (default) or ekf (the thesis's)")
     add_change_arguments(up)  # the simulator's alone
     up.add_argument("--run-id", default=None, help="default: a fresh id; an existing one resumes that run")
@@ -185,6 +186,18 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def add_wear_arguments(p: argparse.ArgumentParser) -> None:
+    """The rendered arm's wear (graphical setting): worn by default, as a real arm is."""
+    p.add_argument(
+        "--no-wear", action="store_true", help="graphical: render the nominal URDF arm (the thesis's nominal = truth)"
+    )
+    p.add_argument("--wear-seed", type=int, default=None, help="graphical: the wear's seed (default: --seed, + rep)")
+    p.add_argument(
+        "--wear-mm", type=float, default=2.0, help=f"joint-origin error per axis, up to +-mm (<= {MAX_WEAR_MM:g})"
+    )
+    p.add_argument("--wear-deg", type=float, default=1.0, help=f"... and +-deg (<= {MAX_WEAR_DEG:g})")
+
+
 def _configs(args: argparse.Namespace, method: str) -> tuple[RunConfig, PlannerConfig]:
     try:
         planner = PlannerConfig(
@@ -204,7 +217,10 @@ def _configs(args: argparse.Namespace, method: str) -> tuple[RunConfig, PlannerC
             setting=args.setting,
             occlusion=not args.no_occlusion,
             occlusion_length=args.occlusion_length,
+            wear=not args.no_wear,
             wear_seed=args.wear_seed,
+            wear_mm=args.wear_mm,
+            wear_deg=args.wear_deg,
             noise_use=args.noise_use,
             samples=args.samples,
             seed=args.seed,
@@ -263,7 +279,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
             "gate_probability": run.ekf.gate_probability,
             "estimator": run.ekf.estimator,
             "setting": run.setting,
-            "wear_seed": run.wear_seed,
+            "wear": None if (w := repetition_wear(run, 0)) is None else w.describe(),
             "n_test": run.n_test,
             "change": None if run.change is None else run.change.describe(),  # rep 0: the change as given
         }
@@ -421,10 +437,6 @@ def cmd_up(args: argparse.Namespace) -> int:
         overrides["BODYSCHEMA_SAMPLES"] = str(args.samples)
     if args.seed is not None:
         overrides["BODYSCHEMA_SEED"] = str(args.seed)
-    if args.wear_seed is not None:
-        if args.setting != "graphical":
-            raise CliError("--wear-seed needs --setting graphical")
-        overrides["BODYSCHEMA_WEAR_SEED"] = str(args.wear_seed)
     if args.estimator is not None:
         overrides["BODYSCHEMA_ESTIMATOR"] = args.estimator  # read by the estimator alone
     if args.setting is not None:
@@ -437,6 +449,16 @@ def cmd_up(args: argparse.Namespace) -> int:
         raise CliError(str(exc)) from None
     # The change goes to the simulator alone: the estimator and the planner never see it.
     sim_env = {f"BODYSCHEMA_{k.upper()}": str(v) for k, v in change_settings(change).items()}
+    if args.wear_seed is not None and args.setting != "graphical":
+        raise CliError("--wear-seed needs --setting graphical")
+    # The wear too is the simulator's alone (worn unless --no-wear; seeded by --wear-seed, else --seed).
+    sim_env.update(
+        BODYSCHEMA_WEAR=str(not args.no_wear).lower(),
+        BODYSCHEMA_WEAR_MM=str(args.wear_mm),
+        BODYSCHEMA_WEAR_DEG=str(args.wear_deg),
+    )
+    if args.wear_seed is not None:
+        sim_env["BODYSCHEMA_WEAR_SEED"] = str(args.wear_seed)
     try:
         compose = up.load_compose(args.compose)
         services = up.services_from_compose(compose, "tcp/127.0.0.1:0", args.data_dir, overrides)
@@ -448,7 +470,15 @@ def cmd_up(args: argparse.Namespace) -> int:
             "prefix": env.get("BODYSCHEMA_PREFIX", "bodyschema/icub"),
             "robot": env.get("BODYSCHEMA_ROBOT", "thesis"),
             "seed": int(env.get("BODYSCHEMA_SEED", "0")),
-            "wear_seed": None if args.wear_seed is None else int(args.wear_seed),
+            "wear": run_wear(
+                env.get("BODYSCHEMA_SETTING", "geometric"),
+                not args.no_wear,
+                args.wear_seed,
+                int(env.get("BODYSCHEMA_SEED", "0")),
+                0,
+                args.wear_mm,
+                args.wear_deg,
+            ),
             "change": change,
         }
         print(

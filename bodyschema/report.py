@@ -25,7 +25,7 @@ from common.changes import Change, change_from_description, changed_model
 from common.observation import Status
 from common.runfile import RunRecord
 from common.runtime import write_text_atomic
-from common.truth import draw_truth
+from common.truth import Wear, draw_truth
 from components.estimator import detector
 from components.estimator.core import EKF, EKFConfig
 from components.estimator.refine import RefineResult, identifiability, refine
@@ -119,22 +119,35 @@ def run_truth(rec: RunRecord) -> Truth:
     truth = model
     label = f"nominal `{model.name}` model"
     setting = settings.get("setting")
-    wear_seed = settings.get("wear_seed")
-    if wear_seed is not None and setting in (None, "graphical"):
+    # Run files record the wear as {"seed", "mm", "deg"} (or null: unworn); older ones a bare wear seed.
+    wear_data = settings.get("wear")
+    if wear_data is None and settings.get("wear_seed") is not None:
+        wear_data = {"seed": settings["wear_seed"]}
+    try:
+        wear = Wear.from_description(wear_data)
+    except ValueError as exc:
+        raise ValueError(f"the run file's wear: {exc}") from None
+    if wear is not None and setting in (None, "graphical"):
         from components.simulator.graphical import truth_model
-        from components.simulator.scene import Wear
 
-        truth = truth_model(Wear(int(wear_seed)))
-        label = f"worn `{model.name}` arm (wear seed {int(wear_seed)})"
+        truth = truth_model(wear)
+        label = f"worn `{model.name}` arm (wear seed {wear.seed}, {wear.mm:g} mm / {wear.deg:g} deg)"
         if setting is None:
-            notes.append("the run file does not record its setting; the wear seed is taken as the graphical one")
-    elif wear_seed is not None:
-        notes.append(f"wear seed {wear_seed} ignored: the {setting} setting does not render a worn arm")
-    elif "wear_seed" not in settings and model.name == "urdf" and setting in (None, "graphical"):
+            notes.append("the run file does not record its setting; the wear is taken as the graphical one")
+    elif wear is not None:
+        notes.append(f"wear seed {wear.seed} ignored: the {setting} setting does not render a worn arm")
+    elif (
+        "wear" not in settings
+        and "wear_seed" not in settings
+        and model.name == "urdf"
+        and setting in (None, "graphical")
+    ):
         notes.append(
-            "the run file does not record a wear seed: if the arm was rendered worn, these errors are against the "
+            "the run file does not record its wear: if the arm was rendered worn, these errors are against the "
             "unworn model, not the arm that was observed"
         )
+    elif model.name == "urdf" and setting == "graphical":
+        label += " (unworn: nominal = truth)"
     if "change" in settings:
         change = change_from_description(settings["change"])
     else:

@@ -416,11 +416,10 @@ def run_up(
         start = run_start.draw_start(settings["robot"], int(settings["seed"]), 0)  # its x0 and q0
         run_truth = draw_truth(settings["robot"], int(settings["seed"]), 0)
         truth = run_truth.arm
-        if settings.get("wear_seed") is not None:  # the errors are against the worn arm that was rendered
+        if settings.get("wear") is not None:  # the errors are against the worn arm that was rendered
             from components.simulator.graphical import truth_model
-            from components.simulator.scene import Wear
 
-            truth = truth_model(Wear(int(settings["wear_seed"])))
+            truth = truth_model(settings["wear"])
         change = settings.get("change")
         pos0, ori0 = metrics.pose_errors(truth, truth.x, start.x0, run_truth.q_test)  # before: the arm unchanged
         end = changed_model(truth, change, final.seq)  # after: the arm as it is at the last sample

@@ -36,7 +36,6 @@ class ConfigError(Exception):
 # Keys a config file may hold, per component; anything else is refused by name.
 COMMON_KEYS = {
     "setting",
-    "wear_seed",
     "connect",
     "listen",
     "mode",
@@ -59,7 +58,6 @@ COMMON_DEFAULTS: dict[str, Any] = {
     "prefix": "bodyschema/icub",
     "robot": "thesis",
     "setting": "geometric",
-    "wear_seed": None,
     "seed": 0,
     "run_id": "run-0",
     "samples": 50,
@@ -73,6 +71,10 @@ COMMON_DEFAULTS: dict[str, Any] = {
 # only, so that the estimator and the planner cannot be handed it (a config file naming them is refused).
 CHANGE_KEYS = {"change", "change_at", "change_seed", "change_magnitude"}
 CHANGE_DEFAULTS: dict[str, Any] = {key: None for key in CHANGE_KEYS}
+# The wear of the rendered arm (common.truth.run_wear) is the simulator's alone too: worn unless wear is off,
+# seeded by wear_seed (default: the run's seed).
+WEAR_KEYS = {"wear", "wear_seed", "wear_mm", "wear_deg"}
+WEAR_DEFAULTS: dict[str, Any] = {"wear": True, "wear_seed": None, "wear_mm": 2.0, "wear_deg": 1.0}
 
 
 def add_common_arguments(parser: argparse.ArgumentParser) -> None:
@@ -127,7 +129,7 @@ def load_settings(
             settings[key] = value
     if settings.get("wear_seed") in ("", "none", "None"):
         settings["wear_seed"] = None
-    for key, kind in (("seed", int), ("samples", int), ("wear_seed", int)):
+    for key, kind in (("seed", int), ("samples", int), ("wear_seed", int), ("wear_mm", float), ("wear_deg", float)):
         if key in settings and settings[key] is not None:
             try:
                 settings[key] = kind(settings[key])
@@ -145,8 +147,8 @@ def load_settings(
     setting = settings.get("setting", "geometric")
     if setting not in ("geometric", "graphical"):
         raise ConfigError(f"setting 'setting' must be geometric or graphical, not {str(setting)[:40]!r}")
-    if settings.get("wear_seed") is not None and setting != "graphical":
-        raise ConfigError("wear_seed needs the graphical setting (it changes the rendered arm)")
+    if WEAR_KEYS & allowed:
+        _check_wear(settings, setting)
     if setting == "graphical" and settings.get("robot") != "urdf":
         raise ConfigError("the graphical setting's arm is the rendered URDF: set robot to urdf")
     try:
@@ -170,6 +172,19 @@ def parse_flag(value: Any) -> bool:
     if text in ("0", "false", "no", "off"):
         return False
     raise ValueError(f"expected true or false, not {text[:40]!r}")
+
+
+def _check_wear(settings: dict[str, Any], setting: str) -> None:
+    """The wear settings, checked and typed in place (one-line ConfigError on garbage)."""
+    from common.truth import Wear
+
+    try:
+        settings["wear"] = parse_flag(settings.get("wear", True))
+        Wear(0, float(settings.get("wear_mm", 2.0)), float(settings.get("wear_deg", 1.0)))
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"wear settings: {exc}") from None
+    if settings.get("wear_seed") is not None and setting != "graphical":
+        raise ConfigError("wear_seed needs the graphical setting (it changes the rendered arm)")
 
 
 def _check_change(settings: dict[str, Any]) -> None:

@@ -10,6 +10,7 @@ an estimate 46 mm / 54 deg off it). In the graphical setting it is the URDF's ar
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -18,6 +19,60 @@ from common import robots
 from common.run_start import start_stream
 
 Array = NDArray[np.float64]
+
+
+WEAR_MM, WEAR_DEG = 2.0, 1.0  # an assembled robot's joint-origin errors (the default wear, per axis)
+MAX_WEAR_MM, MAX_WEAR_DEG = 20.0, 10.0
+
+
+@dataclass(frozen=True)
+class Wear:
+    """Hidden geometric error of the rendered arm: joint-origin offsets, uniform in +-``mm`` and +-``deg``."""
+
+    seed: int = 0
+    mm: float = WEAR_MM
+    deg: float = WEAR_DEG
+
+    def __post_init__(self) -> None:
+        if not (0.0 <= self.mm <= MAX_WEAR_MM and 0.0 <= self.deg <= MAX_WEAR_DEG):
+            raise ValueError(
+                f"wear must be within 0..{MAX_WEAR_MM:g} mm and 0..{MAX_WEAR_DEG:g} deg, "
+                f"not {self.mm} mm / {self.deg} deg"
+            )
+
+    def describe(self) -> dict[str, Any]:
+        return {"seed": self.seed, "mm": self.mm, "deg": self.deg}
+
+    @classmethod
+    def from_description(cls, data: Any) -> Wear | None:
+        """What :meth:`describe` wrote (None: an unworn arm); a bad description raises ValueError."""
+        if data is None:
+            return None
+        if not isinstance(data, dict):
+            raise ValueError(f"a wear is a mapping of seed, mm and deg, not {str(data)[:40]!r}")
+        try:
+            return cls(int(data["seed"]), float(data.get("mm", WEAR_MM)), float(data.get("deg", WEAR_DEG)))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ValueError(f"bad wear description {str(data)[:60]!r}: {exc}") from None
+
+
+def run_wear(
+    setting: str,
+    worn: bool,
+    wear_seed: int | None,
+    seed: int,
+    rep: int,
+    mm: float = WEAR_MM,
+    deg: float = WEAR_DEG,
+) -> Wear | None:
+    """The wear of repetition ``rep``: the graphical arm is worn unless ``worn`` is False (the thesis's case).
+
+    Each repetition gets its own seeded wear, ``(wear_seed or the run's seed) + rep``, so a protocol of many
+    repetitions covers as many arms. The geometric setting renders nothing: its truth is the table.
+    """
+    if setting != "graphical" or not worn:
+        return None
+    return Wear((seed if wear_seed is None else wear_seed) + rep, mm, deg)
 
 
 @dataclass(frozen=True)

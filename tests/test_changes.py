@@ -281,9 +281,10 @@ def test_rendered_arm_is_the_changed_truth() -> None:
 def test_length_changes_move_a_joint_origin_exactly_also_on_a_worn_arm(tmp_path: Path) -> None:
     """Pinocchio on the shifted URDF equals the DH truth with the longer link (every link but a6, the mount)."""
     pytest.importorskip("pinocchio")
+    from common.truth import Wear
     from common.urdf_dh import PinocchioArm, pose_errors
     from components.simulator.graphical import length_shift, truth_model
-    from components.simulator.scene import Wear, render_urdf
+    from components.simulator.scene import render_urdf
 
     for wear in (None, Wear(1)):
         truth = truth_model(wear)

@@ -152,9 +152,10 @@ def test_up_runs_a_short_graphical_calibration_over_zenoh_like_the_harness(
 
 def test_wear_changes_the_true_arm_and_its_dh_table_stays_exact(tmp_path) -> None:  # type: ignore[no-untyped-def]
     from common import metrics
+    from common.truth import Wear
     from common.urdf_dh import PinocchioArm, pose_errors
     from components.simulator.graphical import truth_model
-    from components.simulator.scene import Wear, render_urdf
+    from components.simulator.scene import render_urdf
 
     worn = truth_model(Wear(1))
     nominal = robots.get_model("urdf")

@@ -163,8 +163,8 @@ def test_truth_where_the_run_file_does_not_say(estimator_record: runfile.RunReco
 
 
 def test_truth_of_a_worn_arm() -> None:
+    from common.truth import Wear
     from components.simulator.graphical import truth_model
-    from components.simulator.scene import Wear
 
     run = calibrate(RunConfig(robot="urdf", samples=4, n_test=20), PlannerConfig(method="random"), 0)
     base = {"robot": "urdf", "seed": 0, "rep": 0, "change": Change("offset", 2).describe(), "n_test": 20}
@@ -173,10 +173,17 @@ def test_truth_of_a_worn_arm() -> None:
     truth = report.run_truth(worn)
     expected = changed_model(truth_model(Wear(1)), Change("offset", 2), 4)
     assert np.array_equal(truth.end.x, expected.x) and not truth.notes
-    assert truth.label.startswith("worn `urdf` arm (wear seed 1), changed: offset (")
+    assert truth.label.startswith("worn `urdf` arm (wear seed 1, 2 mm / 1 deg), changed: offset (")
     assert truth.label.endswith("+2 deg) at sample 2")
     a = report.analyse(worn)
     q_test = draw_truth("urdf", 0, 0, n_test=20).q_test
     assert a.errors["online"] == pytest.approx(metrics.pose_errors(expected, expected.x, run.ekf.x, q_test))
     unworn = report.run_truth(runfile.RunRecord(base, *args))  # no wear seed recorded: said so
-    assert "nominal `urdf` model" in unworn.label and any("wear seed" in n for n in unworn.notes)
+    assert "nominal `urdf` model" in unworn.label and any("record its wear" in n for n in unworn.notes)
+    # A run file of today records its wear as a description; null is an unworn arm, said so.
+    described = report.run_truth(runfile.RunRecord({**base, "setting": "graphical", "wear": Wear(1).describe()}, *args))
+    assert np.array_equal(described.end.x, expected.x)
+    nominal = report.run_truth(runfile.RunRecord({**base, "setting": "graphical", "wear": None}, *args))
+    assert "nominal = truth" in nominal.label and not nominal.notes
+    with pytest.raises(ValueError, match="wear"):
+        report.run_truth(runfile.RunRecord({**base, "setting": "graphical", "wear": {"seed": "x"}}, *args))

@@ -55,8 +55,8 @@ def test_what_the_robot_starts_with_holds_no_truth() -> None:
 
 def test_the_graphical_robot_knows_its_factory_model_not_the_worn_arm() -> None:
     pytest.importorskip("pinocchio")
+    from common.truth import Wear
     from components.simulator.graphical import truth_model
-    from components.simulator.scene import Wear
 
     start = run_start.draw_start("urdf", 0, 0, setting="graphical")
     assert np.array_equal(start.robot.nominal, robots.get_model("urdf").x)
@@ -75,3 +75,40 @@ def test_the_draws_are_those_of_before_the_split() -> None:
     start, truth = run_start.draw_start("thesis", 5, 2), draw_truth("thesis", 5, 2)
     assert np.array_equal(start.x0, x0) and np.array_equal(start.q0, q0)
     assert np.array_equal(truth.q_test, q_test) and np.array_equal(truth.arm.x, table.x)
+
+
+def test_the_graphical_arm_is_worn_by_default_one_wear_per_repetition() -> None:
+    from bodyschema.calibration import RunConfig, repetition_wear
+    from common.truth import Wear
+
+    graphical = RunConfig(robot="urdf", setting="graphical", seed=40)
+    assert repetition_wear(graphical, 0) == Wear(40) and repetition_wear(graphical, 3) == Wear(43)
+    assert repetition_wear(RunConfig(robot="urdf", setting="graphical", wear_seed=7), 2) == Wear(9)
+    assert repetition_wear(RunConfig(robot="urdf", setting="graphical", wear=False), 0) is None  # the thesis's case
+    assert repetition_wear(RunConfig(), 0) is None  # geometric: the table is the truth
+
+
+def test_the_wear_is_the_simulators_alone_and_bad_wear_is_one_line(tmp_path: Path) -> None:
+    import argparse
+
+    from common.runtime import ConfigError, load_settings
+    from components.estimator import node as estimator
+    from components.planner import node as planner
+    from components.simulator import node as simulator
+
+    for component in (estimator, planner):
+        assert not {"wear", "wear_seed", "wear_mm", "wear_deg"} & component.ALLOWED
+    config = tmp_path / "planner.yaml"
+    config.write_text("wear_seed: 3\n")
+    args = argparse.Namespace(config=config)
+    with pytest.raises(ConfigError, match="unknown keys"):
+        load_settings(args, planner.DEFAULTS, planner.ALLOWED)
+    for text, match in (
+        ("wear_mm: 50\n", "wear"),
+        ("wear: perhaps\n", "true or false"),
+        ("wear_seed: 2\n", "graphical"),
+    ):
+        config.write_text(text)
+        with pytest.raises(ConfigError, match=match) as err:
+            load_settings(argparse.Namespace(config=config), simulator.DEFAULTS, simulator.ALLOWED)
+        assert "\n" not in str(err.value)

@@ -27,7 +27,8 @@ from common.changes import Change, changed_model
 from common.gaze import Gaze, GazeController
 from common.markers import MarkerLayout, icub_hand_layout
 from common.robots import RobotModel
-from components.simulator.scene import CameraSpec, IcubScene, JointShift, Wear
+from common.truth import Wear
+from components.simulator.scene import CameraSpec, IcubScene, JointShift
 
 Array = NDArray[np.float64]
 

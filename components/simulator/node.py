@@ -30,6 +30,8 @@ from common.runtime import (
     CHANGE_KEYS,
     COMMON_DEFAULTS,
     COMMON_KEYS,
+    WEAR_DEFAULTS,
+    WEAR_KEYS,
     Inbox,
     RateLimitedLog,
     Shutdown,
@@ -41,7 +43,7 @@ from common.runtime import (
     retry,
     serve_inbox,
 )
-from common.truth import draw_truth
+from common.truth import draw_truth, run_wear
 from components.simulator.core import GeometricSimulator
 
 log = logging.getLogger("bodyschema.simulator")
@@ -49,9 +51,10 @@ log = logging.getLogger("bodyschema.simulator")
 DEFAULTS: dict[str, Any] = {
     **COMMON_DEFAULTS,
     **CHANGE_DEFAULTS,
+    **WEAR_DEFAULTS,
     "max_step_deg": 180.0,
 }
-ALLOWED = COMMON_KEYS | CHANGE_KEYS | {"max_step_deg"}
+ALLOWED = COMMON_KEYS | CHANGE_KEYS | WEAR_KEYS | {"max_step_deg"}
 
 
 class SimulatorService:
@@ -73,9 +76,16 @@ class SimulatorService:
         self.wear: Any = None
         if settings["setting"] == "graphical":
             from components.simulator.graphical import GraphicalConfig, GraphicalSimulator, truth_model
-            from components.simulator.scene import Wear
 
-            wear = None if settings.get("wear_seed") is None else Wear(int(settings["wear_seed"]))
+            wear = run_wear(
+                "graphical",
+                bool(settings["wear"]),
+                settings["wear_seed"],
+                self.seed,
+                0,
+                float(settings["wear_mm"]),
+                float(settings["wear_deg"]),
+            )
             self.wear = wear
             if wear is not None:
                 self.truth = truth_model(wear)  # the worn arm (same joint limits)
@@ -133,6 +143,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m components.simulator", description=__doc__)
     add_common_arguments(parser)
     parser.add_argument("--max-step-deg", type=float, default=None, help="largest joint move per sample")
+    parser.add_argument("--wear", choices=("true", "false"), default=None, help="graphical: render a worn arm (true)")
+    parser.add_argument("--wear-seed", type=int, default=None, help="graphical: the wear's seed (default: --seed)")
     add_change_arguments(parser)
     return parser
 

@@ -26,6 +26,7 @@ from numpy.typing import NDArray
 from common.markers import DICTIONARY, MarkerLayout
 from common.robots import RIGHT_ARM_JOINTS
 from common.rotations import matrix_from_rpy, rpy_from_matrix, so3_exp
+from common.truth import Wear
 from common.urdf_dh import icub_urdf_path
 
 Array = NDArray[np.float64]
@@ -54,15 +55,6 @@ class CameraSpec:
     @property
     def intrinsics(self) -> Array:
         return np.array([self.fx, self.fy, self.cx, self.cy])
-
-
-@dataclass(frozen=True)
-class Wear:
-    """Hidden geometric error of the rendered arm: joint-origin offsets, uniform in +-``mm`` and +-``deg``."""
-
-    seed: int = 0
-    mm: float = 2.0
-    deg: float = 1.0
 
 
 @dataclass(frozen=True)
