@@ -16,10 +16,11 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import NDArray
 
+from bodyschema.visibility import cause_of, miss_cause
 from common import metrics, robots, run_start
 from common.changes import Change, changed_model
 from common.noise import NAIVE_REFERENCE, GeometricNoise, MarkerNoise, PredictedMarkerNoise
-from common.observation import Observation, Sample
+from common.observation import Observation, Sample, Status
 from common.priors import PriorKind, initial_covariance
 from common.rotations import so3_exp
 from common.run_start import RunStart
@@ -203,6 +204,9 @@ class GeometricSensor:
     def prediction_state(self, ekf: EKF, q: Array) -> Array | None:
         return None
 
+    def seen_probability(self, q: Array, cost: ACost, occlusion: OcclusionModel | None) -> float:
+        return 1.0  # Table 4.3's sensor sees every pose
+
     def measure(self, q: Array, ekf: EKF, k: int) -> tuple[Observation | None, str, dict[str, float]]:
         return self.sim.observe(q, run_start.noise_rng(self.config.seed, self.rep, k), seq=k), "", {}
 
@@ -236,15 +240,26 @@ class GraphicalSensor:
         self.layout = self.sim.layout
         self.detector = MarkerDetector(self.layout.length)
         self.eye = neutral_eye_position(self.sim.config.eye, self.sim.gaze.head)
-
-    def planner_noise(self) -> Any:
         markers = tuple(self.layout.markers.values())
         constant = self.config.noise_use != "full"
-        return PredictedMarkerNoise(self.config.marker_noise, self.eye, markers, constant=constant)
+        self.noise = PredictedMarkerNoise(self.config.marker_noise, self.eye, markers, constant=constant)
+
+    def planner_noise(self) -> Any:
+        return self.noise
 
     def prediction_state(self, ekf: EKF, q: Array) -> Array | None:
         """Visibility and noise are predicted with the nominal model until the estimate is good."""
         return prediction_state(self.robot, ekf.x, ekf.P, q)
+
+    def seen_probability(self, q: Array, cost: ACost, occlusion: OcclusionModel | None) -> float:
+        """What the planner predicted for the pose it chose: a marker seen (its geometry) times the
+        occlusion model's success probability."""
+        state = cost.x if cost.x_noise is None else cost.x_noise
+        pose = self.robot.fk(q[None], state)
+        p = float(self.noise.seen_probability(pose)[0])
+        if occlusion is not None and len(occlusion):
+            p *= float(occlusion.success_probability(self.robot.normalise(q)[None])[0])
+        return p
 
     def measure(self, q: Array, ekf: EKF, k: int) -> tuple[Observation | None, str, dict[str, float]]:
         from components.simulator.graphical import rendered_arm
@@ -258,33 +273,13 @@ class GraphicalSensor:
         est = estimate_hand(markers, frame.t_root_cam, self.layout, self.config.marker_noise)
         timing = {"render_ms": (t1 - t0) * 1e3, "detect_ms": (time.perf_counter() - t1) * 1e3}
         if isinstance(est, str):
-            return None, f"{est} ({miss_cause(frame, self.layout)})", timing
+            return None, f"{est} (truth: {miss_cause(frame, self.layout)})", timing
         cov = est.covariance
         if self.config.noise_use == "naive-ekf":
             cov = self.config.marker_noise.covariance(*NAIVE_REFERENCE)
         t = est.t_root_hand
         alternatives = tuple((a[:3, 3].copy(), a[:3, :3].copy()) for a in est.alternatives)
         return Observation(t[:3, 3].copy(), t[:3, :3].copy(), cov, alternatives), "", timing
-
-
-def miss_cause(frame: Any, layout: Any) -> str:
-    """Why a frame showed no marker, judged from the truth (for the evaluation only, never for the filter)."""
-    from common.noise import view_geometry
-
-    cam = frame.t_root_cam
-    t_cam_hand = np.linalg.inv(cam) @ frame.t_root_hand_true
-    fx, fy, cx, cy = frame.intrinsics
-    z = t_cam_hand[2, 3]
-    h, w = frame.pixels.shape[:2]
-    if z <= 0:
-        return "truth: hand behind the eye"
-    u, v = fx * t_cam_hand[0, 3] / z + cx, fy * t_cam_hand[1, 3] / z + cy
-    if not (0 <= u < w and 0 <= v < h):
-        return "truth: hand out of view"
-    phis = [float(view_geometry(cam, frame.t_root_hand_true @ t)[1]) for t in layout.markers.values()]
-    if min(phis) >= 75.0:
-        return f"truth: markers edge-on or facing away (view angle {min(phis):.0f} deg)"
-    return f"truth: occluded or not detected (view angle {min(phis):.0f} deg)"
 
 
 def calibrate(config: RunConfig, planner: PlannerConfig, rep: int) -> CalibrationRun:
@@ -314,6 +309,7 @@ def calibrate(config: RunConfig, planner: PlannerConfig, rep: int) -> Calibratio
     q = start.q0.copy()
     movement = 0.0
     misses = 0
+    avoid: list[Array] = []  # normalised joints of the samples that gave no update (never proposed again)
     rows = [_row(0, changed_model(truth, change, 0), ekf, run_truth, movement, weights, misses)]
     for k in range(1, config.samples + 1):
         t0 = time.perf_counter()
@@ -327,11 +323,13 @@ def calibrate(config: RunConfig, planner: PlannerConfig, rep: int) -> Calibratio
             planner.penalty_b,
             success=success if use_occlusion and len(occlusion) else None,
             x_noise=sensor.prediction_state(ekf, q),
+            avoid=np.array(avoid) if avoid else None,
         )
         decision = plan(robot, cost, q, planner, run_start.planner_rng(config.seed, rep, k))
         t1 = time.perf_counter()
         movement += metrics.joint_movement_deg(q, decision.q)
         q = decision.q
+        p_seen = sensor.seen_probability(q, cost, occlusion if use_occlusion else None)
         obs, miss_reason, timing = sensor.measure(q, ekf, k)
         occlusion.add(robot.normalise(q), obs is not None)
         t2 = time.perf_counter()
@@ -346,6 +344,8 @@ def calibrate(config: RunConfig, planner: PlannerConfig, rep: int) -> Calibratio
             result = estimator.step(q, obs)
             nis, rejected, event = result.nis, int(not result.accepted), result.event
             reopened = "" if result.change is None else result.change.group
+        if estimator.statuses[-1] is not Status.ACCEPTED:
+            avoid.append(robot.normalise(q))  # as the planner shell does from the estimate's last status
         t3 = time.perf_counter()
         row = _row(k, changed_model(truth, change, k), ekf, run_truth, movement, weights, misses)  # the arm at k
         row.update(
@@ -358,6 +358,8 @@ def calibrate(config: RunConfig, planner: PlannerConfig, rep: int) -> Calibratio
             event=event,
             reopened=reopened,
             miss="" if obs is not None else miss_reason,
+            miss_cause="" if obs is not None else cause_of(miss_reason),
+            p_seen=p_seen,
             **timing,
         )
         rows.append(row)

@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from bodyschema import visibility
 from bodyschema.calibration import RunConfig, describe, run_calibration, run_change
 from common.runtime import write_text_atomic
 from components.planner.core import PlannerConfig
@@ -51,7 +52,10 @@ CSV_COLUMNS = (
     "o3",
     "render_ms",
     "detect_ms",
+    "p_seen",
+    "miss_cause",
 )
+TEXT_COLUMNS = ("method", "param", "miss_cause")
 
 
 @dataclass(frozen=True)
@@ -189,7 +193,7 @@ def read_csv(path: Path) -> list[dict[str, Any]]:
         for row in reader:
             conv: dict[str, Any] = dict(row)
             for key in CSV_COLUMNS[2:]:
-                if key in row and row[key] != "":
+                if key in row and row[key] != "" and key not in TEXT_COLUMNS:
                     conv[key] = float(row[key]) if key not in ("rep", "iteration") else int(row[key])
             out.append(conv)
     return out
@@ -333,6 +337,28 @@ def format_summary(summary: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def visibility_summary(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """Misses by cause, the visibility calibration, and the samples discarded per run, per variant."""
+    labelled = [{**r, "label": _label(r)} for r in rows if int(r["iteration"]) >= 1]
+    cal: dict[str, list[dict[str, float]]] = {}
+    discarded: dict[str, dict[str, Any]] = {}
+    for label in sorted({r["label"] for r in labelled}):
+        mine = [r for r in labelled if r["label"] == label]
+        p = [float(r.get("p_seen", float("nan")) or float("nan")) for r in mine]
+        cal[label] = visibility.calibration(p, [not r.get("miss_cause") for r in mine])
+        last = max(int(r["iteration"]) for r in mine)
+        ends = [r for r in mine if int(r["iteration"]) == last]
+        d = np.array([float(r["discarded"]) for r in ends])
+        m = np.array([float(r["misses"]) for r in ends])
+        discarded[label] = {
+            "samples": last,
+            "discarded_median": float(np.median(d)),
+            "discarded_iqr": [float(v) for v in np.percentile(d, [25, 75])],
+            "misses_median": float(np.median(m)),
+        }
+    return {"causes": visibility.cause_table(labelled), "calibration": cal, "discarded": discarded}
+
+
 def _fmt(v: Any) -> str:
     if isinstance(v, float):
         return f"{v:.3g}"
@@ -353,8 +379,19 @@ def save_results(
             "per_repetition": "seed = change seed + repetition",
             "repetitions": {str(rep): (run_change(config, rep) or config.change).describe() for rep in reps},
         }
+    text = format_summary(summary)
+    if config.setting == "graphical":
+        summary["visibility"] = visibility_summary(rows)
+        vis = summary["visibility"]
+        text += "\n\n" + visibility.format_tables(vis["causes"], vis["calibration"])
+        text += "\n### Samples discarded per run (misses + refused), at the last iteration\n\n"
+        text += "| variant | samples | discarded median [IQR] | misses median |\n|---|---|---|---|\n"
+        for label, d in vis["discarded"].items():
+            lo, hi = d["discarded_iqr"]
+            text += f"| {label} | {d['samples']} | {d['discarded_median']:.1f} [{lo:.1f}, {hi:.1f}] "
+            text += f"| {d['misses_median']:.1f} |\n"
     write_text_atomic(out_dir / "summary.json", json.dumps(summary, indent=2, default=str) + "\n")
-    write_text_atomic(out_dir / "summary.md", format_summary(summary) + "\n")
+    write_text_atomic(out_dir / "summary.md", text + "\n")
     if plots:
         from bodyschema import plots as plotting
 

@@ -152,23 +152,36 @@ class PredictedMarkerNoise:
     max_azimuth_deg: float = 85.0  # neck yaw 55 + eye version 30
     elevation_deg: tuple[float, float] = (-75.0, 45.0)  # neck pitch -40..30 + eye tilt -35..15
 
+    def _markers_seen(self, poses: Array) -> list[tuple[NDArray[np.bool_], Array, Array]]:
+        """Per marker: (seen, r, phi) at the hand poses ``(N, 4, 4)``."""
+        eye = np.eye(4)
+        eye[:3, 3] = self.eye
+        d = poses[:, :3, 3] - self.eye
+        azimuth = np.degrees(np.arctan2(d[:, 1], -d[:, 0]))
+        elevation = np.degrees(np.arctan2(d[:, 2], np.hypot(d[:, 0], d[:, 1])))
+        lo, hi = self.elevation_deg
+        in_range = (np.abs(azimuth) <= self.max_azimuth_deg) & (elevation >= lo) & (elevation <= hi)
+        out = []
+        for t_hand_marker in self.markers:
+            r, phi = view_geometry(eye, poses @ t_hand_marker)
+            out.append(((phi < self.max_view_angle_deg) & (r >= self.min_distance) & in_range, r, phi))
+        return out
+
+    def seen_probability(self, poses: Array) -> Array:
+        """The predicted probability that a marker is seen at each hand pose (geometry alone: 0 or 1)."""
+        seen = np.zeros(len(poses), dtype=bool)
+        for s, _, _ in self._markers_seen(poses):
+            seen |= s
+        return seen.astype(float)
+
     def __call__(self, poses: Array) -> Array:
         n = len(poses)
         if self.constant:
             var_p, var_r = self.model.variances(np.full(n, self.reference[0]), np.full(n, self.reference[1]))
         else:
             info_p, info_r = np.zeros(n), np.zeros(n)
-            eye = np.eye(4)
-            eye[:3, 3] = self.eye
-            d = poses[:, :3, 3] - self.eye
-            azimuth = np.degrees(np.arctan2(d[:, 1], -d[:, 0]))
-            elevation = np.degrees(np.arctan2(d[:, 2], np.hypot(d[:, 0], d[:, 1])))
-            lo, hi = self.elevation_deg
-            in_range = (np.abs(azimuth) <= self.max_azimuth_deg) & (elevation >= lo) & (elevation <= hi)
-            for t_hand_marker in self.markers:
-                r, phi = view_geometry(eye, poses @ t_hand_marker)
+            for seen, r, phi in self._markers_seen(poses):
                 vp, vr = self.model.variances(r, phi)
-                seen = (phi < self.max_view_angle_deg) & (r >= self.min_distance) & in_range
                 info_p += np.where(seen, 1.0 / vp, 0.0)
                 info_r += np.where(seen, 1.0 / vr, 0.0)
             var_p = np.where(info_p > 0, 1.0 / np.maximum(info_p, 1e-300), self.unseen)

@@ -203,3 +203,57 @@ def test_compiled_direct_is_the_numpy_direct_l(model: robots.RobotModel, trained
         np.random.default_rng(0),
     )
     np.testing.assert_array_equal(d1.q, d2.q)
+
+
+@pytest.mark.parametrize("method", ["al", "ucsal", "ccsal"])
+def test_a_pose_that_gave_no_update_is_never_proposed_again_unchanged(
+    model: robots.RobotModel, trained: tuple[EKF, np.ndarray], method: str
+) -> None:
+    # The same estimate plans the same pose; once that pose was refused (a miss, the gate) it must not
+    # come back, however many times in a row the estimate stays the same.
+    ekf, p0 = trained
+    q_prev = model.random_joints(np.random.default_rng(1))
+    config = PlannerConfig(method=method, max_evals=600)  # type: ignore[arg-type]
+    refused: list[np.ndarray] = []
+    proposals = []
+    for _ in range(3):
+        cost = _cost(model, ekf, p0, avoid=np.array(refused) if refused else None)  # type: ignore[arg-type]
+        d = plan(model, cost, q_prev, config, np.random.default_rng(0))
+        proposals.append(d.q)
+        refused.append(model.normalise(d.q))
+    again = plan(model, _cost(model, ekf, p0), q_prev, config, np.random.default_rng(0))
+    assert np.allclose(again.q, proposals[0])  # without the refusals: the very same pose
+    for i, a in enumerate(proposals):
+        for b in proposals[i + 1 :]:
+            assert np.abs(model.normalise(a) - model.normalise(b)).max() >= 0.01
+
+
+def test_the_planner_shell_avoids_what_the_estimates_say_was_refused() -> None:
+    from common import run_start
+    from common.messages import Estimate
+    from components.planner import node as planner
+    from tests.zenoh_util import settings_for
+
+    start = run_start.draw_start("thesis", 0, 0)
+    p0 = initial_covariance(start.widths)
+
+    def estimate(seq: int, q: np.ndarray, status: str) -> Estimate:
+        return Estimate("r", seq, q, start.x0, p0, 0, 0, status == "accepted", "", 0.0, last_status=status)
+
+    def second_target(status: str) -> np.ndarray:
+        service = planner.PlannerService(
+            settings_for(planner.DEFAULTS, 1, run_id="r", samples=5, evals=400, method="al")
+        )
+        first = estimate(0, start.q0, "initial")
+        service.learn(first)
+        target = service.decide(first)
+        assert target is not None
+        # The estimate after sample 1 is unchanged (a refusal, or an update that moved nothing).
+        after = estimate(1, target.q, status)
+        service.learn(after)
+        second = service.decide(after)
+        assert second is not None
+        return np.abs(start.robot.normalise(second.q) - start.robot.normalise(target.q)).max()
+
+    assert second_target("accepted") < 1e-9  # the same estimate plans the same pose
+    assert second_target("gated") >= 0.01 and second_target("miss") >= 0.01

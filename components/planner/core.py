@@ -79,6 +79,10 @@ def criterion_weights(model: Chain, p0: Array, criterion: Criterion) -> Array:
     return 1.0 / np.diag(p0)
 
 
+AVOID_RADIUS = 0.01  # 1 % of each joint's range: about 2 deg on the iCub's arm
+AVOID_PENALTY = 1e3
+
+
 class ACost:
     """The batched cost (3.33) of candidate joint configurations for one decision."""
 
@@ -94,8 +98,15 @@ class ACost:
         success: SuccessModel | None = None,
         compiled: bool = True,
         x_noise: Array | None = None,
+        avoid: Array | None = None,
+        avoid_radius: float = AVOID_RADIUS,
     ) -> None:
         self.model, self.x, self.P = model, x, p_pred
+        # Poses that gave no update (a miss, the gate's refusal): the same estimate would choose them again
+        # and learn nothing again, so a candidate within ``avoid_radius`` (normalised, every joint) of one is
+        # ranked after every other candidate.
+        self.avoid = None if avoid is None or len(avoid) == 0 else np.atleast_2d(np.asarray(avoid, dtype=float))
+        self.avoid_radius = avoid_radius
         # The noise (and visibility) is predicted at the poses of ``x_noise`` when given: the robot's
         # nominal model while the estimate is still too uncertain to say where the hand will be.
         self.x_noise = x_noise
@@ -132,6 +143,12 @@ class ACost:
             cost = cost / np.maximum(self.success(q), 1e-6)
         if self.penalty_a:
             cost = cost + self.penalty_a * np.arctan(self.penalty_b * poses[:, 0, 3])
+        if self.avoid is not None:
+            u = self.model.normalise(q)
+            near = np.zeros(len(u), dtype=bool)
+            for a in self.avoid:
+                near |= np.abs(u - a).max(axis=1) < self.avoid_radius
+            cost = np.where(near, cost + AVOID_PENALTY * (abs(self.trace_prior) + 1.0), cost)
         return cost
 
 

@@ -105,7 +105,8 @@ class PlannerService:
         self.graphical = settings["setting"] == "graphical"
         self.noise: Any = GeometricNoise().pose_covariance
         self.occlusion: OcclusionModel | None = None
-        self.occlusion_seq = 0  # the occlusion model holds the attempts of samples 1..occlusion_seq
+        self.occlusion_seq = 0  # the outcome models hold the attempts of samples 1..occlusion_seq
+        self.avoid: list[np.ndarray] = []  # normalised joints of the samples that gave no update
         if self.graphical:
             if settings["noise_use"] not in ("full", "naive-al"):
                 raise ConfigError(f"noise_use must be full or naive-al, not {str(settings['noise_use'])[:40]!r}")
@@ -131,19 +132,36 @@ class PlannerService:
         return self.occlusion is not None and est.seq > self.occlusion_seq + 1
 
     def learn(self, est: Estimate, history: History | None = None) -> None:
-        """Record the attempts up to ``est.seq`` in the occlusion model: from the history, or from ``est``."""
-        if self.occlusion is None or est.seq <= self.occlusion_seq:
+        """Record the attempts up to ``est.seq`` (the occlusion model; the poses that gave no update): from
+        the history, or from ``est``."""
+        if est.seq <= self.occlusion_seq:
             return
         if history is not None and history.run_id == self.run_id:
-            self.occlusion = OcclusionModel(length_scale=self.occlusion.length_scale)
-            self.occlusion_seq = 0
+            self._reset_outcomes()
             for seq, q, status in zip(history.seqs, history.qs, history.statuses, strict=True):
                 if seq == self.occlusion_seq + 1 and seq <= est.seq:
-                    self.occlusion.add(self.model.normalise(np.asarray(q)), status != Status.MISS)
+                    self._outcome(np.asarray(q), status)
                     self.occlusion_seq = seq
+        if est.seq > self.occlusion_seq + 1 and self.occlusion is None:
+            # Without an occlusion model nothing waits for the history: the poses before a gap are lost
+            # to the avoid list (a restarted planner re-plans from the estimate, which they did not move).
+            self.occlusion_seq = est.seq - 1
         if est.seq == self.occlusion_seq + 1:
-            self.occlusion.add(self.model.normalise(est.q), est.last_status != Status.MISS)
+            self._outcome(est.q, est.last_status)
             self.occlusion_seq = est.seq
+
+    def _reset_outcomes(self) -> None:
+        if self.occlusion is not None:
+            self.occlusion = OcclusionModel(length_scale=self.occlusion.length_scale)
+        self.avoid = []
+        self.occlusion_seq = 0
+
+    def _outcome(self, q: np.ndarray, status: str) -> None:
+        u = self.model.normalise(q)
+        if self.occlusion is not None:
+            self.occlusion.add(u, status != Status.MISS)
+        if status not in (Status.ACCEPTED, Status.INITIAL):
+            self.avoid.append(u)  # it gave no update: never proposed again unchanged
 
     def decide(self, est: Estimate) -> JointTarget | None:
         """The target of sample ``est.seq + 1``, or None when the run has all its samples."""
@@ -171,6 +189,7 @@ class PlannerService:
             cfg.penalty_b,
             success if use else None,
             x_noise=x_noise,
+            avoid=np.array(self.avoid) if self.avoid else None,
         )
         seq = est.seq + 1
         decision = plan(self.model, cost, est.q, self.config, run_start.planner_rng(self.seed, 0, seq))

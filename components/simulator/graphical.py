@@ -56,6 +56,8 @@ class Frame:
     intrinsics: Array
     gaze: Gaze
     t_root_hand_true: Array
+    # Per marker: (pixels shown, pixels its quad would cover if nothing hid it): for the miss causes only.
+    marker_pixels: dict[int, tuple[int, int]] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -90,7 +92,9 @@ class GraphicalSimulator:
         # No clipping after the change's delta: DH theta = q + offset, so clip(q) + delta is the changed arm.
         scene.set_arm(self.limits.clip(np.asarray(q, dtype=float)) + arm.joint_delta, gaze.neck, arm.mount)
         pixels = scene.render(gaze.t_root_cam, self.config.eye)
-        return Frame(pixels, gaze.t_root_cam, self.config.camera.intrinsics, gaze, scene.observed_pose())
+        intrinsics = self.config.camera.intrinsics
+        shown = scene.marker_pixels(gaze.t_root_cam, intrinsics, self.config.eye)
+        return Frame(pixels, gaze.t_root_cam, intrinsics, gaze, scene.observed_pose(), shown)
 
     def _scene(self, shift: JointShift | None) -> IcubScene:
         """The nominal (or worn) scene, or the one with a joint origin moved (loaded once: ~0.5 s)."""

@@ -218,6 +218,7 @@ class IcubScene:
         side = 240
         tile = marker_texture(marker_id, side)
         h = self.layout.length / 2 * tile.shape[0] / side  # the quad holds the marker and its quiet zone
+        self.quad_half = h
         vertices = np.array([[-h, h, 0], [h, h, 0], [h, -h, 0], [-h, -h, 0]], np.float32)
         uvs = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], np.float32)
         normals = np.tile(np.array([[0, 0, 1]], np.float32), (4, 1))
@@ -269,6 +270,33 @@ class IcubScene:
         cam.take_picture()
         rgba = cam.get_picture("Color")
         return (np.clip(rgba[..., :3], 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
+
+    def marker_pixels(self, t_root_cam: Array, intrinsics: Array, eye: str = "right") -> dict[int, tuple[int, int]]:
+        """Per marker of the last :meth:`render`: (pixels it shows, pixels its quad would cover unhidden).
+
+        The first from the renderer's segmentation, the second by filling the quad's projected corners;
+        where the first falls short of the second, the body hides the marker. For evaluation only (truth).
+        """
+        import cv2
+
+        seg = self.cameras[eye].get_picture("Segmentation")[..., 1]
+        h_img, w_img = seg.shape
+        fx, fy, cx, cy = intrinsics
+        cam_from_root = np.linalg.inv(t_root_cam)
+        a = self.quad_half
+        quad = np.array([[-a, a, 0, 1], [a, a, 0, 1], [a, -a, 0, 1], [-a, -a, 0, 1]], dtype=float).T
+        out = {}
+        for mid, entity in self.markers.items():
+            shown = int((seg == entity.per_scene_id).sum())
+            corners = cam_from_root @ self.observed_pose() @ self.layout.markers[mid] @ quad
+            if np.any(corners[2] <= 1e-3):
+                out[mid] = (shown, 0)
+                continue
+            uv = np.stack([fx * corners[0] / corners[2] + cx, fy * corners[1] / corners[2] + cy], axis=1)
+            mask = np.zeros((h_img, w_img), np.uint8)
+            cv2.fillConvexPoly(mask, np.round(uv).astype(np.int32), 1)
+            out[mid] = (shown, int(mask.sum()))
+        return out
 
     def close(self) -> None:
         self._tmp.cleanup()

@@ -1,0 +1,128 @@
+"""Why a sample showed no marker, and how well the planner predicted that it would (issue 12).
+
+Every miss of the graphical setting gets one cause, judged from the truth (the rendered arm, the marker
+pixels the renderer's segmentation shows): the evaluation's business only, never the filter's or the
+planner's. Per marker the first test it fails, in this order; the frame's cause is that of the marker that
+came nearest to being seen:
+
+``outside the image`` (a corner outside the picture or behind the eye), ``facing away`` (view angle
+>= 90 deg), ``too oblique`` (75-90 deg, where ArUco stops finding the 4x4 markers), ``too close``
+(< 0.2 m, it overflows what the eye fixates), ``too small`` (< 12 px a side), ``hidden by the body`` (the
+segmentation shows < 90 % of its quad), else ``not detected`` (in plain view, yet the detector missed it).
+
+The calibration of the planner's visibility prediction bins the probability it gave each chosen pose
+(``p_seen``: its geometric prediction times the occlusion model's success probability) against the rate
+at which those poses showed a marker.
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections import Counter
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+CAUSES = (
+    "not detected",
+    "hidden by the body",
+    "too small",
+    "too close",
+    "too oblique",
+    "facing away",
+    "outside the image",
+)  # nearest to seen first
+MIN_SIDE_PX = 12.0
+MIN_SHOWN = 0.9
+BINS = np.linspace(0.0, 1.0, 11)
+
+
+def marker_cause(frame: Any, t_hand_marker: Any, length: float, shown: tuple[int, int] | None) -> str:
+    """The first visibility test marker ``t_hand_marker`` fails in ``frame`` (see the module's docstring)."""
+    from common.noise import view_geometry
+
+    cam = frame.t_root_cam
+    t_root_marker = frame.t_root_hand_true @ t_hand_marker
+    a = length / 2
+    square = np.array([[-a, a, 0, 1], [a, a, 0, 1], [a, -a, 0, 1], [-a, -a, 0, 1]], dtype=float).T
+    corners = np.linalg.inv(cam) @ t_root_marker @ square
+    h, w = frame.pixels.shape[:2]
+    fx, fy, cx, cy = frame.intrinsics
+    if np.any(corners[2] <= 1e-3):
+        return "outside the image"
+    u, v = fx * corners[0] / corners[2] + cx, fy * corners[1] / corners[2] + cy
+    if np.any((u < 0) | (u >= w) | (v < 0) | (v >= h)):
+        return "outside the image"
+    r, phi = (float(z) for z in view_geometry(cam, t_root_marker))
+    if phi >= 90.0:
+        return "facing away"
+    if phi >= 75.0:
+        return "too oblique"
+    if r < 0.2:
+        return "too close"
+    side = np.hypot(np.diff(np.append(u, u[0])), np.diff(np.append(v, v[0]))).mean()
+    if side < MIN_SIDE_PX:
+        return "too small"
+    if shown is not None and shown[1] > 0 and shown[0] < MIN_SHOWN * shown[1]:
+        return "hidden by the body"
+    return "not detected"
+
+
+def miss_cause(frame: Any, layout: Any) -> str:
+    """The frame's cause: that of its marker nearest to being seen."""
+    causes = [marker_cause(frame, t, layout.length, frame.marker_pixels.get(mid)) for mid, t in layout.markers.items()]
+    return min(causes, key=CAUSES.index)
+
+
+def cause_of(reason: str) -> str:
+    """The cause named in a harness miss reason (``... (truth: CAUSE)``), or "" where it names none."""
+    for cause in CAUSES:
+        if f"truth: {cause}" in reason:
+            return cause
+    return ""
+
+
+def cause_table(rows: Sequence[dict[str, Any]]) -> dict[str, dict[str, int]]:
+    """Per variant label, how many misses had each cause (rows with a ``miss_cause`` column)."""
+    out: dict[str, Counter[str]] = {}
+    for r in rows:
+        cause = str(r.get("miss_cause", "") or "")
+        if cause:
+            out.setdefault(str(r["label"]), Counter())[cause] += 1
+    return {k: {c: v[c] for c in CAUSES if v[c]} for k, v in out.items()}
+
+
+def calibration(p_seen: Sequence[float], seen: Sequence[bool]) -> list[dict[str, float]]:
+    """Predicted probability of a seen marker vs the observed rate, in ten bins of the prediction."""
+    p = np.asarray(p_seen, dtype=float)
+    s = np.asarray(seen, dtype=float)
+    keep = np.isfinite(p)
+    p, s = p[keep], s[keep]
+    rows = []
+    for lo, hi in itertools.pairwise(BINS):
+        m = (p >= lo) & ((p < hi) if hi < 1.0 else (p <= hi))
+        if m.any():
+            rows.append(
+                {"lo": float(lo), "hi": float(hi), "n": int(m.sum()), "predicted": float(p[m].mean()),
+                 "observed": float(s[m].mean())}
+            )  # fmt: skip
+    return rows
+
+
+def format_tables(causes: dict[str, dict[str, int]], cal: dict[str, list[dict[str, float]]]) -> str:
+    """Markdown of the miss causes per variant and of the visibility calibration per variant."""
+    lines = ["### Misses by cause (judged from the truth)", "", "| variant | " + " | ".join(CAUSES) + " |"]
+    lines.append("|---" * (len(CAUSES) + 1) + "|")
+    for label, counts in sorted(causes.items()):
+        lines.append(f"| {label} | " + " | ".join(str(counts.get(c, 0)) for c in CAUSES) + " |")
+    lines += ["", "### Predicted vs observed visibility of the chosen poses", ""]
+    lines += ["| variant | bin | attempts | predicted | observed | gap |", "|---|---|---|---|---|---|"]
+    for label, rows in sorted(cal.items()):
+        for b in rows:
+            gap = b["observed"] - b["predicted"]
+            lines.append(
+                f"| {label} | {b['lo']:.1f}-{b['hi']:.1f} | {b['n']} | {b['predicted']:.2f} | {b['observed']:.2f} "
+                f"| {gap:+.2f} |"
+            )
+    return "\n".join(lines) + "\n"
