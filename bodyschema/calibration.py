@@ -19,9 +19,10 @@ from numpy.typing import NDArray
 from bodyschema.visibility import cause_of, miss_cause
 from common import metrics, robots, run_start
 from common.changes import Change, changed_model
+from common.detection import stored_detection
 from common.noise import NAIVE_REFERENCE, GeometricNoise, MarkerNoise, PredictedMarkerNoise
 from common.observation import Observation, Sample, Status
-from common.priors import PriorKind, initial_covariance
+from common.priors import PriorKind, initial_covariance, nominal_covariance
 from common.rotations import so3_exp
 from common.run_start import RunStart
 from common.truth import RunTruth, Wear, draw_truth, run_wear
@@ -42,6 +43,7 @@ from components.simulator.core import GeometricSimulator
 Array = NDArray[np.float64]
 Setting = Literal["geometric", "graphical"]
 NoiseUse = Literal["full", "naive-ekf", "naive-al"]
+Visibility = Literal["detection", "geometry"]
 NOISE_USES: tuple[str, ...] = ("full", "naive-ekf", "naive-al")
 
 
@@ -68,6 +70,9 @@ class RunConfig:
     noise_use: NoiseUse = "full"
     occlusion: bool = True
     occlusion_length: float = 0.2
+    # How the planner predicts whether a pose shows a marker: "detection" (the rendered-frame detection
+    # table over the hand pose's uncertainty, common.detection) or "geometry" (the thesis's hard thresholds).
+    visibility: Visibility = "detection"
     wear: bool = True
     wear_seed: int | None = None
     wear_mm: float = 2.0
@@ -83,6 +88,8 @@ class RunConfig:
             raise ValueError("the graphical setting's truth is the rendered URDF arm: use robot 'urdf'")
         if self.noise_use not in NOISE_USES:
             raise ValueError(f"noise_use must be one of {NOISE_USES}, not {self.noise_use!r}")
+        if self.visibility not in ("detection", "geometry"):
+            raise ValueError(f"visibility must be 'detection' or 'geometry', not {self.visibility!r}")
         if not 0.0 < self.occlusion_length <= 10.0:
             raise ValueError(f"occlusion_length must be in (0, 10], not {self.occlusion_length}")
         if not 1 <= self.samples <= 10_000:
@@ -201,11 +208,13 @@ class GeometricSensor:
     def planner_noise(self) -> Any:
         return self.config.noise.pose_covariance
 
+    p_nominal = None
+
     def prediction_state(self, ekf: EKF, q: Array) -> Array | None:
         return None
 
-    def seen_probability(self, q: Array, cost: ACost, occlusion: OcclusionModel | None) -> float:
-        return 1.0  # Table 4.3's sensor sees every pose
+    def seen_probability(self, q: Array, cost: ACost, occlusion: OcclusionModel | None) -> tuple[float, float]:
+        return 1.0, 1.0  # Table 4.3's sensor sees every pose
 
     def measure(self, q: Array, ekf: EKF, k: int) -> tuple[Observation | None, str, dict[str, float]]:
         return self.sim.observe(q, run_start.noise_rng(self.config.seed, self.rep, k), seq=k), "", {}
@@ -242,7 +251,11 @@ class GraphicalSensor:
         self.eye = neutral_eye_position(self.sim.config.eye, self.sim.gaze.head)
         markers = tuple(self.layout.markers.values())
         constant = self.config.noise_use != "full"
-        self.noise = PredictedMarkerNoise(self.config.marker_noise, self.eye, markers, constant=constant)
+        detection = stored_detection() if config.visibility == "detection" else None
+        self.noise = PredictedMarkerNoise(
+            self.config.marker_noise, self.eye, markers, constant=constant, detection=detection
+        )
+        self.p_nominal = nominal_covariance(robot.n_joints)
 
     def planner_noise(self) -> Any:
         return self.noise
@@ -251,15 +264,14 @@ class GraphicalSensor:
         """Visibility and noise are predicted with the nominal model until the estimate is good."""
         return prediction_state(self.robot, ekf.x, ekf.P, q)
 
-    def seen_probability(self, q: Array, cost: ACost, occlusion: OcclusionModel | None) -> float:
-        """What the planner predicted for the pose it chose: a marker seen (its geometry) times the
-        occlusion model's success probability."""
-        state = cost.x if cost.x_noise is None else cost.x_noise
-        pose = self.robot.fk(q[None], state)
-        p = float(self.noise.seen_probability(pose)[0])
+    def seen_probability(self, q: Array, cost: ACost, occlusion: OcclusionModel | None) -> tuple[float, float]:
+        """What the planner predicted for the pose it chose: a marker seen by its noise model alone, and
+        times the occlusion model's correction (clipped at 1)."""
+        p = float(cost.seen_probability(q[None])[0])
+        eta = 1.0
         if occlusion is not None and len(occlusion):
-            p *= float(occlusion.success_probability(self.robot.normalise(q)[None])[0])
-        return p
+            eta = float(occlusion.success_probability(self.robot.normalise(q)[None])[0])
+        return p, min(1.0, p * eta)
 
     def measure(self, q: Array, ekf: EKF, k: int) -> tuple[Observation | None, str, dict[str, float]]:
         from components.simulator.graphical import rendered_arm
@@ -303,7 +315,7 @@ def calibrate(config: RunConfig, planner: PlannerConfig, rep: int) -> Calibratio
     use_occlusion = config.setting == "graphical" and config.occlusion
 
     def success(qs: Array) -> Array:
-        return occlusion.success_probability(robot.normalise(qs))
+        return np.minimum(occlusion.success_probability(robot.normalise(qs)), 1.0)
 
     weights = criterion_weights(robot, p0, planner.criterion)
     q = start.q0.copy()
@@ -324,14 +336,16 @@ def calibrate(config: RunConfig, planner: PlannerConfig, rep: int) -> Calibratio
             success=success if use_occlusion and len(occlusion) else None,
             x_noise=sensor.prediction_state(ekf, q),
             avoid=np.array(avoid) if avoid else None,
+            p_noise=sensor.p_nominal,
         )
         decision = plan(robot, cost, q, planner, run_start.planner_rng(config.seed, rep, k))
         t1 = time.perf_counter()
         movement += metrics.joint_movement_deg(q, decision.q)
         q = decision.q
-        p_seen = sensor.seen_probability(q, cost, occlusion if use_occlusion else None)
+        p_geo, p_seen = sensor.seen_probability(q, cost, occlusion if use_occlusion else None)
         obs, miss_reason, timing = sensor.measure(q, ekf, k)
-        occlusion.add(robot.normalise(q), obs is not None)
+        # With the detection model the occlusion model learns what that prediction gets wrong.
+        occlusion.add(robot.normalise(q), obs is not None, p_geo if config.visibility == "detection" else 1.0)
         t2 = time.perf_counter()
         nis, rejected, event, reopened = float("nan"), 0, "", ""
         if obs is None:

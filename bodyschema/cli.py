@@ -63,6 +63,13 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--no-occlusion", action="store_true", help="graphical: leave the occlusion model out of the cost")
     p.add_argument("--occlusion-length", type=float, default=0.2, help="kernel length scale (normalised joints)")
+    p.add_argument(
+        "--visibility",
+        choices=("detection", "geometry"),
+        default="detection",
+        help="graphical: the planner's visibility prediction (detection table over the pose's uncertainty, "
+        "or the thesis's hard thresholds)",
+    )
     add_wear_arguments(p)
     p.add_argument(
         "--noise-use", choices=("full", "naive-ekf", "naive-al"), default="full", help="graphical: Table 5.3 variant"
@@ -161,6 +168,15 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--connect", action="append", default=None, help="also publish its outputs via this endpoint")
     rep.add_argument("--tolerance", type=float, default=1e-9, help="largest allowed difference from the recording")
 
+    vfit = sub.add_parser(
+        "visibility-fit", help="graphical: fit the planner's marker detection table to rendered frames"
+    )
+    vfit.add_argument("--frames", type=int, default=1500)
+    vfit.add_argument("--seed", type=int, default=9100, help="default 9100: not a seed of the tests")
+    vfit.add_argument("--out", type=Path, default=None, help="default: the model committed with the code")
+    vfit.add_argument(
+        "--views", type=Path, default=None, help="CSV of the rendered views: written, or read if it exists"
+    )
     vis = sub.add_parser("vision-accuracy", help="graphical: vision error vs truth over rendered frames + noise fit")
     vis.add_argument("--frames", type=int, default=500)
     vis.add_argument("--seed", type=int, default=0)
@@ -217,6 +233,7 @@ def _configs(args: argparse.Namespace, method: str) -> tuple[RunConfig, PlannerC
             setting=args.setting,
             occlusion=not args.no_occlusion,
             occlusion_length=args.occlusion_length,
+            visibility=args.visibility,
             wear=not args.no_wear,
             wear_seed=args.wear_seed,
             wear_mm=args.wear_mm,
@@ -411,6 +428,23 @@ def cmd_derive_dh(args: argparse.Namespace) -> int:
     if args.write:
         urdf_dh.write_model(derived)
         print(f"  written to {robots.URDF_MODEL_FILE}")
+    return 0
+
+
+def cmd_visibility_fit(args: argparse.Namespace) -> int:
+    from bodyschema.visibility import fit_detection
+    from common.detection import DETECTION_FILE
+
+    if not 10 <= args.frames <= 100_000:
+        raise CliError("--frames must be in 10..100000")
+    model, info = fit_detection(args.frames, args.seed, args.views)
+    out = args.out or DETECTION_FILE
+    write_text_atomic(out, json.dumps({**model.to_json(), "fit": info}, indent=1) + "\n")
+    print(f"bodyschema visibility-fit: {info['markers']} marker views in {args.frames} frames -> {out}")
+    print(f"  {model.views} views facing the eye; not found, by cause: {info.get('unfound_facing', '(from file)')}")
+    for b in info["calibration"]:
+        span = f"{b['lo']:.1f}-{b['hi']:.1f}"
+        print(f"  predicted {span}: {b['n']:5d} views, predicted {b['predicted']:.2f}, found {b['observed']:.2f}")
     return 0
 
 
@@ -624,6 +658,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "calibrate": cmd_calibrate,
         "experiment": cmd_experiment,
         "vision-accuracy": cmd_vision_accuracy,
+        "visibility-fit": cmd_visibility_fit,
         "derive-dh": cmd_derive_dh,
         "up": cmd_up,
         "record": cmd_record,

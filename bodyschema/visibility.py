@@ -126,3 +126,60 @@ def format_tables(causes: dict[str, dict[str, int]], cal: dict[str, list[dict[st
                 f"| {gap:+.2f} |"
             )
     return "\n".join(lines) + "\n"
+
+
+def fit_detection(frames: int, seed: int = 9100, views_file: Any = None) -> tuple[Any, dict[str, Any]]:
+    """Render ``frames`` random configurations of the nominal arm (the eye fixating the hand), record per
+    marker whether it was found against how the eye at rest sees it, and fit the detection model. With
+    ``views_file`` the views are also written there (CSV), or read from it when it exists (no rendering)."""
+    from pathlib import Path
+
+    from common.detection import DetectionModel
+
+    if views_file is not None and Path(views_file).exists():
+        v = np.loadtxt(views_file, delimiter=",", skiprows=1, ndmin=2)
+        model = DetectionModel.fit(v[:, 0], v[:, 1], v[:, 2], v[:, 3], v[:, 4])
+        return model, _fit_info(model, v, {"views_file": str(views_file)})
+    v, info = _render_views(frames, seed)
+    if views_file is not None:
+        np.savetxt(views_file, v, delimiter=",", header="r,phi,psi,marker,found", comments="", fmt="%.6g")
+    model = DetectionModel.fit(v[:, 0], v[:, 1], v[:, 2], v[:, 3], v[:, 4])
+    return model, _fit_info(model, v, info)
+
+
+def _fit_info(model: Any, v: Any, info: dict[str, Any]) -> dict[str, Any]:
+    # How well it is calibrated on its own views (facing the eye), per decile of the prediction.
+    p = model.probability(v[:, 0], v[:, 1], v[:, 2], v[:, 3])
+    facing = v[:, 1] < 90.0
+    info = {**info, "markers": len(v)}
+    info["calibration"] = calibration(p[facing].tolist(), (v[facing, 4] > 0.5).tolist())
+    return info
+
+
+def _render_views(frames: int, seed: int) -> tuple[Any, dict[str, Any]]:
+    from common import robots
+    from common.detection import view_direction
+    from common.gaze import neutral_eye_position
+    from components.simulator.graphical import GraphicalSimulator
+    from components.vision.core import MarkerDetector
+
+    sim = GraphicalSimulator()
+    arm = robots.get_model("urdf")
+    detector = MarkerDetector(sim.layout.length)
+    eye = neutral_eye_position(sim.config.eye, sim.gaze.head)
+    rng = np.random.default_rng([seed, 92])
+    views: list[tuple[float, float, float, int, bool]] = []
+    causes: Counter[str] = Counter()
+    for i in range(frames):
+        q = arm.random_joints(rng)
+        frame = sim.capture(q, arm.fk(q[None], arm.x)[0, :3, 3])
+        seen = {m.marker_id for m in detector.detect(frame.pixels, frame.intrinsics) if m.reprojection_px <= 2.0}
+        for index, (mid, t) in enumerate(sim.layout.markers.items()):
+            r, phi, psi = view_direction(eye, frame.t_root_hand_true @ t)
+            views.append((float(r), float(phi), float(psi), index, mid in seen))
+            if mid not in seen and phi < 90.0:
+                causes[marker_cause(frame, t, sim.layout.length, frame.marker_pixels.get(mid))] += 1
+        if (i + 1) % 200 == 0:
+            print(f"  {i + 1}/{frames} frames", flush=True)
+    info = {"frames": frames, "seed": seed, "unfound_facing": dict(causes)}
+    return np.array(views, dtype=float), info

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from common.detection import DetectionModel, view_direction
 from common.rotations import angle_axis_from_matrix, left_jacobian, matrix_from_angle_axis
 
 Array = NDArray[np.float64]
@@ -105,6 +106,24 @@ class MarkerNoise:
 NAIVE_REFERENCE = (0.3, 45.0)
 
 
+def _sigma_poses(poses: Array, pose_cov: Array) -> list[Array]:
+    """The 2 x 6 unscented sigma points (kappa = 0, equal weights) of hand poses with covariance ``pose_cov``
+    of (position, root-frame rotation vector): ``exp(d) T`` for ``d = +-sqrt(6) L e_k``."""
+    from common.rotations import so3_exp
+
+    n = len(poses)
+    chol = np.linalg.cholesky(0.5 * (pose_cov + np.swapaxes(pose_cov, 1, 2)) + 1e-12 * np.eye(6))
+    out = []
+    for k in range(6):
+        for sign in (1.0, -1.0):
+            d = sign * np.sqrt(6.0) * chol[:, :, k]
+            pts = poses.copy()
+            pts[:, :3, 3] += d[:, :3]
+            pts[:, :3, :3] = so3_exp(d[:, 3:]) @ poses[:, :3, :3]
+            out.append(pts)
+    return out if n else [poses]
+
+
 def pose_covariance_diagonal(var_pos: Array, var_rot: Array) -> Array:
     """``(..., 6, 6)`` covariances with ``var_pos`` on the position and ``var_rot`` on the rotation axes."""
     var_pos, var_rot = np.asarray(var_pos, dtype=float), np.asarray(var_rot, dtype=float)
@@ -151,39 +170,69 @@ class PredictedMarkerNoise:
     max_view_angle_deg: float = 75.0  # ArUco finds the 4x4 markers up to about here (rendered frames)
     max_azimuth_deg: float = 85.0  # neck yaw 55 + eye version 30
     elevation_deg: tuple[float, float] = (-75.0, 45.0)  # neck pitch -40..30 + eye tilt -35..15
+    # The rate at which markers are found (common.detection), in place of the hard thresholds above: None
+    # keeps the thesis's geometry. With it the planner passes the hand pose's covariance (sigma points).
+    detection: DetectionModel | None = None
 
-    def _markers_seen(self, poses: Array) -> list[tuple[NDArray[np.bool_], Array, Array]]:
-        """Per marker: (seen, r, phi) at the hand poses ``(N, 4, 4)``."""
-        eye = np.eye(4)
-        eye[:3, 3] = self.eye
+    @property
+    def wants_pose_covariance(self) -> bool:
+        return self.detection is not None and not self.constant
+
+    def _in_range(self, poses: Array) -> NDArray[np.bool_]:
         d = poses[:, :3, 3] - self.eye
         azimuth = np.degrees(np.arctan2(d[:, 1], -d[:, 0]))
         elevation = np.degrees(np.arctan2(d[:, 2], np.hypot(d[:, 0], d[:, 1])))
         lo, hi = self.elevation_deg
-        in_range = (np.abs(azimuth) <= self.max_azimuth_deg) & (elevation >= lo) & (elevation <= hi)
+        return (np.abs(azimuth) <= self.max_azimuth_deg) & (elevation >= lo) & (elevation <= hi)
+
+    def _markers_seen(self, poses: Array, pose_cov: Array | None = None) -> list[tuple[Array, Array, Array]]:
+        """Per marker: (probability it is found, r, phi at the pose itself) at the hand poses ``(N, 4, 4)``.
+
+        Without a detection table: the hard thresholds (0 or 1). With one: the table's rate, averaged over
+        the unscented sigma points of the hand pose when its covariance ``pose_cov`` ``(N, 6, 6)`` (position,
+        root-frame rotation vector) is given: what the planner's uncertainty about where the hand will be
+        does to whether it will be seen.
+        """
+        eye = np.eye(4)
+        eye[:3, 3] = self.eye
+        points = [poses] if pose_cov is None or self.detection is None else _sigma_poses(poses, pose_cov)
         out = []
-        for t_hand_marker in self.markers:
+        for index, t_hand_marker in enumerate(self.markers):
             r, phi = view_geometry(eye, poses @ t_hand_marker)
-            out.append(((phi < self.max_view_angle_deg) & (r >= self.min_distance) & in_range, r, phi))
+            p = np.zeros(len(poses))
+            for pts in points:
+                if self.detection is None:
+                    rk, phik = (r, phi) if pts is poses else view_geometry(eye, pts @ t_hand_marker)
+                    hit = (phik < self.max_view_angle_deg) & (rk >= self.min_distance)
+                    p += np.where(hit & self._in_range(pts), 1.0, 0.0)
+                else:
+                    rk, phik, psik = view_direction(self.eye, pts @ t_hand_marker)
+                    # The model, within the hard gates: a hand closer than min_distance is in the face (the
+                    # fit has few such views, and a planner would seek out their optimistic rates).
+                    gate = self._in_range(pts) & (rk >= self.min_distance)
+                    p += np.where(gate, self.detection.probability(rk, phik, psik, index), 0.0)
+            out.append((p / len(points), r, phi))
         return out
 
-    def seen_probability(self, poses: Array) -> Array:
-        """The predicted probability that a marker is seen at each hand pose (geometry alone: 0 or 1)."""
-        seen = np.zeros(len(poses), dtype=bool)
-        for s, _, _ in self._markers_seen(poses):
-            seen |= s
-        return seen.astype(float)
+    def seen_probability(self, poses: Array, pose_cov: Array | None = None) -> Array:
+        """The predicted probability that some marker is found at each hand pose (markers independent)."""
+        unseen = np.ones(len(poses))
+        for p, _, _ in self._markers_seen(poses, pose_cov):
+            unseen *= 1.0 - p
+        return 1.0 - unseen
 
-    def __call__(self, poses: Array) -> Array:
+    def __call__(self, poses: Array, pose_cov: Array | None = None) -> Array:
+        """The predicted covariance of the observation at each pose: each marker's (4.4) information
+        weighted by the probability that it is found (no information where none will be)."""
         n = len(poses)
         if self.constant:
             var_p, var_r = self.model.variances(np.full(n, self.reference[0]), np.full(n, self.reference[1]))
         else:
             info_p, info_r = np.zeros(n), np.zeros(n)
-            for seen, r, phi in self._markers_seen(poses):
+            for p, r, phi in self._markers_seen(poses, pose_cov):
                 vp, vr = self.model.variances(r, phi)
-                info_p += np.where(seen, 1.0 / vp, 0.0)
-                info_r += np.where(seen, 1.0 / vr, 0.0)
+                info_p += p / vp
+                info_r += p / vr
             var_p = np.where(info_p > 0, 1.0 / np.maximum(info_p, 1e-300), self.unseen)
             var_r = np.where(info_r > 0, 1.0 / np.maximum(info_r, 1e-300), self.unseen)
         return pose_covariance_diagonal(var_p, var_r)

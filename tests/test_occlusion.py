@@ -55,3 +55,25 @@ def test_fast_probability_matches_the_reference() -> None:
         model.add(u, bool(u[0] > 0.4))
     cand = rng.random((50, 7))
     np.testing.assert_allclose(model.success_probability(cand), model.success_probability(cand, fast=False), atol=1e-5)
+
+
+def test_with_predictions_it_learns_what_the_prediction_gets_wrong() -> None:
+    from components.planner.occlusion import OcclusionModel
+
+    thesis, same = OcclusionModel(length_scale=0.2), OcclusionModel(length_scale=0.2)
+    rng = np.random.default_rng(4)
+    for _ in range(30):
+        u, ok = rng.random(7), bool(rng.random() < 0.6)
+        thesis.add(u, ok)
+        same.add(u, ok, expected=1.0)
+    probe = rng.random((50, 7))
+    assert np.allclose(thesis.success_probability(probe), same.success_probability(probe))  # E = 1: (3.46)
+    # A detection model that predicted 0.5 where every attempt succeeded, and 0.9 where every one missed.
+    m = OcclusionModel(length_scale=0.05)
+    for _ in range(10):
+        m.add(np.full(7, 0.2), True, expected=0.5)
+        m.add(np.full(7, 0.8), False, expected=0.9)
+    low, high, far = m.success_probability(np.array([np.full(7, 0.2), np.full(7, 0.8), np.full(7, 0.5)]))
+    assert low > 1.5 and high < 0.15 and abs(far - 1.0) < 1e-6  # far from both: no evidence, no correction
+    with pytest.raises(ValueError, match="probability"):
+        m.add(np.zeros(7), True, expected=1.5)

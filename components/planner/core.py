@@ -99,6 +99,7 @@ class ACost:
         compiled: bool = True,
         x_noise: Array | None = None,
         avoid: Array | None = None,
+        p_noise: Array | None = None,
         avoid_radius: float = AVOID_RADIUS,
     ) -> None:
         self.model, self.x, self.P = model, x, p_pred
@@ -110,6 +111,9 @@ class ACost:
         # The noise (and visibility) is predicted at the poses of ``x_noise`` when given: the robot's
         # nominal model while the estimate is still too uncertain to say where the hand will be.
         self.x_noise = x_noise
+        # ... with this covariance of its parameters (the factory model's tolerances), for a noise model that
+        # predicts visibility over the hand pose's uncertainty (the estimate's own P when x_noise is None).
+        self.p_noise = p_noise
         self.compiled = compiled
         self.noise, self.success = noise, success
         self.penalty_a, self.penalty_b = penalty_a, penalty_b
@@ -120,20 +124,37 @@ class ACost:
         """``tr(S^-1 H P W P H^T)`` per candidate and the predicted poses."""
         if self.compiled:
             poses, jac = kernels.pose_jacobian_batch(np.ascontiguousarray(q), self.x, self.model.base, self.model.tool)
-            return kernels.aopt_gain_batch(jac, self.P, self.pwp, self.noise(self._noise_poses(q, poses))), poses
+            return kernels.aopt_gain_batch(jac, self.P, self.pwp, self.noise(*self._noise_inputs(q, poses, jac))), poses
         poses, jac = dh.pose_jacobian(q, self.x, self.model.base, self.model.tool)
         n, m, p = jac.shape
         flat = jac.reshape(n * m, p)
         jt = np.swapaxes(jac, 1, 2)
-        s = (flat @ self.P).reshape(n, m, p) @ jt + self.noise(self._noise_poses(q, poses))
+        s = (flat @ self.P).reshape(n, m, p) @ jt + self.noise(*self._noise_inputs(q, poses, jac))
         b = (flat @ self.pwp).reshape(n, m, p) @ jt
         gain = np.trace(np.linalg.solve(s, b), axis1=1, axis2=2)
         return gain, poses
 
-    def _noise_poses(self, q: Array, poses: Array) -> Array:
+    def _noise_inputs(self, q: Array, poses: Array, jac: Array) -> tuple[Array, ...]:
+        """The poses to predict the noise at, and their covariance where the noise model uses it."""
+        if not getattr(self.noise, "wants_pose_covariance", False):
+            if self.x_noise is None:
+                return (poses,)
+            return (dh.forward_kinematics(q, self.x_noise, self.model.base, self.model.tool),)
         if self.x_noise is None:
-            return poses
-        return dh.forward_kinematics(q, self.x_noise, self.model.base, self.model.tool)
+            return poses, np.einsum("nij,jk,nlk->nil", jac, self.P, jac, optimize=True)
+        q = np.ascontiguousarray(q)
+        poses_n, jac_n = kernels.pose_jacobian_batch(q, self.x_noise, self.model.base, self.model.tool)
+        if self.p_noise is None:
+            return (poses_n,)
+        return poses_n, np.einsum("nij,jk,nlk->nil", jac_n, self.p_noise, jac_n, optimize=True)
+
+    def seen_probability(self, q: Array) -> Array:
+        """The noise model's probability that the hand is seen at joints ``q`` (N, n) (1 without one)."""
+        predict = getattr(self.noise, "seen_probability", None)
+        if predict is None:
+            return np.ones(len(q))
+        poses, jac = kernels.pose_jacobian_batch(np.ascontiguousarray(q), self.x, self.model.base, self.model.tool)
+        return np.asarray(predict(*self._noise_inputs(q, poses, jac)), dtype=float)
 
     def __call__(self, q: Array) -> Array:
         """Cost (3.33) for joints ``q`` of shape ``(N, n)``."""

@@ -18,11 +18,12 @@ from typing import Any
 import numpy as np
 
 from common import kernels, run_start
+from common.detection import stored_detection
 from common.keys import Keys
 from common.messages import Estimate, History, JointTarget, MessageError
 from common.noise import GeometricNoise, MarkerNoise, PredictedMarkerNoise
 from common.observation import Status
-from common.priors import initial_covariance
+from common.priors import initial_covariance, nominal_covariance
 from common.runtime import (
     COMMON_DEFAULTS,
     COMMON_KEYS,
@@ -56,6 +57,7 @@ DEFAULTS: dict[str, Any] = {
     "exit_when_done": True,
     "occlusion": True,
     "occlusion_length": 0.2,
+    "visibility": "detection",
     "noise_use": "full",
 }
 ALLOWED = COMMON_KEYS | {
@@ -71,6 +73,7 @@ ALLOWED = COMMON_KEYS | {
     "exit_when_done",
     "occlusion",
     "occlusion_length",
+    "visibility",
     "noise_use",
 }
 
@@ -105,8 +108,11 @@ class PlannerService:
         self.graphical = settings["setting"] == "graphical"
         self.noise: Any = GeometricNoise().pose_covariance
         self.occlusion: OcclusionModel | None = None
+        self.p_nominal: np.ndarray | None = None  # the factory model's tolerances (graphical visibility)
+        self.visibility = "geometry"
         self.occlusion_seq = 0  # the outcome models hold the attempts of samples 1..occlusion_seq
         self.avoid: list[np.ndarray] = []  # normalised joints of the samples that gave no update
+        self.expected: dict[int, float] = {}  # per planned sample: the detection model's probability of a marker
         if self.graphical:
             if settings["noise_use"] not in ("full", "naive-al"):
                 raise ConfigError(f"noise_use must be full or naive-al, not {str(settings['noise_use'])[:40]!r}")
@@ -124,7 +130,17 @@ class PlannerService:
             layout = icub_hand_layout()
             markers = tuple(layout.markers.values())
             constant = settings["noise_use"] == "naive-al"
-            self.noise = PredictedMarkerNoise(MarkerNoise(), neutral_eye_position(), markers, constant=constant)
+            self.visibility = str(settings["visibility"])
+            if settings["visibility"] not in ("detection", "geometry"):
+                raise ConfigError(f"visibility must be detection or geometry, not {str(settings['visibility'])[:40]!r}")
+            try:
+                detection = stored_detection() if settings["visibility"] == "detection" else None
+            except ValueError as exc:
+                raise ConfigError(str(exc)) from None
+            self.noise = PredictedMarkerNoise(
+                MarkerNoise(), neutral_eye_position(), markers, constant=constant, detection=detection
+            )
+            self.p_nominal = nominal_covariance(self.model.n_joints)
             self.occlusion = OcclusionModel(length_scale=length) if use_occlusion else None
 
     def needs_history(self, est: Estimate) -> bool:
@@ -140,14 +156,14 @@ class PlannerService:
             self._reset_outcomes()
             for seq, q, status in zip(history.seqs, history.qs, history.statuses, strict=True):
                 if seq == self.occlusion_seq + 1 and seq <= est.seq:
-                    self._outcome(np.asarray(q), status)
+                    self._outcome(seq, np.asarray(q), status)
                     self.occlusion_seq = seq
         if est.seq > self.occlusion_seq + 1 and self.occlusion is None:
             # Without an occlusion model nothing waits for the history: the poses before a gap are lost
             # to the avoid list (a restarted planner re-plans from the estimate, which they did not move).
             self.occlusion_seq = est.seq - 1
         if est.seq == self.occlusion_seq + 1:
-            self._outcome(est.q, est.last_status)
+            self._outcome(est.seq, est.q, est.last_status)
             self.occlusion_seq = est.seq
 
     def _reset_outcomes(self) -> None:
@@ -156,10 +172,11 @@ class PlannerService:
         self.avoid = []
         self.occlusion_seq = 0
 
-    def _outcome(self, q: np.ndarray, status: str) -> None:
+    def _outcome(self, seq: int, q: np.ndarray, status: str) -> None:
         u = self.model.normalise(q)
         if self.occlusion is not None:
-            self.occlusion.add(u, status != Status.MISS)
+            # What the detection model predicted when it chose this pose (1 where it did not: the thesis's).
+            self.occlusion.add(u, status != Status.MISS, self.expected.pop(seq, 1.0))
         if status not in (Status.ACCEPTED, Status.INITIAL):
             self.avoid.append(u)  # it gave no update: never proposed again unchanged
 
@@ -175,7 +192,7 @@ class PlannerService:
 
         def success(qs: np.ndarray) -> np.ndarray:
             assert occlusion is not None
-            return occlusion.success_probability(self.model.normalise(qs))
+            return np.minimum(occlusion.success_probability(self.model.normalise(qs)), 1.0)
 
         use = occlusion is not None and len(occlusion) > 0
         x_noise = prediction_state(self.model, est.x, est.P, est.q) if self.graphical else None
@@ -190,11 +207,14 @@ class PlannerService:
             success if use else None,
             x_noise=x_noise,
             avoid=np.array(self.avoid) if self.avoid else None,
+            p_noise=self.p_nominal,
         )
         seq = est.seq + 1
         decision = plan(self.model, cost, est.q, self.config, run_start.planner_rng(self.seed, 0, seq))
         if self.graphical:
             fixation = fixation_point(self.model, est.x, est.P, decision.q)
+            if self.visibility == "detection":
+                self.expected[seq] = float(cost.seen_probability(decision.q[None])[0])
         else:
             poses, _ = kernels.pose_jacobian_batch(decision.q[None], est.x, self.model.base, self.model.tool)
             fixation = poses[0, :3, 3]
@@ -221,6 +241,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--criterion", choices=("scaled", "trace"), default=None)
     parser.add_argument("--retry-s", type=float, default=None, help="re-send a target after this long")
     parser.add_argument("--occlusion-length", type=float, default=None, help="graphical: occlusion kernel scale")
+    parser.add_argument(
+        "--visibility", choices=("detection", "geometry"), default=None, help="graphical: visibility model"
+    )
     parser.add_argument("--noise-use", choices=("full", "naive-al"), default=None, help="graphical: Table 5.3")
     return parser
 

@@ -9,6 +9,12 @@ posterior success probability is the Beta-binomial mean (3.46)
 
 The prior a0 = 1, b0 = 0 expects every configuration to show the hand until misses nearby say otherwise
 (Fig. 3.10a). Joints are taken in the normalised unit cube, so ``L`` is a fraction of each joint's range.
+
+Where the planner already predicts how likely each attempt was to show the hand (``expected``, its
+detection model), the model learns what that prediction gets wrong instead of learning it again: the
+denominator counts the expected successes, ``(sum K S + a0) / (sum K E + a0 + b0)``, the ratio of the
+successes seen nearby to those predicted (1 without evidence; an attempt with ``E = 1`` is the thesis's
+count, since then ``E = S + U``). The planner multiplies its prediction by it (and clips at 1).
 """
 
 from __future__ import annotations
@@ -32,6 +38,7 @@ class OcclusionModel:
     points: list[Array] = field(default_factory=list)
     successes: list[float] = field(default_factory=list)
     misses: list[float] = field(default_factory=list)
+    expected: list[float] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         if self.sigma <= 0 or np.any(np.asarray(self.length_scale) <= 0):
@@ -41,11 +48,14 @@ class OcclusionModel:
         self._cache: tuple[Array, Array, Array] | None = None
         self._fast: tuple[Array, Array, Array] | None = None
 
-    def add(self, u: Array, success: bool) -> None:
-        """Record one attempt at normalised joints ``u``."""
+    def add(self, u: Array, success: bool, expected: float = 1.0) -> None:
+        """Record one attempt at normalised joints ``u`` (predicted to succeed with probability ``expected``)."""
+        if not 0.0 <= expected <= 1.0:
+            raise ValueError(f"expected must be a probability, not {expected}")
         self.points.append(np.asarray(u, dtype=float).copy())
         self.successes.append(1.0 if success else 0.0)
         self.misses.append(0.0 if success else 1.0)
+        self.expected.append(float(expected))
         self._cache = None
         self._fast = None
 
@@ -55,7 +65,9 @@ class OcclusionModel:
     def _arrays(self) -> tuple[Array, Array, Array]:
         if self._cache is None:
             scale = np.asarray(self.length_scale, dtype=float)
-            self._cache = (np.array(self.points) / scale, np.array(self.successes), np.array(self.misses))
+            # The denominator's count per attempt: E, which is S + U for the thesis's attempts (E = 1).
+            others = np.array(self.expected) - np.array(self.successes)
+            self._cache = (np.array(self.points) / scale, np.array(self.successes), others)
         return self._cache
 
     def kernel(self, u: Array) -> Array:

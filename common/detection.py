@@ -1,0 +1,123 @@
+"""How likely a hand marker is found, as the planner can predict it: a logistic model of the view from the
+eye at rest, fitted to rendered frames (``bodyschema visibility-fit``).
+
+The planner sees a candidate pose from a fixed viewpoint (the eye with the neck at rest) and cannot know
+what the real picture will hide: the gaze moves the eye by centimetres, the hand's own fingers and thumb
+hide the palm's marker from some directions, ArUco loses a marker that is small or oblique. Rendered
+frames show that whether a marker facing the eye is found depends on its view angle ``phi``, on the
+direction ``psi`` it is seen from around its normal (the fingers sit on one side: 45 % of the palm views
+from one quarter were hidden, under 10 % from another), on its distance, and on which marker it is. The
+model is a logistic regression on a few smooth features of those (``features``), fitted by Newton's
+method with a small ridge, so that a predicted probability means what it says on average over the
+configurations it was fitted on. A marker facing away (``phi >= 90``) is never found.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from functools import cache
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+Array = NDArray[np.float64]
+DETECTION_FILE = Path(__file__).with_name("data") / "marker_detection.json"
+N_FEATURES = 11
+
+
+def features(r: Array, phi_deg: Array, psi_deg: Array, marker: Array) -> Array:
+    """``(N, N_FEATURES)``: view angle (to its square), the view direction around the normal (first and
+    second harmonics), the distance (to its square), the marker (and its own slope in the view angle).
+
+    The direction only shifts the logit (no interaction with the view angle): where the fit has few views
+    from a direction it cannot invent a slope that makes an oblique marker likely to be found."""
+    p = np.asarray(phi_deg, dtype=float) / 90.0
+    s = np.radians(np.asarray(psi_deg, dtype=float))
+    rr = np.asarray(r, dtype=float)
+    m = np.asarray(marker, dtype=float)
+    cols = [
+        np.ones_like(p),
+        p,
+        p * p,
+        np.cos(s),
+        np.sin(s),
+        np.cos(2 * s),
+        np.sin(2 * s),
+        rr,
+        rr * rr,
+        m,
+        m * p,
+    ]
+    return np.stack(np.broadcast_arrays(*cols), axis=-1)
+
+
+def view_direction(t_root_eye_position: Array, t_root_marker: Array) -> tuple[Array, Array, Array]:
+    """Distance ``r``, view angle ``phi`` (deg, from the normal) and the direction ``psi`` (deg, about the
+    normal, from the marker's x) at which the eye sees each marker ``(..., 4, 4)``."""
+    d = t_root_eye_position - t_root_marker[..., :3, 3]
+    local = np.einsum("...ji,...j->...i", t_root_marker[..., :3, :3], d)  # R^T d: the eye in the marker frame
+    r = np.linalg.norm(local, axis=-1)
+    phi = np.degrees(np.arccos(np.clip(local[..., 2] / np.maximum(r, 1e-12), -1.0, 1.0)))
+    psi = np.degrees(np.arctan2(local[..., 1], local[..., 0]))
+    return r, phi, psi
+
+
+@dataclass(frozen=True)
+class DetectionModel:
+    """Logistic weights over :func:`features`, and how many views they were fitted on."""
+
+    weights: Array
+    views: int = 0
+
+    def __post_init__(self) -> None:
+        if self.weights.shape != (N_FEATURES,) or not np.all(np.isfinite(self.weights)):
+            raise ValueError(f"detection weights must be {N_FEATURES} finite numbers")
+
+    def probability(self, r: Array, phi_deg: Array, psi_deg: Array, marker: Array | int = 0) -> Array:
+        """The probability that marker ``marker`` (its index in the layout) seen so is found."""
+        z = features(r, phi_deg, psi_deg, np.asarray(marker)) @ self.weights
+        p = 1.0 / (1.0 + np.exp(-np.clip(z, -30.0, 30.0)))
+        return np.where(np.asarray(phi_deg) < 90.0, p, 0.0)
+
+    @classmethod
+    def fit(
+        cls, r: Array, phi_deg: Array, psi_deg: Array, marker: Array, found: Array, ridge: float = 1e-2
+    ) -> DetectionModel:
+        """Maximum-likelihood (ridge-penalised) logistic fit to per-marker outcomes facing the eye."""
+        facing = np.asarray(phi_deg) < 90.0
+        x = features(r, phi_deg, psi_deg, marker)[facing]
+        y = np.asarray(found, dtype=float)[facing]
+        if len(y) < N_FEATURES:
+            raise ValueError(f"{len(y)} views facing the eye are too few to fit {N_FEATURES} weights")
+        w = np.zeros(N_FEATURES)
+        for _ in range(50):
+            p = 1.0 / (1.0 + np.exp(-np.clip(x @ w, -30.0, 30.0)))
+            grad = x.T @ (y - p) - ridge * w
+            hess = (x * (p * (1 - p))[:, None]).T @ x + ridge * np.eye(N_FEATURES)
+            step = np.linalg.solve(hess, grad)
+            w = w + step
+            if np.abs(step).max() < 1e-9:
+                break
+        return cls(w, len(y))
+
+    def to_json(self) -> dict[str, Any]:
+        return {"weights": self.weights.tolist(), "views": self.views}
+
+    @classmethod
+    def from_json(cls, data: dict[str, Any]) -> DetectionModel:
+        try:
+            return cls(np.asarray(data["weights"], dtype=float), int(data.get("views", 0)))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ValueError(f"not a marker detection model: {exc}") from None
+
+
+@cache
+def stored_detection(path: Path = DETECTION_FILE) -> DetectionModel:
+    """The model fitted to rendered frames and committed with the code."""
+    try:
+        return DetectionModel.from_json(json.loads(path.read_text()))
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"cannot read the marker detection model {path}: {exc}") from None
