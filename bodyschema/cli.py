@@ -20,6 +20,7 @@ from bodyschema import adaptation
 from bodyschema.calibration import RunConfig, repetition_wear
 from common import robots
 from common.changes import Change, add_change_arguments, change_from_args, change_settings
+from common.noise import MarkerNoise
 from common.runtime import ConfigError, write_text_atomic
 from common.truth import MAX_WEAR_DEG, MAX_WEAR_MM, run_wear
 from components.estimator.core import ESTIMATORS, EKFConfig
@@ -63,6 +64,13 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--no-occlusion", action="store_true", help="graphical: leave the occlusion model out of the cost")
     p.add_argument("--occlusion-length", type=float, default=0.2, help="kernel length scale (normalised joints)")
+    p.add_argument(
+        "--vision-noise",
+        choices=("shaped", "isotropic"),
+        default="shaped",
+        help="graphical: the vision's covariance: the fitted shape (depth along the line of sight, lever arm) "
+        "or the thesis's isotropic (4.4)",
+    )
     p.add_argument(
         "--visibility",
         choices=("detection", "geometry"),
@@ -234,6 +242,9 @@ def _configs(args: argparse.Namespace, method: str) -> tuple[RunConfig, PlannerC
             occlusion=not args.no_occlusion,
             occlusion_length=args.occlusion_length,
             visibility=args.visibility,
+            marker_noise=MarkerNoise()
+            if args.vision_noise == "shaped"
+            else MarkerNoise(los_share=1 / 3, normal_share=1 / 3),
             wear=not args.no_wear,
             wear_seed=args.wear_seed,
             wear_mm=args.wear_mm,

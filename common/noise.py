@@ -89,6 +89,52 @@ class MarkerNoise:
     b_rot: float = 6.6e-7  # (rad^2 / deg^2)
     floor_pos: float = 1e-8
     floor_rot: float = 1e-6
+    # The shape of a single marker's error (``bodyschema vision-accuracy`` fits it): the share of the
+    # position variance along the line of sight (IPPE's depth; the rest is lateral, split between the two
+    # other axes) and the share of the rotation variance about the marker's normal (the rest about its
+    # in-plane axes). 1/3 and 1/3 are the thesis's isotropic (4.4), without the marker-to-hand lever arm.
+    los_share: float = 0.998
+    normal_share: float = 0.18
+
+    def __post_init__(self) -> None:
+        if not (0.0 < self.los_share < 1.0 and 0.0 < self.normal_share < 1.0):
+            raise ValueError("los_share and normal_share must lie in (0, 1)")
+
+    @property
+    def isotropic(self) -> bool:
+        return abs(self.los_share - 1 / 3) < 1e-12 and abs(self.normal_share - 1 / 3) < 1e-12
+
+    def hand_covariance(self, eye: Array, t_root_marker: Array, t_hand_marker: Array) -> Array:
+        """``(N, 6, 6)`` covariance of the hand pose (position, root-frame rotation vector) measured from
+        markers at ``t_root_marker`` ``(N, 4, 4)`` seen from ``eye`` (3,): (4.4)'s size, the fitted shape in
+        the line of sight and the marker's frame, carried to the hand through the marker-to-hand lever arm
+        (``p_hand = p_marker + R_marker t``, so a turn of the marker moves the hand by ``-[R t]x dtheta``)."""
+        t_root_marker = np.asarray(t_root_marker, dtype=float).reshape(-1, 4, 4)
+        d = t_root_marker[:, :3, 3] - eye
+        r = np.linalg.norm(d, axis=1)
+        u = d / np.maximum(r, 1e-12)[:, None]
+        normal = t_root_marker[:, :3, 2]
+        phi = np.degrees(np.arccos(np.clip(-np.sum(normal * u, axis=1), -1.0, 1.0)))
+        vp, vr = self.variances(r, phi)
+        if self.isotropic:
+            return pose_covariance_diagonal(vp, vr)
+        eye3 = np.eye(3)
+        uu = u[:, :, None] * u[:, None, :]
+        nn = normal[:, :, None] * normal[:, None, :]
+        lat, inplane = (1.0 - self.los_share) / 2.0, (1.0 - self.normal_share) / 2.0
+        p_pos = 3.0 * vp[:, None, None] * (self.los_share * uu + lat * (eye3 - uu))
+        p_rot = 3.0 * vr[:, None, None] * (self.normal_share * nn + inplane * (eye3 - nn))
+        lever = t_root_marker[:, :3, :3] @ np.linalg.inv(t_hand_marker)[:3, 3]
+        skew = np.zeros((len(r), 3, 3))
+        skew[:, 0, 1], skew[:, 0, 2], skew[:, 1, 2] = -lever[:, 2], lever[:, 1], -lever[:, 0]
+        skew[:, 1, 0], skew[:, 2, 0], skew[:, 2, 1] = lever[:, 2], -lever[:, 1], lever[:, 0]
+        cross = -skew @ p_rot  # cov(position, rotation) = -[l]x P_rot
+        out = np.zeros((len(r), 6, 6))
+        out[:, :3, :3] = p_pos + skew @ p_rot @ np.swapaxes(skew, 1, 2)
+        out[:, :3, 3:] = cross
+        out[:, 3:, :3] = np.swapaxes(cross, 1, 2)
+        out[:, 3:, 3:] = p_rot
+        return out
 
     def variances(self, r: ArrayLike, phi_deg: ArrayLike) -> tuple[Array, Array]:
         """Position and rotation variances at distance ``r`` and view angle ``phi``."""
@@ -225,6 +271,18 @@ class PredictedMarkerNoise:
         """The predicted covariance of the observation at each pose: each marker's (4.4) information
         weighted by the probability that it is found (no information where none will be)."""
         n = len(poses)
+        if not self.constant and not self.model.isotropic:
+            # Each marker's full hand covariance from the eye at rest (its depth error along the line of
+            # sight, the lever arm), fused by information weighted with its probability of being found.
+            info = np.zeros((n, 6, 6))
+            for t_hand_marker, (p, _, _) in zip(self.markers, self._markers_seen(poses, pose_cov), strict=True):
+                cov = self.model.hand_covariance(self.eye, poses @ t_hand_marker, t_hand_marker)
+                info += p[:, None, None] * np.linalg.inv(cov)
+            seen = np.trace(info, axis1=1, axis2=2) > 0
+            out = np.broadcast_to(self.unseen * np.eye(6), (n, 6, 6)).copy()
+            if seen.any():
+                out[seen] = np.linalg.inv(info[seen])
+            return out
         if self.constant:
             var_p, var_r = self.model.variances(np.full(n, self.reference[0]), np.full(n, self.reference[1]))
         else:

@@ -50,7 +50,8 @@ def test_gaze_fixates_a_reachable_point_and_clips_an_unreachable_one() -> None:
 def test_predicted_noise_is_unseen_away_close_and_out_of_range() -> None:
     layout = icub_hand_layout()
     eye = neutral_eye_position()
-    noise = PredictedMarkerNoise(MarkerNoise(), eye, tuple(layout.markers.values()))
+    iso = MarkerNoise(los_share=1 / 3, normal_share=1 / 3)  # the thesis's (4.4); the fitted shape below
+    noise = PredictedMarkerNoise(iso, eye, tuple(layout.markers.values()))
     palm = layout.markers[PALM_ID]
     # A hand 30 cm in front of and below the eye, the palm marker turned to face it at 45 deg or so.
     hand = np.eye(4)
@@ -65,6 +66,9 @@ def test_predicted_noise_is_unseen_away_close_and_out_of_range() -> None:
     r, phi = view_geometry(np.block([[np.eye(3), eye[:, None]], [np.zeros((1, 3)), np.ones((1, 1))]]), hand @ palm)
     vp, _ = MarkerNoise().variances(r, phi)
     assert seen[0, 0] == pytest.approx(float(vp), rel=1e-9)
+    shaped = PredictedMarkerNoise(MarkerNoise(), eye, tuple(layout.markers.values()))
+    assert np.allclose(shaped(hand[None])[0], MarkerNoise().hand_covariance(eye, (hand @ palm)[None], palm)[0])
+    assert np.all(shaped(np.stack([hand.copy()]))[:, 0, 0] < noise.unseen)
     close = hand.copy()
     close[:3, 3] = eye + 0.05 * (hand[:3, 3] - eye) / np.linalg.norm(hand[:3, 3] - eye)
     behind = hand.copy()

@@ -76,7 +76,7 @@ def test_two_markers_fuse_by_inverse_variance() -> None:
     hand[:3, 3] = [-0.3, 0.0, 0.0]
     shifted = hand.copy()
     shifted[:3, 3] += [0.01, 0.0, 0.0]
-    noise = MarkerNoise()
+    noise = MarkerNoise(los_share=1 / 3, normal_share=1 / 3)  # the thesis's isotropic (4.4)
     markers = [
         MarkerPose(PALM_ID, np.zeros((4, 2)), hand @ layout.markers[PALM_ID], 0.3, 45.0, 0.1),
         MarkerPose(BACK_ID, np.zeros((4, 2)), shifted @ layout.markers[BACK_ID], 0.6, 45.0, 0.1),
@@ -113,3 +113,49 @@ def test_an_ambiguous_single_marker_offers_the_right_pose_as_its_alternative() -
     candidates = [est.t_root_hand, *est.alternatives]
     errors = [float(np.degrees(rotation_angle(c[:3, :3], hand[:3, :3]))) for c in candidates]
     assert len(candidates) == 2 and min(errors) < 5.0 < max(errors)
+
+
+def test_a_markers_error_lies_along_the_line_of_sight_and_reaches_the_hand_through_the_lever() -> None:
+    noise = MarkerNoise()
+    layout = icub_hand_layout()
+    t_hand_marker = layout.markers[PALM_ID]
+    marker = np.eye(4)
+    marker[:3, :3] = np.diag([1.0, -1.0, -1.0])  # facing an eye at the origin, 0.3 m along +z
+    marker[:3, 3] = [0.0, 0.0, 0.3]
+    cov = noise.hand_covariance(np.zeros(3), marker[None], t_hand_marker)[0]
+    assert np.allclose(cov, cov.T) and np.linalg.eigvalsh(cov).min() > 0
+    w, v = np.linalg.eigh(cov[:3, :3])
+    assert abs(v[2, -1]) > 0.99  # the largest position variance along the line of sight (z)
+    assert w[-1] > 50 * w[0]
+    assert np.abs(cov[:3, 3:]).max() > 0  # the marker's turn moves the hand: position and rotation couple
+    iso = MarkerNoise(los_share=1 / 3, normal_share=1 / 3).hand_covariance(np.zeros(3), marker[None], t_hand_marker)
+    vp, vr = noise.variances(np.array(0.3), np.array(0.0))
+    assert np.allclose(iso[0], np.diag([vp] * 3 + [vr] * 3))
+
+
+def test_full_covariances_fuse_by_information() -> None:
+    # Two markers, each with its own line of sight, 1 mm off in different directions: the fused hand is
+    # the information-weighted mean of the two hand poses (to first order), and its covariance the inverse
+    # of the summed information.
+    layout = icub_hand_layout()
+    hand = np.eye(4)
+    hand[:3, :3] = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])
+    hand[:3, 3] = [0.05, 0.02, 0.3]
+    noise = MarkerNoise()
+    eye = np.zeros(3)
+    poses, infos, markers = [], [], []
+    for mid, offset in ((PALM_ID, [0.001, 0.0, 0.0]), (BACK_ID, [0.0, 0.001, 0.001])):
+        t_hand = hand.copy()
+        t_hand[:3, 3] += offset
+        t_marker = t_hand @ layout.markers[mid]
+        to_eye = (eye - t_marker[:3, 3]) / np.linalg.norm(t_marker[:3, 3])
+        phi = float(np.degrees(np.arccos(np.clip(t_marker[:3, 2] @ to_eye, -1, 1))))
+        markers.append(MarkerPose(mid, np.zeros((4, 2)), t_marker, float(np.linalg.norm(t_marker[:3, 3])), phi, 0.1))
+        poses.append(t_hand[:3, 3])
+        infos.append(np.linalg.inv(noise.hand_covariance(eye, t_marker[None], layout.markers[mid])[0]))
+    est = estimate_hand(markers, np.eye(4), layout, noise)
+    assert not isinstance(est, str)
+    info = infos[0] + infos[1]
+    expected = np.linalg.solve(info, infos[0][:, :3] @ poses[0] + infos[1][:, :3] @ poses[1])
+    assert np.allclose(est.t_root_hand[:3, 3], expected[:3], atol=1e-9)
+    assert np.allclose(est.covariance, np.linalg.inv(info))

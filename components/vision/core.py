@@ -10,6 +10,7 @@ camera-marker distance and ``phi`` the view angle (Fig. 4.4a), for the position 
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import cv2
@@ -108,6 +109,8 @@ def estimate_hand(
     def hand_pose(m: MarkerPose, t_cam_marker: Array) -> Array:
         return t_root_cam @ t_cam_marker @ np.linalg.inv(layout.markers[m.marker_id])
 
+    if not noise.isotropic:
+        return _fuse_full(usable, t_root_cam, layout, noise, hand_pose)
     poses, var_p, var_r = [], [], []
     for m in usable:
         t_root_hand = hand_pose(m, m.t_cam_marker)
@@ -127,6 +130,40 @@ def estimate_hand(
     alt = usable[0].t_cam_marker_alt
     alternatives = [hand_pose(usable[0], alt)] if len(usable) == 1 and alt is not None else []
     return HandEstimate(fused, cov, usable, alternatives)
+
+
+def _fuse_full(
+    usable: list[MarkerPose],
+    t_root_cam: Array,
+    layout: MarkerLayout,
+    noise: MarkerNoise,
+    hand_pose: Callable[[MarkerPose, Array], Array],
+) -> HandEstimate:
+    """Information-weighted fusion with each marker's full hand covariance (its depth error along the line
+    of sight, its turn about in-plane axes, the lever arm to the hand): in the tangent space of the first."""
+    poses = [hand_pose(m, m.t_cam_marker) for m in usable]
+    t_markers = np.array([t_root_cam @ m.t_cam_marker for m in usable])
+    eye = t_root_cam[:3, 3]
+    covs = np.array(
+        [
+            noise.hand_covariance(eye, t[None], layout.markers[m.marker_id])[0]
+            for m, t in zip(usable, t_markers, strict=True)
+        ]
+    )
+    infos = np.linalg.inv(covs)
+    ref = poses[0]
+    info = infos.sum(axis=0)
+    rhs = np.zeros(6)
+    for w, t in zip(infos, poses, strict=True):
+        rhs += w @ np.concatenate([t[:3, 3] - ref[:3, 3], so3_log(t[:3, :3] @ ref[:3, :3].T)])
+    cov = np.linalg.inv(info)
+    delta = cov @ rhs
+    fused = np.eye(4)
+    fused[:3, :3] = so3_exp(delta[3:]) @ ref[:3, :3]
+    fused[:3, 3] = ref[:3, 3] + delta[:3]
+    alt = usable[0].t_cam_marker_alt
+    alternatives = [hand_pose(usable[0], alt)] if len(usable) == 1 and alt is not None else []
+    return HandEstimate(fused, 0.5 * (cov + cov.T), usable, alternatives)
 
 
 def fit_noise(r: Array, phi_deg: Array, sq_err: Array) -> tuple[float, float]:
