@@ -148,6 +148,8 @@ class MarkerNoise:
         return pose_covariance_diagonal(*self.variances(r, phi_deg))
 
 
+ISOTROPIC_MARKER_NOISE = MarkerNoise(los_share=1 / 3, normal_share=1 / 3)  # the thesis's (4.4) as it is
+
 # Where the constant R of Table 5.3's naive variants is taken: a marker at 0.3 m seen at 45 deg.
 NAIVE_REFERENCE = (0.3, 45.0)
 
