@@ -20,7 +20,7 @@ from bodyschema import adaptation
 from bodyschema.calibration import RunConfig, repetition_wear
 from common import robots
 from common.changes import Change, add_change_arguments, change_from_args, change_settings
-from common.noise import ISOTROPIC_MARKER_NOISE, MarkerNoise
+from common.noise import MarkerNoise
 from common.runtime import ConfigError, write_text_atomic
 from common.truth import MAX_WEAR_DEG, MAX_WEAR_MM, run_wear
 from components.estimator.core import ESTIMATORS, EKFConfig
