@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import asdict, dataclass, field
+from dataclasses import replace as dc_replace
 from functools import lru_cache
 from typing import Any, Literal
 
@@ -38,6 +39,7 @@ from components.planner.core import (
     prediction_state,
 )
 from components.planner.occlusion import OcclusionModel
+from components.planner.recalibration import VisibilityCalibration
 from components.simulator.core import GeometricSimulator
 
 Array = NDArray[np.float64]
@@ -216,6 +218,9 @@ class GeometricSensor:
     def seen_probability(self, q: Array, cost: ACost, occlusion: OcclusionModel | None) -> tuple[float, float]:
         return 1.0, 1.0  # Table 4.3's sensor sees every pose
 
+    def learn(self, seen: bool) -> None:
+        return None
+
     def measure(self, q: Array, ekf: EKF, k: int) -> tuple[Observation | None, str, dict[str, float]]:
         return self.sim.observe(q, run_start.noise_rng(self.config.seed, self.rep, k), seq=k), "", {}
 
@@ -256,9 +261,14 @@ class GraphicalSensor:
             self.config.marker_noise, self.eye, markers, constant=constant, detection=detection
         )
         self.p_nominal = nominal_covariance(robot.n_joints)
+        self.calibration = VisibilityCalibration() if detection is not None else None
+        self._raw = 1.0  # the raw detection model's probability for the pose last planned
 
     def planner_noise(self) -> Any:
-        return self.noise
+        """The noise model the planner plans with, corrected by the run's outcomes so far."""
+        if self.calibration is None:
+            return self.noise
+        return dc_replace(self.noise, recalibration=self.calibration.params)
 
     def prediction_state(self, ekf: EKF, q: Array) -> Array | None:
         """Visibility and noise are predicted with the nominal model until the estimate is good."""
@@ -266,12 +276,19 @@ class GraphicalSensor:
 
     def seen_probability(self, q: Array, cost: ACost, occlusion: OcclusionModel | None) -> tuple[float, float]:
         """What the planner predicted for the pose it chose: a marker seen by its noise model alone, and
-        times the occlusion model's correction (clipped at 1)."""
+        times the occlusion model's correction (clipped at 1). The raw detection model's own prediction is
+        kept for the run's recalibration (:meth:`learn`)."""
+        self._raw = float(cost.seen_probability(q[None], self.noise)[0])
         p = float(cost.seen_probability(q[None])[0])
         eta = 1.0
         if occlusion is not None and len(occlusion):
             eta = float(occlusion.success_probability(self.robot.normalise(q)[None])[0])
         return p, min(1.0, p * eta)
+
+    def learn(self, seen: bool) -> None:
+        """The outcome of the pose :meth:`seen_probability` was asked about."""
+        if self.calibration is not None:
+            self.calibration.add(self._raw, seen)
 
     def measure(self, q: Array, ekf: EKF, k: int) -> tuple[Observation | None, str, dict[str, float]]:
         from components.simulator.graphical import rendered_arm
@@ -310,7 +327,6 @@ def calibrate(config: RunConfig, planner: PlannerConfig, rep: int) -> Calibratio
         sensor = GraphicalSensor(config, robot, repetition_wear(config, rep), change)
     else:
         sensor = GeometricSensor(config, truth, rep)
-    noise = sensor.planner_noise()
     occlusion = OcclusionModel(length_scale=config.occlusion_length)
     use_occlusion = config.setting == "graphical" and config.occlusion
 
@@ -330,7 +346,7 @@ def calibrate(config: RunConfig, planner: PlannerConfig, rep: int) -> Calibratio
             ekf.x,
             ekf.P + np.diag(estimator.process_noise),  # the covariance the estimator's next update starts from
             weights,
-            noise,
+            sensor.planner_noise(),
             planner.penalty_a,
             planner.penalty_b,
             success=success if use_occlusion and len(occlusion) else None,
@@ -346,6 +362,7 @@ def calibrate(config: RunConfig, planner: PlannerConfig, rep: int) -> Calibratio
         obs, miss_reason, timing = sensor.measure(q, ekf, k)
         # With the detection model the occlusion model learns what that prediction gets wrong.
         occlusion.add(robot.normalise(q), obs is not None, p_geo if config.visibility == "detection" else 1.0)
+        sensor.learn(obs is not None)
         t2 = time.perf_counter()
         nis, rejected, event, reopened = float("nan"), 0, "", ""
         if obs is None:

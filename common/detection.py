@@ -121,3 +121,22 @@ def stored_detection(path: Path = DETECTION_FILE) -> DetectionModel:
         return DetectionModel.from_json(json.loads(path.read_text()))
     except (OSError, ValueError) as exc:
         raise ValueError(f"cannot read the marker detection model {path}: {exc}") from None
+
+
+_EPS = 1e-4
+
+
+def logit(p: Array) -> Array:
+    q = np.clip(np.asarray(p, dtype=float), _EPS, 1.0 - _EPS)
+    return np.log(q / (1.0 - q))
+
+
+def recalibrate(p: Array, params: tuple[float, float]) -> Array:
+    """``sigmoid(alpha + beta logit(p))`` (a run's Platt correction of the model, see
+    components.planner.recalibration); exactly ``p`` at the identity ``(0, 1)``, and 0 stays 0."""
+    alpha, beta = params
+    p = np.asarray(p, dtype=float)
+    if alpha == 0.0 and beta == 1.0:
+        return p
+    out = 1.0 / (1.0 + np.exp(-(alpha + beta * logit(p))))
+    return np.where(p > 0.0, out, 0.0)

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from common.detection import DetectionModel, view_direction
+from common.detection import DetectionModel, recalibrate, view_direction
 from common.rotations import angle_axis_from_matrix, left_jacobian, matrix_from_angle_axis
 
 Array = NDArray[np.float64]
@@ -221,6 +221,7 @@ class PredictedMarkerNoise:
     # The rate at which markers are found (common.detection), in place of the hard thresholds above: None
     # keeps the thesis's geometry. With it the planner passes the hand pose's covariance (sigma points).
     detection: DetectionModel | None = None
+    recalibration: tuple[float, float] = (0.0, 1.0)  # the run's Platt correction of the detection model
 
     @property
     def wants_pose_covariance(self) -> bool:
@@ -258,7 +259,8 @@ class PredictedMarkerNoise:
                     # The model, within the hard gates: a hand closer than min_distance is in the face (the
                     # fit has few such views, and a planner would seek out their optimistic rates).
                     gate = self._in_range(pts) & (rk >= self.min_distance)
-                    p += np.where(gate, self.detection.probability(rk, phik, psik, index), 0.0)
+                    found = recalibrate(self.detection.probability(rk, phik, psik, index), self.recalibration)
+                    p += np.where(gate, found, 0.0)
             out.append((p / len(points), r, phi))
         return out
 

@@ -77,3 +77,23 @@ def test_with_predictions_it_learns_what_the_prediction_gets_wrong() -> None:
     assert low > 1.5 and high < 0.15 and abs(far - 1.0) < 1e-6  # far from both: no evidence, no correction
     with pytest.raises(ValueError, match="probability"):
         m.add(np.zeros(7), True, expected=1.5)
+
+
+def test_the_runs_recalibration_learns_an_optimistic_model_and_starts_at_the_identity() -> None:
+    from common.detection import recalibrate
+    from components.planner.recalibration import VisibilityCalibration
+
+    cal = VisibilityCalibration()
+    assert cal.params == (0.0, 1.0)
+    p = np.array([0.0, 0.3, 0.85])
+    assert np.array_equal(recalibrate(p, cal.params), p)
+    rng = np.random.default_rng(5)
+    for _ in range(300):  # the model says 0.85 where 0.6 is found
+        cal.add(0.85, bool(rng.random() < 0.6))
+    after = recalibrate(np.array([0.85, 0.0]), cal.params)
+    assert abs(after[0] - 0.6) < 0.08 and after[1] == 0.0
+    few = VisibilityCalibration()
+    few.add(0.85, False)  # one miss moves the map a little, not all the way
+    assert 0.5 < recalibrate(np.array([0.85]), few.params)[0] < 0.85
+    with pytest.raises(ValueError, match="probability"):
+        few.add(1.5, True)

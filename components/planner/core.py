@@ -148,9 +148,10 @@ class ACost:
             return (poses_n,)
         return poses_n, np.einsum("nij,jk,nlk->nil", jac_n, self.p_noise, jac_n, optimize=True)
 
-    def seen_probability(self, q: Array) -> Array:
-        """The noise model's probability that the hand is seen at joints ``q`` (N, n) (1 without one)."""
-        predict = getattr(self.noise, "seen_probability", None)
+    def seen_probability(self, q: Array, noise: NoiseModel | None = None) -> Array:
+        """The noise model's (or ``noise``'s) probability that the hand is seen at joints ``q`` (N, n) (1
+        without one)."""
+        predict = getattr(self.noise if noise is None else noise, "seen_probability", None)
         if predict is None:
             return np.ones(len(q))
         poses, jac = kernels.pose_jacobian_batch(np.ascontiguousarray(q), self.x, self.model.base, self.model.tool)

@@ -40,6 +40,7 @@ from common.runtime import (
 )
 from components.planner.core import ACost, PlannerConfig, criterion_weights, fixation_point, plan, prediction_state
 from components.planner.occlusion import OcclusionModel
+from components.planner.recalibration import VisibilityCalibration
 
 log = logging.getLogger("bodyschema.planner")
 
@@ -112,7 +113,11 @@ class PlannerService:
         self.visibility = "geometry"
         self.occlusion_seq = 0  # the outcome models hold the attempts of samples 1..occlusion_seq
         self.avoid: list[np.ndarray] = []  # normalised joints of the samples that gave no update
-        self.expected: dict[int, float] = {}  # per planned sample: the detection model's probability of a marker
+        # Per planned sample: the detection model's probability of a marker, as planned with (the occlusion
+        # model's expectation) and raw (the run's recalibration learns from it).
+        self.expected: dict[int, float] = {}
+        self.raw_expected: dict[int, float] = {}
+        self.calibration: VisibilityCalibration | None = None
         if self.graphical:
             if settings["noise_use"] not in ("full", "naive-al"):
                 raise ConfigError(f"noise_use must be full or naive-al, not {str(settings['noise_use'])[:40]!r}")
@@ -141,6 +146,7 @@ class PlannerService:
                 MarkerNoise(), neutral_eye_position(), markers, constant=constant, detection=detection
             )
             self.p_nominal = nominal_covariance(self.model.n_joints)
+            self.calibration = VisibilityCalibration() if detection is not None else None
             self.occlusion = OcclusionModel(length_scale=length) if use_occlusion else None
 
     def needs_history(self, est: Estimate) -> bool:
@@ -166,9 +172,17 @@ class PlannerService:
             self._outcome(est.seq, est.q, est.last_status)
             self.occlusion_seq = est.seq
 
+    def _planning_noise(self) -> Any:
+        """The noise model, corrected by the run's outcomes so far (graphical, detection model)."""
+        if self.calibration is None:
+            return self.noise
+        return replace(self.noise, recalibration=self.calibration.params)
+
     def _reset_outcomes(self) -> None:
         if self.occlusion is not None:
             self.occlusion = OcclusionModel(length_scale=self.occlusion.length_scale)
+        if self.calibration is not None:
+            self.calibration = VisibilityCalibration()
         self.avoid = []
         self.occlusion_seq = 0
 
@@ -176,7 +190,9 @@ class PlannerService:
         u = self.model.normalise(q)
         if self.occlusion is not None:
             # What the detection model predicted when it chose this pose (1 where it did not: the thesis's).
-            self.occlusion.add(u, status != Status.MISS, self.expected.pop(seq, 1.0))
+            self.occlusion.add(u, status != Status.MISS, self.expected.get(seq, 1.0))
+        if self.calibration is not None and seq in self.raw_expected:
+            self.calibration.add(self.raw_expected[seq], status != Status.MISS)
         if status not in (Status.ACCEPTED, Status.INITIAL):
             self.avoid.append(u)  # it gave no update: never proposed again unchanged
 
@@ -201,7 +217,7 @@ class PlannerService:
             est.x,
             p_pred,
             self.weights,
-            self.noise,
+            self._planning_noise(),
             cfg.penalty_a,
             cfg.penalty_b,
             success if use else None,
@@ -215,6 +231,7 @@ class PlannerService:
             fixation = fixation_point(self.model, est.x, est.P, decision.q)
             if self.visibility == "detection":
                 self.expected[seq] = float(cost.seen_probability(decision.q[None])[0])
+                self.raw_expected[seq] = float(cost.seen_probability(decision.q[None], self.noise)[0])
         else:
             poses, _ = kernels.pose_jacobian_batch(decision.q[None], est.x, self.model.base, self.model.tool)
             fixation = poses[0, :3, 3]
