@@ -66,6 +66,13 @@ def measure(frames: int, seed: int = 0) -> dict[str, Any]:
             est = frame.t_root_cam @ m.t_cam_marker @ np.linalg.inv(sim.layout.markers[m.marker_id])
             dp = est[:3, 3] - hand[:3, 3]
             dr = so3_log(est[:3, :3] @ hand[:3, :3].T)
+            # The marker's own error in its shape: along the line of sight / lateral, about the normal / in-plane.
+            true_marker = hand @ sim.layout.markers[m.marker_id]
+            seen_marker = frame.t_root_cam @ m.t_cam_marker
+            dpm = seen_marker[:3, 3] - true_marker[:3, 3]
+            los = true_marker[:3, 3] - frame.t_root_cam[:3, 3]
+            los /= np.linalg.norm(los)
+            drm = true_marker[:3, :3].T @ so3_log(seen_marker[:3, :3] @ true_marker[:3, :3].T)
             per_marker.append(
                 {
                     "id": m.marker_id,
@@ -75,10 +82,18 @@ def measure(frames: int, seed: int = 0) -> dict[str, Any]:
                     "rot_err_deg": float(np.degrees(np.linalg.norm(dr))),
                     "sq_pos": float(dp @ dp / 3.0),
                     "sq_rot": float(dr @ dr / 3.0),
+                    "sq_los": float((dpm @ los) ** 2),
+                    "sq_lateral": float((dpm @ dpm - (dpm @ los) ** 2) / 2.0),
+                    "sq_normal": float(drm[2] ** 2),
+                    "sq_inplane": float((drm[0] ** 2 + drm[1] ** 2) / 2.0),
                 }
             )
         fused = estimate_hand(found, frame.t_root_cam, sim.layout, MarkerNoise())
         if not isinstance(fused, str):
+            err = np.concatenate(
+                [fused.t_root_hand[:3, 3] - hand[:3, 3], so3_log(fused.t_root_hand[:3, :3] @ hand[:3, :3].T)]
+            )
+            rec["nis"] = float(err @ np.linalg.solve(fused.covariance, err))  # the declared covariance's own test
             rec["pos_err_mm"] = float(np.linalg.norm(fused.t_root_hand[:3, 3] - hand[:3, 3]) * 1e3)
             rec["rot_err_deg"] = float(np.degrees(rotation_angle(fused.t_root_hand[:3, :3], hand[:3, :3])))
             # The better of the pose and its IPPE alternative: what the estimator can recover by choosing.
@@ -102,12 +117,30 @@ def fit(markers: list[dict[str, Any]]) -> dict[str, Any]:
     good = [m for m in markers if m["rot_err_deg"] <= GROSS_DEG]
     if len(good) < 3:  # too few detections to fit two coefficients
         nan = float("nan")
-        return {"a_pos": nan, "b_pos": nan, "a_rot": nan, "b_rot": nan, "markers_used": len(good)}
+        return {
+            "a_pos": nan,
+            "b_pos": nan,
+            "a_rot": nan,
+            "b_rot": nan,
+            "los_share": nan,
+            "normal_share": nan,
+            "markers_used": len(good),
+        }
     r = np.array([m["r"] for m in good])
     phi = np.array([m["phi"] for m in good])
     a_pos, b_pos = fit_noise(r, phi, np.array([m["sq_pos"] for m in good]))
     a_rot, b_rot = fit_noise(r, phi, np.array([m["sq_rot"] for m in good]))
-    return {"a_pos": a_pos, "b_pos": b_pos, "a_rot": a_rot, "b_rot": b_rot, "markers_used": len(good)}
+    los, lat = (float(np.mean([m[k] for m in good])) for k in ("sq_los", "sq_lateral"))
+    nrm, inp = (float(np.mean([m[k] for m in good])) for k in ("sq_normal", "sq_inplane"))
+    return {
+        "a_pos": a_pos,
+        "b_pos": b_pos,
+        "a_rot": a_rot,
+        "b_rot": b_rot,
+        "los_share": los / (los + 2 * lat),
+        "normal_share": nrm / (nrm + 2 * inp),
+        "markers_used": len(good),
+    }
 
 
 def _pct(values: list[float], q: float) -> float:
@@ -139,6 +172,8 @@ def summarise(data: dict[str, Any]) -> dict[str, Any]:
         "pos_err_mm_without_gross": _spread(good, "pos_err_mm"),
         "rot_err_deg_without_gross": _spread(good, "rot_err_deg"),
         "fit": fit(markers),
+        "nis_mean": float(np.mean([f["nis"] for f in good])) if good else float("nan"),
+        "nis_median": _pct([f["nis"] for f in good], 50),
     }
     by_r, by_phi = [], []
     for lo, hi in ((0.0, 0.2), (0.2, 0.25), (0.25, 0.3), (0.3, 0.35), (0.35, 0.45), (0.45, 1.0)):
@@ -179,6 +214,9 @@ def format_summary(s: dict[str, Any]) -> str:
         f"render+detect {s['render_detect_ms_median']:.1f} ms; warm-up {s['warm_up_s']:.1f} s",
         f"noise fit (4.4, per axis): position a = {f['a_pos']:.3g} m^2/m^2, b = {f['b_pos']:.3g} m^2/deg^2; "
         f"rotation a = {f['a_rot']:.3g} rad^2/m^2, b = {f['b_rot']:.3g} rad^2/deg^2 ({f['markers_used']} markers)",
+        f"shape: {f.get('los_share', float('nan')):.3f} of the position variance along the line of sight, "
+        f"{f.get('normal_share', float('nan')):.3f} of the rotation variance about the normal; the fused hand's "
+        f"NIS under the declared covariance (6 if consistent): mean {s['nis_mean']:.2f}, median {s['nis_median']:.2f}",
         "",
         "| bin | frames | detected | pos median / p95 mm | ori median / p95 deg |",
         "|---|---|---|---|---|",
