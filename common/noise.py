@@ -265,7 +265,12 @@ class PredictedMarkerNoise:
         return out
 
     def seen_probability(self, poses: Array, pose_cov: Array | None = None) -> Array:
-        """The predicted probability that some marker is found at each hand pose (markers independent)."""
+        """The predicted probability that some marker is found at each hand pose (markers independent).
+
+        The constant variant (Naive AL) predicts nothing about visibility: 1 everywhere, so the occlusion
+        model learns every miss as the thesis's does."""
+        if self.constant:
+            return np.ones(len(poses))
         unseen = np.ones(len(poses))
         for p, _, _ in self._markers_seen(poses, pose_cov):
             unseen *= 1.0 - p

@@ -46,3 +46,12 @@ def test_uncertainty_about_the_hand_pose_softens_the_prediction() -> None:
     uncertain = noise.seen_probability(pose[None], cov)[0]
     assert certain > 0.7 and uncertain < certain - 0.1
     assert noise(pose[None], cov).shape == (1, 6, 6)
+
+
+def test_the_naive_constant_noise_predicts_nothing_about_visibility() -> None:
+    # Table 5.3's Naive AL plans with a constant R: its occlusion model must learn every miss as a miss,
+    # which it does only if its prediction of a seen marker is 1 (not the detection model's).
+    noise = PredictedMarkerNoise(MarkerNoise(), np.zeros(3), (np.eye(4),), constant=True, detection=stored_detection())
+    away = np.eye(4)
+    away[:3, 3] = [0.3, 0.0, 0.0]  # the marker's normal points away from the eye
+    assert noise.seen_probability(away[None])[0] == 1.0
