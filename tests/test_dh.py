@@ -24,11 +24,34 @@ def test_fk_is_the_product_of_3_7_matrices(model: robots.RobotModel, rng: np.ran
         np.testing.assert_allclose(got[k], T, atol=1e-14)
 
 
-def test_fk_at_zero_matches_table_4_1_hand_position(model: robots.RobotModel) -> None:
-    # The arm is ~0.3 m long: shoulder-elbow-wrist distances come from d0, d2, d4 and a6.
-    T = model.fk(np.zeros((1, 7)), model.x)[0]
-    assert 0.2 < np.linalg.norm(T[:3, 3] - model.base[:3, 3]) < 0.5
-    np.testing.assert_allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-12)
+# iKin's iCub right arm (robotology/icub-main, iKinFwd.cpp, hardware v1: D7 = -0.1373, D9 = 0.016), links 3-9:
+# a (m), d (m), alpha (rad), offset (deg), joint limits (deg): an independent source for Table 4.1.
+IKIN_RIGHT_ARM = [
+    (0.0, -0.10774, np.pi / 2, -90.0, -95.5, 5.0),
+    (0.0, 0.0, -np.pi / 2, -90.0, 0.0, 160.8),
+    (-0.015, -0.15228, -np.pi / 2, -105.0, -37.0, 100.0),
+    (0.015, 0.0, np.pi / 2, 0.0, 5.5, 106.0),
+    (0.0, -0.1373, np.pi / 2, -90.0, -50.0, 50.0),
+    (0.0, 0.0, np.pi / 2, 90.0, -65.0, 10.0),
+    (0.0625, 0.016, 0.0, 180.0, -25.0, 25.0),
+]
+
+
+def test_the_thesis_model_is_ikins_right_arm() -> None:
+    model = robots.thesis_model()
+    table = model.x.reshape(-1, 4)
+    ikin = np.array(IKIN_RIGHT_ARM)
+    np.testing.assert_allclose(table[:, [dh.A, dh.D]], ikin[:, :2], atol=1.5e-4)  # Table 4.1 rounds d4 to 0.1 mm
+    np.testing.assert_allclose(table[:, dh.ALPHA], ikin[:, 2], atol=1e-12)
+    np.testing.assert_allclose(np.degrees(table[:, dh.OFFSET]), ikin[:, 3], atol=1e-9)
+    np.testing.assert_allclose(np.degrees(model.lower), ikin[:, 4], atol=1e-9)
+    np.testing.assert_allclose(np.degrees(model.upper), ikin[:, 5], atol=1e-9)
+    # The hand at q = 0 in iKin's chain (its own base, its own table) is where Table 4.1 puts it, to 0.2 mm.
+    ikin_x = np.column_stack([ikin[:, 0], ikin[:, 1], ikin[:, 2], np.radians(ikin[:, 3])]).ravel()
+    hand_ikin = dh.forward_kinematics(np.zeros((1, 7)), ikin_x, robots.ikin_base())[0]
+    hand = model.fk(np.zeros((1, 7)), model.x)[0]
+    assert np.linalg.norm(hand[:3, 3] - hand_ikin[:3, 3]) < 2e-4
+    np.testing.assert_allclose(hand[:3, :3], hand_ikin[:3, :3], atol=1e-12)
 
 
 def test_parameter_jacobian_matches_central_differences(model: robots.RobotModel, rng: np.random.Generator) -> None:
