@@ -13,7 +13,7 @@ from common.runtime import zenoh_config
 from components.estimator import node as estimator
 from components.planner import node as planner
 from components.simulator import node as simulator
-from tests.zenoh_util import Running, free_port, open_router, settings_for
+from tests.zenoh_util import Running, free_port, open_router, settings_for, wait_alive
 
 
 def test_record_then_replay_each_component(tmp_path: Path) -> None:
@@ -25,7 +25,7 @@ def test_record_then_replay_each_component(tmp_path: Path) -> None:
     rec = recording.LiveRecorder(session, "bodyschema/icub", path, {**common, "method": "al", "evals": 300})
     est = Running(estimator.serve, settings_for(estimator.DEFAULTS, port, state_dir=str(tmp_path), **common))
     sim = Running(simulator.serve, settings_for(simulator.DEFAULTS, port, **common))
-    time.sleep(0.5)
+    wait_alive(port, ("estimator", "simulator"))
     plan = Running(planner.serve, settings_for(planner.DEFAULTS, port, method="al", evals=300, **common))
     plan.thread.join(120)
     time.sleep(0.3)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import time
 from pathlib import Path
 
 import numpy as np
@@ -20,7 +19,7 @@ from components.estimator.core import EKFConfig
 from components.planner import node as planner
 from components.planner.core import PlannerConfig
 from components.simulator import node as simulator
-from tests.zenoh_util import Running, free_port, open_router, settings_for
+from tests.zenoh_util import Running, free_port, open_router, settings_for, wait_alive
 
 
 @pytest.fixture
@@ -38,7 +37,7 @@ def _run_loop(
     settings = settings_for(estimator.DEFAULTS, port, state_dir=str(state_dir), **common, **estimator_settings)
     est = Running(estimator.serve, settings)
     sim = Running(simulator.serve, settings_for(simulator.DEFAULTS, port, **common))
-    time.sleep(0.5)
+    wait_alive(port, ("estimator", "simulator"))
     plan = Running(planner.serve, settings_for(planner.DEFAULTS, port, method=method, evals=evals, **common))
     plan.thread.join(120)
     assert plan.result == [0], "planner did not finish"

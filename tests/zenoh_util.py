@@ -42,3 +42,25 @@ class Running:
     def stop(self, timeout: float = 10.0) -> None:
         self.shutdown.event.set()
         self.thread.join(timeout)
+
+
+def wait_alive(port: int, components: tuple[str, ...], timeout: float = 30.0, prefix: str = "bodyschema/icub") -> None:
+    """Wait until every one of ``components`` holds its liveliness token (it has declared its subscribers
+    and queryables), or fail at the deadline: an observable condition instead of a fixed sleep."""
+    import time
+
+    from common.keys import Keys
+
+    keys = Keys(prefix)
+    wanted = {keys.alive(c) for c in components}
+    deadline = time.monotonic() + timeout
+    with zenoh.open(zenoh_config("client", [f"tcp/127.0.0.1:{port}"], [])) as session:
+        while time.monotonic() < deadline:
+            seen = set()
+            for reply in session.liveliness().get(keys.alive_all, timeout=1.0):
+                if reply.ok is not None:
+                    seen.add(str(reply.ok.key_expr))
+            if wanted <= seen:
+                return
+            time.sleep(0.05)  # poll interval, not a wait for readiness
+    raise AssertionError(f"not alive within {timeout:.0f} s: {sorted(wanted)}")
