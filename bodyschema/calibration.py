@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import time
 from dataclasses import asdict, dataclass, field
-from dataclasses import replace as dc_replace
 from functools import lru_cache
 from typing import Any, Literal
 
@@ -22,7 +21,7 @@ from common import metrics, robots, run_start
 from common.changes import Change, changed_model
 from common.detection import stored_detection
 from common.noise import NAIVE_REFERENCE, GeometricNoise, MarkerNoise, PredictedMarkerNoise
-from common.observation import Observation, Sample, Status
+from common.observation import Observation, Sample
 from common.priors import PriorKind, initial_covariance, nominal_covariance
 from common.rotations import so3_exp
 from common.run_start import RunStart
@@ -39,6 +38,7 @@ from components.planner.core import (
     prediction_state,
 )
 from components.planner.occlusion import OcclusionModel
+from components.planner.outcomes import Outcomes
 from components.planner.recalibration import VisibilityCalibration
 from components.simulator.core import GeometricSimulator
 
@@ -215,11 +215,8 @@ class GeometricSensor:
     def prediction_state(self, ekf: EKF, q: Array) -> Array | None:
         return None
 
-    def seen_probability(self, q: Array, cost: ACost, occlusion: OcclusionModel | None) -> tuple[float, float]:
-        return 1.0, 1.0  # Table 4.3's sensor sees every pose
-
-    def learn(self, seen: bool) -> None:
-        return None
+    def seen_probability(self, q: Array, cost: ACost, outcomes: Outcomes) -> tuple[float, float, float]:
+        return 1.0, 1.0, 1.0  # Table 4.3's sensor sees every pose
 
     def measure(self, q: Array, ekf: EKF, k: int) -> tuple[Observation | None, str, dict[str, float]]:
         return self.sim.observe(q, run_start.noise_rng(self.config.seed, self.rep, k), seq=k), "", {}
@@ -261,34 +258,23 @@ class GraphicalSensor:
             self.config.marker_noise, self.eye, markers, constant=constant, detection=detection
         )
         self.p_nominal = nominal_covariance(robot.n_joints)
-        self.calibration = VisibilityCalibration() if detection is not None else None
-        self._raw = 1.0  # the raw detection model's probability for the pose last planned
+        self.detection = detection
 
     def planner_noise(self) -> Any:
-        """The noise model the planner plans with, corrected by the run's outcomes so far."""
-        if self.calibration is None:
-            return self.noise
-        return dc_replace(self.noise, recalibration=self.calibration.params)
+        return self.noise
 
     def prediction_state(self, ekf: EKF, q: Array) -> Array | None:
         """Visibility and noise are predicted with the nominal model until the estimate is good."""
         return prediction_state(self.robot, ekf.x, ekf.P, q)
 
-    def seen_probability(self, q: Array, cost: ACost, occlusion: OcclusionModel | None) -> tuple[float, float]:
-        """What the planner predicted for the pose it chose: a marker seen by its noise model alone, and
-        times the occlusion model's correction (clipped at 1). The raw detection model's own prediction is
-        kept for the run's recalibration (:meth:`learn`)."""
-        self._raw = float(cost.seen_probability(q[None], self.noise)[0])
+    def seen_probability(self, q: Array, cost: ACost, outcomes: Outcomes) -> tuple[float, float, float]:
+        """What the planner predicted for the pose it chose: the raw detection model's probability of a
+        seen marker (the recalibration learns from it), its noise model's as planned with, and that times
+        the occlusion model's correction (clipped at 1)."""
+        raw = float(cost.seen_probability(q[None], self.noise)[0])
         p = float(cost.seen_probability(q[None])[0])
-        eta = 1.0
-        if occlusion is not None and len(occlusion):
-            eta = float(occlusion.success_probability(self.robot.normalise(q)[None])[0])
-        return p, min(1.0, p * eta)
-
-    def learn(self, seen: bool) -> None:
-        """The outcome of the pose :meth:`seen_probability` was asked about."""
-        if self.calibration is not None:
-            self.calibration.add(self._raw, seen)
+        eta = float(outcomes.correction(q[None])[0]) if outcomes.use_success else 1.0
+        return raw, p, min(1.0, p * eta)
 
     def measure(self, q: Array, ekf: EKF, k: int) -> tuple[Observation | None, str, dict[str, float]]:
         from components.simulator.graphical import rendered_arm
@@ -327,17 +313,19 @@ def calibrate(config: RunConfig, planner: PlannerConfig, rep: int) -> Calibratio
         sensor = GraphicalSensor(config, robot, repetition_wear(config, rep), change)
     else:
         sensor = GeometricSensor(config, truth, rep)
-    occlusion = OcclusionModel(length_scale=config.occlusion_length)
-    use_occlusion = config.setting == "graphical" and config.occlusion
-
-    def success(qs: Array) -> Array:
-        return np.minimum(occlusion.success_probability(robot.normalise(qs)), 1.0)
+    graphical = isinstance(sensor, GraphicalSensor)
+    use_occlusion = graphical and config.occlusion
+    detection = graphical and sensor.detection is not None  # type: ignore[union-attr]
+    outcomes = Outcomes(
+        robot,
+        OcclusionModel(length_scale=config.occlusion_length) if use_occlusion else None,
+        VisibilityCalibration() if detection else None,
+    )
 
     weights = criterion_weights(robot, p0, planner.criterion)
     q = start.q0.copy()
     movement = 0.0
     misses = 0
-    avoid: list[Array] = []  # normalised joints of the samples that gave no update (never proposed again)
     rows = [_row(0, changed_model(truth, change, 0), ekf, run_truth, movement, weights, misses)]
     for k in range(1, config.samples + 1):
         t0 = time.perf_counter()
@@ -346,23 +334,20 @@ def calibrate(config: RunConfig, planner: PlannerConfig, rep: int) -> Calibratio
             ekf.x,
             ekf.P + np.diag(estimator.process_noise),  # the covariance the estimator's next update starts from
             weights,
-            sensor.planner_noise(),
+            outcomes.planning_noise(sensor.planner_noise()),
             planner.penalty_a,
             planner.penalty_b,
-            success=success if use_occlusion and len(occlusion) else None,
+            success=outcomes.success if outcomes.use_success else None,
             x_noise=sensor.prediction_state(ekf, q),
-            avoid=np.array(avoid) if avoid else None,
+            avoid=outcomes.avoided(),
             p_noise=sensor.p_nominal,
         )
         decision = plan(robot, cost, q, planner, run_start.planner_rng(config.seed, rep, k))
         t1 = time.perf_counter()
         movement += metrics.joint_movement_deg(q, decision.q)
         q = decision.q
-        p_geo, p_seen = sensor.seen_probability(q, cost, occlusion if use_occlusion else None)
+        p_raw, p_geo, p_seen = sensor.seen_probability(q, cost, outcomes)
         obs, miss_reason, timing = sensor.measure(q, ekf, k)
-        # With the detection model the occlusion model learns what that prediction gets wrong.
-        occlusion.add(robot.normalise(q), obs is not None, p_geo if config.visibility == "detection" else 1.0)
-        sensor.learn(obs is not None)
         t2 = time.perf_counter()
         nis, rejected, event, reopened = float("nan"), 0, "", ""
         if obs is None:
@@ -375,8 +360,9 @@ def calibrate(config: RunConfig, planner: PlannerConfig, rep: int) -> Calibratio
             result = estimator.step(q, obs)
             nis, rejected, event = result.nis, int(not result.accepted), result.event
             reopened = "" if result.change is None else result.change.group
-        if estimator.statuses[-1] is not Status.ACCEPTED:
-            avoid.append(robot.normalise(q))  # as the planner shell does from the estimate's last status
+        # As the planner shell learns from the estimate's last status; with the detection model the occlusion
+        # model learns what that prediction gets wrong.
+        outcomes.add(q, estimator.statuses[-1], p_geo if detection else 1.0, p_raw)
         t3 = time.perf_counter()
         row = _row(k, changed_model(truth, change, k), ekf, run_truth, movement, weights, misses)  # the arm at k
         row.update(

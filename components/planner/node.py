@@ -22,7 +22,6 @@ from common.detection import stored_detection
 from common.keys import Keys
 from common.messages import Estimate, History, JointTarget, MessageError
 from common.noise import GeometricNoise, MarkerNoise, PredictedMarkerNoise
-from common.observation import Status
 from common.priors import initial_covariance, nominal_covariance
 from common.runtime import (
     COMMON_DEFAULTS,
@@ -40,6 +39,7 @@ from common.runtime import (
 )
 from components.planner.core import ACost, PlannerConfig, criterion_weights, fixation_point, plan, prediction_state
 from components.planner.occlusion import OcclusionModel
+from components.planner.outcomes import Outcomes
 from components.planner.recalibration import VisibilityCalibration
 
 log = logging.getLogger("bodyschema.planner")
@@ -108,16 +108,14 @@ class PlannerService:
         self.weights = criterion_weights(self.model, initial_covariance(start.widths, settings["prior"]), cfg.criterion)
         self.graphical = settings["setting"] == "graphical"
         self.noise: Any = GeometricNoise().pose_covariance
-        self.occlusion: OcclusionModel | None = None
+        self.outcomes = Outcomes(self.model)
         self.p_nominal: np.ndarray | None = None  # the factory model's tolerances (graphical visibility)
         self.visibility = "geometry"
         self.occlusion_seq = 0  # the outcome models hold the attempts of samples 1..occlusion_seq
-        self.avoid: list[np.ndarray] = []  # normalised joints of the samples that gave no update
         # Per planned sample: the detection model's probability of a marker, as planned with (the occlusion
         # model's expectation) and raw (the run's recalibration learns from it).
         self.expected: dict[int, float] = {}
         self.raw_expected: dict[int, float] = {}
-        self.calibration: VisibilityCalibration | None = None
         if self.graphical:
             if settings["noise_use"] not in ("full", "naive-al"):
                 raise ConfigError(f"noise_use must be full or naive-al, not {str(settings['noise_use'])[:40]!r}")
@@ -146,12 +144,15 @@ class PlannerService:
                 MarkerNoise(), neutral_eye_position(), markers, constant=constant, detection=detection
             )
             self.p_nominal = nominal_covariance(self.model.n_joints)
-            self.calibration = VisibilityCalibration() if detection is not None else None
-            self.occlusion = OcclusionModel(length_scale=length) if use_occlusion else None
+            self.outcomes = Outcomes(
+                self.model,
+                OcclusionModel(length_scale=length) if use_occlusion else None,
+                VisibilityCalibration() if detection is not None else None,
+            )
 
     def needs_history(self, est: Estimate) -> bool:
         """Whether the occlusion model lacks attempts before ``est`` (after a restart or a lost estimate)."""
-        return self.occlusion is not None and est.seq > self.occlusion_seq + 1
+        return self.outcomes.occlusion is not None and est.seq > self.occlusion_seq + 1
 
     def learn(self, est: Estimate, history: History | None = None) -> None:
         """Record the attempts up to ``est.seq`` (the occlusion model; the poses that gave no update): from
@@ -159,12 +160,13 @@ class PlannerService:
         if est.seq <= self.occlusion_seq:
             return
         if history is not None and history.run_id == self.run_id:
-            self._reset_outcomes()
+            self.outcomes.reset()
+            self.occlusion_seq = 0
             for seq, q, status in zip(history.seqs, history.qs, history.statuses, strict=True):
                 if seq == self.occlusion_seq + 1 and seq <= est.seq:
                     self._outcome(seq, np.asarray(q), status)
                     self.occlusion_seq = seq
-        if est.seq > self.occlusion_seq + 1 and self.occlusion is None:
+        if est.seq > self.occlusion_seq + 1 and self.outcomes.occlusion is None:
             # Without an occlusion model nothing waits for the history: the poses before a gap are lost
             # to the avoid list (a restarted planner re-plans from the estimate, which they did not move).
             self.occlusion_seq = est.seq - 1
@@ -172,29 +174,9 @@ class PlannerService:
             self._outcome(est.seq, est.q, est.last_status)
             self.occlusion_seq = est.seq
 
-    def _planning_noise(self) -> Any:
-        """The noise model, corrected by the run's outcomes so far (graphical, detection model)."""
-        if self.calibration is None:
-            return self.noise
-        return replace(self.noise, recalibration=self.calibration.params)
-
-    def _reset_outcomes(self) -> None:
-        if self.occlusion is not None:
-            self.occlusion = OcclusionModel(length_scale=self.occlusion.length_scale)
-        if self.calibration is not None:
-            self.calibration = VisibilityCalibration()
-        self.avoid = []
-        self.occlusion_seq = 0
-
     def _outcome(self, seq: int, q: np.ndarray, status: str) -> None:
-        u = self.model.normalise(q)
-        if self.occlusion is not None:
-            # What the detection model predicted when it chose this pose (1 where it did not: the thesis's).
-            self.occlusion.add(u, status != Status.MISS, self.expected.get(seq, 1.0))
-        if self.calibration is not None and seq in self.raw_expected:
-            self.calibration.add(self.raw_expected[seq], status != Status.MISS)
-        if status not in (Status.ACCEPTED, Status.INITIAL):
-            self.avoid.append(u)  # it gave no update: never proposed again unchanged
+        # What the detection model predicted when it chose this pose (1 where it did not: the thesis's).
+        self.outcomes.add(q, status, self.expected.get(seq, 1.0), self.raw_expected.get(seq))
 
     def decide(self, est: Estimate) -> JointTarget | None:
         """The target of sample ``est.seq + 1``, or None when the run has all its samples."""
@@ -204,25 +186,18 @@ class PlannerService:
         # with the Q the estimator publishes (its own, whichever estimator and settings it runs).
         p_pred = est.P + np.diag(est.process_noise)
         cfg = self.config
-        occlusion = self.occlusion
-
-        def success(qs: np.ndarray) -> np.ndarray:
-            assert occlusion is not None
-            return np.minimum(occlusion.success_probability(self.model.normalise(qs)), 1.0)
-
-        use = occlusion is not None and len(occlusion) > 0
         x_noise = prediction_state(self.model, est.x, est.P, est.q) if self.graphical else None
         cost = ACost(
             self.model,
             est.x,
             p_pred,
             self.weights,
-            self._planning_noise(),
+            self.outcomes.planning_noise(self.noise),
             cfg.penalty_a,
             cfg.penalty_b,
-            success if use else None,
+            self.outcomes.success if self.outcomes.use_success else None,
             x_noise=x_noise,
-            avoid=np.array(self.avoid) if self.avoid else None,
+            avoid=self.outcomes.avoided(),
             p_noise=self.p_nominal,
         )
         seq = est.seq + 1
