@@ -211,6 +211,7 @@ class GeometricSensor:
         return self.config.noise.pose_covariance
 
     p_nominal = None
+    detection = None  # no visibility to predict
 
     def prediction_state(self, ekf: EKF, q: Array) -> Array | None:
         return None
@@ -313,9 +314,8 @@ def calibrate(config: RunConfig, planner: PlannerConfig, rep: int) -> Calibratio
         sensor = GraphicalSensor(config, robot, repetition_wear(config, rep), change)
     else:
         sensor = GeometricSensor(config, truth, rep)
-    graphical = isinstance(sensor, GraphicalSensor)
-    use_occlusion = graphical and config.occlusion
-    detection = graphical and sensor.detection is not None  # type: ignore[union-attr]
+    use_occlusion = config.setting == "graphical" and config.occlusion
+    detection = sensor.detection is not None
     outcomes = Outcomes(
         robot,
         OcclusionModel(length_scale=config.occlusion_length) if use_occlusion else None,

@@ -245,20 +245,21 @@ class PredictedMarkerNoise:
         eye = np.eye(4)
         eye[:3, 3] = self.eye
         points = [poses] if pose_cov is None or self.detection is None else _sigma_poses(poses, pose_cov)
+        in_range = [self._in_range(pts) for pts in points]  # the hand's, the same for every marker
         out = []
         for index, t_hand_marker in enumerate(self.markers):
             r, phi = view_geometry(eye, poses @ t_hand_marker)
             p = np.zeros(len(poses))
-            for pts in points:
+            for pts, reachable in zip(points, in_range, strict=True):
                 if self.detection is None:
                     rk, phik = (r, phi) if pts is poses else view_geometry(eye, pts @ t_hand_marker)
                     hit = (phik < self.max_view_angle_deg) & (rk >= self.min_distance)
-                    p += np.where(hit & self._in_range(pts), 1.0, 0.0)
+                    p += np.where(hit & reachable, 1.0, 0.0)
                 else:
                     rk, phik, psik = view_direction(self.eye, pts @ t_hand_marker)
                     # The model, within the hard gates: a hand closer than min_distance is in the face (the
                     # fit has few such views, and a planner would seek out their optimistic rates).
-                    gate = self._in_range(pts) & (rk >= self.min_distance)
+                    gate = reachable & (rk >= self.min_distance)
                     found = recalibrate(self.detection.probability(rk, phik, psik, index), self.recalibration)
                     p += np.where(gate, found, 0.0)
             out.append((p / len(points), r, phi))

@@ -82,24 +82,26 @@ class RampEKF(EKF):
         f[self.offsets, n + np.arange(m)] = 1.0
         return f
 
+    def _propagated(self) -> tuple[Array, Array]:
+        """The state and joint covariance one step on, before the rates' own walk."""
+        f = self._transition()
+        x = self.x.copy()
+        x[self.offsets] += self.v
+        return x, f @ self.Z @ f.T
+
     def predict(self) -> None:
         n = self.x.size
-        f = self._transition()
-        z = f @ self.Z @ f.T
+        x, z = self._propagated()
         z[n:, n:] += np.diag(self.q_rate)
         growth = np.diag(z[:n, :n]) - np.diag(self.Z[:n, :n])
         self.Q = np.diag(np.maximum(growth, 0.0))  # what the planner adds to P: the marginal's growth
         self.Z = 0.5 * (z + z.T)
-        self.x = self.x.copy()
-        self.x[self.offsets] += self.v
+        self.x = x
         self.P = self.Z[:n, :n].copy()
 
     def predicted(self) -> tuple[Array, Array]:
-        n, f = self.x.size, self._transition()
-        x = self.x.copy()
-        x[self.offsets] += self.v
-        z = f @ self.Z @ f.T
-        return x, z[:n, :n]
+        x, z = self._propagated()
+        return x, z[: self.x.size, : self.x.size]
 
     def update(self, q: Array, obs: Observation) -> UpdateResult:
         x_prior, p_prior = self.x.copy(), self.P.copy()
