@@ -24,8 +24,8 @@ from numpy.typing import NDArray
 from common.observation import STATUSES
 
 Array = NDArray[np.float64]
-SCHEMA_VERSION = 3  # 2: JointTarget.fixation, History.qs, HandObservation alternatives; 3: Estimate status,
-# process noise and detected changes, History statuses
+SCHEMA_VERSION = 4  # 2: JointTarget.fixation, History.qs, HandObservation alternatives; 3: Estimate status,
+# process noise and detected changes, History statuses; 4: HandObservation.noise_sigmas
 MAX_JSON_BYTES = 1 << 20
 MAX_FRAME_BYTES = 32 << 20
 MAX_SEQ = 10**9
@@ -223,7 +223,9 @@ class HandObservation(Message):
     """A hand pose in the root frame with its 6-D residual covariance, or a miss (``ok`` false).
 
     ``has_alternative``: the image also allows ``alt_position`` / ``alt_rotation`` (a single marker's
-    IPPE ambiguity); the estimator keeps whichever its prediction explains better.
+    IPPE ambiguity); the estimator keeps whichever its prediction explains better. ``noise_sigmas``: Table
+    4.3's standard deviations when ``covariance`` is that model's at the measured rotation (the geometric
+    sensor; the estimator re-evaluates it at its predicted angle), zeros when it stands as given.
     """
 
     run_id: str
@@ -239,6 +241,7 @@ class HandObservation(Message):
     has_alternative: bool = False
     alt_position: Array = field(default_factory=lambda: np.zeros(3))
     alt_rotation: Array = field(default_factory=lambda: np.eye(3))
+    noise_sigmas: Array = field(default_factory=lambda: np.zeros(3))
     SPECS: ClassVar[dict[str, Spec]] = {
         "run_id": _RUN,
         "seq": _SEQ,
@@ -253,11 +256,22 @@ class HandObservation(Message):
         "has_alternative": Spec("bool"),
         "alt_position": Spec("array", (3,), -100.0, 100.0),
         "alt_rotation": Spec("array", (3, 3), -1.0 - 1e-6, 1.0 + 1e-6),
+        "noise_sigmas": Spec("array", (3,), 0.0, 10.0),
     }
+
+    @property
+    def declared_noise(self) -> tuple[float, float, float] | None:
+        """The observation's :attr:`common.observation.Observation.noise_sigmas`."""
+        if not np.any(self.noise_sigmas):
+            return None
+        sp, sa, sb = (float(v) for v in self.noise_sigmas)
+        return (sp, sa, sb)
 
     def validate(self) -> None:
         if self.seq < 1:
             raise MessageError("HandObservation: seq must be >= 1")
+        if np.any(self.noise_sigmas) and not np.all(self.noise_sigmas > 0):
+            raise MessageError("HandObservation: noise_sigmas must be all zero or all positive")
         if self.ok:
             for rot in (self.rotation, self.alt_rotation) if self.has_alternative else (self.rotation,):
                 if np.abs(rot.T @ rot - np.eye(3)).max() > 1e-6 or np.linalg.det(rot) < 0:

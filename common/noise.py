@@ -64,6 +64,30 @@ class GeometricNoise:
         out[..., 3:, 3:] = cov_rot
         return out
 
+    @property
+    def sigmas(self) -> tuple[float, float, float]:
+        """``(sigma_pos, sigma_axis, sigma_angle)``: what an observation declares of its noise model."""
+        return (self.sigma_pos, self.sigma_axis, self.sigma_angle)
+
+    def covariance_at(self, angle: float, axis: Array, angle_var: float = 0.0) -> Array:
+        """Covariance ``(6, 6)`` of a sample whose true rotation angle is ``angle`` (rad; a filter's prediction
+        of it, with variance ``angle_var``), about the measured ``axis`` (3,).
+
+        The axis noise turns the rotation by the *true* angle (the error is ``e rho_hat + beta (rho_hat - rho)``),
+        so its share is ``(beta sigma_axis)^2``. :meth:`covariance` has only the measured angle ``beta + e``,
+        which is correlated with the error: near the identity orientation (beta < 30 deg) its rotation NIS was
+        1.3-1.8 of 3 for Table 4.3's samples; at the true angle 2.9-3.2 (``tests/test_noise_and_metrics.py``).
+        """
+        axis = np.asarray(axis, dtype=float)
+        axis = axis / max(float(np.linalg.norm(axis)), 1e-12)
+        outer = np.outer(axis, axis)
+        cov_phi = self.sigma_angle**2 * outer + (angle**2 + angle_var) * self.sigma_axis**2 * (np.eye(3) - outer)
+        jl = left_jacobian(angle * axis)
+        out = np.zeros((6, 6))
+        out[:3, :3] = self.sigma_pos**2 * np.eye(3)
+        out[3:, 3:] = jl @ cov_phi @ jl.T + _ROT_VARIANCE_FLOOR * np.eye(3)
+        return out
+
     def pose_covariance(self, poses: Array) -> Array:
         """:meth:`covariance` for a batch of hand poses ``(N, 4, 4)`` (compiled): the planner's prediction."""
         from common import kernels

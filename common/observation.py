@@ -21,13 +21,18 @@ class Observation:
     # Other poses the same image allows (a single square marker's two-fold IPPE ambiguity), as
     # (position, rotation) pairs with the same covariance: the estimator keeps the one it predicts best.
     alternatives: tuple[tuple[Array, Array], ...] = ()
+    # Table 4.3's (sigma_pos, sigma_axis, sigma_angle) when the covariance is that model's at the *measured*
+    # rotation (the geometric sensor): its axis noise scales with the true angle, which the sensor does not
+    # know, so an estimator re-evaluates it at the angle it predicts (common.noise.GeometricNoise.covariance_at).
+    # None: the covariance stands as given.
+    noise_sigmas: tuple[float, float, float] | None = None
 
     def choose(self, index: int) -> Observation:
         """This observation (``index`` -1) or its alternative ``index``, without alternatives."""
         if index < 0:
             return replace(self, alternatives=())
         position, rotation = self.alternatives[index]
-        return Observation(position, rotation, self.covariance)
+        return Observation(position, rotation, self.covariance, noise_sigmas=self.noise_sigmas)
 
 
 @dataclass(frozen=True)

@@ -122,3 +122,14 @@ def test_hand_observation_alternative_round_trips_and_is_validated() -> None:
     data["alt_rotation"][0][0] = 1.0
     with pytest.raises(MessageError):
         HandObservation.decode(json.dumps(data).encode())
+
+
+def test_a_declared_noise_model_round_trips_and_is_validated() -> None:
+    obs = _obs(noise_sigmas=np.array([0.002, 0.08, 0.087]))
+    back = HandObservation.decode(obs.encode())
+    assert back.declared_noise == (0.002, 0.08, 0.087)
+    assert _obs().declared_noise is None  # zeros: the covariance stands as given
+    data = json.loads(obs.encode())
+    data["noise_sigmas"] = [0.002, 0.0, 0.087]
+    with pytest.raises(MessageError, match="noise_sigmas"):
+        HandObservation.decode(json.dumps(data).encode())

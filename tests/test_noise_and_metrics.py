@@ -70,3 +70,29 @@ def test_the_geometric_noise_covariance_is_consistent_at_every_rotation_angle(be
         r = np.concatenate([p - pose[:3, 3], so3_log(rot @ pose[:3, :3].T)])
         nis.append(r @ inv @ r)
     assert 5.7 < np.mean(nis) < 6.3  # chi-square(6): mean 6, standard error of 4000 draws 0.055
+
+
+@pytest.mark.parametrize("beta_deg", [1.0, 3.0, 10.0, 60.0])
+def test_the_covariance_at_the_true_angle_about_the_measured_axis_is_consistent(beta_deg: float) -> None:
+    # What the estimator uses (the angle it predicts, the axis it measures): consistent over poses near the
+    # identity orientation too, where the sensor's covariance at the measured rotation is not.
+    from common import kernels
+    from common.rotations import so3_exp, so3_log
+
+    noise, rng = GeometricNoise(), np.random.default_rng(22)
+    nis_at_truth, nis_measured = [], []
+    for _ in range(3000):
+        axis = rng.normal(size=3)
+        axis /= np.linalg.norm(axis)
+        pose = np.eye(4)
+        pose[:3, :3] = so3_exp(np.radians(beta_deg) * axis)
+        p, rot = noise.sample(pose, rng)
+        r = np.concatenate([p - pose[:3, 3], so3_log(rot @ pose[:3, :3].T)])
+        phi = kernels.rotation_vector(np.ascontiguousarray(rot))
+        measured_axis = phi / np.linalg.norm(phi)
+        cov = noise.covariance_at(np.radians(beta_deg), measured_axis if measured_axis @ axis >= 0 else -measured_axis)
+        nis_at_truth.append(r @ np.linalg.solve(cov, r))
+        nis_measured.append(r @ np.linalg.solve(noise.covariance(rot), r))
+    assert 5.75 < np.mean(nis_at_truth) < 6.25, np.mean(nis_at_truth)  # chi-square(6): standard error 0.063
+    if beta_deg <= 3.0:  # the sensor alone overstates the axis noise's share there
+        assert np.mean(nis_measured) < 5.5

@@ -214,3 +214,23 @@ def test_the_ramp_filter_learns_a_drift_rate() -> None:
         ramp.step(s.q, s.obs)
     rate = np.radians(0.05)
     assert np.median(np.abs(ramp.v - rate)) < 0.2 * rate
+
+
+def test_the_smoother_takes_table_4_3_at_its_predicted_angle_and_the_thesis_ekf_as_given() -> None:
+    from components.estimator.core import at_predicted_angle
+
+    start, samples = _stream(35, 3)
+    s = samples[0]
+    assert s.obs.noise_sigmas == GeometricNoise().sigmas  # the geometric sensor declares its model
+    p0 = initial_covariance(start.widths)
+    resolved = at_predicted_angle(start.robot, start.x0, p0, s.q, s.obs)
+    assert resolved.noise_sigmas is None and not np.allclose(resolved.covariance, s.obs.covariance)
+    np.testing.assert_array_equal(resolved.covariance[:3, :3], s.obs.covariance[:3, :3])
+    plain = Observation(s.obs.position, s.obs.rotation, s.obs.covariance)
+    assert at_predicted_angle(start.robot, start.x0, p0, s.q, plain) is plain
+    smoother, thesis = _estimator(start), _estimator(start, estimator="ekf")
+    smoother.step(s.q, s.obs)
+    thesis.step(s.q, s.obs)
+    # The sample as recorded (and journalled) holds the covariance the update used.
+    np.testing.assert_array_equal(smoother.samples[0].obs.covariance, resolved.covariance)
+    np.testing.assert_array_equal(thesis.samples[0].obs.covariance, s.obs.covariance)

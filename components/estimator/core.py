@@ -136,6 +136,35 @@ def predicted_measurement(model: Chain, x: Array, q: Array) -> tuple[Array, Arra
     return pose[0], jac[0]
 
 
+def at_predicted_angle(model: Chain, x: Array, p: Array, q: Array, obs: Observation) -> Observation:
+    """``obs`` with its declared Table 4.3 covariance re-evaluated at the rotation angle the state ``x``
+    (covariance ``p``) predicts at joints ``q`` (about the measured axis, turned to the predicted one's sense);
+    an observation that declares no noise model as it is. The axis noise's share is the expectation of
+    ``(beta sigma_axis)^2`` over the prediction: ``(beta_hat^2 + var(beta_hat)) sigma_axis^2``.
+
+    The sensor evaluates the model at the rotation it measured, whose angle is off by the angle noise
+    itself; near the identity orientation that understates the axis noise's share by up to half (a rotation
+    NIS of 1.3 of 3 where the true angle is below 30 deg). The prediction is independent of this sample's
+    noise, and the samples of a run keep the covariance it gave (the journal holds it).
+    """
+    if obs.noise_sigmas is None:
+        return obs
+    from common.noise import GeometricNoise
+
+    poses, jac = kernels.pose_jacobian_batch(np.asarray(q, dtype=float)[None], x, model.base, model.tool)
+    angle, axis_predicted = angle_axis_from_matrix(poses[0][:3, :3])
+    j_rot = jac[0][3:]
+    angle_var = float(np.trace(j_rot @ p @ j_rot.T)) / 3.0  # the predicted orientation's variance per axis
+    # The measured axis from the log, exact at any angle: angle_axis_from_matrix calls it arbitrary below a
+    # sine of 1e-3, and at a measured angle near zero a wrong axis takes the angle noise for axis noise.
+    phi = kernels.rotation_vector(np.ascontiguousarray(obs.rotation, dtype=float))
+    norm = float(np.linalg.norm(phi))
+    axis = phi / norm if norm > 1e-12 else axis_predicted
+    axis = axis if float(axis @ axis_predicted) >= 0.0 else -axis
+    cov = GeometricNoise(*obs.noise_sigmas).covariance_at(float(angle), axis, angle_var)
+    return dataclass_replace(obs, covariance=cov, noise_sigmas=None)
+
+
 class EKF:
     """The filter; ``x`` and ``P`` are public so the planner can read them and checkpoints can store them."""
 

@@ -365,7 +365,10 @@ class EstimatorService:
         if obs.seq != self.last_seq + 1:
             return None, f"observation for sample {obs.seq} while waiting for {self.last_seq + 1}"
         alternatives = ((obs.alt_position, obs.alt_rotation),) if obs.ok and obs.has_alternative else ()
-        given = Sample(obs.q.copy(), Observation(obs.position, obs.rotation, obs.covariance, alternatives))
+        given = Sample(
+            obs.q.copy(),
+            Observation(obs.position, obs.rotation, obs.covariance, alternatives, noise_sigmas=obs.declared_noise),
+        )
         accepted, reason, sample = self._apply(obs.seq, given, None if obs.ok else f"miss: {obs.reason}")
         status = self.online.statuses[-1]
         line = runfile.sample_to_json(sample, accepted, reason, compact=True, status=status, given=given.obs)

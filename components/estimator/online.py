@@ -37,7 +37,7 @@ from common.observation import Observation, Sample, Status
 from common.robots import Chain
 from common.runfile import decode_array, encode_array, status_from_reason
 from components.estimator import detector
-from components.estimator.core import EKF, EKFConfig
+from components.estimator.core import EKF, EKFConfig, at_predicted_angle
 from components.estimator.drift import WATCH_RATES, DriftBank
 from components.estimator.refine import RefineResult, refine
 
@@ -167,7 +167,8 @@ class OnlineEstimator:
 
     def step(self, q: Array, obs: Observation) -> StepResult:
         """Predict, update (with the IPPE alternative the filter predicts best), then detect and re-solve."""
-        if self.smoother:
+        if self.smoother:  # the thesis EKF keeps the sensor's covariance, as the thesis does
+            obs = at_predicted_angle(self.ekf.model, self.ekf.x, self.ekf.P, q, obs)
             self.window.snapshots.append((len(self.samples), self.ekf.x.copy(), self.ekf.P.copy()))
         result = self._bank_step(q, obs) if self.bank is not None else self.ekf.step(q, obs)
         sample = Sample(np.array(q, dtype=float), obs.choose(result.alternative))

@@ -50,4 +50,6 @@ class GeometricSimulator:
         position, rotation = self.noise.sample(self.true_pose(q, seq), self.rng if rng is None else rng)
         pose = np.eye(4)
         pose[:3, :3] = rotation
-        return Observation(position, rotation, self.noise.pose_covariance(pose[None])[0])
+        return Observation(
+            position, rotation, self.noise.pose_covariance(pose[None])[0], noise_sigmas=self.noise.sigmas
+        )

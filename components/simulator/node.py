@@ -134,6 +134,7 @@ class SimulatorService:
             "geometric",
             "",
             time.time(),
+            noise_sigmas=np.array(obs.noise_sigmas or (0.0, 0.0, 0.0)),
         )
         self.last_outputs = (self.state().encode(), observation.encode())
         return self.last_outputs, ""
