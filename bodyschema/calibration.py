@@ -16,7 +16,7 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import NDArray
 
-from bodyschema.visibility import cause_of, miss_cause
+from bodyschema.visibility import CAUSES, cause_of, miss_cause
 from common import metrics, robots, run_start
 from common.changes import Change, changed_model
 from common.detection import stored_detection
@@ -25,6 +25,7 @@ from common.observation import Observation, Sample
 from common.priors import PriorKind, initial_covariance, nominal_covariance
 from common.rotations import so3_exp
 from common.run_start import RunStart
+from common.stereo import StereoNoise
 from common.truth import RunTruth, Wear, draw_truth, run_wear
 from components.estimator.core import EKF, EKFConfig
 from components.estimator.online import OnlineEstimator
@@ -77,6 +78,7 @@ class RunConfig:
     visibility: Visibility = "detection"
     wear: bool = True
     wear_seed: int | None = None
+    eyes: str = "right"  # graphical: right, left (mono, the thesis's) or both (stereo: the joint PnP)
     wear_mm: float = 2.0
     wear_deg: float = 1.0
     # The true arm changes from sample ``change.at`` on (common.changes); repetition ``rep`` of an experiment
@@ -90,6 +92,10 @@ class RunConfig:
             raise ValueError("the graphical setting's truth is the rendered URDF arm: use robot 'urdf'")
         if self.noise_use not in NOISE_USES:
             raise ValueError(f"noise_use must be one of {NOISE_USES}, not {self.noise_use!r}")
+        if self.eyes not in ("right", "left", "both"):
+            raise ValueError(f"eyes must be right, left or both, not {self.eyes!r}")
+        if self.eyes != "right" and self.setting != "graphical":
+            raise ValueError("eyes other than the right one need the graphical setting")
         if self.visibility not in ("detection", "geometry"):
             raise ValueError(f"visibility must be 'detection' or 'geometry', not {self.visibility!r}")
         if not 0.0 < self.occlusion_length <= 10.0:
@@ -224,12 +230,12 @@ class GeometricSensor:
 
 
 @lru_cache(maxsize=2)
-def _graphical_simulator(wear: Wear | None) -> Any:
-    """One scene per process and wear (SAPIEN's warm-up, ~5-10 s, is paid once a process; a scene for
+def _graphical_simulator(wear: Wear | None, eyes: str = "right") -> Any:
+    """One scene per process, wear and eyes (SAPIEN's warm-up, ~5-10 s, is paid once a process; a scene for
     another wear ~0.1 s, so each repetition's arm gets its own)."""
     from components.simulator.graphical import GraphicalConfig, GraphicalSimulator
 
-    return GraphicalSimulator(GraphicalConfig(wear=wear))
+    return GraphicalSimulator(GraphicalConfig(eye=eyes, wear=wear))
 
 
 class GraphicalSensor:
@@ -242,21 +248,28 @@ class GraphicalSensor:
     def __init__(
         self, config: RunConfig, robot: robots.RobotDescription, wear: Wear | None, change: Change | None = None
     ) -> None:
-        from common.gaze import neutral_eye_position
+        from common.gaze import rest_eyes
         from components.vision.core import MarkerDetector
 
         # The robot's side (fixation, predictions) sees only its description; the renderer holds the truth.
         self.config, self.robot, self.change = config, robot, change
         self.wear = wear
-        self.sim = _graphical_simulator(wear)
+        self.sim = _graphical_simulator(wear, config.eyes)
         self.layout = self.sim.layout
         self.detector = MarkerDetector(self.layout.length)
-        self.eye = neutral_eye_position(self.sim.config.eye, self.sim.gaze.head)
+        self.eye, left_eye = rest_eyes(config.eyes, self.sim.gaze.head)
         markers = tuple(self.layout.markers.values())
         constant = self.config.noise_use != "full"
         detection = stored_detection() if config.visibility == "detection" else None
         self.noise = PredictedMarkerNoise(
-            self.config.marker_noise, self.eye, markers, constant=constant, detection=detection
+            self.config.marker_noise,
+            self.eye,
+            markers,
+            constant=constant,
+            detection=detection,
+            left_eye=left_eye,
+            stereo=StereoNoise() if left_eye is not None else None,
+            marker_length=self.layout.length,
         )
         self.p_nominal = nominal_covariance(robot.n_joints)
         self.detection = detection
@@ -279,17 +292,18 @@ class GraphicalSensor:
 
     def measure(self, q: Array, ekf: EKF, k: int) -> tuple[Observation | None, str, dict[str, float]]:
         from components.simulator.graphical import rendered_arm
-        from components.vision.core import estimate_hand
+        from components.vision.core import estimate_hand_views
 
         t0 = time.perf_counter()
         fixation = fixation_point(self.robot, ekf.x, ekf.P, q)
         frame = self.sim.capture(q, fixation, rendered_arm(self.change, k, self.wear))
         t1 = time.perf_counter()
-        markers = self.detector.detect(frame.pixels, frame.intrinsics)
-        est = estimate_hand(markers, frame.t_root_cam, self.layout, self.config.marker_noise)
+        views = [(self.detector.detect(v.pixels, v.intrinsics), v.t_root_cam) for v in frame.views]
+        est = estimate_hand_views(views, frame.intrinsics, self.layout, self.config.marker_noise, StereoNoise())
         timing = {"render_ms": (t1 - t0) * 1e3, "detect_ms": (time.perf_counter() - t1) * 1e3}
         if isinstance(est, str):
-            return None, f"{est} (truth: {miss_cause(frame, self.layout)})", timing
+            cause = min((miss_cause(v, self.layout) for v in frame.views), key=CAUSES.index)
+            return None, f"{est} (truth: {cause})", timing
         cov = est.covariance
         if self.config.noise_use == "naive-ekf":
             cov = self.config.marker_noise.covariance(*NAIVE_REFERENCE)

@@ -220,6 +220,12 @@ def add_wear_arguments(p: argparse.ArgumentParser) -> None:
         "--wear-mm", type=float, default=2.0, help=f"joint-origin error per axis, up to +-mm (<= {MAX_WEAR_MM:g})"
     )
     p.add_argument("--wear-deg", type=float, default=1.0, help=f"... and +-deg (<= {MAX_WEAR_DEG:g})")
+    p.add_argument(
+        "--eyes",
+        choices=("right", "left", "both"),
+        default="right",
+        help="graphical: which eyes see the hand (right: the thesis's mono; both: stereo, the joint PnP)",
+    )
 
 
 def _configs(args: argparse.Namespace, method: str) -> tuple[RunConfig, PlannerConfig]:
@@ -249,6 +255,7 @@ def _configs(args: argparse.Namespace, method: str) -> tuple[RunConfig, PlannerC
             wear_seed=args.wear_seed,
             wear_mm=args.wear_mm,
             wear_deg=args.wear_deg,
+            eyes=args.eyes,
             noise_use=args.noise_use,
             samples=args.samples,
             seed=args.seed,
@@ -484,6 +491,10 @@ def cmd_up(args: argparse.Namespace) -> int:
         overrides["BODYSCHEMA_SEED"] = str(args.seed)
     if args.estimator is not None:
         overrides["BODYSCHEMA_ESTIMATOR"] = args.estimator  # read by the estimator alone
+    if args.eyes != "right":
+        if args.setting != "graphical":
+            raise CliError("--eyes needs --setting graphical")
+        overrides["BODYSCHEMA_EYES"] = args.eyes  # the simulator renders them, the vision fuses, the planner predicts
     if args.setting is not None:
         overrides["BODYSCHEMA_SETTING"] = args.setting
         if args.setting == "graphical":

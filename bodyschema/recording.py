@@ -247,12 +247,14 @@ def replay(rec: Recording, component: str, settings: dict[str, Any], publish: An
                     publish(keys.joint_state, outs[0])
                     publish(out_key, outs[1])
         recorded = first_by_seq(_by_key(rec, out_key), out_cls)
-        if graphical:  # the camera pose, and the pixels as a fraction of full scale
+        if graphical:  # every eye's camera pose, and the pixels as a fraction of full scale
             diff = [
                 max(
-                    np.abs(produced[s].camera_pose - r.camera_pose).max(),
-                    np.abs(produced[s].pixels.astype(int) - r.pixels.astype(int)).max() / 255.0,
+                    max(np.abs(pose_a - pose_b).max(), np.abs(pix_a.astype(int) - pix_b.astype(int)).max() / 255.0)
+                    for (_, pose_a, pix_a), (_, pose_b, pix_b) in zip(produced[s].views(), r.views(), strict=True)
                 )
+                if len(produced[s].views()) == len(r.views())
+                else 1.0
                 for s, r in recorded.items()
                 if s in produced
             ]

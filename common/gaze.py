@@ -94,9 +94,12 @@ class GazeController:
         self.head = head or HeadKinematics()
         self.eye_range = eye_range
 
-    def fixate(self, point: Array, eye: str = "right") -> Gaze:
-        """The gaze that looks at ``point`` (root frame, metres) with ``eye``."""
+    def fixate(self, point: Array, eye: str = "right", neck: Array | None = None) -> Gaze:
+        """The gaze that looks at ``point`` (root frame, metres) with ``eye``; with ``neck`` given (the other
+        eye's solution: both eyes sit in one head) only the eye turns."""
         point = np.asarray(point, dtype=float)
+        if neck is not None:
+            return self._eye_turn(point, eye, np.asarray(neck, dtype=float))
         lo, hi = self.head.lower[[0, 2]], self.head.upper[[0, 2]]
 
         def residual(v: Array) -> Array:
@@ -109,7 +112,15 @@ class GazeController:
         # whatever was looked at before (a restarted or replayed simulator renders identical frames).
         start = np.clip(np.zeros(2), lo, hi)
         sol = least_squares(residual, start, bounds=(lo, hi), xtol=1e-10, ftol=1e-10, max_nfev=50)
-        neck = np.array([sol.x[0], 0.0, sol.x[1]])
+        return self._eye_turn(point, eye, np.array([sol.x[0], 0.0, sol.x[1]]))
+
+    def fixate_both(self, point: Array) -> tuple[Gaze, Gaze]:
+        """The right eye's gaze at ``point`` and the left eye's from the same head (vergence on the point)."""
+        right = self.fixate(point, "right")
+        return right, self.fixate(point, "left", neck=right.neck)
+
+    def _eye_turn(self, point: Array, eye: str, neck: Array) -> Gaze:
+        """With the head posed by ``neck``, the eye turns towards ``point`` as far as its range allows."""
         t_head = self.head.head_pose(neck)
         rot = t_head[:3, :3]
         eye_pos = eye_in_root(t_head, eye)
@@ -134,3 +145,14 @@ class GazeController:
 def neutral_eye_position(eye: str = "right", head: HeadKinematics | None = None) -> Array:
     """The eye centre with the neck at zero: the planner's fixed viewpoint for predicting the noise."""
     return eye_in_root((head or HeadKinematics()).head_pose(np.zeros(3)), eye)
+
+
+def rest_eyes(eyes: str, head: HeadKinematics | None = None) -> tuple[Array, Array | None]:
+    """The eyes at rest an ``eyes`` setting predicts from: the only eye (or the right one of both), and the
+    left one when both see."""
+    if eyes not in ("right", "left", "both"):
+        raise ValueError(f"eyes must be right, left or both, not {eyes!r}")
+    head = head or HeadKinematics()
+    if eyes == "both":
+        return neutral_eye_position("right", head), neutral_eye_position("left", head)
+    return neutral_eye_position(eyes, head), None

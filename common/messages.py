@@ -25,7 +25,7 @@ from common.observation import STATUSES
 
 Array = NDArray[np.float64]
 SCHEMA_VERSION = 4  # 2: JointTarget.fixation, History.qs, HandObservation alternatives; 3: Estimate status,
-# process noise and detected changes, History statuses; 4: HandObservation.noise_sigmas
+# process noise and detected changes, History statuses; 4: HandObservation.noise_sigmas, CameraFrame eyes
 MAX_JSON_BYTES = 1 << 20
 MAX_FRAME_BYTES = 32 << 20
 MAX_SEQ = 10**9
@@ -386,7 +386,12 @@ class History(Message):
 
 @dataclass(frozen=True, eq=False)
 class CameraFrame:
-    """Simulator -> vision: an RGB image with the camera pose (root frame) and pinhole intrinsics."""
+    """Simulator -> vision: an RGB image with the camera pose (root frame) and pinhole intrinsics.
+
+    ``eye`` says which eye took it; ``both``: ``pixels`` / ``camera_pose`` are the right eye's and
+    ``left_pixels`` / ``left_pose`` the left eye's, taken at the same instant (the body after the header
+    holds the right image, then the left).
+    """
 
     run_id: str
     seq: int
@@ -395,6 +400,21 @@ class CameraFrame:
     intrinsics: Array  # fx, fy, cx, cy in pixels
     pixels: NDArray[np.uint8]  # (height, width, 3)
     stamp: float
+    eye: str = "right"
+    left_pose: Array = field(default_factory=lambda: np.eye(4))
+    left_pixels: NDArray[np.uint8] | None = None
+
+    def __post_init__(self) -> None:
+        if (self.eye == "both") != (self.left_pixels is not None):
+            raise MessageError("CameraFrame: a left image exactly when both eyes took the frame")
+        if self.left_pixels is not None and self.left_pixels.shape != self.pixels.shape:
+            raise MessageError("CameraFrame: the two eyes' images differ in size")
+
+    def views(self) -> list[tuple[str, Array, NDArray[np.uint8]]]:
+        """``(eye, camera pose, pixels)`` of each image, the right first."""
+        if self.left_pixels is None:
+            return [(self.eye, self.camera_pose, self.pixels)]
+        return [("right", self.camera_pose, self.pixels), ("left", self.left_pose, self.left_pixels)]
 
     _HEADER: ClassVar[dict[str, Spec]] = {
         "run_id": _RUN,
@@ -406,6 +426,8 @@ class CameraFrame:
         "height": Spec("int", lo=1, hi=8192),
         "encoding": Spec("str", choices=("rgb8",)),
         "stamp": _STAMP,
+        "eye": Spec("str", choices=("right", "left", "both")),
+        "left_pose": Spec("array", (4, 4), -100.0, 100.0),
     }
 
     def encode(self) -> bytes:
@@ -422,9 +444,14 @@ class CameraFrame:
             "height": h,
             "encoding": "rgb8",
             "stamp": self.stamp,
+            "eye": self.eye,
+            "left_pose": self.left_pose.tolist(),
         }
         head = json.dumps(header, separators=(",", ":"), allow_nan=False).encode()
-        return _FRAME_MAGIC + struct.pack(">I", len(head)) + head + np.ascontiguousarray(self.pixels).tobytes()
+        body = np.ascontiguousarray(self.pixels).tobytes()
+        if self.left_pixels is not None:
+            body += np.ascontiguousarray(self.left_pixels).tobytes()
+        return _FRAME_MAGIC + struct.pack(">I", len(head)) + head + body
 
     @classmethod
     def decode(cls, payload: bytes | bytearray | memoryview) -> CameraFrame:
@@ -443,12 +470,18 @@ class CameraFrame:
         if set(data) - {"type", "v"} != set(cls._HEADER):
             raise MessageError("CameraFrame: wrong header fields")
         v = {k: _check(k, s, data[k]) for k, s in cls._HEADER.items()}
+        shape = (v["height"], v["width"], 3)
         n_pix = v["width"] * v["height"] * 3
+        n_views = 2 if v["eye"] == "both" else 1
         body = raw[8 + n_head :]
-        if len(body) != n_pix:
-            raise MessageError(f"CameraFrame: {len(body)} pixel bytes, expected {n_pix}")
-        pixels = np.frombuffer(body, dtype=np.uint8).reshape(v["height"], v["width"], 3).copy()
-        return cls(v["run_id"], v["seq"], v["q"], v["camera_pose"], v["intrinsics"], pixels, v["stamp"])
+        if len(body) != n_views * n_pix:
+            raise MessageError(f"CameraFrame: {len(body)} pixel bytes, expected {n_views * n_pix}")
+        pixels = np.frombuffer(body[:n_pix], dtype=np.uint8).reshape(shape).copy()
+        left = np.frombuffer(body[n_pix:], dtype=np.uint8).reshape(shape).copy() if n_views == 2 else None
+        return cls(
+            v["run_id"], v["seq"], v["q"], v["camera_pose"], v["intrinsics"], pixels, v["stamp"],
+            v["eye"], v["left_pose"], left,
+        )  # fmt: skip
 
 
 MESSAGE_TYPES: dict[str, type[Message]] = {

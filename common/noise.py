@@ -18,6 +18,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from common.detection import DetectionModel, recalibrate, view_direction
 from common.rotations import angle_axis_from_matrix, left_jacobian, matrix_from_angle_axis
+from common.stereo import StereoNoise
 
 Array = NDArray[np.float64]
 
@@ -246,6 +247,13 @@ class PredictedMarkerNoise:
     # keeps the thesis's geometry. With it the planner passes the hand pose's covariance (sigma points).
     detection: DetectionModel | None = None
     recalibration: tuple[float, float] = (0.0, 1.0)  # the run's Platt correction of the detection model
+    # Both eyes: the left eye at rest (the right one is ``eye``) and the joint PnP's corner noise. A marker
+    # both eyes find gives the joint PnP's information (each eye looking at the hand), one eye alone its
+    # mono (4.4); the hand is seen when any marker is found by any eye.
+    left_eye: Array | None = None
+    stereo: StereoNoise | None = None
+    marker_length: float = 0.03
+    intrinsics: tuple[float, float, float, float] = (514.681, 514.681, 319.5, 239.5)
 
     @property
     def wants_pose_covariance(self) -> bool:
@@ -258,7 +266,13 @@ class PredictedMarkerNoise:
         lo, hi = self.elevation_deg
         return (np.abs(azimuth) <= self.max_azimuth_deg) & (elevation >= lo) & (elevation <= hi)
 
-    def _markers_seen(self, poses: Array, pose_cov: Array | None = None) -> list[tuple[Array, Array, Array]]:
+    @property
+    def eyes(self) -> tuple[Array, ...]:
+        return (self.eye,) if self.left_eye is None else (self.eye, self.left_eye)
+
+    def _markers_seen(
+        self, poses: Array, pose_cov: Array | None = None, eye_position: Array | None = None
+    ) -> list[tuple[Array, Array, Array]]:
         """Per marker: (probability it is found, r, phi at the pose itself) at the hand poses ``(N, 4, 4)``.
 
         Without a detection table: the hard thresholds (0 or 1). With one: the table's rate, averaged over
@@ -266,8 +280,9 @@ class PredictedMarkerNoise:
         root-frame rotation vector) is given: what the planner's uncertainty about where the hand will be
         does to whether it will be seen.
         """
+        at = self.eye if eye_position is None else eye_position
         eye = np.eye(4)
-        eye[:3, 3] = self.eye
+        eye[:3, 3] = at
         points = [poses] if pose_cov is None or self.detection is None else _sigma_poses(poses, pose_cov)
         in_range = [self._in_range(pts) for pts in points]  # the hand's, the same for every marker
         out = []
@@ -280,7 +295,7 @@ class PredictedMarkerNoise:
                     hit = (phik < self.max_view_angle_deg) & (rk >= self.min_distance)
                     p += np.where(hit & reachable, 1.0, 0.0)
                 else:
-                    rk, phik, psik = view_direction(self.eye, pts @ t_hand_marker)
+                    rk, phik, psik = view_direction(at, pts @ t_hand_marker)
                     # The model, within the hard gates: a hand closer than min_distance is in the face (the
                     # fit has few such views, and a planner would seek out their optimistic rates).
                     gate = reachable & (rk >= self.min_distance)
@@ -297,14 +312,17 @@ class PredictedMarkerNoise:
         if self.constant:
             return np.ones(len(poses))
         unseen = np.ones(len(poses))
-        for p, _, _ in self._markers_seen(poses, pose_cov):
-            unseen *= 1.0 - p
+        for eye in self.eyes:
+            for p, _, _ in self._markers_seen(poses, pose_cov, eye):
+                unseen *= 1.0 - p
         return 1.0 - unseen
 
     def __call__(self, poses: Array, pose_cov: Array | None = None) -> Array:
         """The predicted covariance of the observation at each pose: each marker's (4.4) information
         weighted by the probability that it is found (no information where none will be)."""
         n = len(poses)
+        if not self.constant and self.left_eye is not None and self.stereo is not None:
+            return self._stereo(poses, pose_cov)
         if not self.constant and not self.model.isotropic:
             # Each marker's full hand covariance from the eye at rest (its depth error along the line of
             # sight, the lever arm), fused by information weighted with its probability of being found.
@@ -328,3 +346,26 @@ class PredictedMarkerNoise:
             var_p = np.where(info_p > 0, 1.0 / np.maximum(info_p, 1e-300), self.unseen)
             var_r = np.where(info_r > 0, 1.0 / np.maximum(info_r, 1e-300), self.unseen)
         return pose_covariance_diagonal(var_p, var_r)
+
+    def _stereo(self, poses: Array, pose_cov: Array | None) -> Array:
+        """Both eyes: per marker, the joint PnP's information where both find it, the finding eye's mono
+        information where one does, each weighted by its probability (eyes and markers independent)."""
+        from common.stereo import corner_information, look_at
+
+        n = len(poses)
+        assert self.stereo is not None
+        cams = [look_at(e, poses[:, :3, 3]) for e in self.eyes]
+        seen = [self._markers_seen(poses, pose_cov, e) for e in self.eyes]
+        k = np.array(self.intrinsics)
+        info = np.zeros((n, 6, 6))
+        for index, t_hm in enumerate(self.markers):
+            p_r, p_l = seen[0][index][0], seen[1][index][0]
+            mono = [np.linalg.inv(self.model.hand_covariance(e, poses @ t_hm, t_hm)) for e in self.eyes]
+            joint = sum(corner_information(poses, t_hm, self.marker_length, c, k) for c in cams)
+            info += (p_r * p_l)[:, None, None] * np.asarray(joint) / self.stereo.sigma_px**2
+            info += (p_r * (1 - p_l))[:, None, None] * mono[0] + ((1 - p_r) * p_l)[:, None, None] * mono[1]
+        out = np.broadcast_to(self.unseen * np.eye(6), (n, 6, 6)).copy()
+        ok = np.trace(info, axis1=1, axis2=2) > 0
+        if ok.any():
+            out[ok] = np.linalg.inv(info[ok] + 1e-12 * np.eye(6))
+        return out

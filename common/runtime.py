@@ -47,6 +47,7 @@ COMMON_KEYS = {
     "log_level",
     "user",
     "password_file",
+    "eyes",
 }
 
 
@@ -64,6 +65,7 @@ COMMON_DEFAULTS: dict[str, Any] = {
     "log_level": "INFO",
     "user": None,
     "password_file": None,
+    "eyes": "right",  # graphical: which eyes take the picture (right, left or both); the planner predicts them
 }
 
 
@@ -87,6 +89,9 @@ def add_common_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--robot", default=None, help="robot model: thesis or urdf")
     parser.add_argument(
         "--setting", choices=("geometric", "graphical"), default=None, help="geometric noise or rendered + vision"
+    )
+    parser.add_argument(
+        "--eyes", choices=("right", "left", "both"), default=None, help="graphical: which eyes see (default right)"
     )
     parser.add_argument("--seed", type=int, default=None)
     parser.add_argument("--run-id", default=None)
@@ -135,6 +140,8 @@ def load_settings(
                 settings[key] = kind(settings[key])
             except (TypeError, ValueError):
                 raise ConfigError(f"setting {key!r} must be an integer, not {settings[key]!r}") from None
+    if settings.get("eyes", "right") not in ("right", "left", "both"):
+        raise ConfigError(f"setting 'eyes' must be right, left or both, not {settings['eyes']!r}")
     if CHANGE_KEYS & allowed:
         _check_change(settings)
     for key in ("connect", "listen"):

@@ -122,10 +122,12 @@ def test_short_graphical_calibration_learns_and_counts_misses(simulator) -> None
     assert all(r["render_ms"] > 0 for r in run.rows[1:])
 
 
+@pytest.mark.parametrize("eyes", ["right", "both"])
 def test_up_runs_a_short_graphical_calibration_over_zenoh_like_the_harness(
-    tmp_path, capsys: pytest.CaptureFixture[str]
+    tmp_path, capsys: pytest.CaptureFixture[str], eyes: str
 ) -> None:  # type: ignore[no-untyped-def]
-    """Four processes, rendering and vision in the loop; the result equals the in-process harness's."""
+    """Four processes, rendering and vision in the loop; the result equals the in-process harness's (mono
+    and with both eyes)."""
     require_sapien()
     from pathlib import Path
 
@@ -136,13 +138,13 @@ def test_up_runs_a_short_graphical_calibration_over_zenoh_like_the_harness(
 
     compose = Path(__file__).resolve().parent.parent / "compose.yaml"
     args = ["up", "--compose", str(compose), "--data-dir", str(tmp_path), "--port", str(free_port())]
-    args += ["--setting", "graphical", "--samples", "6", "--method", "al", "--timeout", "300"]
+    args += ["--setting", "graphical", "--samples", "6", "--method", "al", "--timeout", "300", "--eyes", eyes]
     args += ["--record", str(tmp_path / "run.mcap")]
     rc = cli.main(args)
     out = capsys.readouterr().out
     assert rc == 0, out
     after = float(out.split("after:  position error ")[1].split()[0])
-    run = calibrate(RunConfig(robot="urdf", setting="graphical", samples=6), PlannerConfig(method="al"), 0)
+    run = calibrate(RunConfig(robot="urdf", setting="graphical", samples=6, eyes=eyes), PlannerConfig(method="al"), 0)
     counts = out.split("samples 6, updates ")[1].replace(",", " ").split()
     assert int(counts[0]) == len([a for a in run.accepted if a])
     # The same decisions, frames and updates, measured on the same test set.

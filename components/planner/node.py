@@ -37,6 +37,7 @@ from common.runtime import (
     parse_flag,
     query_one,
 )
+from common.stereo import StereoNoise
 from components.planner.core import ACost, PlannerConfig, criterion_weights, fixation_point, plan, prediction_state
 from components.planner.occlusion import OcclusionModel
 from components.planner.outcomes import Outcomes
@@ -127,7 +128,7 @@ class PlannerService:
             if not 0.0 < length <= 10.0:
                 raise ConfigError(f"occlusion_length must be in (0, 10], not {length}")
             # Imported here: the geometric setting needs neither Pinocchio's head nor OpenCV (~100 MiB).
-            from common.gaze import neutral_eye_position
+            from common.gaze import rest_eyes
             from common.markers import icub_hand_layout
 
             layout = icub_hand_layout()
@@ -140,8 +141,19 @@ class PlannerService:
                 detection = stored_detection() if settings["visibility"] == "detection" else None
             except ValueError as exc:
                 raise ConfigError(str(exc)) from None
+            try:
+                eye, left_eye = rest_eyes(str(settings["eyes"]))
+            except ValueError as exc:
+                raise ConfigError(str(exc)) from None
             self.noise = PredictedMarkerNoise(
-                MarkerNoise(), neutral_eye_position(), markers, constant=constant, detection=detection
+                MarkerNoise(),
+                eye,
+                markers,
+                constant=constant,
+                detection=detection,
+                left_eye=left_eye,
+                stereo=StereoNoise() if left_eye is not None else None,
+                marker_length=layout.length,
             )
             self.p_nominal = nominal_covariance(self.model.n_joints)
             self.outcomes = Outcomes(

@@ -33,24 +33,34 @@ from components.simulator.scene import CameraSpec, IcubScene, JointShift
 Array = NDArray[np.float64]
 
 
+EYES = ("right", "left", "both")  # which eyes take the picture; "both": the right and the left
+
+
+def eyes_of(eyes: str) -> tuple[str, ...]:
+    """The eyes an ``eyes`` setting takes pictures with, the right first."""
+    if eyes not in EYES:
+        raise ValueError(f"eyes must be one of {list(EYES)}, not {eyes!r}")
+    return ("right", "left") if eyes == "both" else (eyes,)
+
+
 @dataclass(frozen=True)
 class GraphicalConfig:
-    """What the renderer shows: camera, which eye, optional wear of the arm, SAPIEN shader directory."""
+    """What the renderer shows: camera, which eyes, optional wear of the arm, SAPIEN shader directory."""
 
     camera: CameraSpec = field(default_factory=CameraSpec)
-    eye: str = "right"
+    eye: str = "right"  # right, left or both
     wear: Wear | None = None
     shader: str = "default"
 
     def __post_init__(self) -> None:
-        if self.eye not in ("right", "left"):
-            raise ValueError(f"eye must be 'right' or 'left', not {self.eye!r}")
+        eyes_of(self.eye)
 
 
 @dataclass(frozen=True)
-class Frame:
-    """One picture and everything known about how it was taken (the truth only for evaluation)."""
+class View:
+    """One eye's picture and how it was taken (the truth only for evaluation)."""
 
+    eye: str
     pixels: NDArray[np.uint8]
     t_root_cam: Array
     intrinsics: Array
@@ -58,6 +68,37 @@ class Frame:
     t_root_hand_true: Array
     # Per marker: (pixels shown, pixels its quad would cover if nothing hid it): for the miss causes only.
     marker_pixels: dict[int, tuple[int, int]] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Frame:
+    """The pictures of one sample, one per eye (the right first); the first view's fields by name."""
+
+    views: tuple[View, ...]
+
+    @property
+    def pixels(self) -> NDArray[np.uint8]:
+        return self.views[0].pixels
+
+    @property
+    def t_root_cam(self) -> Array:
+        return self.views[0].t_root_cam
+
+    @property
+    def intrinsics(self) -> Array:
+        return self.views[0].intrinsics
+
+    @property
+    def gaze(self) -> Gaze:
+        return self.views[0].gaze
+
+    @property
+    def t_root_hand_true(self) -> Array:
+        return self.views[0].t_root_hand_true
+
+    @property
+    def marker_pixels(self) -> dict[int, tuple[int, int]]:
+        return self.views[0].marker_pixels
 
 
 @dataclass(frozen=True)
@@ -88,13 +129,22 @@ class GraphicalSimulator:
         """
         arm = arm or RenderedArm()
         scene = self._scene(arm.shift)
-        gaze = self.gaze.fixate(fixation, self.config.eye)  # Pinocchio's head: the scene is posed once, below
+        # Pinocchio's head: the scene is posed once, below. Both eyes: the right one decides the neck, the
+        # left one verges on the same point from the same head.
+        eyes = eyes_of(self.config.eye)
+        gazes: tuple[Gaze, ...] = (
+            self.gaze.fixate_both(fixation) if len(eyes) == 2 else (self.gaze.fixate(fixation, eyes[0]),)
+        )
         # No clipping after the change's delta: DH theta = q + offset, so clip(q) + delta is the changed arm.
-        scene.set_arm(self.limits.clip(np.asarray(q, dtype=float)) + arm.joint_delta, gaze.neck, arm.mount)
-        pixels = scene.render(gaze.t_root_cam, self.config.eye)
+        scene.set_arm(self.limits.clip(np.asarray(q, dtype=float)) + arm.joint_delta, gazes[0].neck, arm.mount)
         intrinsics = self.config.camera.intrinsics
-        shown = scene.marker_pixels(gaze.t_root_cam, intrinsics, self.config.eye)
-        return Frame(pixels, gaze.t_root_cam, intrinsics, gaze, scene.observed_pose(), shown)
+        truth = scene.observed_pose()
+        views = []
+        for eye, gaze in zip(eyes, gazes, strict=True):
+            pixels = scene.render(gaze.t_root_cam, eye)
+            shown = scene.marker_pixels(gaze.t_root_cam, intrinsics, eye)
+            views.append(View(eye, pixels, gaze.t_root_cam, intrinsics, gaze, truth, shown))
+        return Frame(tuple(views))
 
     def _scene(self, shift: JointShift | None) -> IcubScene:
         """The nominal (or worn) scene, or the one with a joint origin moved (loaded once: ~0.5 s)."""

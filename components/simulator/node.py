@@ -89,7 +89,7 @@ class SimulatorService:
             self.wear = wear
             if wear is not None:
                 self.truth = truth_model(wear)  # the worn arm (same joint limits)
-            self.graphical = GraphicalSimulator(GraphicalConfig(wear=wear))  # the renderer's warm-up, once
+            self.graphical = GraphicalSimulator(GraphicalConfig(eye=settings["eyes"], wear=wear))  # warm-up once
 
     def resync(self, est: Estimate) -> None:
         """After a restart: the arm is where the last applied sample left it."""
@@ -117,9 +117,13 @@ class SimulatorService:
             from components.simulator.graphical import rendered_arm
 
             frame = self.graphical.capture(self.q, target.fixation, rendered_arm(self.change, self.seq, self.wear))
+            first, *more = frame.views
             message = CameraFrame(
-                self.run_id, self.seq, self.q, frame.t_root_cam, frame.intrinsics, frame.pixels, time.time()
-            )
+                self.run_id, self.seq, self.q, first.t_root_cam, frame.intrinsics, first.pixels, time.time(),
+                "both" if more else first.eye,
+                more[0].t_root_cam if more else np.eye(4),
+                more[0].pixels if more else None,
+            )  # fmt: skip
             self.last_outputs = (self.state().encode(), message.encode())
             return self.last_outputs, ""
         obs = self.sim.observe(self.q, run_start.noise_rng(self.seed, 0, self.seq), seq=self.seq)

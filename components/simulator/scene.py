@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
+from common.camera import CameraSpec
 from common.markers import DICTIONARY, MarkerLayout
 from common.robots import RIGHT_ARM_JOINTS
 from common.rotations import matrix_from_rpy, rpy_from_matrix, so3_exp
@@ -37,24 +38,6 @@ HAND_LINK = "r_hand"
 MESH_COLOUR = "0.78 0.78 0.80 1"
 # Axes of a SAPIEN camera (x forward, y left, z up) in OpenCV camera axes (x right, y down, z forward).
 SAPIEN_FROM_OPENCV = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])
-
-
-@dataclass(frozen=True)
-class CameraSpec:
-    """Pinhole eye camera (Table 4.2); ``cx, cy`` as SAPIEN renders a 640x480 image, in OpenCV pixels."""
-
-    width: int = 640
-    height: int = 480
-    fx: float = 514.681
-    fy: float = 514.681
-    cx: float = 319.5
-    cy: float = 239.5
-    near: float = 0.02
-    far: float = 5.0
-
-    @property
-    def intrinsics(self) -> Array:
-        return np.array([self.fx, self.fy, self.cx, self.cy])
 
 
 @dataclass(frozen=True)
@@ -171,7 +154,7 @@ class IcubScene:
     def __init__(
         self,
         layout: MarkerLayout,
-        camera: CameraSpec = CameraSpec(),
+        camera: CameraSpec | None = None,
         wear: Wear | None = None,
         shader: str = "default",
         work_dir: Path | None = None,
@@ -179,6 +162,7 @@ class IcubScene:
     ) -> None:
         import sapien
 
+        camera = camera or CameraSpec()
         self.camera_spec = camera
         self.layout = layout
         self.mount = np.eye(4)  # observed frame (and markers) in r_hand_dh_frame: moved by a tool change

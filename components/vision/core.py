@@ -3,8 +3,9 @@
 Markers of the 4x4 dictionary are detected with sub-pixel corner refinement, each marker's pose in the
 camera comes from ``solvePnP`` with the square-marker IPPE solver, and is carried into the root frame with
 the camera pose published with the image and the known marker-to-hand transform. When both markers of the
-hand are seen, their hand poses are fused by inverse-variance weighting. The covariance sent with the
-observation is the pose-dependent noise model (4.4): ``sigma^2 = a r^2 + b (phi - 45)^2`` with ``r`` the
+hand are seen, their hand poses are fused by inverse-variance weighting (with both eyes, markers seen in
+two views go through one joint PnP instead: :func:`estimate_hand_views`). The covariance sent with the
+mono observation is the pose-dependent noise model (4.4): ``sigma^2 = a r^2 + b (phi - 45)^2`` with ``r`` the
 camera-marker distance and ``phi`` the view angle (Fig. 4.4a), for the position and for the rotation.
 """
 
@@ -20,6 +21,7 @@ from numpy.typing import NDArray
 from common.markers import DICTIONARY, MarkerLayout
 from common.noise import MarkerNoise, pose_covariance_diagonal, view_geometry
 from common.rotations import so3_exp, so3_log
+from common.stereo import StereoNoise, joint_pnp
 
 Array = NDArray[np.float64]
 if cv2.aruco.DICT_4X4_50 != DICTIONARY:  # common names the dictionary without importing OpenCV
@@ -173,3 +175,43 @@ def fit_noise(r: Array, phi_deg: Array, sq_err: Array) -> tuple[float, float]:
     design = np.column_stack([np.asarray(r) ** 2, (np.asarray(phi_deg) - 45.0) ** 2])
     coef, _ = nnls(design, np.asarray(sq_err, dtype=float))
     return float(coef[0]), float(coef[1])
+
+
+def estimate_hand_views(
+    views: list[tuple[list[MarkerPose], Array]],
+    intrinsics: Array,
+    layout: MarkerLayout,
+    noise: MarkerNoise,
+    stereo: StereoNoise,
+    max_reproj_px: float = 2.0,
+) -> HandEstimate | str:
+    """The hand from the markers found in one or more views ``(markers, t_root_cam)`` (the right eye first).
+
+    Markers in two views: the joint PnP over every corner seen (common.stereo), started from each marker's
+    IPPE poses in turn and kept where the reprojection error is least (two views tell IPPE's mirrored pose
+    from the true one, so no alternative is sent). Markers in one view only: that view's mono estimate.
+    """
+    usable = [
+        [m for m in ms if m.marker_id in layout.markers and m.reprojection_px <= max_reproj_px] for ms, _ in views
+    ]
+    seen = [i for i, u in enumerate(usable) if u]
+    if len(seen) < 2:
+        i = seen[0] if seen else 0
+        return estimate_hand(views[i][0], views[i][1], layout, noise, max_reproj_px)
+    detections = [(m.corners, views[i][1], layout.markers[m.marker_id]) for i in seen for m in usable[i]]
+    starts = []
+    for i in seen:
+        for m in usable[i]:
+            for t_cam_marker in (m.t_cam_marker, m.t_cam_marker_alt):
+                if t_cam_marker is not None:
+                    starts.append(views[i][1] @ t_cam_marker @ np.linalg.inv(layout.markers[m.marker_id]))
+    best = None
+    for start in starts[:4]:
+        sol = joint_pnp(detections, intrinsics, layout.length, start)
+        if sol is not None and (best is None or sol.rms_px < best.rms_px):
+            best = sol
+    if best is None:
+        i = seen[0]
+        return estimate_hand(views[i][0], views[i][1], layout, noise, max_reproj_px)
+    cov = stereo.covariance(best.information, best.residual_var)
+    return HandEstimate(best.t_root_hand, cov, [m for i in seen for m in usable[i]])

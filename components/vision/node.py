@@ -2,7 +2,8 @@
 
 In the geometric setting the simulator publishes hand poses itself and no frame arrives; the vision
 component then only keeps its liveliness token. In the graphical setting every frame becomes exactly one
-observation of the same sample: a hand pose with the (4.4) covariance, or a miss with its reason.
+observation of the same sample: a hand pose with the (4.4) covariance (a frame of both eyes: the joint
+PnP's), or a miss with its reason.
 """
 
 from __future__ import annotations
@@ -31,7 +32,8 @@ from common.runtime import (
     open_session,
     serve_inbox,
 )
-from components.vision.core import MarkerDetector, estimate_hand
+from common.stereo import StereoNoise
+from components.vision.core import MarkerDetector, estimate_hand_views
 
 log = logging.getLogger("bodyschema.vision")
 
@@ -49,14 +51,15 @@ class VisionService:
         self.layout = icub_hand_layout()
         self.detector = MarkerDetector(self.layout.length)
         self.noise = MarkerNoise()
+        self.stereo = StereoNoise()  # the joint PnP's corner noise, for frames of both eyes
 
     def handle(self, frame: CameraFrame) -> tuple[bytes | None, str]:
         if frame.run_id != self.run_id:
             return None, f"frame of unknown run {frame.run_id!r}"
         if frame.seq < 1:
             return None, "frame with sample number 0"
-        markers = self.detector.detect(frame.pixels, frame.intrinsics)
-        est = estimate_hand(markers, frame.camera_pose, self.layout, self.noise)
+        views = [(self.detector.detect(pixels, frame.intrinsics), pose) for _, pose, pixels in frame.views()]
+        est = estimate_hand_views(views, frame.intrinsics, self.layout, self.noise, self.stereo)
         if isinstance(est, str):
             obs = HandObservation(
                 self.run_id, frame.seq, frame.q, False, np.zeros(3), np.eye(3), np.eye(6), "vision", est, time.time()
