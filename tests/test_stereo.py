@@ -21,7 +21,7 @@ def _hand(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     """A hand 0.3 m in front of the eyes (root +x), and a marker on it facing them."""
     hand = np.eye(4)
     hand[:3, :3] = so3_exp(rng.normal(0.0, 0.3, 3))
-    hand[:3, 3] = [0.3, 0.0, 0.0] + rng.normal(0.0, 0.02, 3)
+    hand[:3, 3] = np.array([0.3, 0.0, 0.0]) + rng.normal(0.0, 0.02, 3)
     t_hm = np.eye(4)
     t_hm[:3, 3] = [0.01, 0.0, 0.02]
     # the marker's normal (its z) towards the eyes: z_root = -x
