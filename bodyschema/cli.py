@@ -190,6 +190,9 @@ def build_parser() -> argparse.ArgumentParser:
     vis.add_argument("--seed", type=int, default=0)
     vis.add_argument("--out", type=Path, default=Path("results/vision"))
     vis.add_argument("--picture", type=Path, default=None, help="where the annotated example frame goes")
+    vis.add_argument(
+        "--eyes", choices=("right", "both"), default="right", help="both: stereo against mono on the same frames"
+    )
 
     flt = sub.add_parser("faults", help="kill each component and the router at random moments; print the table")
     flt.add_argument("--samples", type=int, default=50)
@@ -471,6 +474,12 @@ def cmd_vision_accuracy(args: argparse.Namespace) -> int:
 
     if not 1 <= args.frames <= 1_000_000:
         raise CliError(f"--frames must be in 1..1000000, not {args.frames}")
+    if args.eyes == "both":
+        from bodyschema import stereo_accuracy
+
+        print(stereo_accuracy.format_summary(stereo_accuracy.run(args.frames, args.out, args.seed)))
+        print(f"results in {args.out}")
+        return 0
     summary = run(args.frames, args.out, args.seed, args.picture)
     print(format_summary(summary))
     print(f"results in {args.out}")
