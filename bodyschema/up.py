@@ -306,25 +306,26 @@ class RunWatcher:
 
     def final_estimate(self, timeout: float = 5.0) -> Any:
         from common.messages import Estimate
-        from common.runtime import query_one
+        from common.runtime import query_valid
 
-        payload = query_one(self.session, self.keys.latest_estimate, timeout)
-        return None if payload is None else Estimate.decode(payload)
+        return query_valid(self.session, self.keys.latest_estimate, timeout, Estimate.decode)
 
-    def refined_x(self, timeout: float = 30.0) -> Any:
-        from common.runtime import query_one
+    def refined_x(self, n_params: int, timeout: float = 30.0) -> Any:
+        from common.runtime import query_valid
 
-        payload = query_one(self.session, self.keys.refined, timeout)
-        if payload is None:
-            return None
-        return np.asarray(json.loads(payload)["x"], dtype=float)
+        def decode(payload: bytes) -> Any:
+            x = np.asarray(json.loads(payload)["x"], dtype=float)
+            if x.shape != (n_params,) or not np.all(np.isfinite(x)):
+                raise ValueError(f"refined model: x is not a finite vector of {n_params} parameters")
+            return x
+
+        return query_valid(self.session, self.keys.refined, timeout, decode)
 
     def history(self, timeout: float = 5.0) -> Any:
         from common.messages import History
-        from common.runtime import query_one
+        from common.runtime import query_valid
 
-        payload = query_one(self.session, self.keys.history, timeout)
-        return None if payload is None else History.decode(payload)
+        return query_valid(self.session, self.keys.history, timeout, History.decode)
 
     def close(self) -> None:
         self.session.close()
@@ -424,7 +425,7 @@ def run_up(
         pos0, ori0 = metrics.pose_errors(truth, truth.x, start.x0, run_truth.q_test)  # before: the arm unchanged
         end = changed_model(truth, change, final.seq)  # after: the arm as it is at the last sample
         pos1, ori1 = metrics.pose_errors(end, end.x, final.x, run_truth.q_test)
-        x_ref = watcher.refined_x()
+        x_ref = watcher.refined_x(end.x.size)
         pos2, ori2 = (
             (float("nan"), float("nan")) if x_ref is None else metrics.pose_errors(end, end.x, x_ref, run_truth.q_test)
         )

@@ -3,7 +3,9 @@
 Each component connects as its own user (its name); tools (recorder, watcher, replay) as ``observer``.
 The router admits only users of its dictionary, and its ACL lets only the planner put joint targets, only
 the simulator put joint states, only the simulator and vision put observations, and only the estimator
-put estimates; everything else (queries, liveliness, reading) is open to every authenticated user.
+put estimates; only the estimator answer queries on ``estimator/**`` and only the simulator on
+``simulator/**``; each component alone hold its liveliness token; and no one delete. Reading, subscribing
+and querying are open to every authenticated user.
 Passwords live in files (one per user, mode 600) or the environment, never in the repository.
 """
 
@@ -21,6 +23,9 @@ USERS = ("planner", "simulator", "vision", "estimator", "observer")
 DICTIONARY = "router.dictionary"
 
 
+COMPONENTS = ("planner", "simulator", "vision", "estimator")
+
+
 def writers(keys: Keys) -> dict[str, tuple[str, ...]]:
     """Key expression -> the users allowed to put on it."""
     return {
@@ -32,33 +37,61 @@ def writers(keys: Keys) -> dict[str, tuple[str, ...]]:
     }
 
 
+def answerers(keys: Keys) -> dict[str, tuple[str, ...]]:
+    """Key expression -> the users allowed to declare queryables on it and reply: a restarted component
+    re-synchronises by querying, so whoever answers steers the run."""
+    return {f"{keys.prefix}/estimator/**": ("estimator",), f"{keys.prefix}/simulator/**": ("simulator",)}
+
+
+def token_holders(keys: Keys) -> dict[str, tuple[str, ...]]:
+    """Liveliness key -> the one user that may hold its token (a component's, by that component alone)."""
+    return {keys.alive(c): (c,) for c in COMPONENTS}
+
+
+def _exclusive(
+    rules: list[dict[str, Any]],
+    policies: list[dict[str, Any]],
+    tag: str,
+    messages: list[str],
+    table: dict[str, tuple[str, ...]],
+) -> None:
+    """Allow ``messages`` on each key of ``table`` (ingress at the router) for its users, deny them to the rest."""
+    for i, (key, allowed) in enumerate(sorted(table.items())):
+        for permission in ("allow", "deny"):
+            rule_id = f"{tag}-{i}-{permission}"
+            rules.append(
+                {
+                    "id": rule_id,
+                    "messages": messages,
+                    "flows": ["ingress"],
+                    "permission": permission,
+                    "key_exprs": [key],
+                }
+            )
+            subjects = list(allowed) if permission == "allow" else [u for u in USERS if u not in allowed]
+            policies.append({"rules": [rule_id], "subjects": subjects})
+
+
 def acl_config(keys: Keys) -> dict[str, Any]:
-    """The router's ``access_control`` section: default allow, the writers above exclusive on their keys."""
+    """The router's ``access_control`` section: default allow; the writers above exclusive on their keys, the
+    answerers on theirs (queryables and replies), each liveliness token its component's, ``delete`` no one's.
+    Reading, subscribing and querying stay open to every authenticated user (the observer tools need them)."""
     rules: list[dict[str, Any]] = []
     policies: list[dict[str, Any]] = []
     subjects = [{"id": user, "usernames": [user]} for user in USERS]
-    for i, (key, allowed) in enumerate(sorted(writers(keys).items())):
-        allow_id, deny_id = f"put-{i}-allow", f"put-{i}-deny"
-        rules.append(
-            {
-                "id": allow_id,
-                "messages": ["put", "delete"],
-                "flows": ["ingress"],
-                "permission": "allow",
-                "key_exprs": [key],
-            }
-        )
-        rules.append(
-            {
-                "id": deny_id,
-                "messages": ["put", "delete"],
-                "flows": ["ingress"],
-                "permission": "deny",
-                "key_exprs": [key],
-            }
-        )
-        policies.append({"rules": [allow_id], "subjects": list(allowed)})
-        policies.append({"rules": [deny_id], "subjects": [u for u in USERS if u not in allowed]})
+    _exclusive(rules, policies, "put", ["put"], writers(keys))
+    _exclusive(rules, policies, "answer", ["declare_queryable", "reply"], answerers(keys))
+    _exclusive(rules, policies, "token", ["liveliness_token"], token_holders(keys))
+    rules.append(
+        {
+            "id": "delete-deny",
+            "messages": ["delete"],
+            "flows": ["ingress"],
+            "permission": "deny",
+            "key_exprs": [f"{keys.prefix}/**"],
+        }
+    )
+    policies.append({"rules": ["delete-deny"], "subjects": list(USERS)})
     return {"enabled": True, "default_permission": "allow", "rules": rules, "subjects": subjects, "policies": policies}
 
 

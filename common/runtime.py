@@ -393,6 +393,24 @@ def query_one(session: Any, key: str, timeout: float) -> bytes | None:
     return None
 
 
+def query_valid(session: Any, key: str, timeout: float, decode: Callable[[bytes], Any]) -> Any:
+    """The first reply of a query that ``decode`` accepts, or None: a reply it refuses (``ValueError``, which
+    :class:`common.messages.MessageError` is) is one warning line, and the next reply is tried."""
+    try:
+        replies = list(session.get(key, timeout=timeout))
+    except Exception as exc:  # a closed session or a routing error: treat as no answer
+        log.debug("query %s failed: %s", key, exc)
+        return None
+    for reply in replies:
+        if reply.ok is None:
+            continue
+        try:
+            return decode(bytes(reply.ok.payload.to_bytes()))
+        except (ValueError, KeyError, TypeError) as exc:
+            log.warning("ignoring a reply on %s: %s", key, str(exc).splitlines()[0] if str(exc) else type(exc).__name__)
+    return None
+
+
 def retry(fn: Callable[[], Any], attempts: int, wait: float, shutdown: Shutdown) -> Any:
     """Call ``fn`` until it returns non-None, at most ``attempts`` times, ``wait`` seconds apart."""
     for _ in range(attempts):

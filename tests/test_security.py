@@ -119,3 +119,69 @@ def test_missing_password_file_is_one_line(tmp_path: Path) -> None:
         check=False,
     )
     assert done.returncode == 2 and done.stderr.count("\n") == 1 and "cannot read a password" in done.stderr
+
+
+def test_only_the_owner_answers_queries_holds_its_token_and_no_one_deletes(tmp_path: Path) -> None:
+    """Every other user's forged queryable, token and delete, through the router configuration compose deploys."""
+    creds = tmp_path / "secrets"
+    access.make_credentials(creds)
+    port = free_port()
+    stack = Stack([], tmp_path / "logs")
+    stack.start_router(f"tcp/127.0.0.1:{port}", creds)
+    keys = Keys()
+    sessions = {user: _session(port, user, creds) for user in access.USERS}
+    try:
+        table: dict[tuple[str, str], str] = {}
+        for key, owner in ((keys.latest_estimate, "estimator"), (keys.current_state, "simulator")):
+            for user, s in sessions.items():
+                answer = b"genuine" if user == owner else f"forged by {user}".encode()
+                s.declare_queryable(key, lambda q, key=key, answer=answer: q.reply(key, answer))
+            answers: list[bytes] = []
+            deadline = time.monotonic() + 20
+            while b"genuine" not in answers and time.monotonic() < deadline:  # the owner's queryable is routed
+                answers = [r.ok.payload.to_bytes() for r in sessions["observer"].get(key, timeout=1.0) if r.ok]
+            assert b"genuine" in answers
+            for _ in range(20):  # every reply of 20 queries: the owner's alone
+                for r in sessions["observer"].get(key, timeout=1.0):
+                    assert r.ok is not None and r.ok.payload.to_bytes() == b"genuine"
+            for user in access.USERS:
+                table[(user, key)] = "allowed" if user == owner else "refused"
+        # A component's liveliness token is that component's alone.
+        tokens = {user: sessions[user].liveliness().declare_token(keys.alive("estimator")) for user in access.USERS}
+        seen: set[str] = set()
+        deadline = time.monotonic() + 10
+        while not seen and time.monotonic() < deadline:
+            seen = {
+                str(r.ok.key_expr) for r in sessions["observer"].liveliness().get(keys.alive_all, timeout=1.0) if r.ok
+            }
+        assert seen == {keys.alive("estimator")}
+        tokens.pop("estimator").undeclare()  # the others' tokens stay declared: none of them may stand in
+        deadline = time.monotonic() + 10
+        while seen and time.monotonic() < deadline:
+            seen = {
+                str(r.ok.key_expr) for r in sessions["observer"].liveliness().get(keys.alive_all, timeout=1.0) if r.ok
+            }
+        assert seen == set(), "a token of another user stood in for the estimator's"
+        # No one deletes: not even a key's own writer.
+        deletes: list[str] = []
+        sessions["observer"].declare_subscriber(keys.estimate, lambda s: deletes.append(str(s.kind)))
+        writer = _session(port, "estimator", creds)
+        writer.put(keys.estimate, b"x")  # the writer's put arrives (the subscriber is routed) ...
+        deadline = time.monotonic() + 10
+        while not deletes and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert deletes == ["SampleKind.PUT"]
+        writer.delete(keys.estimate)
+        writer.put(keys.estimate, b"y")  # ... and after the refused delete, the next put arrives, the delete never
+        deadline = time.monotonic() + 10
+        while len(deletes) < 2 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert deletes == ["SampleKind.PUT", "SampleKind.PUT"]
+        writer.close()
+        print("\nACL (user x key, declare_queryable / reply):")
+        for (user, key), verdict in sorted(table.items()):
+            print(f"  {user:10s} {key:32s} {verdict}")
+    finally:
+        for s in sessions.values():
+            s.close()
+        stack.stop_all()

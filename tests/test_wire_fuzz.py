@@ -169,3 +169,31 @@ def test_garbage_estimates_make_the_planner_send_nothing() -> None:
             t.undeclare()
         session.close()
         router.close()
+
+
+def test_a_query_skips_garbage_replies_for_a_valid_one() -> None:
+    """What the watcher of ``up`` and the tools use: a garbage answer is a warning line, not the end."""
+    from common.runtime import query_valid
+
+    port = free_port()
+    router = open_router(port)
+    try:
+        endpoint = [f"tcp/127.0.0.1:{port}"]
+        bad, good, asker = (zenoh.open(zenoh_config("client", endpoint, [])) for _ in range(3))
+        key = "test/fuzz/latest"
+        valid = Estimate("r", 3, np.zeros(7), np.zeros(28), np.eye(28), 3, 0, True, "", 1.0).encode()
+        bad.declare_queryable(key, lambda q: q.reply(key, b'{"type": "Estimate", "v": 4}'))
+        deadline = time.monotonic() + 20
+        while query_one(asker, key, 1.0) is None and time.monotonic() < deadline:
+            pass  # until the garbage answer is routed
+        assert query_one(asker, key, 1.0) is not None
+        assert query_valid(asker, key, 1.0, Estimate.decode) is None  # garbage alone: no answer, no crash
+        good.declare_queryable(key, lambda q: q.reply(key, valid))
+        got = None
+        while got is None and time.monotonic() < deadline + 20:
+            got = query_valid(asker, key, 1.0, Estimate.decode)
+        assert got is not None and got.seq == 3
+        for s in (bad, good, asker):
+            s.close()
+    finally:
+        router.close()
