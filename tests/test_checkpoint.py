@@ -69,16 +69,7 @@ def test_every_state_write_follows_an_fsync_of_the_journal(tmp_path: Path, monke
     # After a power loss the state must not claim journal lines the disk never got: each state write is
     # preceded by a synchronous fsync of the journal, whatever the background thread has done.
     from components.estimator import node
-
-    events: list[str] = []
-    real_fsync, real_write = node.os.fsync, node.atomic_write
-    monkeypatch.setattr(node.os, "fsync", lambda fd: (events.append("fsync"), real_fsync(fd))[1])
-
-    def write(path: Path, data: bytes, fsync: bool = True) -> None:
-        events.append("journal-rewrite" if path.suffix == ".jsonl" else "state")
-        real_write(path, data, fsync=fsync)
-
-    monkeypatch.setattr(node, "atomic_write", write)
+    from components.estimator.durable import DiskModel
 
     class Idle:  # the background fsync thread never gets to run: only the synchronous fsyncs count
         def __init__(self, *args: object, **kwargs: object) -> None:
@@ -89,17 +80,19 @@ def test_every_state_write_follows_an_fsync_of_the_journal(tmp_path: Path, monke
 
     monkeypatch.setattr(node.threading, "Thread", Idle)
     settings = {**DEFAULTS, "run_id": "ck", "samples": 10, "state_every": 4}
-    service = EstimatorService(settings, tmp_path / "estimator-ck.json")
+    disk = DiskModel()
+    path = tmp_path / "estimator-ck.json"
+    service = EstimatorService(settings, path, disk)
     service.defer_persist = True
-    events.clear()
+    journal = path.with_suffix(".samples.jsonl")
     for obs in _observations(9):
         service.handle(obs)
         service.persist()
-        if obs.seq % 4 == 0:
-            # the state of this sample was written, and the last thing before it was an fsync
-            states = [i for i, e in enumerate(events) if e == "state"]
-            assert states and events[states[-1] - 1] == "fsync"
-    assert events.count("state") == 2  # samples 4 and 8
+        if obs.seq % 4 == 0:  # the state of this sample was written: durable, and so are the lines it covers
+            assert disk.durable[path] == path.read_bytes()
+            assert disk.durable.get(journal, b"").count(b"\n") == obs.seq
+        else:  # between state writes the background fsync (idle here) is all the journal gets
+            assert disk.durable.get(journal, b"").count(b"\n") == obs.seq - obs.seq % 4
 
 
 def test_a_resume_reapplies_the_journal_with_the_observations_as_they_came(tmp_path: Path) -> None:

@@ -11,7 +11,6 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import os
 import queue
 import threading
 import time
@@ -33,13 +32,13 @@ from common.runtime import (
     RateLimitedLog,
     Shutdown,
     add_common_arguments,
-    atomic_write,
     component_main,
     liveliness,
     open_session,
     serve_inbox,
 )
 from components.estimator.core import ESTIMATORS, EKFConfig
+from components.estimator.durable import Disk
 from components.estimator.online import OnlineEstimator
 from components.estimator.refine import RefineResult
 
@@ -73,7 +72,8 @@ ALLOWED = COMMON_KEYS | {
 class EstimatorService:
     """Sequencing, de-duplication and checkpointing around the EKF core; no Zenoh in here."""
 
-    def __init__(self, settings: dict[str, Any], state_path: Path | None) -> None:
+    def __init__(self, settings: dict[str, Any], state_path: Path | None, disk: Disk | None = None) -> None:
+        self.disk = disk or Disk()  # the order of its writes and fsyncs is what survives a power loss
         self.run_id = str(settings["run_id"])
         start = run_start.draw_start(str(settings["robot"]), int(settings["seed"]), 0, setting=str(settings["setting"]))
         try:
@@ -109,6 +109,7 @@ class EstimatorService:
         # The shell publishes each estimate before persisting its state (see persist); calls without it
         # (replay, tests) persist inside handle.
         self.defer_persist = False
+        self.background_fsync = True  # deferred: the journal's fsync in a thread (False: at once, in order)
         self._unsynced = False
         try:
             self.state_every = int(settings["state_every"])
@@ -116,7 +117,6 @@ class EstimatorService:
             raise ConfigError(f"state_every must be an integer, not {str(settings['state_every'])[:40]!r}") from None
         if not 1 <= self.state_every <= 10_000:
             raise ConfigError(f"state_every must be in 1..10000, not {self.state_every}")
-        self._journal: Any = None
         self._fsync_wanted = threading.Event()
         self._fsync_thread: threading.Thread | None = None
         if state_path is not None and state_path.exists():
@@ -126,7 +126,7 @@ class EstimatorService:
             journal = self.journal_path
             if journal is not None and journal.exists():
                 log.warning("removing %s: a journal without its state file", journal)
-                journal.unlink()
+                self.disk.remove(journal)
             self._checkpoint()
         self.latest = self._estimate().encode()
 
@@ -187,7 +187,7 @@ class EstimatorService:
                     sample = Sample(sample.q, runfile.input_observation(line) or sample.obs)
                     self._apply(self.last_seq + 1, sample, reason if status is Status.MISS else None)
                 lines.extend(tail)
-            atomic_write(journal, "".join(json.dumps(line) + "\n" for line in lines).encode())
+            self.disk.replace(journal, "".join(json.dumps(line) + "\n" for line in lines).encode())
             if tail:
                 self._checkpoint()
         except (OSError, ValueError, KeyError, TypeError) as exc:
@@ -198,10 +198,7 @@ class EstimatorService:
         """The sample's line, written (not yet fsynced) before its estimate goes out: a kill keeps it."""
         if self.journal_path is None:
             return
-        if self._journal is None or self._journal.closed:
-            self.journal_path.parent.mkdir(parents=True, exist_ok=True)
-            self._journal = open(self.journal_path, "ab", buffering=0)  # noqa: SIM115 (kept open: one write each)
-        self._journal.write((json.dumps(sample) + "\n").encode())
+        self.disk.append(self.journal_path, (json.dumps(sample) + "\n").encode())
         self._unsynced = True
 
     def persist(self) -> None:
@@ -210,7 +207,7 @@ class EstimatorService:
         samples and at the end the state file (loading re-applies the journal lines after it)."""
         if self._unsynced and self.journal_path is not None:
             self._unsynced = False
-            if self.defer_persist:
+            if self.defer_persist and self.background_fsync:
                 if self._fsync_thread is None:
                     self._fsync_thread = threading.Thread(target=self._fsync_loop, name="journal-fsync", daemon=True)
                     self._fsync_thread.start()
@@ -224,9 +221,8 @@ class EstimatorService:
             self._checkpoint()
 
     def _fsync_journal(self) -> None:
-        journal = self._journal
-        if journal is not None and not journal.closed:
-            os.fsync(journal.fileno())
+        if self.journal_path is not None:
+            self.disk.sync(self.journal_path)
 
     def _fsync_loop(self) -> None:
         while True:
@@ -264,7 +260,8 @@ class EstimatorService:
             "run": header,
             "journal": self.journal_path.name,
         }
-        atomic_write(self.state_path, json.dumps(state).encode(), fsync=False)
+        # fsynced, renamed, the directory fsynced: after a power loss the old state or the new, never a torn one
+        self.disk.replace(self.state_path, json.dumps(state).encode())
 
     def record(self, with_samples: bool = True) -> runfile.RunRecord:
         """The run so far in the run-file format (what ``bodyschema report`` and ``export`` read)."""
