@@ -562,6 +562,7 @@ def cmd_up(args: argparse.Namespace) -> int:
             args.record,
             args.credentials,
             {"simulator": sim_env} if sim_env else None,
+            progress=lambda line: print(line, flush=True),
         )
     except (up.ComposeError, StopIteration, ValueError) as exc:
         raise CliError(str(exc) or "the compose file has no planner service") from None
@@ -706,8 +707,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (CliError, ConfigError) as exc:
         print(f"bodyschema {args.command}: error: {exc}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print(f"bodyschema {args.command}: interrupted", file=sys.stderr)
+    except KeyboardInterrupt as exc:  # Ctrl-C, or up's SIGTERM / SIGHUP (what it started is stopped)
+        print(f"bodyschema {args.command}: {'stopped by ' + str(exc) if str(exc) else 'interrupted'}", file=sys.stderr)
         return 130
 
 

@@ -38,6 +38,32 @@ class ComposeError(Exception):
     """A compose file this runner cannot use (one line)."""
 
 
+class Stopped(KeyboardInterrupt):
+    """``up`` got SIGTERM or SIGHUP: it stops what it started, as on Ctrl-C."""
+
+
+def _die_with_parent() -> None:  # pragma: no cover (runs in the child, between fork and exec)
+    """The child gets SIGTERM when ``up`` dies, however it dies (SIGKILL too): Linux's parent-death signal."""
+    import ctypes
+
+    libc = ctypes.CDLL(None, use_errno=True)
+    libc.prctl(1, signal.SIGTERM, 0, 0, 0)  # PR_SET_PDEATHSIG
+    if os.getppid() == 1:  # up died before the prctl: it will never be delivered
+        os._exit(1)
+
+
+def _stop_on_signals() -> dict[int, Any]:
+    """SIGTERM and SIGHUP raise :class:`Stopped` in the main thread (the ``finally`` blocks stop the run)."""
+    import threading
+
+    def raise_stopped(signum: int, frame: Any) -> None:
+        raise Stopped(signal.Signals(signum).name)
+
+    if threading.current_thread() is not threading.main_thread():  # only the main thread may set handlers
+        return {}
+    return {sig: signal.signal(sig, raise_stopped) for sig in (signal.SIGTERM, signal.SIGHUP)}
+
+
 @dataclass
 class Service:
     """One compose service as a local process."""
@@ -189,7 +215,13 @@ class Stack:
         svc.log_path = self.log_dir / f"{name}.log"
         env = {**os.environ, **svc.environment, "PYTHONUNBUFFERED": "1"}
         with svc.log_path.open("ab") as fh:
-            svc.process = subprocess.Popen(svc.command, env=env, stdout=fh, stderr=subprocess.STDOUT)
+            svc.process = subprocess.Popen(
+                svc.command,
+                env=env,
+                stdout=fh,
+                stderr=subprocess.STDOUT,
+                preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None,
+            )
         log.info("started %s (pid %d)", name, svc.process.pid)
 
     def start_all(self) -> None:
@@ -276,6 +308,8 @@ class RunWatcher:
         self.session = zenoh.open(zenoh_config("client", [endpoint], [], auth))
         self.states: dict[int, Any] = {}
         self.latest_seq = 0
+        self.latest: Any = None  # the newest estimate (for the progress line)
+        self.misses = 0
         self.arrivals: dict[int, float] = {}
         self.session.declare_subscriber(self.keys.joint_state, self._on_state)
         self.session.declare_subscriber(self.keys.estimate, self._on_estimate)
@@ -284,11 +318,15 @@ class RunWatcher:
         from common.messages import Estimate, MessageError
 
         try:
-            seq = Estimate.decode(sample.payload.to_bytes()).seq
+            est = Estimate.decode(sample.payload.to_bytes())
         except MessageError:
             return
-        self.latest_seq = max(self.latest_seq, seq)
-        self.arrivals.setdefault(seq, time.perf_counter())
+        if est.seq > self.latest_seq:
+            self.latest = est
+            if est.last_status == "miss":
+                self.misses += 1
+        self.latest_seq = max(self.latest_seq, est.seq)
+        self.arrivals.setdefault(est.seq, time.perf_counter())
 
     def iteration_ms(self) -> float:
         """Median time between consecutive estimates: one loop iteration (plan, move, observe, update)."""
@@ -341,6 +379,21 @@ def _write_summary(data_dir: Path, run_id: str, result: UpResult) -> None:
     write_text_atomic(data_dir / f"up-{name}.json", json.dumps(asdict(result), indent=2, default=str) + "\n")
 
 
+def _progress_line(est: Any, misses: int, robot: Any, truth: Any, run_truth: Any) -> str:
+    """One line per sample: where the run is, the estimate's own 1-sigma hand-position uncertainty at the
+    sample's joints (no truth needed), and the truth error (the simulator's, for the person watching)."""
+    from common import dh, metrics
+
+    _, jac = dh.pose_jacobian(est.q[None], est.x, robot.base, robot.tool)
+    j_pos = jac[0][:3]
+    sigma_mm = float(np.sqrt(max(0.0, np.trace(j_pos @ est.P @ j_pos.T)))) * 1e3
+    pos, ori = metrics.pose_errors(truth, truth.x, est.x, run_truth.q_test)
+    return (
+        f"  sample {est.seq}: {est.n_updates} updates, {est.n_rejected} refused ({misses} misses), "
+        f"last {est.last_status}; hand 1-sigma {sigma_mm:.2f} mm; error {pos:.2f} mm / {ori:.2f} deg (truth)"
+    )
+
+
 def run_up(
     compose: Path,
     data_dir: Path,
@@ -352,6 +405,7 @@ def run_up(
     record: Path | None = None,
     credentials: Path | None = None,
     service_env: dict[str, dict[str, str]] | None = None,
+    progress: Any = None,
 ) -> UpResult:
     """Start the router and the services, wait for the planner to finish the run, report, stop everything.
 
@@ -395,10 +449,25 @@ def run_up(
                 if k.startswith("BODYSCHEMA_CHANGE"):
                     recorded[k.removeprefix("BODYSCHEMA_").lower()] = v
         recorder = LiveRecorder(watcher.session, settings["prefix"], record, recorded)
+    start = run_start.draw_start(settings["robot"], int(settings["seed"]), 0)  # its x0 and q0
+    run_truth = draw_truth(settings["robot"], int(settings["seed"]), 0)
+    truth = run_truth.arm
+    if settings.get("wear") is not None:  # the errors are against the worn arm that was rendered
+        from components.simulator.graphical import truth_model
+
+        truth = truth_model(settings["wear"])
+    change = settings.get("change")
+    previous = _stop_on_signals()
+    shown = 0
     try:
         stack.start_all()
         deadline = time.monotonic() + timeout_s
         while True:
+            est = watcher.latest
+            if progress is not None and est is not None and est.seq > shown:
+                shown = est.seq
+                arm = changed_model(truth, change, est.seq)
+                progress(_progress_line(est, watcher.misses, start.robot, arm, run_truth))
             exited = stack.supervise()
             if "planner" in exited:
                 if exited["planner"] != 0:
@@ -414,14 +483,6 @@ def run_up(
         if final is None:
             raise ComposeError("the estimator did not answer with the final estimate")
         wall = time.perf_counter() - t0
-        start = run_start.draw_start(settings["robot"], int(settings["seed"]), 0)  # its x0 and q0
-        run_truth = draw_truth(settings["robot"], int(settings["seed"]), 0)
-        truth = run_truth.arm
-        if settings.get("wear") is not None:  # the errors are against the worn arm that was rendered
-            from components.simulator.graphical import truth_model
-
-            truth = truth_model(settings["wear"])
-        change = settings.get("change")
         pos0, ori0 = metrics.pose_errors(truth, truth.x, start.x0, run_truth.q_test)  # before: the arm unchanged
         end = changed_model(truth, change, final.seq)  # after: the arm as it is at the last sample
         pos1, ori1 = metrics.pose_errors(end, end.x, final.x, run_truth.q_test)
@@ -455,3 +516,5 @@ def run_up(
             log.info("recorded %d messages to %s", recorder.close(), record)
         watcher.close()
         stack.stop_all()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)

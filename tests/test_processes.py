@@ -172,3 +172,53 @@ def test_faults_at_random_moments_lose_and_repeat_nothing(tmp_path: Path, target
     ref = run_calibration(RunConfig(samples=samples, seed=3), PlannerConfig(method="ucsal"), rep=0)[-1]
     assert run.pos_mm == pytest.approx(ref["pos_err_mm"], rel=1e-9)
     assert run.ori_deg == pytest.approx(ref["ori_err_deg"], rel=1e-9)
+
+
+def _processes_of(run_id: str) -> list[int]:
+    """The pids whose environment names this run (the components up started)."""
+    import os
+
+    marker = f"BODYSCHEMA_RUN_ID={run_id}\0".encode()
+    out = []
+    for pid in os.listdir("/proc"):
+        if not pid.isdigit():
+            continue
+        try:
+            if marker in Path(f"/proc/{pid}/environ").read_bytes():
+                out.append(int(pid))
+        except OSError:
+            continue
+    return out
+
+
+@pytest.mark.parametrize("how", ["SIGTERM", "SIGHUP", "SIGKILL"])
+def test_up_stops_what_it_started_however_it_is_stopped(tmp_path: Path, how: str) -> None:
+    import signal
+    import subprocess
+    import sys
+
+    run_id = f"orphans-{how.lower()}-{free_port()}"
+    cmd = [sys.executable, "-m", "bodyschema.cli", "up", "--compose", str(COMPOSE), "--data-dir", str(tmp_path)]
+    cmd += ["--port", str(free_port()), "--samples", "100000", "--run-id", run_id, "--timeout", "600"]
+    up = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        assert up.stdout is not None
+        for line in up.stdout:  # the run is under way once the first progress line is printed
+            if line.startswith("  sample "):
+                break
+        assert len(_processes_of(run_id)) == 4, "the four components should be running"
+        up.send_signal(getattr(signal, how))
+        up.wait(timeout=60)
+        left = _processes_of(run_id)
+        deadline = time.monotonic() + 30
+        while left and time.monotonic() < deadline:
+            time.sleep(0.1)
+            left = _processes_of(run_id)
+        assert left == [], f"components left behind after {how} to up: {left}"
+    finally:
+        if up.poll() is None:
+            up.kill()
+        for pid in _processes_of(run_id):
+            import os
+
+            os.kill(pid, signal.SIGKILL)
