@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from collections.abc import Sequence
@@ -169,12 +170,14 @@ def build_parser() -> argparse.ArgumentParser:
     rec.add_argument("--connect", action="append", default=None, help="Zenoh endpoint (default tcp/127.0.0.1:7447)")
     rec.add_argument("--prefix", default="bodyschema/icub")
     rec.add_argument("--duration", type=float, default=None, help="stop after this many seconds (default: Ctrl-C)")
+    add_auth_arguments(rec)
 
     rep = sub.add_parser("replay", help="run one component alone against a recording and compare its outputs")
     rep.add_argument("file", type=Path)
     rep.add_argument("--component", required=True, choices=("simulator", "vision", "estimator", "planner"))
     rep.add_argument("--connect", action="append", default=None, help="also publish its outputs via this endpoint")
     rep.add_argument("--tolerance", type=float, default=1e-9, help="largest allowed difference from the recording")
+    add_auth_arguments(rep)
 
     vfit = sub.add_parser(
         "visibility-fit", help="graphical: fit the planner's marker detection table to rendered frames"
@@ -211,6 +214,27 @@ def build_parser() -> argparse.ArgumentParser:
     der.add_argument("--check", type=int, default=1000, help="random configurations for the check")
     der.add_argument("--write", action="store_true", help="store it as the 'urdf' robot model")
     return parser
+
+
+def add_auth_arguments(p: argparse.ArgumentParser) -> None:
+    """How a tool authenticates to the router, as the components do (flags, else the environment)."""
+    p.add_argument("--credentials", type=Path, default=None, help="folder from `bodyschema credentials`")
+    p.add_argument("--user", default=None, help="Zenoh user (default: observer; replay: the component)")
+    p.add_argument("--password-file", default=None, help="file holding the password (or BODYSCHEMA_PASSWORD)")
+
+
+def _tool_session(args: argparse.Namespace, endpoints: list[str], user: str) -> Any:
+    """A tool's Zenoh session: ``--user`` / ``BODYSCHEMA_USER`` (default ``user``), its password from
+    ``--password-file``, ``--credentials DIR/<user>.secret``, ``BODYSCHEMA_PASSWORD_FILE`` or
+    ``BODYSCHEMA_PASSWORD``; without any, no authentication (a router without it)."""
+    from common.runtime import open_session
+
+    name = args.user or os.environ.get("BODYSCHEMA_USER") or user
+    password_file = args.password_file or os.environ.get("BODYSCHEMA_PASSWORD_FILE")
+    if password_file is None and args.credentials is not None:
+        password_file = str(args.credentials / f"{name}.secret")
+    settings = {"mode": "client", "connect": endpoints, "listen": [], "user": name, "password_file": password_file}
+    return open_session(settings, name)
 
 
 def add_wear_arguments(p: argparse.ArgumentParser) -> None:
@@ -608,16 +632,12 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
 
 def cmd_record(args: argparse.Namespace) -> int:
-    import zenoh
 
     from bodyschema.recording import LiveRecorder
-    from common.runtime import Shutdown, zenoh_config
+    from common.runtime import Shutdown
 
     endpoints = args.connect or ["tcp/127.0.0.1:7447"]
-    try:
-        session = zenoh.open(zenoh_config("client", endpoints, []))
-    except Exception as exc:
-        raise CliError(f"cannot connect to {','.join(endpoints)}: {str(exc).splitlines()[0]}") from None
+    session = _tool_session(args, endpoints, "observer")
     shutdown = Shutdown()
     shutdown.install()
     recorder = LiveRecorder(session, args.prefix, args.file)
@@ -646,12 +666,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
         settings[key] = int(settings[key])
     publish = None
     session = None
-    if args.connect:
-        import zenoh
-
-        from common.runtime import zenoh_config
-
-        session = zenoh.open(zenoh_config("client", args.connect, []))
+    if args.connect:  # its outputs go out as the component's own user (the ACL lets it publish them)
+        session = _tool_session(args, args.connect, args.component)
         publish = session.put
     try:
         report = recording.replay(rec, args.component, settings, publish)

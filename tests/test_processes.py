@@ -222,3 +222,35 @@ def test_up_stops_what_it_started_however_it_is_stopped(tmp_path: Path, how: str
             import os
 
             os.kill(pid, signal.SIGKILL)
+
+
+def test_record_authenticates_like_the_components(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    import subprocess
+    import sys
+
+    from bodyschema import recording
+    from common import access
+
+    creds = tmp_path / "secrets"
+    access.make_credentials(creds)
+    port = free_port()
+    cmd = [sys.executable, "-m", "bodyschema.cli", "up", "--compose", str(COMPOSE), "--data-dir", str(tmp_path)]
+    cmd += ["--port", str(port), "--samples", "100000", "--credentials", str(creds), "--timeout", "600"]
+    up = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        assert up.stdout is not None
+        for line in up.stdout:
+            if line.startswith("  sample "):
+                break
+        endpoint = ["--connect", f"tcp/127.0.0.1:{port}"]
+        # No credentials: refused by the router, one line, exit 2.
+        assert cli.main(["record", str(tmp_path / "none.mcap"), *endpoint, "--duration", "1"]) == 2
+        assert "cannot open a Zenoh session" in capsys.readouterr().err
+        out = tmp_path / "run.mcap"
+        assert cli.main(["record", str(out), *endpoint, "--duration", "3", "--credentials", str(creds)]) == 0
+        rec = recording.read_recording(out)
+        keys = {key for key, _ in rec.messages}
+        assert any(k.endswith("/estimate") for k in keys) and any(k.endswith("/target") for k in keys)
+    finally:
+        up.terminate()
+        up.wait(timeout=60)
