@@ -14,8 +14,8 @@ x-component: &component
     BODYSCHEMA_CONNECT: tcp/router:7447
     BODYSCHEMA_MODE: client
     BODYSCHEMA_PREFIX: bodyschema/icub
-    BODYSCHEMA_ROBOT: thesis
-    BODYSCHEMA_SETTING: geometric  # graphical: SAPIEN + ArUco vision (needs BODYSCHEMA_ROBOT: urdf)
+    BODYSCHEMA_ROBOT: urdf  # the rendered arm's nominal model (geometric: thesis, Table 4.1)
+    BODYSCHEMA_SETTING: graphical  # SAPIEN + ArUco vision; geometric: Table 4.3 noise on the pose (fast)
     BODYSCHEMA_RUN_ID: run-0
     BODYSCHEMA_SEED: "0"
     BODYSCHEMA_SAMPLES: "50"

@@ -151,7 +151,10 @@ def build_parser() -> argparse.ArgumentParser:
     up.add_argument("--seed", type=int, default=None)
     up.add_argument("--method", choices=METHOD_CHOICES, default=None)
     up.add_argument(
-        "--setting", choices=("geometric", "graphical"), default=None, help="graphical: SAPIEN + vision in the loop"
+        "--setting",
+        choices=("geometric", "graphical"),
+        default=None,
+        help="default compose.yaml's: graphical (SAPIEN + vision); geometric: the fast option",
     )
     add_wear_arguments(up)
     up.add_argument("--estimator", choices=ESTIMATORS, default=None, help="smoother (default) or ekf (the thesis's)")
@@ -524,22 +527,27 @@ def cmd_up(args: argparse.Namespace) -> int:
         overrides["BODYSCHEMA_SEED"] = str(args.seed)
     if args.estimator is not None:
         overrides["BODYSCHEMA_ESTIMATOR"] = args.estimator  # read by the estimator alone
+    if args.setting == "geometric":
+        overrides.update(up.GEOMETRIC)  # the fast option: Table 4.3 noise on the thesis arm's pose
+    elif args.setting == "graphical":
+        overrides.update(BODYSCHEMA_SETTING="graphical", BODYSCHEMA_ROBOT="urdf")  # the rendered arm
+    try:  # the setting the run will have: the flag's, else compose.yaml's (the rendered system)
+        composed = up.services_from_compose(up.load_compose(args.compose), "tcp/127.0.0.1:0", args.data_dir, overrides)
+        setting = next(s.environment for s in composed if s.name == "planner").get("BODYSCHEMA_SETTING", "geometric")
+    except (up.ComposeError, StopIteration) as exc:
+        raise CliError(str(exc) or "the compose file has no planner service") from None
     if args.eyes != "right":
-        if args.setting != "graphical":
-            raise CliError("--eyes needs --setting graphical")
+        if setting != "graphical":
+            raise CliError("--eyes needs the graphical setting")
         overrides["BODYSCHEMA_EYES"] = args.eyes  # the simulator renders them, the vision fuses, the planner predicts
-    if args.setting is not None:
-        overrides["BODYSCHEMA_SETTING"] = args.setting
-        if args.setting == "graphical":
-            overrides["BODYSCHEMA_ROBOT"] = "urdf"  # the rendered arm
     try:
         change = change_from_args(args)
     except ValueError as exc:
         raise CliError(str(exc)) from None
     # The change goes to the simulator alone: the estimator and the planner never see it.
     sim_env = {f"BODYSCHEMA_{k.upper()}": str(v) for k, v in change_settings(change).items()}
-    if args.wear_seed is not None and args.setting != "graphical":
-        raise CliError("--wear-seed needs --setting graphical")
+    if args.wear_seed is not None and setting != "graphical":
+        raise CliError("--wear-seed needs the graphical setting")
     # The wear too is the simulator's alone (worn unless --no-wear; seeded by --wear-seed, else --seed).
     sim_env.update(
         BODYSCHEMA_WEAR=str(not args.no_wear).lower(),

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from bodyschema.calibration import RunConfig, run_calibration
-from bodyschema.up import RunWatcher, Stack, load_compose, services_from_compose
+from bodyschema.up import GEOMETRIC, RunWatcher, Stack, load_compose, services_from_compose
 from common import access, metrics
 from common.truth import draw_truth
 from components.planner.core import PlannerConfig
@@ -48,6 +48,7 @@ def run_with_faults(target: str, samples: int, kills: list[int], seed: int, port
         "BODYSCHEMA_SAMPLES": str(samples),
         "BODYSCHEMA_SEED": str(seed),
         "BODYSCHEMA_LOG_LEVEL": "WARNING",
+        **GEOMETRIC,
     }
     services = services_from_compose(load_compose(COMPOSE), endpoint, work, env, credentials=creds)
     stack = Stack(services, work / "logs", max_restarts=len(kills) + 3)

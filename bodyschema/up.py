@@ -30,6 +30,8 @@ import yaml
 log = logging.getLogger("bodyschema.up")
 
 RESTARTING_POLICIES = ("on-failure", "always", "unless-stopped")
+# compose.yaml runs the rendered system; these overrides make a run of it the fast geometric one.
+GEOMETRIC = {"BODYSCHEMA_SETTING": "geometric", "BODYSCHEMA_ROBOT": "thesis"}
 VOLUME_ROOT = "/data"
 SECRETS_ROOT = "/run/secrets/"
 

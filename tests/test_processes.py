@@ -10,7 +10,7 @@ import pytest
 
 from bodyschema import cli
 from bodyschema.calibration import RunConfig, run_calibration
-from bodyschema.up import RunWatcher, Stack, load_compose, services_from_compose
+from bodyschema.up import GEOMETRIC, RunWatcher, Stack, load_compose, services_from_compose
 from common import metrics
 from common.truth import draw_truth
 from components.planner.core import PlannerConfig
@@ -33,6 +33,8 @@ def test_up_finishes_a_20_sample_geometric_calibration(tmp_path: Path, capsys: p
             "20",
             "--timeout",
             "240",
+            "--setting",
+            "geometric",
         ]
     )
     out = capsys.readouterr().out
@@ -55,6 +57,7 @@ def _run_with_kills(
         "BODYSCHEMA_SAMPLES": str(samples),
         "BODYSCHEMA_SEED": "5",
         "BODYSCHEMA_LOG_LEVEL": "WARNING",
+        **GEOMETRIC,
     }
     services = services_from_compose(load_compose(COMPOSE), endpoint, tmp_path, env)
     stack = Stack(services, tmp_path / "logs")
@@ -200,6 +203,7 @@ def test_up_stops_what_it_started_however_it_is_stopped(tmp_path: Path, how: str
     run_id = f"orphans-{how.lower()}-{free_port()}"
     cmd = [sys.executable, "-m", "bodyschema.cli", "up", "--compose", str(COMPOSE), "--data-dir", str(tmp_path)]
     cmd += ["--port", str(free_port()), "--samples", "100000", "--run-id", run_id, "--timeout", "600"]
+    cmd += ["--setting", "geometric"]
     up = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         assert up.stdout is not None
@@ -236,6 +240,7 @@ def test_record_authenticates_like_the_components(tmp_path: Path, capsys: pytest
     port = free_port()
     cmd = [sys.executable, "-m", "bodyschema.cli", "up", "--compose", str(COMPOSE), "--data-dir", str(tmp_path)]
     cmd += ["--port", str(port), "--samples", "100000", "--credentials", str(creds), "--timeout", "600"]
+    cmd += ["--setting", "geometric"]
     up = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         assert up.stdout is not None
