@@ -1,0 +1,1 @@
+"""The sub-commands of ``bodyschema``: each module registers its own (``register(sub)``)."""

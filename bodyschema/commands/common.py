@@ -1,0 +1,77 @@
+"""What the sub-commands share: the user-error type, list parsing, the wear / eyes and auth options."""
+
+from __future__ import annotations
+
+import argparse
+import os
+from pathlib import Path
+from typing import Any
+
+from common.changes import Change
+from common.truth import MAX_WEAR_DEG, MAX_WEAR_MM
+
+METHOD_CHOICES = ("random", "al", "ucsal", "ccsal")
+
+
+class CliError(Exception):
+    """A user error: printed as one line, exit status 2."""
+
+
+def csv_list(kind: type, text: str) -> list[Any]:
+    try:
+        values = [kind(t) for t in text.split(",") if t.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a comma-separated list of {kind.__name__}, got {text!r}") from None
+    return values
+
+
+def methods(text: str) -> list[str]:
+    methods = [t.strip() for t in text.split(",") if t.strip()]
+    bad = [m for m in methods if m not in METHOD_CHOICES]
+    if bad or not methods:
+        raise argparse.ArgumentTypeError(f"methods must be among {','.join(METHOD_CHOICES)}, got {text!r}")
+    return methods
+
+
+def add_wear_arguments(p: argparse.ArgumentParser) -> None:
+    """The rendered arm's wear (graphical setting): worn by default, as a real arm is."""
+    p.add_argument(
+        "--no-wear", action="store_true", help="graphical: render the nominal URDF arm (the thesis's nominal = truth)"
+    )
+    p.add_argument("--wear-seed", type=int, default=None, help="graphical: the wear's seed (default: --seed, + rep)")
+    p.add_argument(
+        "--wear-mm", type=float, default=2.0, help=f"joint-origin error per axis, up to +-mm (<= {MAX_WEAR_MM:g})"
+    )
+    p.add_argument("--wear-deg", type=float, default=1.0, help=f"... and +-deg (<= {MAX_WEAR_DEG:g})")
+    p.add_argument(
+        "--eyes",
+        choices=("right", "left", "both"),
+        default="right",
+        help="graphical: which eyes see the hand (right: the thesis's mono; both: stereo, the joint PnP)",
+    )
+
+
+def add_auth_arguments(p: argparse.ArgumentParser) -> None:
+    """How a tool authenticates to the router, as the components do (flags, else the environment)."""
+    p.add_argument("--credentials", type=Path, default=None, help="folder from `bodyschema credentials`")
+    p.add_argument("--user", default=None, help="Zenoh user (default: observer; replay: the component)")
+    p.add_argument("--password-file", default=None, help="file holding the password (or BODYSCHEMA_PASSWORD)")
+
+
+def tool_session(args: argparse.Namespace, endpoints: list[str], user: str) -> Any:
+    """A tool's Zenoh session: ``--user`` / ``BODYSCHEMA_USER`` (default ``user``), its password from
+    ``--password-file``, ``--credentials DIR/<user>.secret``, ``BODYSCHEMA_PASSWORD_FILE`` or
+    ``BODYSCHEMA_PASSWORD``; without any, no authentication (a router without it)."""
+    from common.runtime import open_session
+
+    name = args.user or os.environ.get("BODYSCHEMA_USER") or user
+    password_file = args.password_file or os.environ.get("BODYSCHEMA_PASSWORD_FILE")
+    if password_file is None and args.credentials is not None:
+        password_file = str(args.credentials / f"{name}.secret")
+    settings = {"mode": "client", "connect": endpoints, "listen": [], "user": name, "password_file": password_file}
+    return open_session(settings, name)
+
+
+def change_line(change: Change) -> str:
+    d = change.describe()
+    return f"{d['kind']} {d['parameter']} {d['magnitude']:g} {d['unit']} from sample {d['at']} (seed {d['seed']})"

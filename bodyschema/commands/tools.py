@@ -1,0 +1,91 @@
+"""``faults``, ``credentials``, ``bench``, ``derive-dh``: the operator's tools."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from bodyschema.commands.common import (
+    CliError,
+    csv_list,
+)
+from common import robots
+
+
+def cmd_faults(args: argparse.Namespace) -> int:
+    from bodyschema.faults import fault_table
+
+    if args.samples < 4 or not 1 <= args.kills < args.samples - 2:
+        raise CliError("need --samples >= 4 and 1 <= --kills < samples - 2")
+    print(fault_table(args.samples, args.kills, tuple(args.seeds), args.port))
+    return 0
+
+
+def cmd_credentials(args: argparse.Namespace) -> int:
+    from common import access
+
+    for path in access.make_credentials(args.dir):
+        print(f"wrote {path}")
+    print("keep this folder out of version control; compose.yaml and bodyschema up --credentials read it")
+    return 0
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    from bodyschema.bench import format_table, run_bench
+
+    figures = run_bench(args.full, args.out)
+    print(format_table(figures))
+    print(f"written to {args.out}")
+    return 0
+
+
+def cmd_derive_dh(args: argparse.Namespace) -> int:
+    from common import urdf_dh
+
+    if args.check < 1:
+        raise CliError("--check must be >= 1")
+    try:
+        arm = urdf_dh.PinocchioArm()
+    except (FileNotFoundError, ValueError) as exc:
+        raise CliError(str(exc)) from None
+    derived = urdf_dh.derive_dh(arm, n_check=args.check)
+    print(f"URDF chain root_link -> {urdf_dh.HAND_FRAME} as base transform + 7 DH links")
+    print(
+        f"  DH FK vs Pinocchio at {derived.n_check} random configurations: max position error "
+        f"{derived.max_pos_err_m:.2e} m, max rotation error {derived.max_rot_err_rad:.2e} rad"
+    )
+    print("  differences from Table 4.1 (mm / deg):")
+    for name, a, b, diff in urdf_dh.compare_tables(robots.thesis_model().x, derived.x):
+        print(f"    {name:8s} table {a:11.5f}  urdf {b:11.5f}  diff {diff:+.5f}")
+    base_diff = derived.base @ np.linalg.inv(robots.ikin_base())
+    print(f"  base transform vs iKin's: translation {np.linalg.norm(base_diff[:3, 3]) * 1000:.4f} mm")
+    if args.write:
+        urdf_dh.write_model(derived)
+        print(f"  written to {robots.URDF_MODEL_FILE}")
+    return 0
+
+
+def register(sub: Any) -> None:
+    flt = sub.add_parser("faults", help="kill each component and the router at random moments; print the table")
+    flt.add_argument("--samples", type=int, default=50)
+    flt.add_argument("--kills", type=int, default=5, help="kills per run")
+    flt.add_argument("--seeds", type=lambda s: csv_list(int, s), default=[0], help="one run per seed and target")
+    flt.add_argument("--port", type=int, default=17900)
+
+    cred = sub.add_parser("credentials", help="make fresh Zenoh passwords for every user and the router")
+    cred.add_argument("dir", type=Path, nargs="?", default=Path("secrets"))
+
+    bench = sub.add_parser("bench", help="speed and memory figures against their targets and baselines")
+    bench.add_argument("--full", action="store_true", help="also the protocol-sized figures (minutes)")
+    bench.add_argument("--out", type=Path, default=Path("results/bench.json"))
+
+    der = sub.add_parser("derive-dh", help="derive the URDF right arm's DH table with Pinocchio and check it")
+    der.add_argument("--check", type=int, default=1000, help="random configurations for the check")
+    der.add_argument("--write", action="store_true", help="store it as the 'urdf' robot model")
+    flt.set_defaults(handler=cmd_faults)
+    cred.set_defaults(handler=cmd_credentials)
+    bench.set_defaults(handler=cmd_bench)
+    der.set_defaults(handler=cmd_derive_dh)

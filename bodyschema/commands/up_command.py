@@ -1,0 +1,143 @@
+"""``up``: compose.yaml's services as local processes, a line per sample, the result."""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+from typing import Any
+
+from bodyschema.commands.common import (
+    METHOD_CHOICES,
+    CliError,
+    add_wear_arguments,
+    change_line,
+)
+from common.changes import add_change_arguments, change_from_args, change_settings
+from common.truth import run_wear
+from components.estimator.core import ESTIMATORS
+
+
+def cmd_up(args: argparse.Namespace) -> int:
+    from bodyschema import up
+
+    if not 1 <= args.port <= 65535:
+        raise CliError(f"--port must be in 1..65535, not {args.port}")
+    if args.samples is not None and args.samples < 1:
+        raise CliError("--samples must be >= 1")
+    overrides = {"BODYSCHEMA_RUN_ID": args.run_id or f"up-{int(time.time())}"}
+    if args.samples is not None:
+        overrides["BODYSCHEMA_SAMPLES"] = str(args.samples)
+    if args.seed is not None:
+        overrides["BODYSCHEMA_SEED"] = str(args.seed)
+    if args.estimator is not None:
+        overrides["BODYSCHEMA_ESTIMATOR"] = args.estimator  # read by the estimator alone
+    if args.setting == "geometric":
+        overrides.update(up.GEOMETRIC)  # the fast option: Table 4.3 noise on the thesis arm's pose
+    elif args.setting == "graphical":
+        overrides.update(BODYSCHEMA_SETTING="graphical", BODYSCHEMA_ROBOT="urdf")  # the rendered arm
+    try:  # the setting the run will have: the flag's, else compose.yaml's (the rendered system)
+        composed = up.services_from_compose(up.load_compose(args.compose), "tcp/127.0.0.1:0", args.data_dir, overrides)
+        setting = next(s.environment for s in composed if s.name == "planner").get("BODYSCHEMA_SETTING", "geometric")
+    except (up.ComposeError, StopIteration) as exc:
+        raise CliError(str(exc) or "the compose file has no planner service") from None
+    if args.eyes != "right":
+        if setting != "graphical":
+            raise CliError("--eyes needs the graphical setting")
+        overrides["BODYSCHEMA_EYES"] = args.eyes  # the simulator renders them, the vision fuses, the planner predicts
+    try:
+        change = change_from_args(args)
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+    # The change goes to the simulator alone: the estimator and the planner never see it.
+    sim_env = {f"BODYSCHEMA_{k.upper()}": str(v) for k, v in change_settings(change).items()}
+    if args.wear_seed is not None and setting != "graphical":
+        raise CliError("--wear-seed needs the graphical setting")
+    # The wear too is the simulator's alone (worn unless --no-wear; seeded by --wear-seed, else --seed).
+    sim_env.update(
+        BODYSCHEMA_WEAR=str(not args.no_wear).lower(),
+        BODYSCHEMA_WEAR_MM=str(args.wear_mm),
+        BODYSCHEMA_WEAR_DEG=str(args.wear_deg),
+    )
+    if args.wear_seed is not None:
+        sim_env["BODYSCHEMA_WEAR_SEED"] = str(args.wear_seed)
+    try:
+        compose = up.load_compose(args.compose)
+        services = up.services_from_compose(compose, "tcp/127.0.0.1:0", args.data_dir, overrides)
+        env = next(s.environment for s in services if s.name == "planner")
+        samples = int(env.get("BODYSCHEMA_SAMPLES", "50"))
+        if change is not None and change.at > samples:
+            raise CliError(f"the change at sample {change.at} is beyond the run's {samples} samples")
+        settings = {
+            "prefix": env.get("BODYSCHEMA_PREFIX", "bodyschema/icub"),
+            "robot": env.get("BODYSCHEMA_ROBOT", "thesis"),
+            "seed": int(env.get("BODYSCHEMA_SEED", "0")),
+            "wear": run_wear(
+                env.get("BODYSCHEMA_SETTING", "geometric"),
+                not args.no_wear,
+                args.wear_seed,
+                int(env.get("BODYSCHEMA_SEED", "0")),
+                0,
+                args.wear_mm,
+                args.wear_deg,
+            ),
+            "change": change,
+        }
+        print(
+            f"bodyschema up: {', '.join(s.name for s in services)} + router on tcp/127.0.0.1:{args.port}, "
+            f"run {overrides['BODYSCHEMA_RUN_ID']}",
+            flush=True,
+        )
+        result = up.run_up(
+            args.compose,
+            args.data_dir,
+            args.port,
+            overrides,
+            args.timeout,
+            settings,
+            args.method,
+            args.record,
+            args.credentials,
+            {"simulator": sim_env} if sim_env else None,
+            progress=lambda line: print(line, flush=True),
+        )
+    except (up.ComposeError, StopIteration, ValueError) as exc:
+        raise CliError(str(exc) or "the compose file has no planner service") from None
+    print(f"  samples {result.samples}, updates {result.n_updates}, rejected {result.n_rejected}")
+    print(f"  before: position error {result.pos_before_mm:.2f} mm, orientation error {result.ori_before_deg:.2f} deg")
+    print(f"  after:  position error {result.pos_after_mm:.2f} mm, orientation error {result.ori_after_deg:.2f} deg")
+    print(
+        f"  refined (batch MAP): position error {result.pos_refined_mm:.2f} mm, "
+        f"orientation error {result.ori_refined_deg:.2f} deg"
+    )
+    print(f"  joint movement {result.movement_deg:.0f} deg, wall {result.wall_s:.1f} s")
+    print(f"  median loop iteration {result.iteration_ms:.1f} ms, restarts {result.restarts}")
+    if change is not None:
+        print(f"  the arm changed: {change_line(change)} (after: against the arm at the last sample)")
+    return 0
+
+
+def register(sub: Any) -> None:
+    up = sub.add_parser("up", help="run compose.yaml's services as local processes and print the result")
+    up.add_argument("--compose", type=Path, default=Path("compose.yaml"))
+    up.add_argument("--data-dir", type=Path, default=Path("results/up"), help="stands in for the /data volume")
+    up.add_argument("--port", type=int, default=7447, help="loopback port of the stand-in router")
+    up.add_argument("--samples", type=int, default=None)
+    up.add_argument("--seed", type=int, default=None)
+    up.add_argument("--method", choices=METHOD_CHOICES, default=None)
+    up.add_argument(
+        "--setting",
+        choices=("geometric", "graphical"),
+        default=None,
+        help="default compose.yaml's: graphical (SAPIEN + vision); geometric: the fast option",
+    )
+    add_wear_arguments(up)
+    up.add_argument("--estimator", choices=ESTIMATORS, default=None, help="smoother (default) or ekf (the thesis's)")
+    add_change_arguments(up)  # the simulator's alone
+    up.add_argument("--run-id", default=None, help="default: a fresh id; an existing one resumes that run")
+    up.add_argument("--timeout", type=float, default=900.0, help="give up after this many seconds")
+    up.add_argument("--record", type=Path, default=None, help="also record every message to this MCAP file")
+    up.add_argument(
+        "--credentials", type=Path, default=None, help="folder from `bodyschema credentials` (default: fresh)"
+    )
+    up.set_defaults(handler=cmd_up)

@@ -1,0 +1,69 @@
+"""``visibility-fit`` and ``vision-accuracy``: the vision measured on rendered frames."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+from bodyschema.commands.common import (
+    CliError,
+)
+from common.runtime import write_text_atomic
+
+
+def cmd_visibility_fit(args: argparse.Namespace) -> int:
+    from bodyschema.visibility import fit_detection
+    from common.detection import DETECTION_FILE
+
+    if not 10 <= args.frames <= 100_000:
+        raise CliError("--frames must be in 10..100000")
+    model, info = fit_detection(args.frames, args.seed, args.views)
+    out = args.out or DETECTION_FILE
+    write_text_atomic(out, json.dumps({**model.to_json(), "fit": info}, indent=1) + "\n")
+    print(f"bodyschema visibility-fit: {info['markers']} marker views in {args.frames} frames -> {out}")
+    print(f"  {model.views} views facing the eye; not found, by cause: {info.get('unfound_facing', '(from file)')}")
+    for b in info["calibration"]:
+        span = f"{b['lo']:.1f}-{b['hi']:.1f}"
+        print(f"  predicted {span}: {b['n']:5d} views, predicted {b['predicted']:.2f}, found {b['observed']:.2f}")
+    return 0
+
+
+def cmd_vision_accuracy(args: argparse.Namespace) -> int:
+    from bodyschema.vision_accuracy import format_summary, run
+
+    if not 1 <= args.frames <= 1_000_000:
+        raise CliError(f"--frames must be in 1..1000000, not {args.frames}")
+    if args.eyes == "both":
+        from bodyschema import stereo_accuracy
+
+        print(stereo_accuracy.format_summary(stereo_accuracy.run(args.frames, args.out, args.seed)))
+        print(f"results in {args.out}")
+        return 0
+    summary = run(args.frames, args.out, args.seed, args.picture)
+    print(format_summary(summary))
+    print(f"results in {args.out}")
+    return 0
+
+
+def register(sub: Any) -> None:
+    vfit = sub.add_parser(
+        "visibility-fit", help="graphical: fit the planner's marker detection table to rendered frames"
+    )
+    vfit.add_argument("--frames", type=int, default=1500)
+    vfit.add_argument("--seed", type=int, default=9100, help="default 9100: not a seed of the tests")
+    vfit.add_argument("--out", type=Path, default=None, help="default: the model committed with the code")
+    vfit.add_argument(
+        "--views", type=Path, default=None, help="CSV of the rendered views: written, or read if it exists"
+    )
+    vis = sub.add_parser("vision-accuracy", help="graphical: vision error vs truth over rendered frames + noise fit")
+    vis.add_argument("--frames", type=int, default=500)
+    vis.add_argument("--seed", type=int, default=0)
+    vis.add_argument("--out", type=Path, default=Path("results/vision"))
+    vis.add_argument("--picture", type=Path, default=None, help="where the annotated example frame goes")
+    vis.add_argument(
+        "--eyes", choices=("right", "both"), default="right", help="both: stereo against mono on the same frames"
+    )
+    vfit.set_defaults(handler=cmd_visibility_fit)
+    vis.set_defaults(handler=cmd_vision_accuracy)

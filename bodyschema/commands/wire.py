@@ -1,0 +1,89 @@
+"""``record`` a running system to MCAP, ``replay`` one component against a recording."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+from bodyschema.commands.common import (
+    CliError,
+    add_auth_arguments,
+    tool_session,
+)
+
+
+def cmd_record(args: argparse.Namespace) -> int:
+
+    from bodyschema.recording import LiveRecorder
+    from common.runtime import Shutdown
+
+    endpoints = args.connect or ["tcp/127.0.0.1:7447"]
+    session = tool_session(args, endpoints, "observer")
+    shutdown = Shutdown()
+    shutdown.install()
+    recorder = LiveRecorder(session, args.prefix, args.file)
+    print(f"recording {args.prefix}/** to {args.file} (Ctrl-C to stop)", file=sys.stderr)
+    shutdown.event.wait(args.duration)
+    count = recorder.close()
+    session.close()
+    print(f"recorded {count} messages to {args.file}")
+    return 0
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    from bodyschema import recording
+    from components.estimator.node import DEFAULTS as EST
+    from components.planner.node import DEFAULTS as PLAN
+    from components.simulator.node import DEFAULTS as SIM
+    from components.vision.node import DEFAULTS as VIS
+
+    try:
+        rec = recording.read_recording(args.file)
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+    defaults = {"estimator": EST, "planner": PLAN, "simulator": SIM, "vision": VIS}[args.component]
+    settings = {**defaults, **{k: v for k, v in rec.settings.items() if k in defaults}}
+    for key in ("seed", "samples"):
+        settings[key] = int(settings[key])
+    publish = None
+    session = None
+    if args.connect:  # its outputs go out as the component's own user (the ACL lets it publish them)
+        session = tool_session(args, args.connect, args.component)
+        publish = session.put
+    try:
+        report = recording.replay(rec, args.component, settings, publish)
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+    finally:
+        if session is not None:
+            session.close()
+    print(
+        f"replay {args.component}: {report.inputs} inputs -> {report.outputs} outputs; compared {report.compared} "
+        f"with the recording: max |difference| {report.max_abs_diff:.3g}; missing {report.missing or 'none'}"
+    )
+    ok = report.ok(args.tolerance)
+    if report.empty:
+        print(f"  the recording holds no inputs for the {args.component} (nothing to compare)")
+        return 0
+    print("  equal to the recording within" if ok else "  DIFFERS from the recording beyond", f"{args.tolerance:g}")
+    return 0 if ok else 1
+
+
+def register(sub: Any) -> None:
+    rec = sub.add_parser("record", help="record every message under a prefix to an MCAP file")
+    rec.add_argument("file", type=Path)
+    rec.add_argument("--connect", action="append", default=None, help="Zenoh endpoint (default tcp/127.0.0.1:7447)")
+    rec.add_argument("--prefix", default="bodyschema/icub")
+    rec.add_argument("--duration", type=float, default=None, help="stop after this many seconds (default: Ctrl-C)")
+    add_auth_arguments(rec)
+
+    rep = sub.add_parser("replay", help="run one component alone against a recording and compare its outputs")
+    rep.add_argument("file", type=Path)
+    rep.add_argument("--component", required=True, choices=("simulator", "vision", "estimator", "planner"))
+    rep.add_argument("--connect", action="append", default=None, help="also publish its outputs via this endpoint")
+    rep.add_argument("--tolerance", type=float, default=1e-9, help="largest allowed difference from the recording")
+    add_auth_arguments(rep)
+    rec.set_defaults(handler=cmd_record)
+    rep.set_defaults(handler=cmd_replay)
