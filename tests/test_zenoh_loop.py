@@ -75,3 +75,50 @@ def test_the_planner_plans_with_the_estimators_own_process_noise(router_port: in
     pos, _ = metrics.pose_errors(truth.arm, truth.arm.x, final.x, truth.q_test)
     assert pos == pytest.approx(rows[-1]["pos_err_mm"], rel=1e-9)
     assert rows[-1]["movement_deg"] > 0
+
+
+def test_a_simulator_that_came_up_behind_the_estimator_catches_up(router_port: int, tmp_path: Path) -> None:
+    """The restart race: a simulator that started while the estimator could not tell it the last sample
+    (down, or not yet holding its predecessor's last observation) refused the planner's next target for ever."""
+    import time
+
+    from common import run_start
+    from common.messages import JointState, JointTarget
+
+    common = {"run_id": "t2", "samples": 20, "seed": 3}
+    est_settings = settings_for(estimator.DEFAULTS, router_port, state_dir=str(tmp_path), **common)
+    keys = Keys()
+    q = run_start.draw_start("thesis", 3, 0).q0.copy()
+    with zenoh.open(zenoh_config("client", [f"tcp/127.0.0.1:{router_port}"], [])) as session:
+        states: list[int] = []
+        session.declare_subscriber(
+            keys.joint_state, lambda s: states.append(JointState.decode(s.payload.to_bytes()).seq)
+        )
+        est = Running(estimator.serve, est_settings)
+        first = Running(simulator.serve, settings_for(simulator.DEFAULTS, router_port, **common))
+        wait_alive(router_port, ("estimator", "simulator"))
+        for seq in (1, 2, 3):  # three samples applied by the first simulator and the estimator
+            q = q + 0.01
+            session.put(keys.target, JointTarget("t2", seq, q, np.zeros(3), 0.0).encode())
+            deadline, latest = time.monotonic() + 20, 0
+            while latest < seq and time.monotonic() < deadline:
+                payload = query_one(session, keys.latest_estimate, 1.0)
+                latest = Estimate.decode(payload).seq if payload is not None else 0
+            assert latest == seq
+        first.stop()
+        est.stop()
+        # The next simulator comes up while the estimator is down: it cannot re-synchronise (it stays at 0) ...
+        second = Running(simulator.serve, settings_for(simulator.DEFAULTS, router_port, **common))
+        wait_alive(router_port, ("simulator",))
+        est = Running(estimator.serve, est_settings)  # ... then the estimator resumes at sample 3
+        wait_alive(router_port, ("estimator",))
+        states.clear()
+        q = q + 0.01
+        target = JointTarget("t2", 4, q, np.zeros(3), 0.0).encode()
+        deadline = time.monotonic() + 30
+        while 4 not in states and time.monotonic() < deadline:
+            session.put(keys.target, target)  # as the planner re-sends a target whose estimate does not come
+            time.sleep(0.5)  # the planner's re-send interval, not a wait for readiness
+        second.stop()
+        est.stop()
+    assert 4 in states, "the simulator refused the target after the last sample the estimator applied"

@@ -23,7 +23,7 @@ import numpy as np
 from common import run_start
 from common.changes import add_change_arguments, change_from_settings
 from common.keys import Keys
-from common.messages import CameraFrame, Estimate, HandObservation, JointState, JointTarget, MessageError
+from common.messages import CameraFrame, Estimate, HandObservation, JointState, JointTarget
 from common.noise import GeometricNoise
 from common.runtime import (
     CHANGE_DEFAULTS,
@@ -39,7 +39,7 @@ from common.runtime import (
     component_main,
     liveliness,
     open_session,
-    query_one,
+    query_valid,
     retry,
     serve_inbox,
 )
@@ -95,6 +95,11 @@ class SimulatorService:
         """After a restart: the arm is where the last applied sample left it."""
         if est.run_id == self.run_id and est.seq > self.seq:
             self.seq, self.q = est.seq, est.q.copy()
+
+    def behind(self, target: JointTarget) -> bool:
+        """A target beyond the next sample: this simulator missed samples the estimator applied (it came
+        up before the estimator had the last observation of its predecessor, or while it was down)."""
+        return target.run_id == self.run_id and target.seq > self.seq + 1
 
     def state(self) -> JointState:
         return JointState(self.run_id, self.seq, self.q, time.time())
@@ -161,13 +166,29 @@ def serve(settings: dict[str, Any], shutdown: Shutdown) -> int:
     rejected = RateLimitedLog(log)
     inbox = Inbox()
     with open_session(settings, "simulator") as session:
+
+        def latest() -> Estimate | None:
+            est: Estimate | None = query_valid(session, keys.latest_estimate, 1.0, Estimate.decode)
+            return est
+
+        def resync() -> None:
+            est = latest()
+            if est is not None:
+                service.resync(est)
+
         # Re-synchronise before taking targets: the estimator knows the last sample applied.
-        payload = retry(lambda: query_one(session, keys.latest_estimate, 1.0), attempts=3, wait=0.5, shutdown=shutdown)
-        if payload is not None:
-            try:
-                service.resync(Estimate.decode(payload))
-            except MessageError as exc:
-                log.warning("ignoring the estimator's answer: %s", exc)
+        first = retry(latest, attempts=3, wait=0.5, shutdown=shutdown)
+        if first is not None:
+            service.resync(first)
+
+        def handle(target: JointTarget) -> tuple[tuple[bytes, bytes] | None, str]:
+            # A target beyond the next sample: ask the estimator again (it may have applied the last
+            # observation of this simulator's predecessor after the first query, or been down then);
+            # without this, the planner's re-sent target was refused for ever (the restart race).
+            if service.behind(target):
+                resync()
+            return service.handle(target)
+
         session.declare_subscriber(keys.target, inbox.callback("target"))
         state_pub = session.declare_publisher(keys.joint_state)
         # Geometric: the observation itself; graphical: the camera frame the vision turns into one.
@@ -182,7 +203,7 @@ def serve(settings: dict[str, Any], shutdown: Shutdown) -> int:
                 state_pub.put(out[0])
                 obs_pub.put(out[1])
 
-            serve_inbox(shutdown, inbox, JointTarget.decode, service.handle, publish, rejected)
+            serve_inbox(shutdown, inbox, JointTarget.decode, handle, publish, rejected)
     return 0
 
 
