@@ -38,35 +38,47 @@ class FaultRun:
     wall_s: float
 
 
+Schedule = list[tuple[int, tuple[str, ...]]]  # (the estimate's seq that triggers it, what to kill at once)
+
+
 def run_with_faults(target: str, samples: int, kills: list[int], seed: int, port: int, work: Path) -> FaultRun:
     """One authenticated run of the compose services; ``target`` is killed when the estimate reaches each seq."""
+    return run_schedule([(k, (target,)) for k in kills], samples, seed, port, work, label=target)
+
+
+def run_schedule(schedule: Schedule, samples: int, seed: int, port: int, work: Path, label: str = "") -> FaultRun:
+    """One authenticated run of the compose services with the kills of ``schedule`` (the router crashes and
+    comes back; a component gets SIGKILL and compose's restart policy brings it back)."""
+    kills = [k for k, _ in schedule]
+    target = label or "+".join(sorted({t for _, ts in schedule for t in ts}))
     creds = work / "secrets"
     access.make_credentials(creds)
     endpoint = f"tcp/127.0.0.1:{port}"
     env = {
-        "BODYSCHEMA_RUN_ID": f"faults-{target}-{seed}",
+        "BODYSCHEMA_RUN_ID": f"faults-{target.replace('+', '-')}-{seed}",
         "BODYSCHEMA_SAMPLES": str(samples),
         "BODYSCHEMA_SEED": str(seed),
         "BODYSCHEMA_LOG_LEVEL": "WARNING",
         **GEOMETRIC,
     }
     services = services_from_compose(load_compose(COMPOSE), endpoint, work, env, credentials=creds)
-    stack = Stack(services, work / "logs", max_restarts=len(kills) + 3)
+    stack = Stack(services, work / "logs", max_restarts=2 * len(kills) + 3)
     stack.start_router(endpoint, creds)
     watcher = RunWatcher(endpoint, "bodyschema/icub", creds)
     t0 = time.perf_counter()
     completed = False
     try:
         stack.start_all()
-        pending = sorted(kills)
+        pending = sorted(schedule)
         deadline = time.monotonic() + 120 + 15 * len(kills)
         while time.monotonic() < deadline:
-            while pending and watcher.latest_seq >= pending[0]:
-                pending.pop(0)
-                if target == "router":
+            while pending and watcher.latest_seq >= pending[0][0]:
+                _, at_once = pending.pop(0)
+                for name in at_once:  # components first, then the router: all down together
+                    if name != "router":
+                        stack.kill(name)
+                if "router" in at_once:
                     stack.restart_router()
-                else:
-                    stack.kill(target)
             exited = stack.supervise()
             if exited.get("planner") == 0:
                 completed = True
@@ -126,3 +138,50 @@ def fault_table(samples: int = 50, kills_per_run: int = 5, seeds: tuple[int, ...
             + " |"
         )
     return "\n".join(lines)
+
+
+def random_schedules(n: int, samples: int, seed: int) -> list[Schedule]:
+    """``n`` seeded schedules: 1-5 kills each at random samples, each of one target or two at once (any
+    component or the router)."""
+    rng = np.random.default_rng([seed, 77])
+    out = []
+    for _ in range(n):
+        k = int(rng.integers(1, 6))
+        at = sorted(rng.choice(np.arange(2, samples - 1), size=k, replace=False).tolist())
+        kills = []
+        for seq in at:
+            width = int(rng.integers(1, 3))
+            kills.append((int(seq), tuple(sorted(rng.choice(TARGETS, size=width, replace=False).tolist()))))
+        out.append(kills)
+    return out
+
+
+def stress_table(n: int, samples: int = 30, seed: int = 0, port: int = 18900) -> str:
+    """Markdown: ``n`` random schedules, each run to completion or its deadline, against the clean run."""
+    ref = run_calibration(RunConfig(samples=samples, seed=seed), PlannerConfig(method="ucsal"), 0)[-1]
+    rows, totals = [], {"kills": 0, "hangs": 0, "duplicates": 0, "lost": 0, "differ": 0}
+    for i, schedule in enumerate(random_schedules(n, samples, seed)):
+        with tempfile.TemporaryDirectory() as tmp:
+            run = run_schedule(schedule, samples, seed, port + i, Path(tmp))
+        same = bool(np.isclose(run.pos_mm, ref["pos_err_mm"], rtol=1e-9, atol=0.0))
+        same = same and bool(np.isclose(run.ori_deg, ref["ori_err_deg"], rtol=1e-9, atol=0.0))
+        totals["kills"] += sum(len(ts) for _, ts in schedule)
+        totals["hangs"] += not run.completed
+        totals["duplicates"] += run.duplicates
+        totals["lost"] += run.lost
+        totals["differ"] += not same
+        what = ", ".join(f"{k}: {'+'.join(ts)}" for k, ts in schedule)
+        rows.append(
+            f"| {i} | {what} | {'yes' if run.completed else 'HANG'} | {run.duplicates} | {run.lost} | "
+            f"{'equal' if same else f'{run.pos_mm:.4f} mm'} | {run.wall_s:.0f} |"
+        )
+        print(rows[-1], flush=True)
+    head = [
+        f"{n} random schedules of {samples} samples (seed {seed}): {totals['kills']} kills, {totals['hangs']} hangs, "
+        f"{totals['duplicates']} duplicates, {totals['lost']} losses, {totals['differ']} final estimates differing "
+        f"from the clean run's ({ref['pos_err_mm']:.4f} mm)",
+        "",
+        "| run | kills (at sample: what) | completed | duplicates | lost | final vs clean | wall s |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    return "\n".join(head + rows)

@@ -16,8 +16,14 @@ from common import robots
 
 
 def cmd_faults(args: argparse.Namespace) -> int:
-    from bodyschema.faults import fault_table
+    from bodyschema.faults import fault_table, stress_table
 
+    if args.random is not None:
+        if not 1 <= args.random <= 10_000 or args.samples < 8:
+            raise CliError("need 1 <= --random <= 10000 and --samples >= 8")
+        table = stress_table(args.random, args.samples, args.seeds[0], args.port)
+        print(table)
+        return 0 if " 0 hangs, 0 duplicates, 0 losses, 0 final" in table.splitlines()[0] else 1
     if args.samples < 4 or not 1 <= args.kills < args.samples - 2:
         raise CliError("need --samples >= 4 and 1 <= --kills < samples - 2")
     print(fault_table(args.samples, args.kills, tuple(args.seeds), args.port))
@@ -74,6 +80,14 @@ def register(sub: Any) -> None:
     flt.add_argument("--kills", type=int, default=5, help="kills per run")
     flt.add_argument("--seeds", type=lambda s: csv_list(int, s), default=[0], help="one run per seed and target")
     flt.add_argument("--port", type=int, default=17900)
+    flt.add_argument(
+        "--random",
+        type=int,
+        default=None,
+        metavar="N",
+        help="stress: N seeded schedules of 1-5 kills, one target or two at once (router included); "
+        "exit 1 on any hang, duplicate, loss or differing final estimate",
+    )
 
     cred = sub.add_parser("credentials", help="make fresh Zenoh passwords for every user and the router")
     cred.add_argument("dir", type=Path, nargs="?", default=Path("secrets"))
