@@ -259,3 +259,14 @@ def test_record_authenticates_like_the_components(tmp_path: Path, capsys: pytest
     finally:
         up.terminate()
         up.wait(timeout=60)
+
+
+def test_the_stress_schedules_cover_every_target_and_pairs() -> None:
+    from bodyschema.faults import TARGETS, random_schedules
+
+    schedules = random_schedules(50, 30, 0)
+    assert random_schedules(50, 30, 0) == schedules  # seeded
+    kills = [ts for s in schedules for _, ts in s]
+    assert all(1 <= len(s) <= 5 and all(2 <= k < 29 for k, _ in s) for s in schedules)
+    assert {t for ts in kills for t in ts} == set(TARGETS) and any(len(ts) == 2 for ts in kills)
+    assert any("router" in ts and len(ts) == 2 for ts in kills)
