@@ -143,7 +143,9 @@ def test_a_component_stops_cleanly_on_sigterm_and_refuses_bad_config(tmp_path: P
             stderr=subprocess.PIPE,
             text=True,
         )
-        time.sleep(3.0)
+        from tests.zenoh_util import wait_alive
+
+        wait_alive(port, ("estimator",))  # its handlers are installed before its token is declared
         proc.send_signal(signal.SIGTERM)
         _, err = proc.communicate(timeout=15)
         assert proc.returncode == 0, err

@@ -15,7 +15,7 @@ from common.runtime import query_one, zenoh_config
 from components.estimator import node as estimator
 from components.planner import node as planner
 from components.simulator import node as simulator
-from tests.zenoh_util import Running, free_port, open_router, settings_for
+from tests.zenoh_util import Running, free_port, open_router, settings_for, wait_alive
 
 COUNT = 12_000 if os.environ.get("BODYSCHEMA_LONG") else 1_500  # >= 10 000 malformed after filtering
 
@@ -88,7 +88,7 @@ def test_malformed_payloads_change_no_state(tmp_path) -> None:  # type: ignore[n
     sim = Running(simulator.serve, settings_for(simulator.DEFAULTS, port, **common))
     session = zenoh.open(zenoh_config("client", [f"tcp/127.0.0.1:{port}"], []))
     try:
-        time.sleep(2.0)
+        wait_alive(port, ("estimator", "simulator"))
         before = query_one(session, keys.latest_estimate, 3.0)
         state_before = query_one(session, keys.current_state, 3.0)
         assert before is not None and state_before is not None
@@ -112,18 +112,35 @@ def test_malformed_payloads_change_no_state(tmp_path) -> None:  # type: ignore[n
         far[0] = -6.0
         for q in (np.full(7, 3.0), np.full(7, -3.0), far):
             session.put(keys.target, JointTarget("fz", 1, q, np.zeros(3), 1.0).encode())
-        time.sleep(4.0)
+        # Then one valid target, after all of it on the same keys: the components take their inboxes in
+        # order, so once its estimate is out, every payload before it has been judged. The arm moved once,
+        # and the estimate is exactly that of a fresh estimator given the one observation that came of it.
+        session.put(keys.target, valid_target)
+        after, deadline = None, time.monotonic() + 30
+        while time.monotonic() < deadline:
+            after = query_one(session, keys.latest_estimate, 1.0)
+            if after is not None and Estimate.decode(after).seq == 1:
+                break
         assert est.thread.is_alive() and sim.thread.is_alive()
-        after = query_one(session, keys.latest_estimate, 3.0)
+        assert after is not None and Estimate.decode(after).seq == 1
         state_after = query_one(session, keys.current_state, 3.0)
-        assert after is not None and state_after is not None
-        a, b = Estimate.decode(before), Estimate.decode(after)
-        np.testing.assert_array_equal(a.x, b.x)  # the estimate is bit-identical
+        assert state_after is not None
+        sb = JointState.decode(state_after)
+        assert sb.seq == 1 and np.array_equal(sb.q, q0)
+        from components.estimator.node import EstimatorService
+
+        # The observation the simulator made of that target, made again by its own service (deterministic).
+        outputs, _ = simulator.SimulatorService(settings_for(simulator.DEFAULTS, port, **common)).handle(
+            JointTarget.decode(valid_target)
+        )
+        assert outputs is not None
+        observed = [HandObservation.decode(outputs[1])]
+        fresh = EstimatorService({**estimator.DEFAULTS, **common}, None)
+        fresh.handle(observed[0])
+        a, b = Estimate.decode(fresh.latest), Estimate.decode(after)
+        np.testing.assert_array_equal(a.x, b.x)  # bit-identical: the garbage changed nothing
         np.testing.assert_array_equal(a.P, b.P)
-        assert a.seq == b.seq == 0
-        sa, sb = JointState.decode(state_before), JointState.decode(state_after)
-        assert sa.seq == sb.seq == 0
-        np.testing.assert_array_equal(sa.q, sb.q)  # the arm did not move
+        assert Estimate.decode(before).seq == 0 and (a.n_updates, a.n_rejected) == (b.n_updates, b.n_rejected)
         assert min(sent.values()) > 0.8 * COUNT
     finally:
         sim.stop()
@@ -148,21 +165,20 @@ def test_garbage_estimates_make_the_planner_send_nothing() -> None:
         ),
     )
     try:
-        time.sleep(2.0)
+        wait_alive(port, ("planner",))  # its subscriber is declared before its token
         from components.estimator.node import EstimatorService
 
         valid = EstimatorService({**estimator.DEFAULTS, "run_id": "fz"}, None).latest
         garbage = _invalid(Estimate, _payloads(valid, COUNT, np.random.default_rng(1)), "fz")
         for payload in garbage:
             session.put(keys.estimate, payload)
-        time.sleep(3.0)
-        assert plan.thread.is_alive()
-        assert targets == []
-        session.put(keys.estimate, valid)  # and a valid one is still planned from
-        deadline = time.monotonic() + 10
+        session.put(keys.estimate, valid)  # after the garbage, on the same key: a valid one is still planned from
+        deadline = time.monotonic() + 20
         while not targets and time.monotonic() < deadline:
             time.sleep(0.1)
-        assert JointTarget.decode(targets[0]).seq == 1
+        assert plan.thread.is_alive()
+        # The planner takes its inbox in order: a target from any garbage would have come before this one.
+        assert len(targets) == 1 and JointTarget.decode(targets[0]).seq == 1
     finally:
         plan.stop()
         for t in tokens:
