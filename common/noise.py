@@ -249,7 +249,7 @@ class PredictedMarkerNoise:
     recalibration: tuple[float, float] = (0.0, 1.0)  # the run's Platt correction of the detection model
     # Both eyes: the left eye at rest (the right one is ``eye``) and the joint PnP's corner noise. A marker
     # both eyes find gives the joint PnP's information (each eye looking at the hand), one eye alone its
-    # mono (4.4); the hand is seen when any marker is found by any eye.
+    # mono (4.4); the hand is seen when any marker is found by any eye (the eyes fully dependent).
     left_eye: Array | None = None
     stereo: StereoNoise | None = None
     marker_length: float = 0.03
@@ -312,9 +312,13 @@ class PredictedMarkerNoise:
         if self.constant:
             return np.ones(len(poses))
         unseen = np.ones(len(poses))
-        for eye in self.eyes:
-            for p, _, _ in self._markers_seen(poses, pose_cov, eye):
-                unseen *= 1.0 - p
+        per_eye = [self._markers_seen(poses, pose_cov, eye) for eye in self.eyes]
+        for index in range(len(self.markers)):
+            # Both eyes see a marker from nearly the same place: what hides it from one (the fingers, its
+            # turn away) hides it from the other, so they are taken as fully dependent (the likelier eye's
+            # chance). As independent eyes they over-predicted the stereo outcomes by 0.13-0.18 (AL, 25 runs).
+            p = np.max([seen[index][0] for seen in per_eye], axis=0)
+            unseen *= 1.0 - p
         return 1.0 - unseen
 
     def __call__(self, poses: Array, pose_cov: Array | None = None) -> Array:
@@ -349,7 +353,8 @@ class PredictedMarkerNoise:
 
     def _stereo(self, poses: Array, pose_cov: Array | None) -> Array:
         """Both eyes: per marker, the joint PnP's information where both find it, the finding eye's mono
-        information where one does, each weighted by its probability (eyes and markers independent)."""
+        information where one does, each weighted by its probability (the eyes fully dependent, the markers
+        independent)."""
         from common.stereo import corner_information, look_at
 
         n = len(poses)
@@ -362,8 +367,11 @@ class PredictedMarkerNoise:
             p_r, p_l = seen[0][index][0], seen[1][index][0]
             mono = [np.linalg.inv(self.model.hand_covariance(e, poses @ t_hm, t_hm)) for e in self.eyes]
             joint = sum(corner_information(poses, t_hm, self.marker_length, c, k) for c in cams)
-            info += (p_r * p_l)[:, None, None] * np.asarray(joint) / self.stereo.sigma_px**2
-            info += (p_r * (1 - p_l))[:, None, None] * mono[0] + ((1 - p_r) * p_l)[:, None, None] * mono[1]
+            # The eyes fully dependent (see seen_probability): both find it with the lesser chance, the
+            # likelier eye alone with the difference.
+            both = np.minimum(p_r, p_l)
+            info += both[:, None, None] * np.asarray(joint) / self.stereo.sigma_px**2
+            info += (p_r - both)[:, None, None] * mono[0] + (p_l - both)[:, None, None] * mono[1]
         out = np.broadcast_to(self.unseen * np.eye(6), (n, 6, 6)).copy()
         ok = np.trace(info, axis1=1, axis2=2) > 0
         if ok.any():

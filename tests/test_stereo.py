@@ -103,3 +103,22 @@ def test_a_two_eye_frame_round_trips_and_a_missing_image_is_refused() -> None:
         CameraFrame.decode(f.encode()[: -left.size])
     with pytest.raises(MessageError):
         CameraFrame("r1", 1, np.zeros(7), np.eye(4), K, right, 2.0, "both")
+
+
+def test_both_eyes_see_a_marker_with_the_likelier_eyes_chance() -> None:
+    # What hides a marker from one eye hides it from the other: fully dependent, not independent.
+    right, left = rest_eyes("both")
+    rng = np.random.default_rng(4)
+    poses = np.tile(np.eye(4), (6, 1, 1))
+    poses[:, :3, 3] = right + np.array([-0.3, 0.0, -0.15]) + rng.normal(0.0, 0.03, (6, 3))
+    poses[:, :3, :3] = (
+        so3_exp(np.array([0.0, 0.4, 0.0])) @ np.array([[0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]]).T
+    )
+    from common.detection import stored_detection
+
+    markers = (np.eye(4),)
+    det = stored_detection()
+    both = PredictedMarkerNoise(MarkerNoise(), right, markers, detection=det, left_eye=left, stereo=StereoNoise())
+    only = [PredictedMarkerNoise(MarkerNoise(), e, markers, detection=det) for e in (right, left)]
+    expected = np.maximum(only[0].seen_probability(poses), only[1].seen_probability(poses))
+    np.testing.assert_allclose(both.seen_probability(poses), expected, atol=1e-12)
