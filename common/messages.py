@@ -21,7 +21,7 @@ from typing import Any, ClassVar, TypeVar
 import numpy as np
 from numpy.typing import NDArray
 
-from common.observation import STATUSES
+from common.observation import STATUSES, Observation
 
 Array = NDArray[np.float64]
 SCHEMA_VERSION = 4  # 2: JointTarget.fixation, History.qs, HandObservation alternatives; 3: Estimate status,
@@ -258,6 +258,18 @@ class HandObservation(Message):
         "alt_rotation": Spec("array", (3, 3), -1.0 - 1e-6, 1.0 + 1e-6),
         "noise_sigmas": Spec("array", (3,), 0.0, 10.0),
     }
+
+    @classmethod
+    def of(cls, run_id: str, seq: int, q: Array, obs: Observation, source: str, stamp: float) -> HandObservation:
+        """The message of an observation (its first IPPE alternative and its declared noise model too)."""
+        alt = obs.alternatives[0] if obs.alternatives else None
+        return cls(
+            run_id, seq, q, True, obs.position, obs.rotation, obs.covariance, source, "", stamp,
+            alt is not None,
+            alt[0] if alt is not None else np.zeros(3),
+            alt[1] if alt is not None else np.eye(3),
+            np.array(obs.noise_sigmas or (0.0, 0.0, 0.0)),
+        )  # fmt: skip
 
     @property
     def declared_noise(self) -> tuple[float, float, float] | None:

@@ -14,22 +14,18 @@ from components.estimator.node import DEFAULTS, EstimatorService
 from components.simulator.core import GeometricSimulator
 
 
-def _observations(n: int) -> list[HandObservation]:
+def _observations(n: int, run_id: str = "ck", seed: int = 4, miss_at: int = 3) -> list[HandObservation]:
+    """``n`` geometric observations at random joints of run ``run_id``, sample ``miss_at`` a miss."""
     start = run_start.draw_start("thesis", 0, 0)
     sim = GeometricSimulator(draw_truth("thesis", 0, 0).arm, GeometricNoise())
-    rng = np.random.default_rng(4)
+    rng = np.random.default_rng(seed)
     out = []
     for seq in range(1, n + 1):
         q = start.robot.random_joints(rng)
-        if seq == 3:  # one miss among them
-            out.append(
-                HandObservation("ck", seq, q, False, np.zeros(3), np.eye(3), np.eye(6), "vision", "no marker", 0.0)
-            )
+        if seq == miss_at:
+            out.append(HandObservation(run_id, seq, q, False, np.zeros(3), np.eye(3), np.eye(6), "vision", "none", 0.0))
             continue
-        obs = sim.observe(q, run_start.noise_rng(0, 0, seq))
-        out.append(
-            HandObservation("ck", seq, q, True, obs.position, obs.rotation, obs.covariance, "geometric", "", 0.0)
-        )
+        out.append(HandObservation.of(run_id, seq, q, sim.observe(q, run_start.noise_rng(0, 0, seq)), "geometric", 0.0))
     return out
 
 

@@ -6,45 +6,16 @@ from pathlib import Path
 
 import numpy as np
 
-from common import run_start
 from common.messages import HandObservation
-from common.noise import GeometricNoise
-from common.truth import draw_truth
 from components.estimator.durable import DiskModel
 from components.estimator.node import DEFAULTS, EstimatorService
-from components.simulator.core import GeometricSimulator
+from tests.test_checkpoint import _observations as _checkpoint_observations
 
 N = 12
 
 
 def _observations() -> list[HandObservation]:
-    start = run_start.draw_start("thesis", 0, 0)
-    sim = GeometricSimulator(draw_truth("thesis", 0, 0).arm, GeometricNoise())
-    rng = np.random.default_rng(5)
-    out = []
-    for seq in range(1, N + 1):
-        q = start.robot.random_joints(rng)
-        if seq == 5:  # a miss among them
-            out.append(HandObservation("pl", seq, q, False, np.zeros(3), np.eye(3), np.eye(6), "vision", "none", 0.0))
-            continue
-        obs = sim.observe(q, run_start.noise_rng(0, 0, seq))
-        sigmas = np.array(obs.noise_sigmas or (0.0, 0.0, 0.0))
-        out.append(
-            HandObservation(
-                "pl",
-                seq,
-                q,
-                True,
-                obs.position,
-                obs.rotation,
-                obs.covariance,
-                "geometric",
-                "",
-                0.0,
-                noise_sigmas=sigmas,
-            )
-        )
-    return out
+    return _checkpoint_observations(N, run_id="pl", seed=5, miss_at=5)
 
 
 def test_every_crash_point_resumes_to_the_uninterrupted_end(tmp_path: Path) -> None:

@@ -132,19 +132,7 @@ class SimulatorService:
             self.last_outputs = (self.state().encode(), message.encode())
             return self.last_outputs, ""
         obs = self.sim.observe(self.q, run_start.noise_rng(self.seed, 0, self.seq), seq=self.seq)
-        observation = HandObservation(
-            self.run_id,
-            self.seq,
-            self.q,
-            True,
-            obs.position,
-            obs.rotation,
-            obs.covariance,
-            "geometric",
-            "",
-            time.time(),
-            noise_sigmas=np.array(obs.noise_sigmas or (0.0, 0.0, 0.0)),
-        )
+        observation = HandObservation.of(self.run_id, self.seq, self.q, obs, "geometric", time.time())
         self.last_outputs = (self.state().encode(), observation.encode())
         return self.last_outputs, ""
 
