@@ -18,6 +18,7 @@ from numpy.typing import NDArray
 
 from bodyschema.visibility import CAUSES, cause_of, miss_cause
 from common import metrics, robots, run_start
+from common.camera import check_eyes
 from common.changes import Change, changed_model
 from common.detection import stored_detection
 from common.noise import NAIVE_REFERENCE, GeometricNoise, MarkerNoise, PredictedMarkerNoise
@@ -92,8 +93,7 @@ class RunConfig:
             raise ValueError("the graphical setting's truth is the rendered URDF arm: use robot 'urdf'")
         if self.noise_use not in NOISE_USES:
             raise ValueError(f"noise_use must be one of {NOISE_USES}, not {self.noise_use!r}")
-        if self.eyes not in ("right", "left", "both"):
-            raise ValueError(f"eyes must be right, left or both, not {self.eyes!r}")
+        check_eyes(self.eyes)
         if self.eyes != "right" and self.setting != "graphical":
             raise ValueError("eyes other than the right one need the graphical setting")
         if self.visibility not in ("detection", "geometry"):

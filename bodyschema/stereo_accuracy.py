@@ -60,11 +60,11 @@ def measure(frames: int, seed: int, stereo: StereoNoise) -> list[dict[str, Any]]
         both = estimate_hand_views(views, frame.intrinsics, sim.layout, noise, stereo)
         if not isinstance(both, str):
             rec["stereo"] = _errors(both.t_root_hand, hand, both.covariance)
-            # The joint PnP's NIS at unit corner noise, for the fit of sigma_px.
-            joint = rec["eyes_with_marker"] == 2
-            if joint:
-                rec["stereo"]["nis_unit"] = rec["stereo"]["nis"] * max(stereo.sigma_px**2, 1e-300)
-            rec["stereo"]["joint"] = joint
+            rec["stereo"]["joint"] = both.information is not None  # the joint PnP made it (not a mono fallback)
+            if both.information is not None:  # its NIS at unit corner noise, for the fit of sigma_px
+                t = both.t_root_hand
+                err = np.concatenate([t[:3, 3] - hand[:3, 3], so3_log(t[:3, :3] @ hand[:3, :3].T)])
+                rec["stereo"]["nis_unit"] = float(err @ both.information @ err)
         out.append(rec)
         if (i + 1) % 100 == 0:
             print(f"  {i + 1}/{frames} stereo frames", flush=True)

@@ -44,14 +44,23 @@ class Stopped(KeyboardInterrupt):
     """``up`` got SIGTERM or SIGHUP: it stops what it started, as on Ctrl-C."""
 
 
-def _die_with_parent() -> None:  # pragma: no cover (runs in the child, between fork and exec)
-    """The child gets SIGTERM when ``up`` dies, however it dies (SIGKILL too): Linux's parent-death signal."""
+def _parent_death_signal() -> Any:
+    """A ``preexec_fn`` by which the child gets SIGTERM when ``up`` dies, however it dies (SIGKILL too):
+    Linux's parent-death signal. ``prctl`` is looked up here, in the parent: between fork and exec the child
+    only calls it (no import, no dlopen while Zenoh's threads may hold locks). None elsewhere."""
+    if not sys.platform.startswith("linux"):
+        return None
     import ctypes
 
-    libc = ctypes.CDLL(None, use_errno=True)
-    libc.prctl(1, signal.SIGTERM, 0, 0, 0)  # PR_SET_PDEATHSIG
-    if os.getppid() == 1:  # up died before the prctl: it will never be delivered
-        os._exit(1)
+    prctl = ctypes.CDLL(None, use_errno=True).prctl
+    parent = os.getpid()
+
+    def arm() -> None:  # pragma: no cover (runs in the child)
+        prctl(1, signal.SIGTERM, 0, 0, 0)  # PR_SET_PDEATHSIG
+        if os.getppid() != parent:  # up died before the prctl: the signal will never come
+            os._exit(1)
+
+    return arm
 
 
 def _stop_on_signals() -> dict[int, Any]:
@@ -222,7 +231,7 @@ class Stack:
                 env=env,
                 stdout=fh,
                 stderr=subprocess.STDOUT,
-                preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None,
+                preexec_fn=_parent_death_signal(),
             )
         log.info("started %s (pid %d)", name, svc.process.pid)
 
@@ -430,6 +439,15 @@ def run_up(
     names = [s.name for s in services]
     if "planner" not in names or "estimator" not in names:
         raise ComposeError("the compose file needs planner and estimator services")
+    # What the metrics measure against (the truth, for the person watching), before anything is started.
+    start = run_start.draw_start(settings["robot"], int(settings["seed"]), 0)  # its x0 and q0
+    run_truth = draw_truth(settings["robot"], int(settings["seed"]), 0)
+    truth = run_truth.arm
+    if settings.get("wear") is not None:  # the errors are against the worn arm that was rendered
+        from components.simulator.graphical import truth_model
+
+        truth = truth_model(settings["wear"])
+    change = settings.get("change")
     stack = Stack(services, data_dir / "logs")
     t0 = time.perf_counter()
     stack.start_router(endpoint, credentials, settings["prefix"])
@@ -451,14 +469,6 @@ def run_up(
                 if k.startswith("BODYSCHEMA_CHANGE"):
                     recorded[k.removeprefix("BODYSCHEMA_").lower()] = v
         recorder = LiveRecorder(watcher.session, settings["prefix"], record, recorded)
-    start = run_start.draw_start(settings["robot"], int(settings["seed"]), 0)  # its x0 and q0
-    run_truth = draw_truth(settings["robot"], int(settings["seed"]), 0)
-    truth = run_truth.arm
-    if settings.get("wear") is not None:  # the errors are against the worn arm that was rendered
-        from components.simulator.graphical import truth_model
-
-        truth = truth_model(settings["wear"])
-    change = settings.get("change")
     previous = _stop_on_signals()
     shown = 0
     try:
@@ -513,6 +523,8 @@ def run_up(
         _write_summary(data_dir, stack.by_name["planner"].environment.get("BODYSCHEMA_RUN_ID", "run"), result)
         return result
     finally:
+        for sig in previous:  # a second SIGTERM must not cut the clean-up short
+            signal.signal(sig, signal.SIG_IGN)
         if recorder is not None:
             time.sleep(0.3)  # the last estimate and its echoes
             log.info("recorded %d messages to %s", recorder.close(), record)

@@ -17,13 +17,10 @@ import secrets
 from pathlib import Path
 from typing import Any
 
-from common.keys import Keys
+from common.keys import COMPONENTS, Keys
 
 USERS = ("planner", "simulator", "vision", "estimator", "observer")
 DICTIONARY = "router.dictionary"
-
-
-COMPONENTS = ("planner", "simulator", "vision", "estimator")
 
 
 def writers(keys: Keys) -> dict[str, tuple[str, ...]]:

@@ -9,6 +9,15 @@ from numpy.typing import NDArray
 
 Array = NDArray[np.float64]
 
+EYES = ("right", "left", "both")  # which eyes take the picture; "both": the right and the left (stereo)
+
+
+def check_eyes(eyes: object) -> str:
+    """``eyes`` if it is one of :data:`EYES`, else a one-line ValueError."""
+    if eyes not in EYES:
+        raise ValueError(f"eyes must be one of {', '.join(EYES)}, not {str(eyes)[:40]!r}")
+    return str(eyes)
+
 
 @dataclass(frozen=True)
 class CameraSpec:

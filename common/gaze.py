@@ -20,6 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.optimize import least_squares
 
+from common.camera import check_eyes
 from common.urdf_dh import icub_urdf_path
 
 Array = NDArray[np.float64]
@@ -150,8 +151,7 @@ def neutral_eye_position(eye: str = "right", head: HeadKinematics | None = None)
 def rest_eyes(eyes: str, head: HeadKinematics | None = None) -> tuple[Array, Array | None]:
     """The eyes at rest an ``eyes`` setting predicts from: the only eye (or the right one of both), and the
     left one when both see."""
-    if eyes not in ("right", "left", "both"):
-        raise ValueError(f"eyes must be right, left or both, not {eyes!r}")
+    check_eyes(eyes)
     head = head or HeadKinematics()
     if eyes == "both":
         return neutral_eye_position("right", head), neutral_eye_position("left", head)

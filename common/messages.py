@@ -21,6 +21,7 @@ from typing import Any, ClassVar, TypeVar
 import numpy as np
 from numpy.typing import NDArray
 
+from common.camera import EYES
 from common.observation import STATUSES, Observation
 
 Array = NDArray[np.float64]
@@ -438,7 +439,7 @@ class CameraFrame:
         "height": Spec("int", lo=1, hi=8192),
         "encoding": Spec("str", choices=("rgb8",)),
         "stamp": _STAMP,
-        "eye": Spec("str", choices=("right", "left", "both")),
+        "eye": Spec("str", choices=EYES),
         "left_pose": Spec("array", (4, 4), -100.0, 100.0),
     }
 

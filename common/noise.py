@@ -1,9 +1,11 @@
 """Measurement noise models: the geometric setting's (Table 4.3) and the markers' (4.4, graphical setting).
 
 Geometric: a sample is the true hand pose with Gaussian noise added to the position (2 mm), to each component of the
-unit rotation axis (8 %, then re-normalised) and to the rotation angle (5 deg). The covariance handed to
-the estimator is that noise mapped to the pose residual the estimator uses (position + rotation vector in
-the root frame): the axis noise moves the rotation perpendicular to the axis by ``(beta + e) * sigma_axis``.
+unit rotation axis (8 %, then re-normalised) and to the rotation angle (5 deg). The covariance the sensor
+sends is that noise mapped to the pose residual the estimator uses (position + rotation vector in the root
+frame) at the measured rotation: the axis noise moves the rotation perpendicular to the axis by
+``(beta + e) * sigma_axis``. The sensor declares the model too, and the smoother re-evaluates it at the
+angle it predicts (:meth:`GeometricNoise.covariance_at`, ``components.estimator.core.at_predicted_angle``).
 
 Graphical: the hand pose measured from a marker is the more uncertain the farther the marker and the
 further its view angle from 45 deg (:class:`MarkerNoise`, thesis 4.4 and Fig. 4.4a).
@@ -16,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from common.camera import CameraSpec
 from common.detection import DetectionModel, recalibrate, view_direction
 from common.rotations import angle_axis_from_matrix, left_jacobian, matrix_from_angle_axis
 from common.stereo import StereoNoise
@@ -253,7 +256,7 @@ class PredictedMarkerNoise:
     left_eye: Array | None = None
     stereo: StereoNoise | None = None
     marker_length: float = 0.03
-    intrinsics: tuple[float, float, float, float] = (514.681, 514.681, 319.5, 239.5)
+    intrinsics: tuple[float, float, float, float] = tuple(CameraSpec().intrinsics)
 
     @property
     def wants_pose_covariance(self) -> bool:
@@ -270,8 +273,18 @@ class PredictedMarkerNoise:
     def eyes(self) -> tuple[Array, ...]:
         return (self.eye,) if self.left_eye is None else (self.eye, self.left_eye)
 
+    def _sampled(self, poses: Array, pose_cov: Array | None) -> tuple[list[Array], list[NDArray[np.bool_]]]:
+        """The hand poses the prediction averages over (the sigma points, or the poses themselves) and
+        whether each is inside the gaze range: the same for every eye and marker, so computed once."""
+        points = [poses] if pose_cov is None or self.detection is None else _sigma_poses(poses, pose_cov)
+        return points, [self._in_range(pts) for pts in points]
+
     def _markers_seen(
-        self, poses: Array, pose_cov: Array | None = None, eye_position: Array | None = None
+        self,
+        poses: Array,
+        pose_cov: Array | None = None,
+        eye_position: Array | None = None,
+        sampled: tuple[list[Array], list[NDArray[np.bool_]]] | None = None,
     ) -> list[tuple[Array, Array, Array]]:
         """Per marker: (probability it is found, r, phi at the pose itself) at the hand poses ``(N, 4, 4)``.
 
@@ -283,8 +296,7 @@ class PredictedMarkerNoise:
         at = self.eye if eye_position is None else eye_position
         eye = np.eye(4)
         eye[:3, 3] = at
-        points = [poses] if pose_cov is None or self.detection is None else _sigma_poses(poses, pose_cov)
-        in_range = [self._in_range(pts) for pts in points]  # the hand's, the same for every marker
+        points, in_range = sampled if sampled is not None else self._sampled(poses, pose_cov)
         out = []
         for index, t_hand_marker in enumerate(self.markers):
             r, phi = view_geometry(eye, poses @ t_hand_marker)
@@ -312,7 +324,8 @@ class PredictedMarkerNoise:
         if self.constant:
             return np.ones(len(poses))
         unseen = np.ones(len(poses))
-        per_eye = [self._markers_seen(poses, pose_cov, eye) for eye in self.eyes]
+        sampled = self._sampled(poses, pose_cov)
+        per_eye = [self._markers_seen(poses, pose_cov, eye, sampled) for eye in self.eyes]
         for index in range(len(self.markers)):
             # Both eyes see a marker from nearly the same place: what hides it from one (the fingers, its
             # turn away) hides it from the other, so they are taken as fully dependent (the likelier eye's
@@ -360,7 +373,8 @@ class PredictedMarkerNoise:
         n = len(poses)
         assert self.stereo is not None
         cams = [look_at(e, poses[:, :3, 3]) for e in self.eyes]
-        seen = [self._markers_seen(poses, pose_cov, e) for e in self.eyes]
+        sampled = self._sampled(poses, pose_cov)
+        seen = [self._markers_seen(poses, pose_cov, e, sampled) for e in self.eyes]
         k = np.array(self.intrinsics)
         info = np.zeros((n, 6, 6))
         for index, t_hm in enumerate(self.markers):

@@ -24,6 +24,7 @@ from typing import Any
 
 import yaml
 
+from common.camera import EYES, check_eyes
 from common.keys import Keys
 
 log = logging.getLogger("bodyschema")
@@ -90,9 +91,7 @@ def add_common_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--setting", choices=("geometric", "graphical"), default=None, help="geometric noise or rendered + vision"
     )
-    parser.add_argument(
-        "--eyes", choices=("right", "left", "both"), default=None, help="graphical: which eyes see (default right)"
-    )
+    parser.add_argument("--eyes", choices=EYES, default=None, help="graphical: which eyes see (default right)")
     parser.add_argument("--seed", type=int, default=None)
     parser.add_argument("--run-id", default=None)
     parser.add_argument("--samples", type=int, default=None)
@@ -140,8 +139,10 @@ def load_settings(
                 settings[key] = kind(settings[key])
             except (TypeError, ValueError):
                 raise ConfigError(f"setting {key!r} must be an integer, not {settings[key]!r}") from None
-    if settings.get("eyes", "right") not in ("right", "left", "both"):
-        raise ConfigError(f"setting 'eyes' must be right, left or both, not {settings['eyes']!r}")
+    try:
+        check_eyes(settings.get("eyes", "right"))
+    except ValueError as exc:
+        raise ConfigError(f"setting {exc}") from None
     if CHANGE_KEYS & allowed:
         _check_change(settings)
     for key in ("connect", "listen"):
@@ -365,7 +366,9 @@ class RateLimitedLog:
 def atomic_write(path: Path, data: bytes, fsync: bool = True) -> None:
     """Write ``data`` to ``path`` so a kill at any moment leaves the old file or the new one, never a torn one.
 
-    ``fsync`` also makes it survive a power loss (the rename alone survives a killed process).
+    ``fsync`` makes the new content reach the disk before the rename (the rename alone survives a killed
+    process); to survive a power loss the directory must be fsynced after it too
+    (:class:`components.estimator.durable.Disk` does).
     """
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
@@ -384,30 +387,24 @@ def write_text_atomic(path: Path, text: str) -> None:
 
 def query_one(session: Any, key: str, timeout: float) -> bytes | None:
     """First OK reply payload of a query, or None when nobody answered in ``timeout`` seconds."""
-    try:
-        for reply in session.get(key, timeout=timeout):
-            if reply.ok is not None:
-                return bytes(reply.ok.payload.to_bytes())
-    except Exception as exc:  # a closed session or a routing error: treat as no answer
-        log.debug("query %s failed: %s", key, exc)
-    return None
+    payload: bytes | None = query_valid(session, key, timeout, bytes)
+    return payload
 
 
 def query_valid(session: Any, key: str, timeout: float, decode: Callable[[bytes], Any]) -> Any:
     """The first reply of a query that ``decode`` accepts, or None: a reply it refuses (``ValueError``, which
     :class:`common.messages.MessageError` is) is one warning line, and the next reply is tried."""
     try:
-        replies = list(session.get(key, timeout=timeout))
+        for reply in session.get(key, timeout=timeout):  # lazily: the first good reply returns at once
+            if reply.ok is None:
+                continue
+            try:
+                return decode(bytes(reply.ok.payload.to_bytes()))
+            except (ValueError, KeyError, TypeError) as exc:
+                why = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+                log.warning("ignoring a reply on %s: %s", key, why)
     except Exception as exc:  # a closed session or a routing error: treat as no answer
         log.debug("query %s failed: %s", key, exc)
-        return None
-    for reply in replies:
-        if reply.ok is None:
-            continue
-        try:
-            return decode(bytes(reply.ok.payload.to_bytes()))
-        except (ValueError, KeyError, TypeError) as exc:
-            log.warning("ignoring a reply on %s: %s", key, str(exc).splitlines()[0] if str(exc) else type(exc).__name__)
     return None
 
 

@@ -95,7 +95,8 @@ class StereoNoise:
     """The corner noise of the joint PnP: ``sigma_px`` per image coordinate.
 
     The default is the fit to 600 rendered stereo frames of the graphical setting (``bodyschema
-    vision-accuracy --eyes both``): the value that makes the joint PnP's mean NIS 6 over the frames.
+    vision-accuracy --eyes both``): the value that makes the joint PnP's median NIS over the frames that of
+    chi-square(6) (the median: a frame with a misplaced corner has a heavy tail).
     """
 
     sigma_px: float = 0.35

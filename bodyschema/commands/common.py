@@ -7,6 +7,7 @@ import os
 from pathlib import Path
 from typing import Any
 
+from common.camera import EYES
 from common.changes import Change
 from common.truth import MAX_WEAR_DEG, MAX_WEAR_MM
 
@@ -45,7 +46,7 @@ def add_wear_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--wear-deg", type=float, default=1.0, help=f"... and +-deg (<= {MAX_WEAR_DEG:g})")
     p.add_argument(
         "--eyes",
-        choices=("right", "left", "both"),
+        choices=EYES,
         default="right",
         help="graphical: which eyes see the hand (right: the thesis's mono; both: stereo, the joint PnP)",
     )

@@ -21,6 +21,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO
 
+from common.runtime import atomic_write
+
 
 class Disk:
     """The estimator's file operations, durable in the order the module docstring gives."""
@@ -46,14 +48,8 @@ class Disk:
     def replace(self, path: Path, data: bytes) -> None:
         """``path`` holds ``data``, old or new whatever happens: temporary file, fsync, rename, directory fsync."""
         self.close(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-        with open(tmp, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-        self._sync_dir(path.parent)
+        atomic_write(path, data, fsync=True)
+        self._sync_dir(path.parent)  # else the rename itself may not survive
 
     def remove(self, path: Path) -> None:
         self.close(path)

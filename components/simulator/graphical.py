@@ -23,6 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from common import dh, robots
+from common.camera import check_eyes
 from common.changes import Change, changed_model
 from common.gaze import Gaze, GazeController
 from common.markers import MarkerLayout, icub_hand_layout
@@ -33,14 +34,9 @@ from components.simulator.scene import CameraSpec, IcubScene, JointShift
 Array = NDArray[np.float64]
 
 
-EYES = ("right", "left", "both")  # which eyes take the picture; "both": the right and the left
-
-
 def eyes_of(eyes: str) -> tuple[str, ...]:
     """The eyes an ``eyes`` setting takes pictures with, the right first."""
-    if eyes not in EYES:
-        raise ValueError(f"eyes must be one of {list(EYES)}, not {eyes!r}")
-    return ("right", "left") if eyes == "both" else (eyes,)
+    return ("right", "left") if check_eyes(eyes) == "both" else (eyes,)
 
 
 @dataclass(frozen=True)

@@ -95,6 +95,7 @@ class SimulatorService:
         """After a restart: the arm is where the last applied sample left it."""
         if est.run_id == self.run_id and est.seq > self.seq:
             self.seq, self.q = est.seq, est.q.copy()
+            self.last_outputs = None  # they were of an older sample: a re-sent target must not get them
 
     def behind(self, target: JointTarget) -> bool:
         """A target beyond the next sample: this simulator missed samples the estimator applied (it came

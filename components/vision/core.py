@@ -51,6 +51,7 @@ class HandEstimate:
     covariance: Array
     markers: list[MarkerPose]
     alternatives: list[Array] = field(default_factory=list)  # other hand poses the image allows
+    information: Array | None = None  # the joint PnP's J^T J (per unit pixel variance) when it made the estimate
 
 
 class MarkerDetector:
@@ -187,9 +188,10 @@ def estimate_hand_views(
 ) -> HandEstimate | str:
     """The hand from the markers found in one or more views ``(markers, t_root_cam)`` (the right eye first).
 
-    Markers in two views: the joint PnP over every corner seen (common.stereo), started from each marker's
-    IPPE poses in turn and kept where the reprojection error is least (two views tell IPPE's mirrored pose
-    from the true one, so no alternative is sent). Markers in one view only: that view's mono estimate.
+    Markers in two views: the joint PnP over every corner seen (common.stereo), started from up to four of
+    the markers' IPPE poses (the right eye's first) and kept where the reprojection error is least (two
+    views tell IPPE's mirrored pose from the true one, so no alternative is sent). Markers in one view only:
+    that view's mono estimate.
     """
     usable = [
         [m for m in ms if m.marker_id in layout.markers and m.reprojection_px <= max_reproj_px] for ms, _ in views
@@ -214,4 +216,4 @@ def estimate_hand_views(
         i = seen[0]
         return estimate_hand(views[i][0], views[i][1], layout, noise, max_reproj_px)
     cov = stereo.covariance(best.information, best.residual_var)
-    return HandEstimate(best.t_root_hand, cov, [m for i in seen for m in usable[i]])
+    return HandEstimate(best.t_root_hand, cov, [m for i in seen for m in usable[i]], information=best.information)
