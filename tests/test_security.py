@@ -130,6 +130,9 @@ def test_only_the_owner_answers_queries_holds_its_token_and_no_one_deletes(tmp_p
     stack.start_router(f"tcp/127.0.0.1:{port}", creds)
     keys = Keys()
     sessions = {user: _session(port, user, creds) for user in access.USERS}
+    # Every question from a session that declares nothing: a session's own queryable or token is visible to
+    # it whatever the router allows.
+    asker = _session(port, "observer", creds)
     try:
         table: dict[tuple[str, str], str] = {}
         for key, owner in ((keys.latest_estimate, "estimator"), (keys.current_state, "simulator")):
@@ -139,10 +142,10 @@ def test_only_the_owner_answers_queries_holds_its_token_and_no_one_deletes(tmp_p
             answers: list[bytes] = []
             deadline = time.monotonic() + 20
             while b"genuine" not in answers and time.monotonic() < deadline:  # the owner's queryable is routed
-                answers = [r.ok.payload.to_bytes() for r in sessions["observer"].get(key, timeout=1.0) if r.ok]
+                answers = [r.ok.payload.to_bytes() for r in asker.get(key, timeout=1.0) if r.ok]
             assert b"genuine" in answers
             for _ in range(20):  # every reply of 20 queries: the owner's alone
-                for r in sessions["observer"].get(key, timeout=1.0):
+                for r in asker.get(key, timeout=1.0):
                     assert r.ok is not None and r.ok.payload.to_bytes() == b"genuine"
             for user in access.USERS:
                 table[(user, key)] = "allowed" if user == owner else "refused"
@@ -151,16 +154,12 @@ def test_only_the_owner_answers_queries_holds_its_token_and_no_one_deletes(tmp_p
         seen: set[str] = set()
         deadline = time.monotonic() + 10
         while not seen and time.monotonic() < deadline:
-            seen = {
-                str(r.ok.key_expr) for r in sessions["observer"].liveliness().get(keys.alive_all, timeout=1.0) if r.ok
-            }
+            seen = {str(r.ok.key_expr) for r in asker.liveliness().get(keys.alive_all, timeout=1.0) if r.ok}
         assert seen == {keys.alive("estimator")}
         tokens.pop("estimator").undeclare()  # the others' tokens stay declared: none of them may stand in
         deadline = time.monotonic() + 10
         while seen and time.monotonic() < deadline:
-            seen = {
-                str(r.ok.key_expr) for r in sessions["observer"].liveliness().get(keys.alive_all, timeout=1.0) if r.ok
-            }
+            seen = {str(r.ok.key_expr) for r in asker.liveliness().get(keys.alive_all, timeout=1.0) if r.ok}
         assert seen == set(), "a token of another user stood in for the estimator's"
         # No one deletes: not even a key's own writer.
         deletes: list[str] = []
@@ -182,6 +181,6 @@ def test_only_the_owner_answers_queries_holds_its_token_and_no_one_deletes(tmp_p
         for (user, key), verdict in sorted(table.items()):
             print(f"  {user:10s} {key:32s} {verdict}")
     finally:
-        for s in sessions.values():
+        for s in [*sessions.values(), asker]:
             s.close()
         stack.stop_all()
