@@ -8,6 +8,7 @@ settings go into an MCAP metadata record, so a replay can rebuild the component 
 
 from __future__ import annotations
 
+import collections
 import json
 import queue
 import threading
@@ -113,12 +114,15 @@ class LiveRecorder:
     def __init__(self, session: Any, prefix: str, path: Path, settings: dict[str, Any] | None = None) -> None:
         self.recorder = McapRecorder(path, settings)
         self.items: queue.Queue[tuple[str, bytes, int] | None] = queue.Queue()
+        self.counts: collections.Counter[str] = collections.Counter()  # messages taken in, per key
         self.thread = threading.Thread(target=self._drain, daemon=True)
         self.thread.start()
         self.sub = session.declare_subscriber(Keys(prefix).everything, self._on_sample)
 
     def _on_sample(self, sample: Any) -> None:
-        self.items.put((str(sample.key_expr), bytes(sample.payload.to_bytes()), time.time_ns()))
+        key = str(sample.key_expr)
+        self.items.put((key, bytes(sample.payload.to_bytes()), time.time_ns()))
+        self.counts[key] += 1
 
     def _drain(self) -> None:
         while (item := self.items.get()) is not None:

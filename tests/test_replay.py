@@ -9,6 +9,8 @@ import zenoh
 from mcap.reader import make_reader
 
 from bodyschema import recording
+from common.keys import Keys
+from common.messages import Estimate
 from common.runtime import zenoh_config
 from components.estimator import node as estimator
 from components.planner import node as planner
@@ -23,13 +25,19 @@ def test_record_then_replay_each_component(tmp_path: Path) -> None:
     path = tmp_path / "run.mcap"
     session = zenoh.open(zenoh_config("client", [f"tcp/127.0.0.1:{port}"], []))
     rec = recording.LiveRecorder(session, "bodyschema/icub", path, {**common, "method": "al", "evals": 300})
+    estimates: list[int] = []  # the same session's other subscriber: what reached the recorder's too
+    session.declare_subscriber(Keys().estimate, lambda s: estimates.append(Estimate.decode(s.payload.to_bytes()).seq))
     est = Running(estimator.serve, settings_for(estimator.DEFAULTS, port, state_dir=str(tmp_path), **common))
     sim = Running(simulator.serve, settings_for(simulator.DEFAULTS, port, **common))
     wait_alive(port, ("estimator", "simulator"))
     plan = Running(planner.serve, settings_for(planner.DEFAULTS, port, method="al", evals=300, **common))
     plan.thread.join(120)
-    time.sleep(0.3)
-    count = rec.close()
+    # The last estimate reached the session, and the recorder has taken in as many estimates as we saw.
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline and not (6 in estimates and rec.counts[Keys().estimate] >= len(estimates)):
+        time.sleep(0.02)
+    assert 6 in estimates and rec.counts[Keys().estimate] >= len(estimates)
+    count = rec.close()  # drains what its subscriber queued
     sim.stop()
     est.stop()
     session.close()
