@@ -379,13 +379,17 @@ class PredictedMarkerNoise:
         info = np.zeros((n, 6, 6))
         for index, t_hm in enumerate(self.markers):
             p_r, p_l = seen[0][index][0], seen[1][index][0]
-            mono = [np.linalg.inv(self.model.hand_covariance(e, poses @ t_hm, t_hm)) for e in self.eyes]
             joint = sum(corner_information(poses, t_hm, self.marker_length, c, k) for c in cams)
             # The eyes fully dependent (see seen_probability): both find it with the lesser chance, the
             # likelier eye alone with the difference.
             both = np.minimum(p_r, p_l)
             info += both[:, None, None] * np.asarray(joint) / self.stereo.sigma_px**2
-            info += (p_r - both)[:, None, None] * mono[0] + (p_l - both)[:, None, None] * mono[1]
+            for eye, p_eye in zip(self.eyes, (p_r, p_l), strict=True):
+                alone = p_eye - both
+                sel = alone > 0  # at most one eye per pose: its mono information only where it counts
+                if sel.any():
+                    at = poses[sel] @ t_hm
+                    info[sel] += alone[sel][:, None, None] * np.linalg.inv(self.model.hand_covariance(eye, at, t_hm))
         out = np.broadcast_to(self.unseen * np.eye(6), (n, 6, 6)).copy()
         ok = np.trace(info, axis1=1, axis2=2) > 0
         if ok.any():
