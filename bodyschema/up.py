@@ -45,9 +45,12 @@ class Stopped(KeyboardInterrupt):
 
 
 def _parent_death_signal() -> Any:
-    """A ``preexec_fn`` by which the child gets SIGTERM when ``up`` dies, however it dies (SIGKILL too):
-    Linux's parent-death signal. ``prctl`` is looked up here, in the parent: between fork and exec the child
-    only calls it (no import, no dlopen while Zenoh's threads may hold locks). None elsewhere."""
+    """A ``preexec_fn`` by which the child gets SIGKILL when ``up`` dies, however it dies (SIGKILL too):
+    Linux's parent-death signal. SIGKILL, not SIGTERM: with the router (in ``up``) gone, a graceful stop could
+    hang on closing its session (seen once in CI), and every component survives a kill by design (the
+    estimator's files are crash-consistent). A stop of ``up`` itself still stops them gracefully (stop_all).
+    ``prctl`` is looked up here, in the parent: between fork and exec the child only calls it (no import, no
+    dlopen while Zenoh's threads may hold locks). None elsewhere."""
     if not sys.platform.startswith("linux"):
         return None
     import ctypes
@@ -56,7 +59,7 @@ def _parent_death_signal() -> Any:
     parent = os.getpid()
 
     def arm() -> None:  # pragma: no cover (runs in the child)
-        prctl(1, signal.SIGTERM, 0, 0, 0)  # PR_SET_PDEATHSIG
+        prctl(1, signal.SIGKILL, 0, 0, 0)  # PR_SET_PDEATHSIG
         if os.getppid() != parent:  # up died before the prctl: the signal will never come
             os._exit(1)
 
