@@ -108,11 +108,12 @@ class McapRecorder:
         self.fh.close()
 
 
-class LiveRecorder:
-    """Subscribes to every key of a prefix and records what arrives (writes happen on one thread)."""
+class Tap:
+    """Subscribes to every key of a prefix and hands each (key, payload, arrival ns) to ``handle`` on a
+    thread of its own, in arrival order: a slow consumer never stalls the session's callbacks."""
 
-    def __init__(self, session: Any, prefix: str, path: Path, settings: dict[str, Any] | None = None) -> None:
-        self.recorder = McapRecorder(path, settings)
+    def __init__(self, session: Any, prefix: str, handle: Any) -> None:
+        self.handle = handle
         self.items: queue.Queue[tuple[str, bytes, int] | None] = queue.Queue()
         self.counts: collections.Counter[str] = collections.Counter()  # messages taken in, per key
         self.thread = threading.Thread(target=self._drain, daemon=True)
@@ -126,12 +127,24 @@ class LiveRecorder:
 
     def _drain(self) -> None:
         while (item := self.items.get()) is not None:
-            self.recorder.write(*item)
+            self.handle(*item)
 
-    def close(self) -> int:
+    def close(self) -> None:
+        """Stop taking in; returns once everything taken in has been handled."""
         self.sub.undeclare()
         self.items.put(None)
         self.thread.join()
+
+
+class LiveRecorder(Tap):
+    """Records what arrives under a prefix (writes happen on the tap's thread)."""
+
+    def __init__(self, session: Any, prefix: str, path: Path, settings: dict[str, Any] | None = None) -> None:
+        self.recorder = McapRecorder(path, settings)
+        super().__init__(session, prefix, self.recorder.write)
+
+    def close(self) -> int:  # type: ignore[override]
+        super().close()
         self.recorder.close()
         return self.recorder.count
 

@@ -325,12 +325,14 @@ class RunWatcher:
         self.latest: Any = None  # the newest estimate (for the progress line)
         self.misses = 0
         self.arrivals: dict[int, float] = {}
+        self.estimates_taken = 0  # every sample on the estimate key, valid or not (what a recorder sees too)
         self.session.declare_subscriber(self.keys.joint_state, self._on_state)
         self.session.declare_subscriber(self.keys.estimate, self._on_estimate)
 
     def _on_estimate(self, sample: Any) -> None:
         from common.messages import Estimate, MessageError
 
+        self.estimates_taken += 1
         try:
             est = Estimate.decode(sample.payload.to_bytes())
         except MessageError:
@@ -383,6 +385,16 @@ class RunWatcher:
         self.session.close()
 
 
+def _wait_for(condition: Any, timeout_s: float) -> bool:
+    """Poll ``condition`` until it holds or ``timeout_s`` passes; whether it held."""
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.02)
+    return True
+
+
 def _write_summary(data_dir: Path, run_id: str, result: UpResult) -> None:
     """``<data_dir>/up-<run>.json``: the printed result, with the change the simulator applied."""
     from dataclasses import asdict
@@ -420,13 +432,15 @@ def run_up(
     credentials: Path | None = None,
     service_env: dict[str, dict[str, str]] | None = None,
     progress: Any = None,
+    view: Any = None,
 ) -> UpResult:
     """Start the router and the services, wait for the planner to finish the run, report, stop everything.
 
     Without a credentials folder, fresh credentials are made in ``<data_dir>/secrets``: the router always
     requires authentication and enforces the ACL of :mod:`common.access`. ``settings["change"]`` (a
     :class:`common.changes.Change` or None) is the change ``service_env`` gave the simulator: the errors
-    after the run are measured against the arm at the last sample.
+    after the run are measured against the arm at the last sample. ``view`` (a :class:`bodyschema.view.RunView`)
+    shows the run live as it goes, with the truth error this function measures.
     """
     from common import access, metrics, run_start
     from common.changes import changed_model
@@ -472,6 +486,16 @@ def run_up(
                 if k.startswith("BODYSCHEMA_CHANGE"):
                     recorded[k.removeprefix("BODYSCHEMA_").lower()] = v
         recorder = LiveRecorder(watcher.session, settings["prefix"], record, recorded)
+    live_view = None
+    if view is not None:
+        from bodyschema.view import LiveView
+
+        def truth_error(est: Any) -> tuple[float, float]:
+            arm = changed_model(truth, change, est.seq)
+            return metrics.pose_errors(arm, arm.x, est.x, run_truth.q_test)
+
+        view.truth_error = truth_error
+        live_view = LiveView(watcher.session, settings["prefix"], view)
     previous = _stop_on_signals()
     shown = 0
     try:
@@ -528,9 +552,17 @@ def run_up(
     finally:
         for sig in previous:  # a second SIGTERM must not cut the clean-up short
             signal.signal(sig, signal.SIG_IGN)
+        estimate_key = watcher.keys.estimate
+        for taker in (recorder, live_view):  # until each has taken in every estimate the watcher saw
+            if taker is not None:
+                _wait_for(lambda t=taker: t.counts[estimate_key] >= watcher.estimates_taken, 5.0)
         if recorder is not None:
-            time.sleep(0.3)  # the last estimate and its echoes
             log.info("recorded %d messages to %s", recorder.close(), record)
+        if live_view is not None:
+            live_view.close()
+            from bodyschema.view import finish
+
+            finish(live_view.view.rec)
         watcher.close()
         stack.stop_all()
         for sig, handler in previous.items():

@@ -24,7 +24,7 @@ if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
   # (this machine's pip configuration warns about absent local indexes: keep those lines out of the log)
   .venv/bin/pip install --quiet --upgrade pip 2>&1 | grep -v "is ignored: it is neither" || true
   .venv/bin/pip install --quiet -e ".[dev]" 2>&1 | grep -v "is ignored: it is neither" || true
-  .venv/bin/python -c "import zenoh, pinocchio, nlopt, cv2, mcap" || { echo "setup: install failed" >&2; exit 1; }
+  .venv/bin/python -c "import zenoh, pinocchio, nlopt, cv2, mcap, rerun" || { echo "setup: install failed" >&2; exit 1; }
   echo "setup: compiling the numba kernels (once per machine)" >&2
   .venv/bin/python -m common.kernels
   touch "$stamp"

@@ -140,9 +140,16 @@ def test_up_runs_a_short_graphical_calibration_over_zenoh_like_the_harness(
     args = ["up", "--compose", str(compose), "--data-dir", str(tmp_path), "--port", str(free_port())]
     args += ["--setting", "graphical", "--samples", "6", "--method", "al", "--timeout", "300", "--eyes", eyes]
     args += ["--record", str(tmp_path / "run.mcap")]
+    if eyes == "both":  # shown live too: the view watches beside the run and changes none of it
+        args += ["--view-save", str(tmp_path / "run.rrd")]
     rc = cli.main(args)
     out = capsys.readouterr().out
     assert rc == 0, out
+    if eyes == "both":
+        from bodyschema.view import saved_entities
+
+        entities = saved_entities(tmp_path / "run.rrd")
+        assert {"world/camera/left/image/markers", "world/camera/right/image", "curves/error/position_mm"} <= entities
     after = float(out.split("after:  position error ")[1].split()[0])
     run = calibrate(RunConfig(robot="urdf", setting="graphical", samples=6, eyes=eyes), PlannerConfig(method="al"), 0)
     counts = out.split("samples 6, updates ")[1].replace(",", " ").split()

@@ -83,6 +83,12 @@ def cmd_up(args: argparse.Namespace) -> int:
             ),
             "change": change,
         }
+        view = None
+        if args.view or args.view_save is not None or args.view_serve is not None:
+            from bodyschema.commands.view_command import make_view
+
+            # Made before anything starts (a bad sink is one line and exit 2); run_up hands it the truth.
+            view = make_view(str(settings["robot"]), 0, args.view_save, args.view_serve, args.view)
         print(
             f"bodyschema up: {', '.join(s.name for s in services)} + router on tcp/127.0.0.1:{args.port}, "
             f"run {overrides['BODYSCHEMA_RUN_ID']}",
@@ -100,6 +106,7 @@ def cmd_up(args: argparse.Namespace) -> int:
             args.credentials,
             {"simulator": sim_env} if sim_env else None,
             progress=lambda line: print(line, flush=True),
+            view=view,
         )
     except (up.ComposeError, StopIteration, ValueError) as exc:
         raise CliError(str(exc) or "the compose file has no planner service") from None
@@ -137,6 +144,9 @@ def register(sub: Any) -> None:
     up.add_argument("--run-id", default=None, help="default: a fresh id; an existing one resumes that run")
     up.add_argument("--timeout", type=float, default=900.0, help="give up after this many seconds")
     up.add_argument("--record", type=Path, default=None, help="also record every message to this MCAP file")
+    up.add_argument("--view", action="store_true", help="show the run live in the native Rerun viewer")
+    up.add_argument("--view-save", type=Path, default=None, metavar="FILE.rrd", help="show it into a Rerun recording")
+    up.add_argument("--view-serve", type=int, default=None, metavar="PORT", help="show it on Rerun's web viewer")
     up.add_argument(
         "--credentials", type=Path, default=None, help="folder from `bodyschema credentials` (default: fresh)"
     )
