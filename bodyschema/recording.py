@@ -2,7 +2,9 @@
 
 Every payload is stored exactly as it crossed the wire, on a channel named by its key expression: the JSON
 messages with ``message_encoding="json"`` and a JSON Schema (so Foxglove shows their fields), camera frames
-as their raw binary payload (header + pixels) with ``message_encoding="bodyschema-frame"``. The run's
+as their raw binary payload (header + pixels) with ``message_encoding="bodyschema-frame"`` and, beside
+them, as PNG images with Foxglove's ``CompressedImage`` schema on ``<frame key>/<eye>`` (Foxglove's Image
+panel shows those). The run's
 settings go into an MCAP metadata record, so a replay can rebuild the component that produced them.
 """
 
@@ -34,6 +36,24 @@ from common.messages import (
 
 SETTINGS_METADATA = "bodyschema.settings"
 _FRAME_ENCODING = "bodyschema-frame"
+# Foxglove's CompressedImage as a JSON Schema (its published schema, written out here): each camera frame is
+# also recorded as PNG image(s) on ``<frame key>/<eye>``, which Foxglove's Image panel displays. Those
+# channels are derived (the frame's own payload is the record); reading a recording leaves them out.
+FOXGLOVE_COMPRESSED_IMAGE = {
+    "title": "foxglove.CompressedImage",
+    "description": "A compressed image",
+    "type": "object",
+    "properties": {
+        "timestamp": {
+            "type": "object",
+            "title": "time",
+            "properties": {"sec": {"type": "integer", "minimum": 0}, "nsec": {"type": "integer", "minimum": 0}},
+        },
+        "frame_id": {"type": "string"},
+        "data": {"type": "string", "contentEncoding": "base64"},
+        "format": {"type": "string"},
+    },
+}
 
 
 def json_schema(cls: type[Message]) -> dict[str, Any]:
@@ -70,7 +90,8 @@ class McapRecorder:
         self.writer.start(profile="", library="bodyschema")
         self.schemas: dict[str, int] = {}
         self.channels: dict[tuple[str, str], int] = {}
-        self.count = 0
+        self.count = 0  # wire messages
+        self.images = 0  # PNG images derived from the frames
         if settings:
             self.writer.add_metadata(SETTINGS_METADATA, {k: json.dumps(v) for k, v in settings.items()})
 
@@ -102,6 +123,43 @@ class McapRecorder:
             self._channel(key, payload), log_time=t, data=payload, publish_time=t, sequence=self.count
         )
         self.count += 1
+        if payload[:4] == b"BSFR":
+            self._write_images(key, payload, t)
+
+    def _write_images(self, key: str, payload: bytes, t: int) -> None:
+        import base64
+
+        import cv2
+
+        try:
+            frame = CameraFrame.decode(payload)
+        except MessageError:
+            return  # recorded as it came; there is no image to show
+        if "foxglove.CompressedImage" not in self.schemas:
+            data = json.dumps(FOXGLOVE_COMPRESSED_IMAGE).encode()
+            self.schemas["foxglove.CompressedImage"] = self.writer.register_schema(
+                name="foxglove.CompressedImage", encoding="jsonschema", data=data
+            )
+        sec, nsec = divmod(round(frame.stamp * 1e9), 1_000_000_000)
+        for eye, _pose, pixels in frame.views():
+            topic = f"{key}/{eye}"
+            if (topic, "image") not in self.channels:
+                self.channels[(topic, "image")] = self.writer.register_channel(
+                    topic=topic, message_encoding="json", schema_id=self.schemas["foxglove.CompressedImage"]
+                )
+            ok, png = cv2.imencode(".png", cv2.cvtColor(pixels, cv2.COLOR_RGB2BGR))
+            if not ok:
+                continue
+            body = {
+                "timestamp": {"sec": max(sec, 0), "nsec": nsec},
+                "frame_id": f"{eye}_eye",
+                "data": base64.b64encode(png.tobytes()).decode(),
+                "format": "png",
+            }
+            self.writer.add_message(
+                self.channels[(topic, "image")], log_time=t, data=json.dumps(body).encode(), publish_time=t
+            )
+            self.images += 1
 
     def close(self) -> None:
         self.writer.finish()
@@ -168,7 +226,11 @@ def read_recording(path: Path) -> Recording:
                     settings = {k: json.loads(v) for k, v in meta.metadata.items()}
             fh.seek(0)
             reader = make_reader(fh)
-            messages = [(ch.topic, bytes(msg.data)) for _, ch, msg in reader.iter_messages(log_time_order=True)]
+            messages = [
+                (ch.topic, bytes(msg.data))
+                for schema, ch, msg in reader.iter_messages(log_time_order=True)
+                if schema is None or not schema.name.startswith("foxglove.")  # derived images
+            ]
     except OSError as exc:
         raise ValueError(f"cannot read {path}: {exc.strerror}") from None
     except Exception as exc:  # the mcap package raises its own types for a truncated or foreign file

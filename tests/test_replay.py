@@ -62,3 +62,40 @@ def test_record_then_replay_each_component(tmp_path: Path) -> None:
     settings = {**estimator.DEFAULTS, **{k: v for k, v in loaded.settings.items() if k in estimator.DEFAULTS}}
     recording.replay(loaded, "estimator", settings, publish=lambda key, payload: published.append(key))
     assert published == ["bodyschema/icub/estimator/estimate"] * 6
+
+
+def test_frames_are_also_recorded_as_images_foxglove_displays(tmp_path: Path) -> None:
+    import base64
+    import json
+
+    import cv2
+    import numpy as np
+
+    from common.messages import CameraFrame
+
+    rng = np.random.default_rng(0)
+    right, left = (rng.integers(0, 255, (24, 32, 3), dtype=np.uint8) for _ in range(2))
+    k = np.array([30.0, 30.0, 16.0, 12.0])
+    frame = CameraFrame("r1", 1, np.zeros(7), np.eye(4), k, right, 12.5, "both", np.eye(4), left)
+    path = tmp_path / "frames.mcap"
+    rec = recording.McapRecorder(path)
+    key = Keys().frame
+    rec.write(key, frame.encode())
+    rec.write(key, b"BSFR garbage")  # recorded as it came, no image made of it
+    rec.close()
+    assert (rec.count, rec.images) == (2, 2)
+    with path.open("rb") as fh:
+        reader = make_reader(fh)
+        images = {
+            ch.topic: json.loads(msg.data) for s, ch, msg in reader.iter_messages() if s and s.name.startswith("fox")
+        }
+    assert set(images) == {f"{key}/right", f"{key}/left"}
+    for eye, pixels in (("right", right), ("left", left)):
+        body = images[f"{key}/{eye}"]
+        assert body["format"] == "png" and body["timestamp"] == {"sec": 12, "nsec": 500_000_000}
+        png = np.frombuffer(base64.b64decode(body["data"]), dtype=np.uint8)
+        assert np.array_equal(cv2.cvtColor(cv2.imdecode(png, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB), pixels)
+    with path.open("rb") as fh:
+        schemas = {s.name: s.encoding for s in make_reader(fh).get_summary().schemas.values()}
+    assert schemas["foxglove.CompressedImage"] == "jsonschema"
+    assert [k for k, _ in recording.read_recording(path).messages] == [key, key]  # the derived images left out
