@@ -101,7 +101,40 @@ def load_compose(path: Path) -> dict[str, Any]:
         raise ComposeError(f"{path} is not valid YAML: {str(exc).splitlines()[0]}") from None
     if not isinstance(data, dict) or not isinstance(data.get("services"), dict):
         raise ComposeError(f"{path} has no 'services' mapping")
+    check_compose(data, path)
     return data
+
+
+# What `up` implements of the Compose format: every other key is refused by name, not silently ignored.
+# ``image`` and ``build`` are the container engine's (up runs this checkout); the router service is stood
+# in for by up's own router session (its ``ports`` by ``--port``, its config by common.access).
+TOP_KEYS = {"services", "volumes", "secrets", "name"}
+SERVICE_KEYS = {"command", "environment", "depends_on", "restart", "image", "build", "volumes", "secrets"}
+ROUTER_KEYS = {"image", "command", "volumes", "ports", "restart"}
+RESTART_POLICIES = ("no", "always", "on-failure", "unless-stopped")
+
+
+def check_compose(data: dict[str, Any], path: Path) -> None:
+    """Refuse what ``up`` would otherwise ignore: unknown keys, restart policies, volumes other than /data."""
+    unknown = sorted(k for k in data if k not in TOP_KEYS and not str(k).startswith("x-"))
+    if unknown:
+        raise ComposeError(f"{path}: up does not implement the top-level keys {unknown}")
+    for name, spec in data["services"].items():
+        if not isinstance(spec, dict):
+            raise ComposeError(f"{path}: service {name!r} must be a mapping")
+        known = ROUTER_KEYS if name == "router" else SERVICE_KEYS
+        unknown = sorted(set(spec) - known)
+        if unknown:
+            raise ComposeError(f"{path}: service {name!r}: up does not implement {unknown}; it knows {sorted(known)}")
+        restart = str(spec.get("restart", "no"))
+        if restart not in RESTART_POLICIES:
+            raise ComposeError(f"{path}: service {name!r}: restart {restart!r} is not one of {RESTART_POLICIES}")
+        if name == "router":
+            continue
+        for volume in spec.get("volumes") or []:
+            target = str(volume).split(":")[1] if str(volume).count(":") >= 1 else str(volume)
+            if target != VOLUME_ROOT:
+                raise ComposeError(f"{path}: service {name!r}: up mounts only the {VOLUME_ROOT} volume, not {volume!r}")
 
 
 def _as_env(value: Any) -> dict[str, str]:

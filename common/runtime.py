@@ -24,8 +24,12 @@ from typing import Any
 
 import yaml
 
-from common.camera import EYES, check_eyes
+from common.camera import EYES
 from common.keys import Keys
+from common.settings import NULLS, CommonSettings
+from common.settings import defaults as settings_defaults
+from common.settings import keys as settings_keys
+from common.settings import typed as typed_settings
 
 log = logging.getLogger("bodyschema")
 
@@ -34,50 +38,10 @@ class ConfigError(Exception):
     """Bad configuration: printed as one line, exit status 2, before anything moves."""
 
 
-# Keys a config file may hold, per component; anything else is refused by name.
-COMMON_KEYS = {
-    "setting",
-    "connect",
-    "listen",
-    "mode",
-    "prefix",
-    "robot",
-    "seed",
-    "run_id",
-    "samples",
-    "log_level",
-    "user",
-    "password_file",
-    "eyes",
-}
-
-
-# Their defaults; each component adds its own settings to these.
-COMMON_DEFAULTS: dict[str, Any] = {
-    "mode": "client",
-    "connect": [],
-    "listen": [],
-    "prefix": "bodyschema/icub",
-    "robot": "thesis",
-    "setting": "geometric",
-    "seed": 0,
-    "run_id": "run-0",
-    "samples": 50,
-    "log_level": "INFO",
-    "user": None,
-    "password_file": None,
-    "eyes": "right",  # graphical: which eyes take the picture (right, left or both); the planner predicts them
-}
-
-
-# A change of the true arm (common.changes) is the simulator's business alone: these keys are in its settings
-# only, so that the estimator and the planner cannot be handed it (a config file naming them is refused).
+# A change of the true arm (common.changes) and the wear of the rendered arm (common.truth.run_wear) are the
+# simulator's business alone: their keys are in its settings schema only (common.settings).
 CHANGE_KEYS = {"change", "change_at", "change_seed", "change_magnitude"}
-CHANGE_DEFAULTS: dict[str, Any] = {key: None for key in CHANGE_KEYS}
-# The wear of the rendered arm (common.truth.run_wear) is the simulator's alone too: worn unless wear is off,
-# seeded by wear_seed (default: the run's seed).
 WEAR_KEYS = {"wear", "wear_seed", "wear_mm", "wear_deg"}
-WEAR_DEFAULTS: dict[str, Any] = {"wear": True, "wear_seed": None, "wear_mm": 2.0, "wear_deg": 1.0}
 
 
 def add_common_arguments(parser: argparse.ArgumentParser) -> None:
@@ -103,10 +67,12 @@ def add_common_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def load_settings(
-    args: argparse.Namespace, defaults: dict[str, Any], allowed: set[str], env_prefix: str = "BODYSCHEMA_"
+    args: argparse.Namespace, schema: type[CommonSettings], env_prefix: str = "BODYSCHEMA_"
 ) -> dict[str, Any]:
-    """Merge defaults < config file < environment (``BODYSCHEMA_<KEY>``) < flags, refusing unknown keys."""
-    settings = dict(defaults)
+    """Merge defaults < config file < environment (``BODYSCHEMA_<KEY>``) < flags, refusing unknown keys, and
+    convert them to the component's typed schema (:mod:`common.settings`): one parse for every source."""
+    allowed = settings_keys(schema)
+    settings = settings_defaults(schema)
     if args.config is not None:
         try:
             text = args.config.read_text()
@@ -124,37 +90,33 @@ def load_settings(
         if unknown:
             raise ConfigError(f"config file {args.config}: unknown keys {unknown}; allowed: {sorted(allowed)}")
         settings.update(data)
+    optional = {key for key, value in settings_defaults(schema).items() if value is None}
     for key in allowed:
         env = os.environ.get(env_prefix + key.upper())
-        if env is not None:
-            settings[key] = [e for e in env.split(",") if e] if key in ("connect", "listen") else env
+        if env is None:
+            continue
+        if key in ("connect", "listen"):
+            settings[key] = [e for e in env.split(",") if e]
+        elif key in optional and env.strip().lower() in NULLS:
+            settings[key] = None
+        else:
+            settings[key] = env
     for key, value in vars(args).items():
         if key != "config" and value is not None and key in allowed:
             settings[key] = value
-    if settings.get("wear_seed") in ("", "none", "None"):
-        settings["wear_seed"] = None
-    for key, kind in (("seed", int), ("samples", int), ("wear_seed", int), ("wear_mm", float), ("wear_deg", float)):
-        if key in settings and settings[key] is not None:
-            try:
-                settings[key] = kind(settings[key])
-            except (TypeError, ValueError):
-                raise ConfigError(f"setting {key!r} must be an integer, not {settings[key]!r}") from None
+    for key in ("connect", "listen"):
+        if isinstance(settings.get(key), str):
+            settings[key] = [settings[key]]
     try:
-        check_eyes(settings.get("eyes", "right"))
+        settings = typed_settings(settings, schema)
     except ValueError as exc:
-        raise ConfigError(f"setting {exc}") from None
+        raise ConfigError(str(exc)) from None
     if CHANGE_KEYS & allowed:
         _check_change(settings)
     for key in ("connect", "listen"):
-        value = settings.get(key, [])
-        if isinstance(value, str):
-            value = [value]
-        if not isinstance(value, list) or not all(isinstance(v, str) and "/" in v for v in value):
+        if not all("/" in v for v in settings[key]):
             raise ConfigError(f"setting {key!r} must be a list of Zenoh endpoints like tcp/127.0.0.1:7447")
-        settings[key] = value
-    setting = settings.get("setting", "geometric")
-    if setting not in ("geometric", "graphical"):
-        raise ConfigError(f"setting 'setting' must be geometric or graphical, not {str(setting)[:40]!r}")
+    setting = settings["setting"]
     if WEAR_KEYS & allowed:
         _check_wear(settings, setting)
     if setting == "graphical" and settings.get("robot") != "urdf":
@@ -441,13 +403,12 @@ def component_main(
     argv: Sequence[str] | None,
     component: str,
     parser: argparse.ArgumentParser,
-    defaults: dict[str, Any],
-    allowed: set[str],
+    schema: type[CommonSettings],
     serve: Callable[[dict[str, Any], Shutdown], int],
 ) -> int:
     """Parse flags, merge the settings, set up logging and signals, serve; a ConfigError is one line, exit 2."""
     try:
-        settings = load_settings(parser.parse_args(argv), defaults, allowed)
+        settings = load_settings(parser.parse_args(argv), schema)
         setup_logging(settings["log_level"], component)
         shutdown = Shutdown()
         shutdown.install()

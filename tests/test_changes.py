@@ -206,19 +206,17 @@ def test_simulator_settings_validate_and_stay_with_the_simulator(
     from components.simulator import node as sim_node
 
     parser = sim_node.build_parser()
-    settings = load_settings(
-        parser.parse_args(["--change", "tool", "--change-at", "4"]), sim_node.DEFAULTS, sim_node.ALLOWED
-    )
+    settings = load_settings(parser.parse_args(["--change", "tool", "--change-at", "4"]), sim_node.SimulatorSettings)
     assert settings["change"] == "tool" and settings["change_at"] == 4 and settings["change_seed"] == 0
     service = sim_node.SimulatorService(settings)
     assert service.change == Change("tool", 4)
     for bad in (["--change", "tool"], ["--change", "x", "--change-at", "2"], ["--change", "tool", "--change-at", "-1"]):
         with pytest.raises(ConfigError, match=r"^[^\n]*$"):
-            load_settings(parser.parse_args(bad), sim_node.DEFAULTS, sim_node.ALLOWED)
+            load_settings(parser.parse_args(bad), sim_node.SimulatorSettings)
     monkeypatch.setenv("BODYSCHEMA_CHANGE", "offset")
     monkeypatch.setenv("BODYSCHEMA_CHANGE_AT", "60")
     with pytest.raises(ConfigError, match="beyond the run's 50 samples"):
-        load_settings(parser.parse_args([]), sim_node.DEFAULTS, sim_node.ALLOWED)
+        load_settings(parser.parse_args([]), sim_node.SimulatorSettings)
     # The estimator and the planner have no such settings: the environment does not reach them ...
     for node in (est_node, plan_node):
         assert "change" not in node.ALLOWED and "change" not in node.DEFAULTS

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -272,3 +273,29 @@ def test_the_stress_schedules_cover_every_target_and_pairs() -> None:
     assert all(1 <= len(s) <= 5 and all(2 <= k < 29 for k, _ in s) for s in schedules)
     assert {t for ts in kills for t in ts} == set(TARGETS) and any(len(ts) == 2 for ts in kills)
     assert any("router" in ts and len(ts) == 2 for ts in kills)
+
+
+@pytest.mark.parametrize(
+    ("edit", "match"),
+    [
+        (lambda d: d["services"]["planner"].update(healthcheck={"test": ["true"]}), "'planner': up does not implement"),
+        (lambda d: d["services"]["vision"].update(deploy={"replicas": 2}), r"\['deploy'\]"),
+        (lambda d: d["services"]["simulator"].update(restart="sometimes"), "restart 'sometimes'"),
+        (lambda d: d["services"]["estimator"].update(volumes=["./here:/elsewhere"]), "only the /data volume"),
+        (lambda d: d.update(networks={"lab": {}}), r"top-level keys \['networks'\]"),
+    ],
+)
+def test_up_refuses_compose_keys_it_does_not_implement(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], edit: Any, match: str
+) -> None:
+    import re
+
+    import yaml
+
+    data = yaml.safe_load(COMPOSE.read_text())
+    edit(data)
+    bad = tmp_path / "compose.yaml"
+    bad.write_text(yaml.safe_dump(data))
+    assert cli.main(["up", "--compose", str(bad), "--data-dir", str(tmp_path), "--port", str(free_port())]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and re.search(match, err), err

@@ -26,3 +26,67 @@ def test_the_planner_refuses_a_malformed_exit_when_done_before_it_connects() -> 
     settings = settings_for(planner.DEFAULTS, 1, run_id="s1", samples=2, exit_when_done="perhaps")
     with pytest.raises(ConfigError, match="true or false"):
         planner.serve(settings, Shutdown())
+
+
+def _load(schema: type, argv: list[str], config: str | None, env: dict[str, str], tmp_path, monkeypatch):  # type: ignore[no-untyped-def]
+    import argparse
+    from pathlib import Path
+
+    from common.runtime import add_common_arguments, load_settings
+
+    parser = argparse.ArgumentParser()
+    add_common_arguments(parser)
+    for key in env:
+        monkeypatch.setenv(key, env[key])
+    args = parser.parse_args(argv)
+    if config is not None:
+        path = Path(tmp_path) / "settings.yaml"
+        path.write_text(config)
+        args.config = path
+    return load_settings(args, schema)
+
+
+@pytest.mark.parametrize(
+    ("config", "env"),
+    [
+        ("exit_when_done: false\nsamples: 7\nretry_s: 2\n", {}),
+        ('exit_when_done: "false"\nsamples: "7"\nretry_s: "2.0"\n', {}),
+        (None, {"BODYSCHEMA_EXIT_WHEN_DONE": "false", "BODYSCHEMA_SAMPLES": "7", "BODYSCHEMA_RETRY_S": "2"}),
+        (None, {"BODYSCHEMA_EXIT_WHEN_DONE": "0", "BODYSCHEMA_SAMPLES": "7", "BODYSCHEMA_RETRY_S": "2e0"}),
+    ],
+)
+def test_a_setting_is_parsed_one_way_from_a_file_or_the_environment(config, env, tmp_path, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    from common.settings import PlannerSettings
+
+    s = _load(PlannerSettings, [], config, env, tmp_path, monkeypatch)
+    assert s["exit_when_done"] is False and s["samples"] == 7 and s["retry_s"] == 2.0
+    assert isinstance(s["samples"], int) and isinstance(s["retry_s"], float)
+
+
+@pytest.mark.parametrize(
+    ("config", "env", "match"),
+    [
+        ("samples: many\n", {}, "setting 'samples': expected `int`"),
+        (None, {"BODYSCHEMA_SAMPLES": "0"}, "setting 'samples': expected `int` >= 1"),
+        (None, {"BODYSCHEMA_OCCLUSION": "perhaps"}, "setting 'occlusion': expected `bool`"),
+        ("method: sideways\n", {}, "setting 'method': invalid enum value 'sideways'"),
+        ("retry_s: -1\n", {}, "setting 'retry_s'"),
+        ("nonsense: 1\n", {}, "unknown keys \\['nonsense'\\]"),
+        ("change: tool\n", {}, "unknown keys \\['change'\\]"),  # the simulator's alone
+    ],
+)
+def test_a_malformed_or_unknown_setting_is_one_line(config, env, match, tmp_path, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    from common.settings import PlannerSettings
+
+    with pytest.raises(ConfigError, match=match) as err:
+        _load(PlannerSettings, [], config, env, tmp_path, monkeypatch)
+    assert "\n" not in str(err.value)
+
+
+def test_a_component_with_a_malformed_environment_exits_2_before_it_connects(monkeypatch, capsys) -> None:  # type: ignore[no-untyped-def]
+    from components.estimator import node as estimator
+
+    monkeypatch.setenv("BODYSCHEMA_STATE_EVERY", "often")
+    assert estimator.main(["--connect", "tcp/127.0.0.1:1"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == "estimator: error: setting 'state_every': expected `int`, got `str`"

@@ -102,13 +102,13 @@ def test_the_wear_is_the_simulators_alone_and_bad_wear_is_one_line(tmp_path: Pat
     config.write_text("wear_seed: 3\n")
     args = argparse.Namespace(config=config)
     with pytest.raises(ConfigError, match="unknown keys"):
-        load_settings(args, planner.DEFAULTS, planner.ALLOWED)
+        load_settings(args, planner.PlannerSettings)
     for text, match in (
         ("wear_mm: 50\n", "wear"),
-        ("wear: perhaps\n", "true or false"),
+        ("wear: perhaps\n", "setting 'wear': expected `bool`"),
         ("wear_seed: 2\n", "graphical"),
     ):
         config.write_text(text)
         with pytest.raises(ConfigError, match=match) as err:
-            load_settings(argparse.Namespace(config=config), simulator.DEFAULTS, simulator.ALLOWED)
+            load_settings(argparse.Namespace(config=config), simulator.SimulatorSettings)
         assert "\n" not in str(err.value)

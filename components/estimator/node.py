@@ -25,8 +25,6 @@ from common.model_io import dh_table
 from common.observation import Observation, Sample, Status
 from common.priors import initial_covariance
 from common.runtime import (
-    COMMON_DEFAULTS,
-    COMMON_KEYS,
     ConfigError,
     Inbox,
     RateLimitedLog,
@@ -37,6 +35,9 @@ from common.runtime import (
     open_session,
     serve_inbox,
 )
+from common.settings import EstimatorSettings
+from common.settings import defaults as settings_defaults
+from common.settings import keys as settings_keys
 from components.estimator.core import ESTIMATORS, EKFConfig
 from components.estimator.durable import Disk
 from components.estimator.online import OnlineEstimator
@@ -44,29 +45,8 @@ from components.estimator.refine import RefineResult
 
 log = logging.getLogger("bodyschema.estimator")
 
-DEFAULTS: dict[str, Any] = {
-    **COMMON_DEFAULTS,
-    "state_dir": "state",
-    "estimator": "smoother",
-    "process_var": 1e-7,
-    "ekf_iterations": 5,
-    "residual": "so3",
-    "prior": "diagonal",
-    "gate_probability": 0.999,
-    "reanchor_after": 3,
-    "state_every": 10,
-}
-ALLOWED = COMMON_KEYS | {
-    "state_dir",
-    "estimator",
-    "process_var",
-    "ekf_iterations",
-    "residual",
-    "prior",
-    "gate_probability",
-    "reanchor_after",
-    "state_every",
-}
+DEFAULTS: dict[str, Any] = settings_defaults(EstimatorSettings)
+ALLOWED = settings_keys(EstimatorSettings)
 
 
 class EstimatorService:
@@ -451,4 +431,4 @@ def serve(settings: dict[str, Any], shutdown: Shutdown) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    return component_main(argv, "estimator", build_parser(), DEFAULTS, ALLOWED, serve)
+    return component_main(argv, "estimator", build_parser(), EstimatorSettings, serve)

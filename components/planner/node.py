@@ -24,8 +24,6 @@ from common.messages import Estimate, History, JointTarget, MessageError
 from common.noise import GeometricNoise, MarkerNoise, PredictedMarkerNoise
 from common.priors import initial_covariance, nominal_covariance
 from common.runtime import (
-    COMMON_DEFAULTS,
-    COMMON_KEYS,
     ConfigError,
     Inbox,
     RateLimitedLog,
@@ -37,6 +35,9 @@ from common.runtime import (
     parse_flag,
     query_one,
 )
+from common.settings import PlannerSettings
+from common.settings import defaults as settings_defaults
+from common.settings import keys as settings_keys
 from common.stereo import StereoNoise
 from components.planner.core import ACost, PlannerConfig, criterion_weights, fixation_point, plan, prediction_state
 from components.planner.occlusion import OcclusionModel
@@ -45,39 +46,8 @@ from components.planner.recalibration import VisibilityCalibration
 
 log = logging.getLogger("bodyschema.planner")
 
-DEFAULTS: dict[str, Any] = {
-    **COMMON_DEFAULTS,
-    "method": "ucsal",
-    "gamma": None,
-    "delta": None,
-    "evals": 2000,
-    "criterion": "scaled",
-    "penalty_a": 0.0,
-    "penalty_b": 10.0,
-    "prior": "diagonal",
-    "retry_s": 3.0,
-    "exit_when_done": True,
-    "occlusion": True,
-    "occlusion_length": 0.2,
-    "visibility": "detection",
-    "noise_use": "full",
-}
-ALLOWED = COMMON_KEYS | {
-    "method",
-    "gamma",
-    "delta",
-    "evals",
-    "criterion",
-    "penalty_a",
-    "penalty_b",
-    "prior",
-    "retry_s",
-    "exit_when_done",
-    "occlusion",
-    "occlusion_length",
-    "visibility",
-    "noise_use",
-}
+DEFAULTS: dict[str, Any] = settings_defaults(PlannerSettings)
+ALLOWED = settings_keys(PlannerSettings)
 
 
 class PlannerService:
@@ -332,4 +302,4 @@ def serve(settings: dict[str, Any], shutdown: Shutdown) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    return component_main(argv, "planner", build_parser(), DEFAULTS, ALLOWED, serve)
+    return component_main(argv, "planner", build_parser(), PlannerSettings, serve)

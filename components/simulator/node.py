@@ -26,12 +26,6 @@ from common.keys import Keys
 from common.messages import CameraFrame, Estimate, HandObservation, JointState, JointTarget
 from common.noise import GeometricNoise
 from common.runtime import (
-    CHANGE_DEFAULTS,
-    CHANGE_KEYS,
-    COMMON_DEFAULTS,
-    COMMON_KEYS,
-    WEAR_DEFAULTS,
-    WEAR_KEYS,
     Inbox,
     RateLimitedLog,
     Shutdown,
@@ -43,18 +37,16 @@ from common.runtime import (
     retry,
     serve_inbox,
 )
+from common.settings import SimulatorSettings
+from common.settings import defaults as settings_defaults
+from common.settings import keys as settings_keys
 from common.truth import draw_truth, run_wear
 from components.simulator.core import GeometricSimulator
 
 log = logging.getLogger("bodyschema.simulator")
 
-DEFAULTS: dict[str, Any] = {
-    **COMMON_DEFAULTS,
-    **CHANGE_DEFAULTS,
-    **WEAR_DEFAULTS,
-    "max_step_deg": 180.0,
-}
-ALLOWED = COMMON_KEYS | CHANGE_KEYS | WEAR_KEYS | {"max_step_deg"}
+DEFAULTS: dict[str, Any] = settings_defaults(SimulatorSettings)
+ALLOWED = settings_keys(SimulatorSettings)
 
 
 class SimulatorService:
@@ -197,4 +189,4 @@ def serve(settings: dict[str, Any], shutdown: Shutdown) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    return component_main(argv, "simulator", build_parser(), DEFAULTS, ALLOWED, serve)
+    return component_main(argv, "simulator", build_parser(), SimulatorSettings, serve)

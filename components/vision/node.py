@@ -21,8 +21,6 @@ from common.markers import icub_hand_layout
 from common.messages import CameraFrame, HandObservation
 from common.noise import MarkerNoise
 from common.runtime import (
-    COMMON_DEFAULTS,
-    COMMON_KEYS,
     Inbox,
     RateLimitedLog,
     Shutdown,
@@ -32,15 +30,16 @@ from common.runtime import (
     open_session,
     serve_inbox,
 )
+from common.settings import VisionSettings
+from common.settings import defaults as settings_defaults
+from common.settings import keys as settings_keys
 from common.stereo import StereoNoise
 from components.vision.core import MarkerDetector, estimate_hand_views
 
 log = logging.getLogger("bodyschema.vision")
 
-DEFAULTS: dict[str, Any] = {
-    **COMMON_DEFAULTS,
-}
-ALLOWED = set(COMMON_KEYS)
+DEFAULTS: dict[str, Any] = settings_defaults(VisionSettings)
+ALLOWED = settings_keys(VisionSettings)
 
 
 class VisionService:
@@ -107,4 +106,4 @@ def serve(settings: dict[str, Any], shutdown: Shutdown) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    return component_main(argv, "vision", build_parser(), DEFAULTS, ALLOWED, serve)
+    return component_main(argv, "vision", build_parser(), VisionSettings, serve)
