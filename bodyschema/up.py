@@ -231,8 +231,15 @@ class Stack:
     def __post_init__(self) -> None:
         self.by_name = {s.name: s for s in self.services}
 
-    def start_router(self, endpoint: str, credentials: Path | None = None, prefix: str = "bodyschema/icub") -> None:
-        """The stand-in for the router service: with credentials, user/password required and the ACL on."""
+    def start_router(
+        self,
+        endpoint: str,
+        credentials: Path | None = None,
+        prefix: str = "bodyschema/icub",
+        robots: dict[str, Any] | None = None,
+    ) -> None:
+        """The stand-in for the router service: with credentials, user/password required and the ACL on (of
+        one robot under ``prefix``, or of a fleet's ``robots``: robot -> its keys)."""
         import zenoh
 
         from common import access
@@ -243,7 +250,7 @@ class Stack:
             self._router_conf = lambda: zenoh_config("router", [], [endpoint])
         else:
             auth = access.router_auth(credentials / access.DICTIONARY)
-            acl = access.acl_config(Keys(prefix))
+            acl = access.acl_config(Keys(prefix)) if robots is None else access.acl_config(robots=robots)
             self._router_conf = lambda: zenoh_config("router", [], [endpoint], auth, acl)
         self.router = zenoh.open(self._router_conf())
 

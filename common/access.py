@@ -20,29 +20,46 @@ from typing import Any
 from common.keys import COMPONENTS, Keys
 
 USERS = ("planner", "simulator", "vision", "estimator", "observer")
+OBSERVER = "observer"  # the tools' user: reads everything, writes nothing that steers a run
 DICTIONARY = "router.dictionary"
 
 
-def writers(keys: Keys) -> dict[str, tuple[str, ...]]:
+def role_users(robot: str | None = None) -> dict[str, str]:
+    """Component -> its Zenoh user: the component's own name, or ``<component>-<robot>`` for a robot of a
+    fleet (one router, many robots: each robot's components are users of their own)."""
+    return {c: c if robot is None else f"{c}-{robot}" for c in COMPONENTS}
+
+
+def all_users(robots: list[str] | None = None) -> tuple[str, ...]:
+    """Every user of one robot (``robots`` None) or of a fleet's robots, and the observer."""
+    if robots is None:
+        return USERS
+    return (*(u for r in robots for u in role_users(r).values()), OBSERVER)
+
+
+def writers(keys: Keys, users: dict[str, str] | None = None) -> dict[str, tuple[str, ...]]:
     """Key expression -> the users allowed to put on it."""
+    u = users or role_users()
     return {
-        keys.target: ("planner",),
-        keys.joint_state: ("simulator",),
-        keys.frame: ("simulator",),
-        keys.observation: ("simulator", "vision"),
-        keys.estimate: ("estimator",),
+        keys.target: (u["planner"],),
+        keys.joint_state: (u["simulator"],),
+        keys.frame: (u["simulator"],),
+        keys.observation: (u["simulator"], u["vision"]),
+        keys.estimate: (u["estimator"],),
     }
 
 
-def answerers(keys: Keys) -> dict[str, tuple[str, ...]]:
+def answerers(keys: Keys, users: dict[str, str] | None = None) -> dict[str, tuple[str, ...]]:
     """Key expression -> the users allowed to declare queryables on it and reply: a restarted component
     re-synchronises by querying, so whoever answers steers the run."""
-    return {f"{keys.prefix}/estimator/**": ("estimator",), f"{keys.prefix}/simulator/**": ("simulator",)}
+    u = users or role_users()
+    return {f"{keys.prefix}/estimator/**": (u["estimator"],), f"{keys.prefix}/simulator/**": (u["simulator"],)}
 
 
-def token_holders(keys: Keys) -> dict[str, tuple[str, ...]]:
+def token_holders(keys: Keys, users: dict[str, str] | None = None) -> dict[str, tuple[str, ...]]:
     """Liveliness key -> the one user that may hold its token (a component's, by that component alone)."""
-    return {keys.alive(c): (c,) for c in COMPONENTS}
+    u = users or role_users()
+    return {keys.alive(c): (u[c],) for c in COMPONENTS}
 
 
 def _exclusive(
@@ -51,6 +68,7 @@ def _exclusive(
     tag: str,
     messages: list[str],
     table: dict[str, tuple[str, ...]],
+    everyone: tuple[str, ...],
 ) -> None:
     """Allow ``messages`` on each key of ``table`` (ingress at the router) for its users, deny them to the rest."""
     for i, (key, allowed) in enumerate(sorted(table.items())):
@@ -65,39 +83,50 @@ def _exclusive(
                     "key_exprs": [key],
                 }
             )
-            subjects = list(allowed) if permission == "allow" else [u for u in USERS if u not in allowed]
+            subjects = list(allowed) if permission == "allow" else [u for u in everyone if u not in allowed]
             policies.append({"rules": [rule_id], "subjects": subjects})
 
 
-def acl_config(keys: Keys) -> dict[str, Any]:
+def acl_config(keys: Keys | None = None, robots: dict[str, Keys] | None = None) -> dict[str, Any]:
     """The router's ``access_control`` section: default allow; the writers above exclusive on their keys, the
     answerers on theirs (queryables and replies), each liveliness token its component's, ``delete`` no one's.
-    Reading, subscribing and querying stay open to every authenticated user (the observer tools need them)."""
+    Reading, subscribing and querying stay open to every authenticated user (the observer tools need them).
+
+    ``robots`` (robot -> its keys) makes it a fleet's: every robot's rules at once, for its own users, so
+    one robot's components are refused on every other robot's keys as any other user is."""
+    fleet: dict[str | None, Keys] = {None: keys or Keys()}
+    if robots is not None:
+        fleet = {robot: k for robot, k in robots.items()}
+    everyone = all_users(None if robots is None else list(robots))
     rules: list[dict[str, Any]] = []
     policies: list[dict[str, Any]] = []
-    subjects = [{"id": user, "usernames": [user]} for user in USERS]
-    _exclusive(rules, policies, "put", ["put"], writers(keys))
-    _exclusive(rules, policies, "answer", ["declare_queryable", "reply"], answerers(keys))
-    _exclusive(rules, policies, "token", ["liveliness_token"], token_holders(keys))
-    rules.append(
-        {
-            "id": "delete-deny",
-            "messages": ["delete"],
-            "flows": ["ingress"],
-            "permission": "deny",
-            "key_exprs": [f"{keys.prefix}/**"],
-        }
-    )
-    policies.append({"rules": ["delete-deny"], "subjects": list(USERS)})
+    subjects = [{"id": user, "usernames": [user]} for user in everyone]
+    for robot, k in fleet.items():
+        users = role_users(robot)
+        tag = "" if robot is None else f"{robot}-"
+        _exclusive(rules, policies, f"{tag}put", ["put"], writers(k, users), everyone)
+        _exclusive(rules, policies, f"{tag}answer", ["declare_queryable", "reply"], answerers(k, users), everyone)
+        _exclusive(rules, policies, f"{tag}token", ["liveliness_token"], token_holders(k, users), everyone)
+        rules.append(
+            {
+                "id": f"{tag}delete-deny",
+                "messages": ["delete"],
+                "flows": ["ingress"],
+                "permission": "deny",
+                "key_exprs": [f"{k.prefix}/**"],
+            }
+        )
+        policies.append({"rules": [f"{tag}delete-deny"], "subjects": list(everyone)})
     return {"enabled": True, "default_permission": "allow", "rules": rules, "subjects": subjects, "policies": policies}
 
 
-def make_credentials(directory: Path) -> list[Path]:
-    """Fresh random passwords: ``<user>.secret`` for each user and the router's dictionary, all mode 600."""
+def make_credentials(directory: Path, robots: list[str] | None = None) -> list[Path]:
+    """Fresh random passwords: ``<user>.secret`` for each user (of one robot, or of a fleet's ``robots``) and
+    the router's dictionary, all mode 600."""
     directory.mkdir(parents=True, exist_ok=True)
     os.chmod(directory, 0o700)
     written, lines = [], []
-    for user in USERS:
+    for user in all_users(robots):
         password = secrets.token_urlsafe(24)
         path = directory / f"{user}.secret"
         _write_private(path, password + "\n")

@@ -83,6 +83,8 @@ def cmd_up(args: argparse.Namespace) -> int:
             ),
             "change": change,
         }
+        if args.robots != 1:
+            return _up_fleet(args, overrides, settings, sim_env)
         view = None
         if args.view or args.view_save is not None or args.view_serve is not None:
             from bodyschema.commands.view_command import make_view
@@ -124,6 +126,48 @@ def cmd_up(args: argparse.Namespace) -> int:
     return 0
 
 
+def _up_fleet(args: argparse.Namespace, overrides: dict[str, str], settings: dict[str, Any], sim_env: Any) -> int:
+    """``up --robots N``: N calibrations through one router; a line per robot, then the cost."""
+    from bodyschema import fleet
+
+    if args.record is not None or args.view or args.view_save is not None or args.view_serve is not None:
+        raise CliError("--record and --view show one robot: leave them out with --robots")
+    if args.credentials is not None or args.run_id is not None:
+        raise CliError("--robots makes its own credentials and run ids: leave out --credentials and --run-id")
+    try:
+        names = fleet.robot_names(args.robots)
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+    print(f"bodyschema up: {len(names)} robots x 4 components + one router on tcp/127.0.0.1:{args.port}", flush=True)
+    result = fleet.run_fleet(
+        args.compose,
+        args.data_dir,
+        args.port,
+        args.robots,
+        overrides,
+        args.timeout,
+        int(settings["seed"]),
+        str(settings["robot"]),
+        args.method,
+        {"simulator": sim_env} if sim_env else None,
+        progress=lambda line: print(line, flush=True),
+    )
+    print("| robot | seed | samples | updates | refused | position mm | orientation deg | loop ms (median) |")
+    print("|---|---|---|---|---|---|---|---|")
+    for r in result.robots:
+        print(
+            f"| {r.robot} | {r.seed} | {r.samples} | {r.n_updates} | {r.n_rejected} | {r.pos_mm:.3f} | "
+            f"{r.ori_deg:.3f} | {r.iteration_ms:.1f} |"
+        )
+    n = len(result.robots)
+    print(
+        f"  wall {result.wall_s:.1f} s; up (router + observers) CPU {result.up_cpu_s:.1f} s = "
+        f"{result.up_cpu_s / n:.2f} s per robot ({100 * result.up_cpu_s / result.wall_s:.0f} % of one core); "
+        f"components CPU {result.components_cpu_s:.1f} s = {result.components_cpu_s / n:.1f} s per robot"
+    )
+    return 0
+
+
 def register(sub: Any) -> None:
     up = sub.add_parser("up", help="run compose.yaml's services as local processes and print the result")
     up.add_argument("--compose", type=Path, default=Path("compose.yaml"))
@@ -144,6 +188,9 @@ def register(sub: Any) -> None:
     up.add_argument("--run-id", default=None, help="default: a fresh id; an existing one resumes that run")
     up.add_argument("--timeout", type=float, default=900.0, help="give up after this many seconds")
     up.add_argument("--record", type=Path, default=None, help="also record every message to this MCAP file")
+    up.add_argument(
+        "--robots", type=int, default=1, help="N independent robots through one router (bodyschema/icub-1..N)"
+    )
     up.add_argument("--view", action="store_true", help="show the run live in the native Rerun viewer")
     up.add_argument("--view-save", type=Path, default=None, metavar="FILE.rrd", help="show it into a Rerun recording")
     up.add_argument("--view-serve", type=int, default=None, metavar="PORT", help="show it on Rerun's web viewer")
