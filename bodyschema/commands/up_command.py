@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 from bodyschema.commands.common import (
     METHOD_CHOICES,
@@ -132,6 +132,8 @@ def _up_fleet(args: argparse.Namespace, overrides: dict[str, str], settings: dic
 
     if args.record is not None or args.view or args.view_save is not None or args.view_serve is not None:
         raise CliError("--record and --view show one robot: leave them out with --robots")
+    if args.check_alone and settings.get("wear") is not None:
+        raise CliError("--check-alone compares geometric runs: add --setting geometric")
     if args.credentials is not None or args.run_id is not None:
         raise CliError("--robots makes its own credentials and run ids: leave out --credentials and --run-id")
     try:
@@ -159,6 +161,8 @@ def _up_fleet(args: argparse.Namespace, overrides: dict[str, str], settings: dic
             f"| {r.robot} | {r.seed} | {r.samples} | {r.n_updates} | {r.n_rejected} | {r.pos_mm:.3f} | "
             f"{r.ori_deg:.3f} | {r.iteration_ms:.1f} |"
         )
+    if args.check_alone:
+        _check_alone(result, settings, args.method or "ucsal")
     n = len(result.robots)
     print(
         f"  wall {result.wall_s:.1f} s; up (router + observers) CPU {result.up_cpu_s:.1f} s = "
@@ -166,6 +170,27 @@ def _up_fleet(args: argparse.Namespace, overrides: dict[str, str], settings: dic
         f"components CPU {result.components_cpu_s:.1f} s = {result.components_cpu_s / n:.1f} s per robot"
     )
     return 0
+
+
+def _check_alone(result: Any, settings: dict[str, Any], method: str) -> None:
+    """Each robot's run again, alone and in one process (the harness, same seed): the same final errors?"""
+    from bodyschema.calibration import RunConfig, run_calibration
+    from components.planner.core import Method, PlannerConfig
+
+    equal = 0
+    for r in result.robots:
+        rows = run_calibration(
+            RunConfig(robot=str(settings["robot"]), samples=r.samples, seed=r.seed),
+            PlannerConfig(method=cast(Method, method)),
+            0,
+        )
+        same = abs(rows[-1]["pos_err_mm"] - r.pos_mm) <= 1e-9 * max(1.0, r.pos_mm) and abs(
+            rows[-1]["ori_err_deg"] - r.ori_deg
+        ) <= 1e-9 * max(1.0, r.ori_deg)
+        equal += same
+        if not same:
+            print(f"  {r.robot}: alone {rows[-1]['pos_err_mm']:.6f} mm / {rows[-1]['ori_err_deg']:.6f} deg: DIFFERS")
+    print(f"  the same runs alone (in-process harness, same seeds): {equal}/{len(result.robots)} equal to 1e-9")
 
 
 def register(sub: Any) -> None:
@@ -190,6 +215,9 @@ def register(sub: Any) -> None:
     up.add_argument("--record", type=Path, default=None, help="also record every message to this MCAP file")
     up.add_argument(
         "--robots", type=int, default=1, help="N independent robots through one router (bodyschema/icub-1..N)"
+    )
+    up.add_argument(
+        "--check-alone", action="store_true", help="with --robots, geometric: re-run each robot alone and compare"
     )
     up.add_argument("--view", action="store_true", help="show the run live in the native Rerun viewer")
     up.add_argument("--view-save", type=Path, default=None, metavar="FILE.rrd", help="show it into a Rerun recording")
