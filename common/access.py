@@ -165,13 +165,14 @@ def router_auth(dictionary: Path) -> dict[str, str]:
     return {"user": "router", "password": secrets.token_urlsafe(16), "dictionary_file": str(dictionary)}
 
 
-def router_config_json(keys: Keys, dictionary: str, listen: list[str]) -> str:
-    """A zenohd configuration (JSON, which JSON5 reads) with authentication and the ACL."""
+def router_config_json(keys: Keys, dictionary: str, listen: list[str], robots: dict[str, Keys] | None = None) -> str:
+    """A zenohd configuration (JSON, which JSON5 reads) with authentication and the ACL (of one robot, or
+    of a fleet's ``robots``)."""
     conf = {
         "mode": "router",
         "listen": {"endpoints": listen},
         "scouting": {"multicast": {"enabled": False}},
         "transport": {"auth": {"usrpwd": {"dictionary_file": dictionary}}},
-        "access_control": acl_config(keys),
+        "access_control": acl_config(keys) if robots is None else acl_config(robots=robots),
     }
     return json.dumps(conf, indent=2) + "\n"

@@ -11,11 +11,11 @@ import zenoh
 
 from bodyschema import fleet
 from bodyschema.calibration import RunConfig, run_calibration
-from bodyschema.up import GEOMETRIC, Stack
+from bodyschema.up import GEOMETRIC, Stack, load_compose
 from common import access
 from common.keys import Keys
 from components.planner.core import PlannerConfig
-from tests.zenoh_util import free_port
+from tests.zenoh_util import docker_compose_validates, free_port
 
 COMPOSE = Path(__file__).resolve().parent.parent / "compose.yaml"
 
@@ -90,3 +90,17 @@ def test_two_robots_through_one_router_equal_the_same_runs_alone(tmp_path: Path)
         assert run.ori_deg == pytest.approx(rows[-1]["ori_err_deg"], rel=1e-9)
     assert result.robots[0].x != result.robots[1].x  # two different robots (seeds), not one run twice
     assert (tmp_path / "icub-1" / "state").is_dir() and (tmp_path / "icub-2" / "state").is_dir()
+
+
+def test_the_fleet_compose_file_validates_and_its_router_holds_the_fleets_acl(tmp_path: Path) -> None:
+    import json
+
+    compose, router = fleet.write_fleet_deployment(COMPOSE, 3, tmp_path / "deploy" / "fleet-3")
+    data = load_compose(compose)  # up's own checks pass: only keys it implements
+    assert {"router", "planner-icub-3", "estimator-icub-1"} <= set(data["services"])
+    env = data["services"]["planner-icub-2"]["environment"]
+    assert env["BODYSCHEMA_PREFIX"] == "bodyschema/icub-2" and env["BODYSCHEMA_USER"] == "planner-icub-2"
+    assert data["services"]["estimator-icub-2"]["command"][-1] == "/data/icub-2/state"
+    keys = {r: Keys(f"bodyschema/{r}") for r in fleet.robot_names(3)}
+    assert json.loads(router.read_text())["access_control"] == access.acl_config(robots=keys)
+    docker_compose_validates(compose)

@@ -15,7 +15,7 @@ from bodyschema.up import GEOMETRIC, RunWatcher, Stack, load_compose, services_f
 from common import metrics
 from common.truth import draw_truth
 from components.planner.core import PlannerConfig
-from tests.zenoh_util import free_port
+from tests.zenoh_util import docker_compose_validates, free_port
 
 COMPOSE = Path(__file__).resolve().parent.parent / "compose.yaml"
 
@@ -102,17 +102,7 @@ def test_killing_each_component_once_loses_and_repeats_nothing(tmp_path: Path) -
 
 
 def test_compose_file_validates_with_docker_compose() -> None:
-    import os
-    import shutil
-    import subprocess
-
-    exe = shutil.which("docker-compose")
-    if exe is None:
-        if os.environ.get("CI"):
-            pytest.fail("docker-compose is missing: scripts/setup.sh installs it")
-        pytest.skip("docker-compose not installed (scripts/setup.sh installs it)")
-    done = subprocess.run([exe, "-f", str(COMPOSE), "config", "-q"], capture_output=True, text=True, check=False)
-    assert done.returncode == 0, done.stderr
+    docker_compose_validates(COMPOSE)
     services = load_compose(COMPOSE)["services"]
     assert set(services) == {"router", "simulator", "vision", "estimator", "planner"}
     assert services["router"]["image"].startswith("eclipse/zenoh")

@@ -59,18 +59,38 @@ def test_only_authenticated_sessions_connect_and_only_the_planner_moves_the_arm(
         start = JointState.decode(payload)
         assert start.seq == 0
         target = JointTarget("sec", 1, start.q + 0.05, np.zeros(3), time.time()).encode()
+        # What reaches a subscriber past the router: a refused put never does. Each forged put is followed,
+        # over the same session, by a probe on a key everyone may use; once the probe is in, the forged
+        # message would have been in before it (one link, in order).
+        targets: list[bytes] = []
+        got: list[bytes] = []
+        probes: list[str] = []
+        observer.declare_subscriber(keys.target, lambda s: targets.append(s.payload.to_bytes()))
+        observer.declare_subscriber(keys.joint_state, lambda s: got.append(s.payload.to_bytes()))
+        observer.declare_subscriber(f"{keys.prefix}/probe/*", lambda s: probes.append(str(s.key_expr)))
+
+        def probe(session: zenoh.Session, name: str) -> None:
+            key = f"{keys.prefix}/probe/{name}"
+            deadline = time.monotonic() + 10
+            while key not in probes and time.monotonic() < deadline:
+                session.put(key, b"")
+                time.sleep(0.05)
+            assert key in probes, f"the probe {name} never arrived"
+
         for role in ("vision", "estimator", "observer"):  # authenticated, but not the planner
-            s = observer if role == "observer" else _session(port, role, creds)
+            s = _session(port, role, creds)  # (the observer too: a session sees its own puts whatever the router does)
+            probe(s, f"{role}-ready")  # its path through the router is up
             s.put(keys.target, target)
-            time.sleep(0.5)
+            probe(s, f"{role}-after")
+            assert targets == [], f"{role}'s target passed the router"
             state = JointState.decode(query_one(observer, keys.current_state, 3.0))  # type: ignore[arg-type]
             assert state.seq == 0, f"{role} moved the arm"
             np.testing.assert_array_equal(state.q, start.q)
         # ... nor may anyone but the simulator publish joint states:
-        got: list[bytes] = []
-        observer.declare_subscriber(keys.joint_state, lambda s: got.append(s.payload.to_bytes()))
-        _session(port, "planner", creds).put(keys.joint_state, JointState("sec", 5, start.q, 1.0).encode())
-        time.sleep(0.5)
+        planner = _session(port, "planner", creds)
+        probe(planner, "planner-ready")
+        planner.put(keys.joint_state, JointState("sec", 5, start.q, 1.0).encode())
+        probe(planner, "planner-after")
         assert got == []
         _session(port, "planner", creds).put(keys.target, target)  # the planner may
         deadline = time.monotonic() + 5

@@ -5,6 +5,7 @@ from __future__ import annotations
 import socket
 import threading
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import zenoh
@@ -64,3 +65,20 @@ def wait_alive(port: int, components: tuple[str, ...], timeout: float = 30.0, pr
                 return
             time.sleep(0.05)  # poll interval, not a wait for readiness
     raise AssertionError(f"not alive within {timeout:.0f} s: {sorted(wanted)}")
+
+
+def docker_compose_validates(path: Path) -> None:
+    """``docker-compose -f path config -q`` succeeds (skipped without docker-compose, failed in CI)."""
+    import os
+    import shutil
+    import subprocess
+
+    import pytest
+
+    exe = shutil.which("docker-compose")
+    if exe is None:
+        if os.environ.get("CI"):
+            pytest.fail("docker-compose is missing: scripts/setup.sh installs it")
+        pytest.skip("docker-compose not installed (scripts/setup.sh installs it)")
+    done = subprocess.run([exe, "-f", str(path), "config", "-q"], capture_output=True, text=True, check=False)
+    assert done.returncode == 0, done.stderr

@@ -33,9 +33,30 @@ def cmd_faults(args: argparse.Namespace) -> int:
 def cmd_credentials(args: argparse.Namespace) -> int:
     from common import access
 
-    for path in access.make_credentials(args.dir):
+    robots = None
+    if args.robots is not None:
+        from bodyschema.fleet import robot_names
+
+        try:
+            robots = robot_names(args.robots)
+        except ValueError as exc:
+            raise CliError(str(exc)) from None
+    for path in access.make_credentials(args.dir, robots):
         print(f"wrote {path}")
     print("keep this folder out of version control; compose.yaml and bodyschema up --credentials read it")
+    return 0
+
+
+def cmd_fleet_compose(args: argparse.Namespace) -> int:
+    from bodyschema.fleet import write_fleet_deployment
+    from bodyschema.up import ComposeError
+
+    try:
+        paths = write_fleet_deployment(args.compose, args.robots, args.out or Path(f"deploy/fleet-{args.robots}"))
+    except (ComposeError, ValueError) as exc:
+        raise CliError(str(exc)) from None
+    for path in paths:
+        print(f"wrote {path}")
     return 0
 
 
@@ -91,6 +112,13 @@ def register(sub: Any) -> None:
 
     cred = sub.add_parser("credentials", help="make fresh Zenoh passwords for every user and the router")
     cred.add_argument("dir", type=Path, nargs="?", default=Path("secrets"))
+    cred.add_argument("--robots", type=int, default=None, help="a fleet's users (see fleet-compose)")
+
+    fc = sub.add_parser("fleet-compose", help="write a compose file and router config for N robots, one router")
+    fc.add_argument("robots", type=int)
+    fc.add_argument("--compose", type=Path, default=Path("compose.yaml"), help="the one-robot file to repeat")
+    fc.add_argument("--out", type=Path, default=None, help="folder (default deploy/fleet-N)")
+    fc.set_defaults(handler=cmd_fleet_compose)
 
     bench = sub.add_parser("bench", help="speed and memory figures against their targets and baselines")
     bench.add_argument("--full", action="store_true", help="also the protocol-sized figures (minutes)")

@@ -83,7 +83,9 @@ def cmd_up(args: argparse.Namespace) -> int:
             ),
             "change": change,
         }
-        if args.robots != 1:
+        if args.check_alone and args.robots is None:
+            raise CliError("--check-alone compares the robots of --robots N with the same runs alone")
+        if args.robots is not None:
             return _up_fleet(args, overrides, settings, sim_env)
         view = None
         if args.view or args.view_save is not None or args.view_serve is not None:
@@ -214,7 +216,7 @@ def register(sub: Any) -> None:
     up.add_argument("--timeout", type=float, default=900.0, help="give up after this many seconds")
     up.add_argument("--record", type=Path, default=None, help="also record every message to this MCAP file")
     up.add_argument(
-        "--robots", type=int, default=1, help="N independent robots through one router (bodyschema/icub-1..N)"
+        "--robots", type=int, default=None, help="N independent robots through one router (bodyschema/icub-1..N)"
     )
     up.add_argument(
         "--check-alone", action="store_true", help="with --robots, geometric: re-run each robot alone and compare"
