@@ -31,6 +31,7 @@ from common.messages import (
     JointTarget,
     Message,
     MessageError,
+    decode_any,
     parse_json,
 )
 
@@ -236,6 +237,28 @@ def read_recording(path: Path) -> Recording:
     except Exception as exc:  # the mcap package raises its own types for a truncated or foreign file
         raise ValueError(f"{path} is not a readable MCAP file: {exc}") from None
     return Recording(messages, settings)
+
+
+def inferred_settings(rec: Recording) -> dict[str, Any]:
+    """What the messages themselves tell of the run (for a recording made by ``record``, which knows no
+    settings): its run id, its length, and the setting, robot and eyes if it holds camera frames. The
+    seed and the planner's settings are not on the wire: give them to ``replay --set``."""
+    out: dict[str, Any] = {}
+    seqs = []
+    for _, payload in rec.messages:
+        try:
+            msg = decode_any(payload)
+        except MessageError:
+            continue
+        out.setdefault("run_id", msg.run_id)  # type: ignore[union-attr]
+        seqs.append(int(msg.seq))  # type: ignore[union-attr]
+        if isinstance(msg, CameraFrame):
+            out.setdefault("setting", "graphical")
+            out.setdefault("robot", "urdf")
+            out.setdefault("eyes", msg.eye)
+    if seqs:
+        out["samples"] = max(seqs)
+    return out
 
 
 def _by_key(rec: Recording, key: str) -> Iterator[bytes]:

@@ -249,6 +249,11 @@ def test_record_authenticates_like_the_components(tmp_path: Path, capsys: pytest
         rec = recording.read_recording(out)
         keys = {key for key, _ in rec.messages}
         assert any(k.endswith("/estimate") for k in keys) and any(k.endswith("/target") for k in keys)
+        assert rec.settings == {}  # `record` knows no settings: replay takes the run id from the messages
+        assert recording.inferred_settings(rec)["run_id"].startswith("up-")
+        capsys.readouterr()  # (a replay needs the run from its start: this one began mid-run)
+        assert cli.main(["replay", str(out), "--component", "simulator", "--set", "method=al"]) == 2
+        assert "has no settings ['method']" in capsys.readouterr().err
     finally:
         up.terminate()
         up.wait(timeout=60)

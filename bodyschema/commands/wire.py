@@ -43,10 +43,20 @@ def cmd_replay(args: argparse.Namespace) -> int:
         rec = recording.read_recording(args.file)
     except ValueError as exc:
         raise CliError(str(exc)) from None
+    from common.settings import EstimatorSettings, PlannerSettings, SimulatorSettings, VisionSettings, typed
+
     defaults = {"estimator": EST, "planner": PLAN, "simulator": SIM, "vision": VIS}[args.component]
-    settings = {**defaults, **{k: v for k, v in rec.settings.items() if k in defaults}}
-    for key in ("seed", "samples"):
-        settings[key] = int(settings[key])
+    schema = {"estimator": EstimatorSettings, "planner": PlannerSettings, "simulator": SimulatorSettings}.get(
+        args.component, VisionSettings
+    )
+    given = {**recording.inferred_settings(rec), **rec.settings, **_key_values(args.set)}
+    unknown = sorted(set(_key_values(args.set)) - set(defaults))
+    if unknown:
+        raise CliError(f"--set: the {args.component} has no settings {unknown}")
+    try:
+        settings = typed({**defaults, **{k: v for k, v in given.items() if k in defaults}}, schema)  # type: ignore[arg-type]
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
     publish = None
     session = None
     if args.connect:  # its outputs go out as the component's own user (the ACL lets it publish them)
@@ -71,6 +81,16 @@ def cmd_replay(args: argparse.Namespace) -> int:
     return 0 if ok else 1
 
 
+def _key_values(pairs: list[str] | None) -> dict[str, str]:
+    out = {}
+    for pair in pairs or []:
+        key, sep, value = pair.partition("=")
+        if not sep or not key:
+            raise CliError(f"--set {pair!r}: expected KEY=VALUE")
+        out[key.strip().replace("-", "_")] = value
+    return out
+
+
 def register(sub: Any) -> None:
     rec = sub.add_parser("record", help="record every message under a prefix to an MCAP file")
     rec.add_argument("file", type=Path)
@@ -84,6 +104,13 @@ def register(sub: Any) -> None:
     rep.add_argument("--component", required=True, choices=("simulator", "vision", "estimator", "planner"))
     rep.add_argument("--connect", action="append", default=None, help="also publish its outputs via this endpoint")
     rep.add_argument("--tolerance", type=float, default=1e-9, help="largest allowed difference from the recording")
+    rep.add_argument(
+        "--set",
+        action="append",
+        default=None,
+        metavar="KEY=VALUE",
+        help="a setting the recording lacks or one to override (e.g. seed=3, method=al)",
+    )
     add_auth_arguments(rep)
     rec.set_defaults(handler=cmd_record)
     rep.set_defaults(handler=cmd_replay)
