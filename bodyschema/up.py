@@ -366,7 +366,10 @@ class RunWatcher:
         self.misses = 0
         self.arrivals: dict[int, float] = {}
         self.estimates_taken = 0  # every sample on the estimate key, valid or not (what a recorder sees too)
+        self.by_seq: dict[int, Any] = {}  # the estimate after each sample (the next observation's prior)
+        self.observations: dict[int, Any] = {}  # each sample's first valid observation
         self.session.declare_subscriber(self.keys.joint_state, self._on_state)
+        self.session.declare_subscriber(self.keys.observation, self._on_observation)
         self.session.declare_subscriber(self.keys.estimate, self._on_estimate)
 
     def _on_estimate(self, sample: Any) -> None:
@@ -383,6 +386,25 @@ class RunWatcher:
                 self.misses += 1
         self.latest_seq = max(self.latest_seq, est.seq)
         self.arrivals.setdefault(est.seq, time.perf_counter())
+        self.by_seq.setdefault(est.seq, est)
+
+    def _on_observation(self, sample: Any) -> None:
+        from common.messages import HandObservation, MessageError
+
+        try:
+            obs = HandObservation.decode(sample.payload.to_bytes())
+        except MessageError:
+            return
+        self.observations.setdefault(obs.seq, obs)
+
+    def nis(self, seq: int, chain: Any) -> float | None:
+        """Sample ``seq``'s observation against the estimate before it (None for a miss or when unseen)."""
+        from bodyschema.view import nis
+
+        obs, prior = self.observations.get(seq), self.by_seq.get(seq - 1)
+        if obs is None or prior is None or not obs.ok:
+            return None
+        return nis(chain, prior, obs)
 
     def iteration_ms(self) -> float:
         """Median time between consecutive estimates: one loop iteration (plan, move, observe, update)."""
@@ -445,18 +467,23 @@ def _write_summary(data_dir: Path, run_id: str, result: UpResult) -> None:
     write_text_atomic(data_dir / f"up-{name}.json", json.dumps(asdict(result), indent=2, default=str) + "\n")
 
 
-def _progress_line(est: Any, misses: int, robot: Any, truth: Any, run_truth: Any) -> str:
-    """One line per sample: where the run is, the estimate's own 1-sigma hand-position uncertainty at the
-    sample's joints (no truth needed), and the truth error (the simulator's, for the person watching)."""
+def _progress_line(
+    est: Any, samples: int, misses: int, nis: float | None, robot: Any, truth: Any, run_truth: Any
+) -> str:
+    """One line per sample: where the run is, the sample's NIS (its observation against the estimate
+    before it), the estimate's own 1-sigma hand-position uncertainty at the sample's joints (no truth
+    needed), and the truth error (the simulator's, for the person watching)."""
     from common import dh, metrics
 
     _, jac = dh.pose_jacobian(est.q[None], est.x, robot.base, robot.tool)
     j_pos = jac[0][:3]
     sigma_mm = float(np.sqrt(max(0.0, np.trace(j_pos @ est.P @ j_pos.T)))) * 1e3
     pos, ori = metrics.pose_errors(truth, truth.x, est.x, run_truth.q_test)
+    shown = "-" if nis is None else f"{nis:.1f}"
     return (
-        f"  sample {est.seq}: {est.n_updates} updates, {est.n_rejected} refused ({misses} misses), "
-        f"last {est.last_status}; hand 1-sigma {sigma_mm:.2f} mm; error {pos:.2f} mm / {ori:.2f} deg (truth)"
+        f"  sample {est.seq}/{samples}: {est.n_updates} updates, {est.n_rejected} refused ({misses} misses), "
+        f"last {est.last_status}, NIS {shown}; hand 1-sigma {sigma_mm:.2f} mm; "
+        f"error {pos:.2f} mm / {ori:.2f} deg (truth)"
     )
 
 
@@ -538,6 +565,7 @@ def run_up(
         live_view = LiveView(watcher.session, settings["prefix"], view)
     previous = _stop_on_signals()
     shown = 0
+    samples = int(stack.by_name["planner"].environment.get("BODYSCHEMA_SAMPLES", "50"))
     try:
         stack.start_all()
         deadline = time.monotonic() + timeout_s
@@ -546,7 +574,8 @@ def run_up(
             if progress is not None and est is not None and est.seq > shown:
                 shown = est.seq
                 arm = changed_model(truth, change, est.seq)
-                progress(_progress_line(est, watcher.misses, start.robot, arm, run_truth))
+                nis = watcher.nis(est.seq, start.robot)
+                progress(_progress_line(est, samples, watcher.misses, nis, start.robot, arm, run_truth))
             exited = stack.supervise()
             if "planner" in exited:
                 if exited["planner"] != 0:

@@ -46,6 +46,10 @@ def test_up_finishes_a_20_sample_geometric_calibration(tmp_path: Path, capsys: p
     before = float(out.split("before: position error ")[1].split()[0])
     assert after < before / 10
     assert (tmp_path / "state").is_dir() and any((tmp_path / "state").iterdir())
+    # The progress line of the last sample: k of N, its NIS, the estimate's own 1-sigma, the truth error.
+    import re
+
+    assert re.search(r"  sample 20/20: 2\d updates, .* NIS \d+\.\d; hand 1-sigma \d+\.\d\d mm; error ", out), out
 
 
 def _run_with_kills(
