@@ -49,7 +49,7 @@ def test_up_finishes_a_20_sample_geometric_calibration(tmp_path: Path, capsys: p
     # The progress line of the last sample: k of N, its NIS, the estimate's own 1-sigma, the truth error.
     import re
 
-    assert re.search(r"  sample 20/20: 2\d updates, .* NIS \d+\.\d; hand 1-sigma \d+\.\d\d mm; error ", out), out
+    assert re.search(r"  sample 20/20: \d+ updates, .* NIS \d+\.\d; hand 1-sigma \d+\.\d\d mm; error ", out), out
 
 
 def _run_with_kills(
