@@ -355,6 +355,7 @@ def calibrate(config: RunConfig, planner: PlannerConfig, rep: int) -> Calibratio
             x_noise=sensor.prediction_state(ekf, q),
             avoid=outcomes.avoided(),
             p_noise=sensor.p_nominal,
+            expected=planner.visibility_use == "expected",
         )
         decision = plan(robot, cost, q, planner, run_start.planner_rng(config.seed, rep, k))
         t1 = time.perf_counter()

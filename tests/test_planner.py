@@ -257,3 +257,41 @@ def test_the_planner_shell_avoids_what_the_estimates_say_was_refused() -> None:
 
     assert second_target("accepted") < 1e-9  # the same estimate plans the same pose
     assert second_target("gated") >= 0.01 and second_target("miss") >= 0.01
+
+
+class _Visibility:
+    """A noise model with a chance of being seen: precise where seen, the chance given per candidate by
+    the sign of the hand's x (0.9 where positive, 0.2 elsewhere)."""
+
+    def __call__(self, poses: np.ndarray) -> np.ndarray:
+        return np.broadcast_to(1e-8 * np.eye(6), (len(poses), 6, 6)).copy()
+
+    def seen_probability(self, poses: np.ndarray) -> np.ndarray:
+        return np.where(poses[:, 0, 3] > 0, 0.9, 0.2)
+
+
+def test_the_expected_cost_charges_an_unlikely_pose_its_chance_and_the_weighted_one_barely() -> None:
+    model = robots.thesis_model()
+    p0 = initial_covariance(robots.initial_error_widths(7))
+    weights = criterion_weights(model, p0, "scaled")
+    rng = np.random.default_rng(4)
+    qs = model.random_joints(rng, 400)
+    x_pos = model.fk(qs, model.x)[:, 0, 3]
+    likely, unlikely = qs[x_pos > 0][:50], qs[x_pos <= 0][:50]
+    noise = _Visibility()
+    expected = ACost(model, model.x, p0, weights, noise, expected=True)
+    weighted = ACost(model, model.x, p0, weights, noise, expected=False)
+    gain_l, _ = weighted.information_gain(likely)
+    # Expected posterior trace: tr P - P(seen) gain(R | seen), R | seen = R * P(seen) (here R is tiny).
+    np.testing.assert_allclose(expected(likely), expected.trace_prior - 0.9 * gain_l, rtol=1e-6)
+    gain_u, _ = weighted.information_gain(unlikely)
+    np.testing.assert_allclose(expected(unlikely), expected.trace_prior - 0.2 * gain_u, rtol=1e-6)
+    # The weighted information (what this planner did before): a precise sensor makes the chance all but
+    # irrelevant, so the unlikely poses cost about what they would if certain.
+    np.testing.assert_allclose(weighted(unlikely), weighted.trace_prior - gain_u, rtol=1e-6)
+    # Without a visibility prediction (the geometric setting) both are the same cost.
+    geo = GeometricNoise().pose_covariance
+    np.testing.assert_array_equal(
+        ACost(model, model.x, p0, weights, geo, expected=True)(qs[:20]),
+        ACost(model, model.x, p0, weights, geo, expected=False)(qs[:20]),
+    )

@@ -66,6 +66,12 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--gamma", type=float, default=None, help="UCSAL movement weight (deg^-2)")
     p.add_argument("--delta", type=float, default=None, help="CCSAL box half-width (normalised joints)")
     p.add_argument("--criterion", choices=("scaled", "trace"), default="scaled")
+    p.add_argument(
+        "--visibility-use",
+        choices=("expected", "weighted"),
+        default="expected",
+        help="graphical: expected posterior trace (default) or information weighted by the chance of a marker",
+    )
     p.add_argument("--penalty-a", type=float, default=0.0, help="a of the arctan(b p_x) term of (3.33)")
     p.add_argument("--penalty-b", type=float, default=10.0, help="b of the arctan(b p_x) term of (3.33), 1/m")
     p.add_argument("--optimizer", choices=("direct", "direct-numpy", "direct-original", "nlopt"), default="direct")
@@ -93,6 +99,7 @@ def _configs(args: argparse.Namespace, method: str) -> tuple[RunConfig, PlannerC
             method=cast(Method, method),
             max_evals=args.evals,
             criterion=args.criterion,
+            visibility_use=args.visibility_use,
             optimizer=args.optimizer,
             penalty_a=args.penalty_a,
             penalty_b=args.penalty_b,

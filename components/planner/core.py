@@ -21,7 +21,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
@@ -52,6 +52,11 @@ class PlannerConfig:
     penalty_a: float = 0.0
     penalty_b: float = 10.0  # 1/m
     optimizer: Optimizer = "direct"
+    # How a pose's chance of being seen enters the cost. "expected": the expected posterior trace,
+    # tr P - P(seen) * gain(R | seen) (a sample either comes or does not); "weighted": each marker's
+    # information weighted by its chance (R = (sum p_m I_m)^-1, what this planner did before), under
+    # which an unlikely pose loses little when the measurement is far more precise than the prediction.
+    visibility_use: Literal["expected", "weighted"] = "expected"
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
@@ -70,6 +75,8 @@ class PlannerConfig:
             raise ValueError(f"max_evals must be in 10..1000000, not {self.max_evals}")
         if self.penalty_a < 0 or self.penalty_b < 0:
             raise ValueError("penalty_a and penalty_b must be >= 0")
+        if self.visibility_use not in ("expected", "weighted"):
+            raise ValueError(f"visibility_use must be expected or weighted, not {self.visibility_use!r}")
 
 
 def criterion_weights(model: Chain, p0: Array, criterion: Criterion) -> Array:
@@ -101,6 +108,7 @@ class ACost:
         avoid: Array | None = None,
         p_noise: Array | None = None,
         avoid_radius: float = AVOID_RADIUS,
+        expected: bool = False,
     ) -> None:
         self.model, self.x, self.P = model, x, p_pred
         # Poses that gave no update (a miss, the gate's refusal): the same estimate would choose them again
@@ -116,23 +124,45 @@ class ACost:
         self.p_noise = p_noise
         self.compiled = compiled
         self.noise, self.success = noise, success
+        # The expected posterior trace (PlannerConfig.visibility_use), where the noise model predicts
+        # visibility: the gain given a seen sample, times the chance of one (the occlusion model's too).
+        self.expected = expected and getattr(noise, "seen_probability", None) is not None
         self.penalty_a, self.penalty_b = penalty_a, penalty_b
         self.pwp = (p_pred * weights) @ p_pred  # P W P, once per decision
         self.trace_prior = float(np.sum(weights * np.diag(p_pred)))
 
     def information_gain(self, q: Array) -> tuple[Array, Array]:
-        """``tr(S^-1 H P W P H^T)`` per candidate and the predicted poses."""
+        """``tr(S^-1 H P W P H^T)`` per candidate and the predicted poses (given a seen sample when
+        ``expected``: then the sample's chance of being seen is applied by the caller)."""
+        gain, poses, _ = self._gain(q)
+        return gain, poses
+
+    def _gain(self, q: Array) -> tuple[Array, Array, Array | None]:
+        """The gain, the poses and (``expected``) each candidate's chance of a seen sample."""
+        q = np.ascontiguousarray(q)
         if self.compiled:
-            poses, jac = kernels.pose_jacobian_batch(np.ascontiguousarray(q), self.x, self.model.base, self.model.tool)
-            return kernels.aopt_gain_batch(jac, self.P, self.pwp, self.noise(*self._noise_inputs(q, poses, jac))), poses
-        poses, jac = dh.pose_jacobian(q, self.x, self.model.base, self.model.tool)
+            poses, jac = kernels.pose_jacobian_batch(q, self.x, self.model.base, self.model.tool)
+        else:
+            poses, jac = dh.pose_jacobian(q, self.x, self.model.base, self.model.tool)
+        inputs = self._noise_inputs(q, poses, jac)
+        noise = self.noise(*inputs)
+        seen: Array | None = None
+        if self.expected:
+            predict: Any = getattr(self.noise, "seen_probability")  # noqa: B009 (the protocol has no such method)
+            found: Array = np.asarray(predict(*inputs), dtype=np.float64)
+            # R given a seen sample: the chance-weighted information (sum p_m I_m) divided by the chance.
+            given = found > 1e-9
+            noise = np.array(noise, dtype=float)
+            noise[given] *= found[given][:, None, None]
+            seen = found if self.success is None else found * self.success(q)
+        if self.compiled:
+            return np.asarray(kernels.aopt_gain_batch(jac, self.P, self.pwp, noise)), poses, seen
         n, m, p = jac.shape
         flat = jac.reshape(n * m, p)
         jt = np.swapaxes(jac, 1, 2)
-        s = (flat @ self.P).reshape(n, m, p) @ jt + self.noise(*self._noise_inputs(q, poses, jac))
+        s = (flat @ self.P).reshape(n, m, p) @ jt + noise
         b = (flat @ self.pwp).reshape(n, m, p) @ jt
-        gain = np.trace(np.linalg.solve(s, b), axis1=1, axis2=2)
-        return gain, poses
+        return np.asarray(np.trace(np.linalg.solve(s, b), axis1=1, axis2=2)), poses, seen
 
     def _noise_inputs(self, q: Array, poses: Array, jac: Array) -> tuple[Array, ...]:
         """The poses to predict the noise at, and their covariance where the noise model uses it."""
@@ -159,10 +189,13 @@ class ACost:
 
     def __call__(self, q: Array) -> Array:
         """Cost (3.33) for joints ``q`` of shape ``(N, n)``."""
-        gain, poses = self.information_gain(q)
-        cost = self.trace_prior - gain
-        if self.success is not None:
-            cost = cost / np.maximum(self.success(q), 1e-6)
+        gain, poses, seen = self._gain(q)
+        if seen is not None:  # the expected posterior trace: no sample (and no gain) with chance 1 - seen
+            cost = self.trace_prior - seen * gain
+        else:
+            cost = self.trace_prior - gain
+            if self.success is not None:
+                cost = cost / np.maximum(self.success(q), 1e-6)
         if self.penalty_a:
             cost = cost + self.penalty_a * np.arctan(self.penalty_b * poses[:, 0, 3])
         if self.avoid is not None:

@@ -68,6 +68,7 @@ class PlannerService:
                 criterion=settings["criterion"],
                 penalty_a=float(settings["penalty_a"]),
                 penalty_b=float(settings["penalty_b"]),
+                visibility_use=settings["visibility_use"],
             )
             if settings["gamma"] is not None:
                 cfg = replace(cfg, gamma=float(settings["gamma"]))
@@ -181,6 +182,7 @@ class PlannerService:
             x_noise=x_noise,
             avoid=self.outcomes.avoided(),
             p_noise=self.p_nominal,
+            expected=cfg.visibility_use == "expected",
         )
         seq = est.seq + 1
         decision = plan(self.model, cost, est.q, self.config, run_start.planner_rng(self.seed, 0, seq))
@@ -213,6 +215,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--delta", type=float, default=None)
     parser.add_argument("--evals", type=int, default=None)
     parser.add_argument("--criterion", choices=("scaled", "trace"), default=None)
+    parser.add_argument("--visibility-use", choices=("expected", "weighted"), default=None)
     parser.add_argument("--retry-s", type=float, default=None, help="re-send a target after this long")
     parser.add_argument("--occlusion-length", type=float, default=None, help="graphical: occlusion kernel scale")
     parser.add_argument(
