@@ -8,7 +8,8 @@ The truth is the arm as it is at the run's last sample: the robot model of the r
 settings carry a wear seed of the graphical setting, changed where they carry a change
 (:func:`common.changes.changed_model`); the error of the initial estimate is against the arm at sample 0.
 The report says which truth it measured against, and what it had to assume where the run file does not
-say (an estimator checkpoint knows neither the wear nor the change: the simulator applies them).
+say (an estimator checkpoint knows neither the wear nor the change: the simulator applies them; for a
+checkpoint of `bodyschema up`, the report takes both from up's summary beside the state folder).
 """
 
 from __future__ import annotations

@@ -343,6 +343,7 @@ class UpResult:
     iteration_ms: float
     restarts: dict[str, int]
     change: dict[str, Any] | None = None  # what the simulator changed (common.changes), as recorded
+    wear: dict[str, Any] | None = None  # the wear the simulator rendered (common.truth.Wear), or None
 
 
 class RunWatcher:
@@ -615,6 +616,7 @@ def run_up(
             watcher.iteration_ms(),
             {s.name: s.restarts for s in services},
             None if change is None else change.describe(),
+            None if settings.get("wear") is None else settings["wear"].describe(),
         )
         _write_summary(data_dir, stack.by_name["planner"].environment.get("BODYSCHEMA_RUN_ID", "run"), result)
         return result

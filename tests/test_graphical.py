@@ -145,6 +145,11 @@ def test_up_runs_a_short_graphical_calibration_over_zenoh_like_the_harness(
     rc = cli.main(args)
     out = capsys.readouterr().out
     assert rc == 0, out
+    # The report of the estimator's checkpoint measures against the worn arm up rendered (from up's summary).
+    (checkpoint,) = (tmp_path / "state").glob("estimator-*[0-9].json")
+    assert cli.main(["report", str(checkpoint), "--out", str(tmp_path / "report")]) == 0
+    text = capsys.readouterr().out
+    assert "Truth: the arm at sample 6: worn `urdf` arm (wear seed 0" in text, text
     if eyes == "both":
         from bodyschema.view import saved_entities
 

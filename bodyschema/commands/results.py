@@ -20,12 +20,37 @@ def _load_run(path: Path) -> object:
         raise CliError(str(exc)) from None
 
 
+def with_up_truth(rec: Any, path: Path) -> Any:
+    """An estimator checkpoint of a ``bodyschema up`` run knows neither the wear nor the change (the
+    simulator's alone); up's own summary beside the state folder (``<data>/up-<run>.json``) records both,
+    and the report, a metrics tool, may take them from there."""
+    import dataclasses
+    import json
+
+    run_id = str(rec.settings.get("run_id", ""))
+    if not run_id or "wear" in rec.settings or path.parent.name != "state":
+        return rec
+    name = "".join(c if c.isalnum() or c in "-_." else "_" for c in run_id)
+    summary = path.parent.parent / f"up-{name}.json"
+    try:
+        data = json.loads(summary.read_text())
+    except (OSError, ValueError):
+        return rec
+    if not isinstance(data, dict) or "wear" not in data:
+        return rec  # an older summary: it did not record the wear
+    extra = {"wear": data["wear"], "change": data.get("change")}
+    if data["wear"] is not None:
+        extra["setting"] = "graphical"  # only the rendered arm is worn
+    return dataclasses.replace(rec, settings={**rec.settings, **extra})
+
+
 def cmd_report(args: argparse.Namespace) -> int:
     from bodyschema.report import write_report
     from common.runfile import RunRecord
 
     rec = _load_run(args.run)
     assert isinstance(rec, RunRecord)
+    rec = with_up_truth(rec, args.run)
     out = args.out or (args.run if args.run.is_dir() else args.run.parent)
     text, _ = write_report(rec, out)
     print(text)
