@@ -245,7 +245,11 @@ def markdown(summary: dict[str, Any]) -> str:
         "",
     ]
     if s["setting"] == "graphical":
-        lines += ["The rendered arm is the unworn URDF: the robot's nominal model equals the truth here.", ""]
+        lines += [
+            "Each repetition renders its own worn arm (wear seed = seed + repetition, joint origins within "
+            "+-2 mm / +-1 deg); the robot's nominal model is the unworn URDF.",
+            "",
+        ]
     stationary = summary["stationary"]
     if stationary:
         lines += ["## Stationary arm: online median error vs the batch MAP over the same accepted samples", ""]
