@@ -64,7 +64,7 @@ class PlannerSettings(CommonSettings, kw_only=True):
     occlusion_length: Positive = 0.2
     visibility: Literal["detection", "geometry"] = "detection"
     noise_use: Literal["full", "naive-ekf", "naive-al"] = "full"
-    visibility_use: Literal["expected", "weighted"] = "expected"  # components.planner.core.PlannerConfig
+    visibility_use: Literal["expected", "weighted"] = "weighted"  # components.planner.core.PlannerConfig
 
 
 class SimulatorSettings(CommonSettings, kw_only=True):

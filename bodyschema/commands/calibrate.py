@@ -69,8 +69,8 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--visibility-use",
         choices=("expected", "weighted"),
-        default="expected",
-        help="graphical: expected posterior trace (default) or information weighted by the chance of a marker",
+        default="weighted",
+        help="graphical: information weighted by each marker's chance (default) or the expected posterior trace",
     )
     p.add_argument("--penalty-a", type=float, default=0.0, help="a of the arctan(b p_x) term of (3.33)")
     p.add_argument("--penalty-b", type=float, default=10.0, help="b of the arctan(b p_x) term of (3.33), 1/m")

@@ -52,11 +52,13 @@ class PlannerConfig:
     penalty_a: float = 0.0
     penalty_b: float = 10.0  # 1/m
     optimizer: Optimizer = "direct"
-    # How a pose's chance of being seen enters the cost. "expected": the expected posterior trace,
-    # tr P - P(seen) * gain(R | seen) (a sample either comes or does not); "weighted": each marker's
-    # information weighted by its chance (R = (sum p_m I_m)^-1, what this planner did before), under
-    # which an unlikely pose loses little when the measurement is far more precise than the prediction.
-    visibility_use: Literal["expected", "weighted"] = "expected"
+    # How a pose's chance of being seen enters the cost. "weighted" (default): each marker's information
+    # weighted by its chance (R = (sum p_m I_m)^-1), under which an unlikely pose loses little when the
+    # measurement is far more precise than the prediction; "expected": the expected posterior trace,
+    # tr P - P(seen) * gain(R | seen) (a sample either comes or does not). Measured on the worn arm (25
+    # runs, docs/graphical/expected-cost): "expected" is no more accurate (AL at 50: 0.25 vs 0.31 mm, p 0.05)
+    # and discards more (AL 27 vs 15 of 50, p 0.001): it seeks the poses that are informative when seen.
+    visibility_use: Literal["expected", "weighted"] = "weighted"
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
