@@ -72,7 +72,8 @@ def load_settings(
     """Merge defaults < config file < environment (``BODYSCHEMA_<KEY>``) < flags, refusing unknown keys, and
     convert them to the component's typed schema (:mod:`common.settings`): one parse for every source."""
     allowed = settings_keys(schema)
-    settings = settings_defaults(schema)
+    defaults = settings_defaults(schema)
+    settings = dict(defaults)
     if args.config is not None:
         try:
             text = args.config.read_text()
@@ -90,7 +91,7 @@ def load_settings(
         if unknown:
             raise ConfigError(f"config file {args.config}: unknown keys {unknown}; allowed: {sorted(allowed)}")
         settings.update(data)
-    optional = {key for key, value in settings_defaults(schema).items() if value is None}
+    optional = {key for key, value in defaults.items() if value is None}
     for key in allowed:
         env = os.environ.get(env_prefix + key.upper())
         if env is None:

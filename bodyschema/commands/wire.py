@@ -34,27 +34,35 @@ def cmd_record(args: argparse.Namespace) -> int:
 
 def cmd_replay(args: argparse.Namespace) -> int:
     from bodyschema import recording
-    from components.estimator.node import DEFAULTS as EST
-    from components.planner.node import DEFAULTS as PLAN
-    from components.simulator.node import DEFAULTS as SIM
-    from components.vision.node import DEFAULTS as VIS
+    from common.settings import (
+        CommonSettings,
+        EstimatorSettings,
+        PlannerSettings,
+        SimulatorSettings,
+        VisionSettings,
+        defaults,
+        typed,
+    )
 
     try:
         rec = recording.read_recording(args.file)
     except ValueError as exc:
         raise CliError(str(exc)) from None
-    from common.settings import EstimatorSettings, PlannerSettings, SimulatorSettings, VisionSettings, typed
-
-    defaults = {"estimator": EST, "planner": PLAN, "simulator": SIM, "vision": VIS}[args.component]
-    schema = {"estimator": EstimatorSettings, "planner": PlannerSettings, "simulator": SimulatorSettings}.get(
-        args.component, VisionSettings
-    )
-    given = {**recording.inferred_settings(rec), **rec.settings, **_key_values(args.set)}
-    unknown = sorted(set(_key_values(args.set)) - set(defaults))
+    schemas: dict[str, type[CommonSettings]] = {
+        "estimator": EstimatorSettings,
+        "planner": PlannerSettings,
+        "simulator": SimulatorSettings,
+        "vision": VisionSettings,
+    }
+    schema = schemas[args.component]
+    base = defaults(schema)  # the component's own DEFAULTS
+    overrides = _key_values(args.set)
+    unknown = sorted(set(overrides) - set(base))
     if unknown:
         raise CliError(f"--set: the {args.component} has no settings {unknown}")
+    given = {**recording.inferred_settings(rec), **rec.settings, **overrides}
     try:
-        settings = typed({**defaults, **{k: v for k, v in given.items() if k in defaults}}, schema)  # type: ignore[arg-type]
+        settings = typed({**base, **{k: v for k, v in given.items() if k in base}}, schema)
     except ValueError as exc:
         raise CliError(str(exc)) from None
     publish = None
