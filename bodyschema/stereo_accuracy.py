@@ -40,7 +40,7 @@ def _errors(t: Any, hand: Any, cov: Any) -> dict[str, float]:
 def measure(frames: int, seed: int, stereo: StereoNoise) -> list[dict[str, Any]]:
     """One record per stereo frame: the mono and the stereo measurement (absent where none was made)."""
     from components.simulator.graphical import GraphicalConfig, GraphicalSimulator
-    from components.vision.core import MarkerDetector, estimate_hand, estimate_hand_views
+    from components.vision.core import MarkerDetector, estimate_hand_views
 
     sim = GraphicalSimulator(GraphicalConfig(eye="both"))
     truth = robots.get_model("urdf")
@@ -54,7 +54,7 @@ def measure(frames: int, seed: int, stereo: StereoNoise) -> list[dict[str, Any]]
         hand = frame.t_root_hand_true
         views = [(detector.detect(v.pixels, v.intrinsics), v.t_root_cam) for v in frame.views]
         rec: dict[str, Any] = {"eyes_with_marker": sum(1 for ms, _ in views if ms)}
-        mono = estimate_hand(views[0][0], views[0][1], sim.layout, noise)
+        mono = estimate_hand_views(views[:1], frame.intrinsics, sim.layout, noise, stereo)  # the right eye's
         if not isinstance(mono, str):
             rec["mono"] = _errors(mono.t_root_hand, hand, mono.covariance)
         both = estimate_hand_views(views, frame.intrinsics, sim.layout, noise, stereo)

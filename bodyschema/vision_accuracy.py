@@ -21,14 +21,24 @@ from common import robots
 from common.noise import MarkerNoise, view_geometry
 from common.rotations import rotation_angle, so3_log
 from common.runtime import write_text_atomic
+from common.stereo import StereoNoise, corner_jacobians
+from components.vision.core import CORNER_BIAS_PX
+
+CHI2_6_MEDIAN = 5.3481  # the median of chi-square(6)
 
 GROSS_DEG = 20.0  # a marker whose orientation is off by more than this is an IPPE flip or a bad corner
+
+
+def _nis(t: Any, hand: Any, cov: Any) -> float:
+    """The NIS of pose ``t`` against the true ``hand`` under covariance ``cov``."""
+    err = np.concatenate([t[:3, 3] - hand[:3, 3], so3_log(t[:3, :3] @ hand[:3, :3].T)])
+    return float(err @ np.linalg.solve(cov, err))
 
 
 def measure(frames: int, seed: int = 0) -> dict[str, Any]:
     """Render ``frames`` random configurations and collect per-frame and per-marker records."""
     from components.simulator.graphical import GraphicalSimulator
-    from components.vision.core import MarkerDetector, estimate_hand
+    from components.vision.core import MarkerDetector, estimate_hand, estimate_hand_views
 
     t0 = time.perf_counter()
     sim = GraphicalSimulator()
@@ -73,6 +83,13 @@ def measure(frames: int, seed: int = 0) -> dict[str, Any]:
             los = true_marker[:3, 3] - frame.t_root_cam[:3, 3]
             los /= np.linalg.norm(los)
             drm = true_marker[:3, :3].T @ so3_log(seen_marker[:3, :3] @ true_marker[:3, :3].T)
+            # How far the detector's (corrected) corners lie outside the true marker's projected ones.
+            uv = corner_jacobians(
+                hand[None], sim.layout.markers[m.marker_id], sim.layout.length, frame.t_root_cam, frame.intrinsics
+            )[0][0]
+            out_dir = uv - uv.mean(axis=0)
+            out_dir /= np.linalg.norm(out_dir, axis=1, keepdims=True)
+            radial_px = float(np.mean(np.sum((m.corners - uv) * out_dir, axis=1)))
             per_marker.append(
                 {
                     "id": m.marker_id,
@@ -86,14 +103,22 @@ def measure(frames: int, seed: int = 0) -> dict[str, Any]:
                     "sq_lateral": float((dpm @ dpm - (dpm @ los) ** 2) / 2.0),
                     "sq_normal": float(drm[2] ** 2),
                     "sq_inplane": float((drm[0] ** 2 + drm[1] ** 2) / 2.0),
+                    "radial_px": radial_px,
                 }
             )
-        fused = estimate_hand(found, frame.t_root_cam, sim.layout, MarkerNoise())
+        # What the vision sends (the corners form), and (4.4) with its fitted shape at its own fused pose.
+        views = [(found, frame.t_root_cam)]
+        fused = estimate_hand_views(views, frame.intrinsics, sim.layout, MarkerNoise(), StereoNoise())
+        modelled = estimate_hand(found, frame.t_root_cam, sim.layout, MarkerNoise(corners=False))
+        if not isinstance(modelled, str):
+            rec["nis_model"] = _nis(modelled.t_root_hand, hand, modelled.covariance)
         if not isinstance(fused, str):
             err = np.concatenate(
                 [fused.t_root_hand[:3, 3] - hand[:3, 3], so3_log(fused.t_root_hand[:3, :3] @ hand[:3, :3].T)]
             )
             rec["nis"] = float(err @ np.linalg.solve(fused.covariance, err))  # the declared covariance's own test
+            if fused.information is not None:  # at unit corner noise: the fit of sigma_px
+                rec["nis_unit"] = float(err @ fused.information @ err)
             rec["pos_err_mm"] = float(np.linalg.norm(fused.t_root_hand[:3, 3] - hand[:3, 3]) * 1e3)
             rec["rot_err_deg"] = float(np.degrees(rotation_angle(fused.t_root_hand[:3, :3], hand[:3, :3])))
             # The better of the pose and its IPPE alternative: what the estimator can recover by choosing.
@@ -174,7 +199,16 @@ def summarise(data: dict[str, Any]) -> dict[str, Any]:
         "fit": fit(markers),
         "nis_mean": float(np.mean([f["nis"] for f in good])) if good else float("nan"),
         "nis_median": _pct([f["nis"] for f in good], 50),
+        "nis_model_median": _pct([f["nis_model"] for f in good if "nis_model" in f], 50),
+        "nis_model_mean": float(np.mean([f["nis_model"] for f in good if "nis_model" in f] or [np.nan])),
     }
+    unit = [f["nis_unit"] for f in good if "nis_unit" in f]
+    out["sigma_px_fit"] = float(np.sqrt(np.median(unit) / CHI2_6_MEDIAN)) if unit else float("nan")
+    out["sigma_px_used"] = StereoNoise().sigma_px
+    # The corner bias left after the detector's correction, and the correction that would leave none.
+    radial = [m["radial_px"] for m in markers if m["rot_err_deg"] <= GROSS_DEG]
+    out["corner_bias_residual_px"] = _pct(radial, 50)
+    out["corner_bias_fit_px"] = CORNER_BIAS_PX - out["corner_bias_residual_px"]
     by_r, by_phi = [], []
     for lo, hi in ((0.0, 0.2), (0.2, 0.25), (0.25, 0.3), (0.3, 0.35), (0.35, 0.45), (0.45, 1.0)):
         sel = [f for f in frames if lo <= f["r"] < hi]
@@ -215,8 +249,13 @@ def format_summary(s: dict[str, Any]) -> str:
         f"noise fit (4.4, per axis): position a = {f['a_pos']:.3g} m^2/m^2, b = {f['b_pos']:.3g} m^2/deg^2; "
         f"rotation a = {f['a_rot']:.3g} rad^2/m^2, b = {f['b_rot']:.3g} rad^2/deg^2 ({f['markers_used']} markers)",
         f"shape: {f.get('los_share', float('nan')):.3f} of the position variance along the line of sight, "
-        f"{f.get('normal_share', float('nan')):.3f} of the rotation variance about the normal; the fused hand's "
-        f"NIS under the declared covariance (6 if consistent): mean {s['nis_mean']:.2f}, median {s['nis_median']:.2f}",
+        f"{f.get('normal_share', float('nan')):.3f} of the rotation variance about the normal",
+        f"the hand's NIS against the truth (without flips; chi-square(6): mean 6, median 5.35): under the "
+        f"covariance the vision sends (corners) mean {s['nis_mean']:.2f}, median {s['nis_median']:.2f}; under "
+        f"(4.4) with the fitted shape mean {s['nis_model_mean']:.2f}, median {s['nis_model_median']:.2f}",
+        f"corner noise: fitted sigma_px {s['sigma_px_fit']:.3f} (median NIS = chi-square(6)'s), used "
+        f"{s['sigma_px_used']:.3f}; corners outside the true ones by a median {s['corner_bias_residual_px']:+.3f} px "
+        f"after the detector's correction of {CORNER_BIAS_PX:.3f} px (the fit: {s['corner_bias_fit_px']:.3f} px)",
         "",
         "| bin | frames | detected | pos median / p95 mm | ori median / p95 deg |",
         "|---|---|---|---|---|",

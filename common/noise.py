@@ -107,22 +107,31 @@ class MarkerNoise:
     """(4.4) for position (m^2) and rotation (rad^2): ``sigma^2 = a r^2 + b (phi - 45 deg)^2 + floor``.
 
     ``r`` in metres, ``phi`` in degrees; variances per axis. The defaults are the least-squares fit to 600
-    rendered frames of the graphical setting (``bodyschema vision-accuracy``: 355 markers, IPPE flips
-    excluded): per axis 3.0 mm and 0.6 deg at 0.3 m and 45 deg, 5.0 mm and 1.7 deg at 80 deg.
+    rendered frames of the graphical setting with the detector's corner correction (``bodyschema
+    vision-accuracy --frames 600 --seed 9300``: 373 markers, IPPE flips excluded): per axis 2.0 mm and
+    0.73 deg at 0.3 m and 45 deg, 3.8 mm and 1.2 deg at 80 deg.
     """
 
-    a_pos: float = 1.0e-4  # (m^2 / m^2)
-    b_pos: float = 1.3e-8  # (m^2 / deg^2)
-    a_rot: float = 1.2e-3  # (rad^2 / m^2)
-    b_rot: float = 6.6e-7  # (rad^2 / deg^2)
+    a_pos: float = 4.6e-5  # (m^2 / m^2)
+    b_pos: float = 8.7e-9  # (m^2 / deg^2)
+    a_rot: float = 1.8e-3  # (rad^2 / m^2)
+    b_rot: float = 2.0e-7  # (rad^2 / deg^2)
     floor_pos: float = 1e-8
     floor_rot: float = 1e-6
     # The shape of a single marker's error (``bodyschema vision-accuracy`` fits it): the share of the
     # position variance along the line of sight (IPPE's depth; the rest is lateral, split between the two
     # other axes) and the share of the rotation variance about the marker's normal (the rest about its
     # in-plane axes). 1/3 and 1/3 are the thesis's isotropic (4.4), without the marker-to-hand lever arm.
-    los_share: float = 0.998
-    normal_share: float = 0.18
+    los_share: float = 0.997
+    normal_share: float = 0.23
+    # The mono covariance the vision sends and the planner predicts: ``corners`` (the default) is the PnP's
+    # own ``s^2 (J^T J)^-1`` at the detected corners (common.stereo, in one view: the stereo estimate's
+    # form), which follows each view's geometry; False keeps (4.4) above with its fitted shape. (4.4) was
+    # fitted by least squares on squared errors over random frames, so its heavy tail sets its size: on the
+    # poses the planners choose it was 2-11x too large in variance (median NIS against the true hand pose
+    # 0.5-1.8 instead of chi-square(6)'s 5.35), by a factor that depends on the method, which is what an
+    # active learner must not be given.
+    corners: bool = True
 
     def __post_init__(self) -> None:
         if not (0.0 < self.los_share < 1.0 and 0.0 < self.normal_share < 1.0):
@@ -131,6 +140,22 @@ class MarkerNoise:
     @property
     def isotropic(self) -> bool:
         return abs(self.los_share - 1 / 3) < 1e-12 and abs(self.normal_share - 1 / 3) < 1e-12
+
+    @property
+    def form(self) -> str:
+        """``corners``, ``shaped`` or ``isotropic`` (the thesis's (4.4) as it is): the command-line name."""
+        return "corners" if self.corners else ("isotropic" if self.isotropic else "shaped")
+
+    @classmethod
+    def named(cls, form: str) -> MarkerNoise:
+        """The noise model a command line names (see :attr:`form`)."""
+        if form == "corners":
+            return cls()
+        if form == "shaped":
+            return cls(corners=False)
+        if form == "isotropic":
+            return cls(los_share=1 / 3, normal_share=1 / 3, corners=False)
+        raise ValueError(f"vision noise must be corners, shaped or isotropic, not {form!r}")
 
     def hand_covariance(self, eye: Array, t_root_marker: Array, t_hand_marker: Array) -> Array:
         """``(N, 6, 6)`` covariance of the hand pose (position, root-frame rotation vector) measured from
@@ -176,7 +201,7 @@ class MarkerNoise:
         return pose_covariance_diagonal(*self.variances(r, phi_deg))
 
 
-ISOTROPIC_MARKER_NOISE = MarkerNoise(los_share=1 / 3, normal_share=1 / 3)  # the thesis's (4.4) as it is
+ISOTROPIC_MARKER_NOISE = MarkerNoise.named("isotropic")  # the thesis's (4.4) as it is
 
 # Where the constant R of Table 5.3's naive variants is taken: a marker at 0.3 m seen at 45 deg.
 NAIVE_REFERENCE = (0.3, 45.0)
@@ -338,8 +363,8 @@ class PredictedMarkerNoise:
         """The predicted covariance of the observation at each pose: each marker's (4.4) information
         weighted by the probability that it is found (no information where none will be)."""
         n = len(poses)
-        if not self.constant and self.left_eye is not None and self.stereo is not None:
-            return self._stereo(poses, pose_cov)
+        if not self.constant and (self.model.corners or (self.left_eye is not None and self.stereo is not None)):
+            return self._corners(poses, pose_cov)
         if not self.constant and not self.model.isotropic:
             # Each marker's full hand covariance from the eye at rest (its depth error along the line of
             # sight, the lever arm), fused by information weighted with its probability of being found.
@@ -364,32 +389,40 @@ class PredictedMarkerNoise:
             var_r = np.where(info_r > 0, 1.0 / np.maximum(info_r, 1e-300), self.unseen)
         return pose_covariance_diagonal(var_p, var_r)
 
-    def _stereo(self, poses: Array, pose_cov: Array | None) -> Array:
-        """Both eyes: per marker, the joint PnP's information where both find it, the finding eye's mono
-        information where one does, each weighted by its probability (the eyes fully dependent, the markers
-        independent)."""
-        from common.stereo import corner_information, look_at
+    def _corners(self, poses: Array, pose_cov: Array | None) -> Array:
+        """The joint PnP's information (the corner noise through ``J^T J``, each eye looking at the hand):
+        per marker, both eyes' where both find it, the finding eye's alone where one does (its (4.4)
+        information instead when the model is not the ``corners`` form), each weighted by its probability
+        (the eyes fully dependent, the markers independent). One eye: its own, weighted the same way."""
+        from common.stereo import StereoNoise, corner_information, look_at
 
         n = len(poses)
-        assert self.stereo is not None
+        corner_px = (self.stereo or StereoNoise()).sigma_px
         cams = [look_at(e, poses[:, :3, 3]) for e in self.eyes]
         sampled = self._sampled(poses, pose_cov)
         seen = [self._markers_seen(poses, pose_cov, e, sampled) for e in self.eyes]
         k = np.array(self.intrinsics)
         info = np.zeros((n, 6, 6))
         for index, t_hm in enumerate(self.markers):
-            p_r, p_l = seen[0][index][0], seen[1][index][0]
-            joint = sum(corner_information(poses, t_hm, self.marker_length, c, k) for c in cams)
-            # The eyes fully dependent (see seen_probability): both find it with the lesser chance, the
+            p_eyes = [s[index][0] for s in seen]
+            # The eyes fully dependent (see seen_probability): all find it with the least chance, the
             # likelier eye alone with the difference.
-            both = np.minimum(p_r, p_l)
-            info += both[:, None, None] * np.asarray(joint) / self.stereo.sigma_px**2
-            for eye, p_eye in zip(self.eyes, (p_r, p_l), strict=True):
+            both = np.min(p_eyes, axis=0) if len(self.eyes) > 1 else np.zeros(n)
+            if len(self.eyes) > 1:
+                joint = sum(corner_information(poses, t_hm, self.marker_length, c, k) for c in cams)
+                info += both[:, None, None] * np.asarray(joint) / corner_px**2
+            for eye, cam, p_eye in zip(self.eyes, cams, p_eyes, strict=True):
                 alone = p_eye - both
-                sel = alone > 0  # at most one eye per pose: its mono information only where it counts
-                if sel.any():
-                    at = poses[sel] @ t_hm
-                    info[sel] += alone[sel][:, None, None] * np.linalg.inv(self.model.hand_covariance(eye, at, t_hm))
+                sel = alone > 0  # with two eyes at most one per pose: its own information only where it counts
+                if not sel.any():
+                    continue
+                at = poses[sel] @ t_hm
+                own: Array
+                if self.model.corners:
+                    own = corner_information(poses[sel], t_hm, self.marker_length, cam[sel], k) / corner_px**2
+                else:
+                    own = np.asarray(np.linalg.inv(self.model.hand_covariance(eye, at, t_hm)), dtype=float)
+                info[sel] += alone[sel][:, None, None] * own
         out = np.broadcast_to(self.unseen * np.eye(6), (n, 6, 6)).copy()
         ok = np.trace(info, axis1=1, axis2=2) > 0
         if ok.any():

@@ -50,7 +50,7 @@ def test_gaze_fixates_a_reachable_point_and_clips_an_unreachable_one() -> None:
 def test_predicted_noise_is_unseen_away_close_and_out_of_range() -> None:
     layout = icub_hand_layout()
     eye = neutral_eye_position()
-    iso = MarkerNoise(los_share=1 / 3, normal_share=1 / 3)  # the thesis's (4.4); the fitted shape below
+    iso = MarkerNoise.named("isotropic")  # the thesis's (4.4); the fitted shape below
     noise = PredictedMarkerNoise(iso, eye, tuple(layout.markers.values()))
     palm = layout.markers[PALM_ID]
     # A hand 30 cm in front of and below the eye, the palm marker turned to face it at 45 deg or so.
@@ -66,7 +66,7 @@ def test_predicted_noise_is_unseen_away_close_and_out_of_range() -> None:
     r, phi = view_geometry(np.block([[np.eye(3), eye[:, None]], [np.zeros((1, 3)), np.ones((1, 1))]]), hand @ palm)
     vp, _ = MarkerNoise().variances(r, phi)
     assert seen[0, 0] == pytest.approx(float(vp), rel=1e-9)
-    shaped = PredictedMarkerNoise(MarkerNoise(), eye, tuple(layout.markers.values()))
+    shaped = PredictedMarkerNoise(MarkerNoise.named("shaped"), eye, tuple(layout.markers.values()))
     assert np.allclose(shaped(hand[None])[0], MarkerNoise().hand_covariance(eye, (hand @ palm)[None], palm)[0])
     assert np.all(shaped(np.stack([hand.copy()]))[:, 0, 0] < noise.unseen)
     close = hand.copy()

@@ -44,10 +44,11 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--occlusion-length", type=float, default=0.2, help="kernel length scale (normalised joints)")
     p.add_argument(
         "--vision-noise",
-        choices=("shaped", "isotropic"),
-        default="shaped",
-        help="graphical: the vision's covariance: the fitted shape (depth along the line of sight, lever arm) "
-        "or the thesis's isotropic (4.4)",
+        choices=("corners", "shaped", "isotropic"),
+        default="corners",
+        help="graphical: the vision's covariance (and the planner's prediction of it): the PnP's own from the "
+        "corner noise (corners), (4.4) with its fitted shape (depth along the line of sight, lever arm), or the "
+        "thesis's isotropic (4.4)",
     )
     p.add_argument(
         "--visibility",
@@ -114,9 +115,7 @@ def _configs(args: argparse.Namespace, method: str) -> tuple[RunConfig, PlannerC
             occlusion=not args.no_occlusion,
             occlusion_length=args.occlusion_length,
             visibility=args.visibility,
-            marker_noise=MarkerNoise()
-            if args.vision_noise == "shaped"
-            else MarkerNoise(los_share=1 / 3, normal_share=1 / 3),
+            marker_noise=MarkerNoise.named(args.vision_noise),
             wear=not args.no_wear,
             wear_seed=args.wear_seed,
             wear_mm=args.wear_mm,

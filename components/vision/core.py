@@ -4,9 +4,11 @@ Markers of the 4x4 dictionary are detected with sub-pixel corner refinement, eac
 camera comes from ``solvePnP`` with the square-marker IPPE solver, and is carried into the root frame with
 the camera pose published with the image and the known marker-to-hand transform. When both markers of the
 hand are seen, their hand poses are fused by inverse-variance weighting (with both eyes, markers seen in
-two views go through one joint PnP instead: :func:`estimate_hand_views`). The covariance sent with the
-mono observation is the pose-dependent noise model (4.4): ``sigma^2 = a r^2 + b (phi - 45)^2`` with ``r`` the
-camera-marker distance and ``phi`` the view angle (Fig. 4.4a), for the position and for the rotation.
+two views go through one joint PnP instead: :func:`estimate_hand_views`). The covariance sent with a mono
+observation is, by default, the same joint PnP's in the one view (the corner noise through ``(J^T J)^-1``,
+which follows each view's geometry); the thesis's pose-dependent model (4.4), ``sigma^2 = a r^2 + b (phi -
+45)^2`` with ``r`` the camera-marker distance and ``phi`` the view angle (Fig. 4.4a), stays selectable
+(``MarkerNoise(corners=False)``).
 """
 
 from __future__ import annotations
@@ -54,11 +56,28 @@ class HandEstimate:
     information: Array | None = None  # the joint PnP's J^T J (per unit pixel variance) when it made the estimate
 
 
+# OpenCV's sub-pixel corners of a marker lie inside the true ones: on rendered frames by a median 0.23-0.29 px
+# (two sets of 90 markers, 40-110 px across, constant in size; ``bodyschema vision-accuracy`` measures it
+# against the projected true corners). Shrunk corners make a marker look farther: +0.6 % in depth, a bias
+# of 1.5-2 mm at the hand that no noise model averages out. The detector moves each corner back out, along
+# the line from the marker's centre, by this much (a sensor calibration, measured once like the noise).
+CORNER_BIAS_PX = 0.25
+
+
+def outward(corners: Array, distance_px: float) -> Array:
+    """``corners`` ``(4, 2)`` moved ``distance_px`` away from their centre, each along its own direction."""
+    if distance_px == 0.0:
+        return corners
+    d = corners - corners.mean(axis=0)
+    return corners + distance_px * d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-9)
+
+
 class MarkerDetector:
     """ArUco detection + IPPE pose for one marker dictionary and size."""
 
-    def __init__(self, length: float, ambiguity_px: float = 1.0) -> None:
+    def __init__(self, length: float, ambiguity_px: float = 1.0, corner_bias_px: float = CORNER_BIAS_PX) -> None:
         self.ambiguity_px = ambiguity_px
+        self.corner_bias_px = corner_bias_px
         params = cv2.aruco.DetectorParameters()
         params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
         self.detector = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(DICTIONARY), params)
@@ -76,7 +95,7 @@ class MarkerDetector:
         k = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
         out = []
         for marker_id, c in zip(ids.ravel(), corners, strict=True):
-            img_pts = c.reshape(4, 2).astype(np.float64)
+            img_pts = outward(c.reshape(4, 2).astype(np.float64), self.corner_bias_px)
             n_sol, rvecs, tvecs, errors = cv2.solvePnPGeneric(
                 self.object_points, img_pts, k, None, flags=cv2.SOLVEPNP_IPPE_SQUARE
             )
@@ -188,32 +207,49 @@ def estimate_hand_views(
 ) -> HandEstimate | str:
     """The hand from the markers found in one or more views ``(markers, t_root_cam)`` (the right eye first).
 
-    Markers in two views: the joint PnP over every corner seen (common.stereo), started from up to four of
-    the markers' IPPE poses (the right eye's first) and kept where the reprojection error is least (two
-    views tell IPPE's mirrored pose from the true one, so no alternative is sent). Markers in one view only:
-    that view's mono estimate.
+    Markers in two views, or in one with the ``corners`` noise form (the default): the joint PnP over every
+    corner seen (common.stereo), started from up to four of the markers' IPPE poses (the right eye's first)
+    and kept where the reprojection error is least; its covariance is the corner noise carried through
+    ``(J^T J)^-1``. Two views tell IPPE's mirrored pose from the true one, so no alternative is sent; a
+    single marker in a single view keeps its mirrored pose, refined the same way, as the alternative.
+    Otherwise (or where the joint PnP is degenerate): that view's (4.4) estimate.
     """
     usable = [
         [m for m in ms if m.marker_id in layout.markers and m.reprojection_px <= max_reproj_px] for ms, _ in views
     ]
     seen = [i for i, u in enumerate(usable) if u]
-    if len(seen) < 2:
+    if not seen or (len(seen) < 2 and not noise.corners):
         i = seen[0] if seen else 0
         return estimate_hand(views[i][0], views[i][1], layout, noise, max_reproj_px)
     detections = [(m.corners, views[i][1], layout.markers[m.marker_id]) for i in seen for m in usable[i]]
-    starts = []
-    for i in seen:
-        for m in usable[i]:
-            for t_cam_marker in (m.t_cam_marker, m.t_cam_marker_alt):
-                if t_cam_marker is not None:
-                    starts.append(views[i][1] @ t_cam_marker @ np.linalg.inv(layout.markers[m.marker_id]))
-    best = None
-    for start in starts[:4]:
-        sol = joint_pnp(detections, intrinsics, layout.length, start)
-        if sol is not None and (best is None or sol.rms_px < best.rms_px):
-            best = sol
-    if best is None:
+
+    def hand(i: int, m: MarkerPose, t_cam_marker: Array) -> Array:
+        return views[i][1] @ t_cam_marker @ np.linalg.inv(layout.markers[m.marker_id])
+
+    starts = [
+        hand(i, m, t_cam_marker)
+        for i in seen
+        for m in usable[i]
+        for t_cam_marker in (m.t_cam_marker, m.t_cam_marker_alt)
+        if t_cam_marker is not None
+    ]
+    solved = (joint_pnp(detections, intrinsics, layout.length, x) for x in starts[:4])
+    solutions = [s for s in solved if s is not None]
+    if not solutions:
         i = seen[0]
         return estimate_hand(views[i][0], views[i][1], layout, noise, max_reproj_px)
+    best = min(solutions, key=lambda s: s.rms_px)
+    alternatives = []
+    if len(detections) == 1:  # IPPE's mirrored pose, refined the same way, unless it converged onto the best
+        far = [s for s in solutions if _rotation_apart(s.t_root_hand, best.t_root_hand) > 1e-3]
+        if far:
+            alternatives = [far[0].t_root_hand]
     cov = stereo.covariance(best.information, best.residual_var)
-    return HandEstimate(best.t_root_hand, cov, [m for i in seen for m in usable[i]], information=best.information)
+    return HandEstimate(
+        best.t_root_hand, cov, [m for i in seen for m in usable[i]], alternatives, information=best.information
+    )
+
+
+def _rotation_apart(a: Array, b: Array) -> float:
+    """The angle (rad) between the rotations of two poses."""
+    return float(np.linalg.norm(so3_log(a[:3, :3] @ b[:3, :3].T)))
