@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.special import expit
 
 Array = NDArray[np.float64]
 DETECTION_FILE = Path(__file__).with_name("data") / "marker_detection.json"
@@ -138,5 +139,5 @@ def recalibrate(p: Array, params: tuple[float, float]) -> Array:
     p = np.asarray(p, dtype=float)
     if alpha == 0.0 and beta == 1.0:
         return p
-    out = 1.0 / (1.0 + np.exp(-(alpha + beta * logit(p))))
+    out = expit(alpha + beta * logit(p))  # the logistic without exp's overflow far in the tails
     return np.where(p > 0.0, out, 0.0)

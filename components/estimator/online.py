@@ -25,85 +25,30 @@ row that no change explains.
 from __future__ import annotations
 
 import math
-from collections import deque
-from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from common import dh, kernels
+from common import dh
 from common.observation import Observation, Sample, Status
 from common.robots import Chain
-from common.runfile import decode_array, encode_array, status_from_reason
-from components.estimator import detector
+from common.runfile import status_from_reason
+from components.estimator import checkpoint, detector, window
 from components.estimator.core import EKF, EKFConfig, at_predicted_angle
 from components.estimator.drift import WATCH_RATES, DriftBank
+from components.estimator.events import OBSERVED, ChangeEvent, StepResult
 from components.estimator.refine import RefineResult, refine
+from components.estimator.window import Window
+from components.estimator.window import inverse as _inverse
 
 Array = NDArray[np.float64]
 DRIFT_CLIP = 2.0  # nats: the most one sample adds to the evidence for a drift
-# The samples the filter judged (an invalid one is no observation: the detectors and the watch skip it).
-OBSERVED = (Status.ACCEPTED, Status.GATED, Status.REFUSED)
 AMBIGUOUS_WEIGHT = 3.0  # the most an ambiguous observation adds to the change detector's statistic
-
-
-@dataclass(frozen=True)
-class ChangeEvent:
-    """A detected change: when it was detected, where it began, which parameters were re-opened."""
-
-    detected_at: int  # index of the sample that made the detector fire (0-based, in ``samples``)
-    onset: int  # index of the first sample the change is thought to explain
-    params: tuple[int, ...]  # the re-opened parameters (indices into the DH state)
-    group: str  # their name, e.g. "offset 4" or "link 3"
-    drift: bool = False  # a change soon after another: a drift, followed by the bank of random-walk filters
-
-    def to_json(self) -> dict[str, Any]:
-        return {
-            "detected_at": self.detected_at,
-            "onset": self.onset,
-            "params": list(self.params),
-            "group": self.group,
-            "drift": self.drift,
-        }
-
-    @classmethod
-    def from_json(cls, d: dict[str, Any]) -> ChangeEvent:
-        return cls(
-            int(d["detected_at"]),
-            int(d["onset"]),
-            tuple(int(p) for p in d["params"]),
-            str(d["group"]),
-            bool(d.get("drift", False)),
-        )
-
-
-@dataclass
-class StepResult:
-    """What one sample did to the estimator."""
-
-    accepted: bool
-    status: Status
-    reason: str = ""
-    nis: float = float("nan")
-    alternative: int = -1
-    event: str = ""  # "" | "reanchored" | "change" | "relinearised"
-    change: ChangeEvent | None = None
 
 
 def _empty() -> list[Any]:
     return []
-
-
-@dataclass
-class _Window:
-    """The smoother's Gaussian anchor (older samples, marginalised) and where the window of samples begins."""
-
-    x: Array
-    info: Array
-    start: int = 0
-    since_solve: int = 0
-    snapshots: deque[tuple[int, Array, Array]] = field(default_factory=lambda: deque(maxlen=detector.MAX_BACK + 2))
 
 
 class OnlineEstimator:
@@ -125,7 +70,7 @@ class OnlineEstimator:
         self.smoother = config.estimator == "smoother"
         if self.smoother:
             self.ekf.Q = np.zeros_like(self.ekf.P)  # stationary until a drift is detected
-        self.window = _Window(self.x0.copy(), np.linalg.inv(self.p0))
+        self.window = Window(self.x0.copy(), np.linalg.inv(self.p0))
         self.groups = detector.parameter_groups(self.x0.size // dh.PARAMS_PER_LINK)
         self.cusum, self.cusum_start = 0.0, 0  # the detector's statistic and where its excursion began
         self.bank: DriftBank | None = None  # while a drift is followed
@@ -332,25 +277,8 @@ class OnlineEstimator:
             self._marginalise(idx[: max(1, self.config.window // 4)])
 
     def _normal(self, idx: list[int], x: Array) -> tuple[Array, Array, float]:
-        """Normal equations of the samples ``idx`` at ``x`` (compiled for the so3 residual)."""
-        n = x.size
-        if not idx:
-            return np.zeros((n, n)), np.zeros(n), 0.0
-        if self.ekf.compiled and self.config.residual == "so3":
-            qs = np.array([self.samples[i].q for i in idx])
-            pos = np.array([self.samples[i].obs.position for i in idx])
-            rot = np.array([self.samples[i].obs.rotation for i in idx])
-            cinv = np.array([self._cov_inv(i) for i in idx])
-            m = self.ekf.model
-            return kernels.normal_equations_so3(qs, x, m.base, m.tool, pos, rot, cinv)
-        jtj, jtr, cost = np.zeros((n, n)), np.zeros(n), 0.0
-        for i in idx:
-            r, h, cov = self.ekf.residual_and_jacobian(x, self.samples[i].q, self.samples[i].obs)
-            ci = _inverse(cov)
-            jtj += h.T @ ci @ h
-            jtr += h.T @ ci @ r
-            cost += float(r @ ci @ r)
-        return jtj, jtr, cost
+        """Normal equations of the samples ``idx`` at ``x``."""
+        return window.normal_equations(self.ekf, self.samples, idx, x, self._cov_inv)
 
     def _cov_inv(self, i: int) -> Array:
         """Sample ``i``'s inverse measurement covariance, computed once (every re-solve needs it)."""
@@ -359,45 +287,12 @@ class OnlineEstimator:
         return self._cinv[i]
 
     def _solve(self, idx: list[int], x_start: Array, iterations: int = 8) -> tuple[Array | None, Array]:
-        """Gauss-Newton with step halving on the anchor + window cost; (solution or None, its information)."""
-        anchor = self.window
-        x = x_start.copy()
-        jtj, jtr, cost = self._normal(idx, x)
-        dxa = x - anchor.x
-        total = cost + float(dxa @ anchor.info @ dxa)
-        improved = False
-        for _ in range(iterations):
-            a = anchor.info + jtj
-            try:
-                step = np.linalg.solve(a, jtr - anchor.info @ dxa)
-            except np.linalg.LinAlgError:
-                break
-            for _ in range(8):
-                x_try = x + step
-                jtj_t, jtr_t, cost_t = self._normal(idx, x_try)
-                dxa_t = x_try - anchor.x
-                total_t = cost_t + float(dxa_t @ anchor.info @ dxa_t)
-                if total_t <= total:
-                    break
-                step = 0.5 * step
-            else:
-                break
-            converged = total - total_t <= 1e-9 * max(1.0, total)
-            x, jtj, jtr, dxa, total, improved = x_try, jtj_t, jtr_t, dxa_t, total_t, True
-            if converged or np.abs(step).max() < 1e-12:
-                break
-        if not np.all(np.isfinite(x)):
-            return None, anchor.info + jtj
-        return (x if improved else x_start.copy()), anchor.info + jtj
+        """The MAP of the window's samples ``idx`` on the anchor, from ``x_start``: (solution or None, information)."""
+        return window.solve(self.window, self._normal, idx, x_start, iterations)
 
     def _marginalise(self, idx: list[int]) -> None:
         """Fold samples ``idx`` into the anchor, linearised at the current estimate (they leave the window)."""
-        x_bar = self.ekf.x
-        jtj, jtr, _ = self._normal(idx, x_bar)
-        info = self.window.info + jtj
-        self.window.x = np.linalg.solve(info, self.window.info @ self.window.x + jtr + jtj @ x_bar)
-        self.window.info = 0.5 * (info + info.T)
-        self.window.start = idx[-1] + 1
+        window.marginalise(self.window, self._normal, idx, self.ekf.x)
 
     def reanchor(self) -> None:
         """The gate refuses sample after sample and no change explains it: the filter went wrong.
@@ -541,84 +436,8 @@ class OnlineEstimator:
     # -- checkpoints --------------------------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:
         """Everything but the samples (those are in the journal), to resume bit-identically."""
-        w = self.window
-        return {
-            "ekf": self.ekf.state_dict(),
-            "Q": encode_array(np.diag(self.ekf.Q), True),
-            "accepted": list(self.accepted),
-            "reasons": list(self.reasons),
-            "statuses": [s.value for s in self.statuses],
-            "nis": [None if math.isnan(v) else v for v in self.nis],
-            "loglik": [None if math.isnan(v) else v for v in self.loglik],
-            "ambiguous": list(self.ambiguous),
-            "changes": [c.to_json() for c in self.changes],
-            "cusum": [self.cusum, self.cusum_start],
-            "bank": None if self.bank is None else self.bank.state_dict(),
-            "watch": None if self.watch is None else self.watch.state_dict(),
-            "anchor_x": encode_array(w.x, True),
-            "anchor_info": encode_array(w.info, True),
-            "window_start": w.start,
-            "since_solve": w.since_solve,
-            # base64 of the float64 bytes: exact, and the state file is written every few samples
-            "snapshots": [[i, encode_array(x, True), encode_array(p, True)] for i, x, p in w.snapshots],
-        }
+        return checkpoint.dump(self)
 
     def load_state_dict(self, state: dict[str, Any], samples: list[Sample]) -> None:
         """Restore :meth:`state_dict` output with the journal's samples; refuses what does not fit."""
-        n = len(samples)
-        self.ekf.load_state_dict(state["ekf"])
-        q = decode_array(state["Q"]) if "Q" in state else np.diag(self.ekf.Q)
-        if q.shape != (self.x0.size,) or not np.all(np.isfinite(q)) or np.any(q < 0):
-            raise ValueError("checkpoint's process noise does not fit the model")
-        self.ekf.Q = np.diag(q)
-        self.samples = list(samples)
-        self._cinv = {}
-        self.accepted = [bool(v) for v in state["accepted"]]
-        self.reasons = [str(v) for v in state["reasons"]]
-        statuses = state.get("statuses")
-        if statuses is None:
-            self.statuses = [status_from_reason(r, a) for r, a in zip(self.reasons, self.accepted, strict=True)]
-        else:
-            self.statuses = [Status(v) for v in statuses]
-        self.nis = [float("nan") if v is None else float(v) for v in state.get("nis", [None] * n)]
-        self.loglik = [float("nan") if v is None else float(v) for v in state.get("loglik", [None] * n)]
-        self.ambiguous = [bool(v) for v in state.get("ambiguous", [False] * n)]
-        self._observed = sum(st in OBSERVED for st in self.statuses)
-        if not (
-            len(self.accepted)
-            == len(self.reasons)
-            == len(self.statuses)
-            == len(self.nis)
-            == len(self.loglik)
-            == len(self.ambiguous)
-            == n
-        ):
-            raise ValueError("checkpoint's verdicts do not match its samples")
-        self.changes = [ChangeEvent.from_json(c) for c in state.get("changes", [])]
-        cusum, start = state.get("cusum", [0.0, n])
-        self.cusum, self.cusum_start = float(cusum), int(start)
-        self.bank = None
-        if state.get("bank") is not None:
-            self.bank = DriftBank(self.ekf.model, self.ekf.x, self.ekf.P, self.p0, self.config, self.ekf.compiled)
-            self.bank.load_state_dict(state["bank"])
-        self.watch = None
-        if state.get("watch") is not None:
-            m, cfg = self.ekf.model, self.config
-            self.watch = DriftBank(m, self.ekf.x, self.ekf.P, self.p0, cfg, self.ekf.compiled, rates=WATCH_RATES)
-            self.watch.load_state_dict(state["watch"])
-        w = self.window
-        if "anchor_x" in state:
-            w.x = decode_array(state["anchor_x"])
-            w.info = decode_array(state["anchor_info"])
-            w.start, w.since_solve = int(state["window_start"]), int(state["since_solve"])
-            w.snapshots.clear()
-            for i, x, p in state["snapshots"]:
-                w.snapshots.append((int(i), decode_array(x), decode_array(p)))
-        if w.x.shape != self.x0.shape or w.info.shape != self.p0.shape or not 0 <= w.start <= n:
-            raise ValueError("checkpoint's window does not fit the model")
-
-
-def _inverse(a: Array) -> Array:
-    """The inverse of a symmetric positive definite matrix, symmetrised."""
-    inv = np.linalg.inv(a)
-    return np.asarray(0.5 * (inv + inv.T), dtype=float)
+        checkpoint.load(self, state, samples)
