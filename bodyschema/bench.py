@@ -217,7 +217,9 @@ def online_figures(n: int) -> list[Figure]:
 
 def loop_figures(samples: int, work: Path) -> list[Figure]:
     """The loop over Zenoh (four processes) against the same cores in one process, and process memory."""
-    from bodyschema.up import GEOMETRIC, RunWatcher, Stack, load_compose, services_from_compose
+    from bodyschema.compose import GEOMETRIC, load_compose, services_from_compose
+    from bodyschema.up import Stack
+    from bodyschema.watcher import RunWatcher
 
     compose = Path(__file__).resolve().parent.parent / "compose.yaml"
     # In-process: plan (Random, to time the distribution rather than the planner) + observe + update.

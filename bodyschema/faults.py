@@ -15,7 +15,9 @@ from pathlib import Path
 import numpy as np
 
 from bodyschema.calibration import RunConfig, run_calibration
-from bodyschema.up import GEOMETRIC, RunWatcher, Stack, load_compose, services_from_compose
+from bodyschema.compose import GEOMETRIC, load_compose, services_from_compose
+from bodyschema.up import Stack
+from bodyschema.watcher import RunWatcher
 from common import access, metrics
 from common.truth import draw_truth
 from components.planner.core import PlannerConfig

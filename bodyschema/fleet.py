@@ -16,15 +16,9 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
-from bodyschema.up import (
-    ComposeError,
-    RunWatcher,
-    Service,
-    Stack,
-    _stop_on_signals,
-    load_compose,
-    services_from_compose,
-)
+from bodyschema.compose import ComposeError, Service, load_compose, services_from_compose
+from bodyschema.up import Stack, _stop_on_signals
+from bodyschema.watcher import RunWatcher
 
 
 def robot_names(n: int) -> list[str]:

@@ -25,19 +25,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
+
+from bodyschema.compose import ComposeError, Service, load_compose, services_from_compose
+from bodyschema.watcher import RunWatcher
 
 log = logging.getLogger("bodyschema.up")
 
 RESTARTING_POLICIES = ("on-failure", "always", "unless-stopped")
-# compose.yaml runs the rendered system; these overrides make a run of it the fast geometric one.
-GEOMETRIC = {"BODYSCHEMA_SETTING": "geometric", "BODYSCHEMA_ROBOT": "thesis"}
-VOLUME_ROOT = "/data"
-SECRETS_ROOT = "/run/secrets/"
-
-
-class ComposeError(Exception):
-    """A compose file this runner cannot use (one line)."""
 
 
 class Stopped(KeyboardInterrupt):
@@ -76,145 +70,6 @@ def _stop_on_signals() -> dict[int, Any]:
     if threading.current_thread() is not threading.main_thread():  # only the main thread may set handlers
         return {}
     return {sig: signal.signal(sig, raise_stopped) for sig in (signal.SIGTERM, signal.SIGHUP)}
-
-
-@dataclass
-class Service:
-    """One compose service as a local process."""
-
-    name: str
-    command: list[str]
-    environment: dict[str, str]
-    depends_on: list[str]
-    restart: str
-    process: subprocess.Popen[bytes] | None = None
-    restarts: int = 0
-    log_path: Path | None = None
-
-
-def load_compose(path: Path) -> dict[str, Any]:
-    try:
-        data = yaml.safe_load(path.read_text())
-    except OSError as exc:
-        raise ComposeError(f"cannot read {path}: {exc.strerror}") from None
-    except yaml.YAMLError as exc:
-        raise ComposeError(f"{path} is not valid YAML: {str(exc).splitlines()[0]}") from None
-    if not isinstance(data, dict) or not isinstance(data.get("services"), dict):
-        raise ComposeError(f"{path} has no 'services' mapping")
-    check_compose(data, path)
-    return data
-
-
-# What `up` implements of the Compose format: every other key is refused by name, not silently ignored.
-# ``image`` and ``build`` are the container engine's (up runs this checkout); the router service is stood
-# in for by up's own router session (its ``ports`` by ``--port``, its config by common.access).
-TOP_KEYS = {"services", "volumes", "secrets", "name"}
-SERVICE_KEYS = {"command", "environment", "depends_on", "restart", "image", "build", "volumes", "secrets"}
-ROUTER_KEYS = {"image", "command", "volumes", "ports", "restart"}
-RESTART_POLICIES = ("no", "always", "on-failure", "unless-stopped")
-
-
-def check_compose(data: dict[str, Any], path: Path) -> None:
-    """Refuse what ``up`` would otherwise ignore: unknown keys, restart policies, volumes other than /data."""
-    unknown = sorted(k for k in data if k not in TOP_KEYS and not str(k).startswith("x-"))
-    if unknown:
-        raise ComposeError(f"{path}: up does not implement the top-level keys {unknown}")
-    for name, spec in data["services"].items():
-        if not isinstance(spec, dict):
-            raise ComposeError(f"{path}: service {name!r} must be a mapping")
-        known = ROUTER_KEYS if name == "router" else SERVICE_KEYS
-        unknown = sorted(set(spec) - known)
-        if unknown:
-            raise ComposeError(f"{path}: service {name!r}: up does not implement {unknown}; it knows {sorted(known)}")
-        restart = str(spec.get("restart", "no"))
-        if restart not in RESTART_POLICIES:
-            raise ComposeError(f"{path}: service {name!r}: restart {restart!r} is not one of {RESTART_POLICIES}")
-        if name == "router":
-            continue
-        for volume in spec.get("volumes") or []:
-            target = str(volume).split(":")[1] if str(volume).count(":") >= 1 else str(volume)
-            if target != VOLUME_ROOT:
-                raise ComposeError(f"{path}: service {name!r}: up mounts only the {VOLUME_ROOT} volume, not {volume!r}")
-
-
-def _as_env(value: Any) -> dict[str, str]:
-    if value is None:
-        return {}
-    if isinstance(value, list):
-        return dict(item.split("=", 1) for item in value)
-    if isinstance(value, dict):
-        return {str(k): "" if v is None else str(v) for k, v in value.items()}
-    raise ComposeError("service environment must be a mapping or a list")
-
-
-def _as_deps(value: Any) -> list[str]:
-    if value is None:
-        return []
-    if isinstance(value, dict):
-        return list(value)
-    if isinstance(value, list):
-        return [str(v) for v in value]
-    raise ComposeError("depends_on must be a list or a mapping")
-
-
-def services_from_compose(
-    data: dict[str, Any],
-    endpoint: str,
-    data_dir: Path,
-    env_overrides: dict[str, str],
-    method: str | None = None,
-    credentials: Path | None = None,
-    service_env: dict[str, dict[str, str]] | None = None,
-) -> list[Service]:
-    """The non-router services in dependency order, rewritten for local processes.
-
-    Docker secrets (``/run/secrets/<name>``) become ``<credentials>/<name>.secret``. ``service_env`` adds
-    variables to one service's environment only (the simulator's change of the arm).
-    """
-    out: dict[str, Service] = {}
-    for name, spec in data["services"].items():
-        if name == "router":
-            continue
-        if not isinstance(spec, dict) or not isinstance(spec.get("command"), list):
-            raise ComposeError(f"service {name!r} needs a command list")
-        command = [str(c) for c in spec["command"]]
-        if command and command[0] in ("python", "python3"):
-            command[0] = sys.executable
-        command = [str(data_dir) + c[len(VOLUME_ROOT) :] if c.startswith(VOLUME_ROOT) else c for c in command]
-        env = _as_env(spec.get("environment"))
-        if "BODYSCHEMA_CONNECT" in env:
-            env["BODYSCHEMA_CONNECT"] = endpoint  # the router service's address, here on loopback
-        env.update(env_overrides)
-        env.update((service_env or {}).get(name, {}))
-        if credentials is not None:
-            env = {
-                k: str(credentials / (v[len(SECRETS_ROOT) :] + ".secret")) if v.startswith(SECRETS_ROOT) else v
-                for k, v in env.items()
-            }
-        else:  # no credentials: an open router (tests of other things), so no password files either
-            env = {k: v for k, v in env.items() if not v.startswith(SECRETS_ROOT)}
-        if method and "--method" in command:
-            command[command.index("--method") + 1] = method
-        deps = [d for d in _as_deps(spec.get("depends_on")) if d != "router"]
-        out[name] = Service(name, command, env, deps, str(spec.get("restart", "no")))
-    ordered: list[Service] = []
-    seen: set[str] = set()
-
-    def visit(name: str, stack: tuple[str, ...]) -> None:
-        if name in seen:
-            return
-        if name in stack:
-            raise ComposeError(f"dependency cycle through {name!r}")
-        if name not in out:
-            raise ComposeError(f"unknown service {name!r} in depends_on")
-        for dep in out[name].depends_on:
-            visit(dep, (*stack, name))
-        seen.add(name)
-        ordered.append(out[name])
-
-    for name in out:
-        visit(name, ())
-    return ordered
 
 
 @dataclass
@@ -344,108 +199,6 @@ class UpResult:
     restarts: dict[str, int]
     change: dict[str, Any] | None = None  # what the simulator changed (common.changes), as recorded
     wear: dict[str, Any] | None = None  # the wear the simulator rendered (common.truth.Wear), or None
-
-
-class RunWatcher:
-    """A client session that follows the run: joint states for the movement, the final estimate."""
-
-    def __init__(self, endpoint: str, prefix: str, credentials: Path | None = None) -> None:
-        import zenoh
-
-        from common import access
-        from common.keys import Keys
-        from common.runtime import zenoh_config
-
-        self.keys = Keys(prefix)
-        auth = None
-        if credentials is not None:
-            auth = access.client_auth("observer", access.read_password(credentials / "observer.secret"))
-        self.session = zenoh.open(zenoh_config("client", [endpoint], [], auth))
-        self.states: dict[int, Any] = {}
-        self.latest_seq = 0
-        self.latest: Any = None  # the newest estimate (for the progress line)
-        self.misses = 0
-        self.arrivals: dict[int, float] = {}
-        self.estimates_taken = 0  # every sample on the estimate key, valid or not (what a recorder sees too)
-        self.by_seq: dict[int, Any] = {}  # the estimate after each sample (the next observation's prior)
-        self.observations: dict[int, Any] = {}  # each sample's first valid observation
-        self.session.declare_subscriber(self.keys.joint_state, self._on_state)
-        self.session.declare_subscriber(self.keys.observation, self._on_observation)
-        self.session.declare_subscriber(self.keys.estimate, self._on_estimate)
-
-    def _on_estimate(self, sample: Any) -> None:
-        from common.messages import Estimate, MessageError
-
-        self.estimates_taken += 1
-        try:
-            est = Estimate.decode(sample.payload.to_bytes())
-        except MessageError:
-            return
-        if est.seq > self.latest_seq:
-            self.latest = est
-            if est.last_status == "miss":
-                self.misses += 1
-        self.latest_seq = max(self.latest_seq, est.seq)
-        self.arrivals.setdefault(est.seq, time.perf_counter())
-        self.by_seq.setdefault(est.seq, est)
-
-    def _on_observation(self, sample: Any) -> None:
-        from common.messages import HandObservation, MessageError
-
-        try:
-            obs = HandObservation.decode(sample.payload.to_bytes())
-        except MessageError:
-            return
-        self.observations.setdefault(obs.seq, obs)
-
-    def nis(self, seq: int, chain: Any) -> float | None:
-        """Sample ``seq``'s observation against the estimate before it (None for a miss or when unseen)."""
-        from bodyschema.view import nis
-
-        obs, prior = self.observations.get(seq), self.by_seq.get(seq - 1)
-        if obs is None or prior is None or not obs.ok:
-            return None
-        return nis(chain, prior, obs)
-
-    def iteration_ms(self) -> float:
-        """Median time between consecutive estimates: one loop iteration (plan, move, observe, update)."""
-        times = [self.arrivals[k] for k in sorted(self.arrivals)]
-        return float(np.median(np.diff(times)) * 1e3) if len(times) > 2 else float("nan")
-
-    def _on_state(self, sample: Any) -> None:
-        from common.messages import JointState, MessageError
-
-        try:
-            state = JointState.decode(sample.payload.to_bytes())
-        except MessageError:
-            return
-        self.states.setdefault(state.seq, state.q)  # a re-sent sample moves the arm only once
-
-    def final_estimate(self, timeout: float = 5.0) -> Any:
-        from common.messages import Estimate
-        from common.runtime import query_valid
-
-        return query_valid(self.session, self.keys.latest_estimate, timeout, Estimate.decode)
-
-    def refined_x(self, n_params: int, timeout: float = 30.0) -> Any:
-        from common.runtime import query_valid
-
-        def decode(payload: bytes) -> Any:
-            x = np.asarray(json.loads(payload)["x"], dtype=float)
-            if x.shape != (n_params,) or not np.all(np.isfinite(x)):
-                raise ValueError(f"refined model: x is not a finite vector of {n_params} parameters")
-            return x
-
-        return query_valid(self.session, self.keys.refined, timeout, decode)
-
-    def history(self, timeout: float = 5.0) -> Any:
-        from common.messages import History
-        from common.runtime import query_valid
-
-        return query_valid(self.session, self.keys.history, timeout, History.decode)
-
-    def close(self) -> None:
-        self.session.close()
 
 
 def _wait_for(condition: Any, timeout_s: float) -> bool:

@@ -199,7 +199,7 @@ def test_change_arguments_parse() -> None:
 def test_simulator_settings_validate_and_stay_with_the_simulator(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    from bodyschema.up import load_compose, services_from_compose
+    from bodyschema.compose import load_compose, services_from_compose
     from common.runtime import ConfigError, load_settings
     from components.estimator import node as est_node
     from components.planner import node as plan_node

@@ -11,7 +11,8 @@ import zenoh
 
 from bodyschema import fleet
 from bodyschema.calibration import RunConfig, run_calibration
-from bodyschema.up import GEOMETRIC, Stack, load_compose
+from bodyschema.compose import GEOMETRIC, load_compose
+from bodyschema.up import Stack
 from common import access
 from common.keys import Keys
 from components.planner.core import PlannerConfig

@@ -11,7 +11,9 @@ import pytest
 
 from bodyschema import cli
 from bodyschema.calibration import RunConfig, run_calibration
-from bodyschema.up import GEOMETRIC, RunWatcher, Stack, load_compose, services_from_compose
+from bodyschema.compose import GEOMETRIC, load_compose, services_from_compose
+from bodyschema.up import Stack
+from bodyschema.watcher import RunWatcher
 from common import metrics
 from common.truth import draw_truth
 from components.planner.core import PlannerConfig

@@ -48,8 +48,8 @@ def cmd_credentials(args: argparse.Namespace) -> int:
 
 
 def cmd_fleet_compose(args: argparse.Namespace) -> int:
+    from bodyschema.compose import ComposeError
     from bodyschema.fleet import write_fleet_deployment
-    from bodyschema.up import ComposeError
 
     try:
         paths = write_fleet_deployment(args.compose, args.robots, args.out or Path(f"deploy/fleet-{args.robots}"))

@@ -19,7 +19,7 @@ from components.estimator.core import ESTIMATORS
 
 
 def cmd_up(args: argparse.Namespace) -> int:
-    from bodyschema import up
+    from bodyschema import compose, up
 
     if not 1 <= args.port <= 65535:
         raise CliError(f"--port must be in 1..65535, not {args.port}")
@@ -33,13 +33,15 @@ def cmd_up(args: argparse.Namespace) -> int:
     if args.estimator is not None:
         overrides["BODYSCHEMA_ESTIMATOR"] = args.estimator  # read by the estimator alone
     if args.setting == "geometric":
-        overrides.update(up.GEOMETRIC)  # the fast option: Table 4.3 noise on the thesis arm's pose
+        overrides.update(compose.GEOMETRIC)  # the fast option: Table 4.3 noise on the thesis arm's pose
     elif args.setting == "graphical":
         overrides.update(BODYSCHEMA_SETTING="graphical", BODYSCHEMA_ROBOT="urdf")  # the rendered arm
     try:  # the setting the run will have: the flag's, else compose.yaml's (the rendered system)
-        composed = up.services_from_compose(up.load_compose(args.compose), "tcp/127.0.0.1:0", args.data_dir, overrides)
+        composed = compose.services_from_compose(
+            compose.load_compose(args.compose), "tcp/127.0.0.1:0", args.data_dir, overrides
+        )
         setting = next(s.environment for s in composed if s.name == "planner").get("BODYSCHEMA_SETTING", "geometric")
-    except (up.ComposeError, StopIteration) as exc:
+    except (compose.ComposeError, StopIteration) as exc:
         raise CliError(str(exc) or "the compose file has no planner service") from None
     if args.eyes != "right":
         if setting != "graphical":
@@ -62,8 +64,8 @@ def cmd_up(args: argparse.Namespace) -> int:
     if args.wear_seed is not None:
         sim_env["BODYSCHEMA_WEAR_SEED"] = str(args.wear_seed)
     try:
-        compose = up.load_compose(args.compose)
-        services = up.services_from_compose(compose, "tcp/127.0.0.1:0", args.data_dir, overrides)
+        data = compose.load_compose(args.compose)
+        services = compose.services_from_compose(data, "tcp/127.0.0.1:0", args.data_dir, overrides)
         env = next(s.environment for s in services if s.name == "planner")
         samples = int(env.get("BODYSCHEMA_SAMPLES", "50"))
         if change is not None and change.at > samples:
@@ -112,7 +114,7 @@ def cmd_up(args: argparse.Namespace) -> int:
             progress=lambda line: print(line, flush=True),
             view=view,
         )
-    except (up.ComposeError, StopIteration, ValueError) as exc:
+    except (compose.ComposeError, StopIteration, ValueError) as exc:
         raise CliError(str(exc) or "the compose file has no planner service") from None
     print(f"  samples {result.samples}, updates {result.n_updates}, rejected {result.n_rejected}")
     print(f"  before: position error {result.pos_before_mm:.2f} mm, orientation error {result.ori_before_deg:.2f} deg")
