@@ -89,6 +89,7 @@ class RunConfig:
     def __post_init__(self) -> None:
         if self.setting not in ("geometric", "graphical"):
             raise ValueError(f"setting must be 'geometric' or 'graphical', not {self.setting!r}")
+        robots.get_model(self.robot)  # an unknown robot or a bad description file: one line, now
         if self.setting == "graphical" and self.robot != "urdf":
             raise ValueError("the graphical setting's truth is the rendered URDF arm: use robot 'urdf'")
         if self.noise_use not in NOISE_USES:

@@ -196,12 +196,23 @@ MODELS = {"thesis": thesis_model, "urdf": urdf_model}
 
 @cache
 def get_model(name: str) -> RobotModel:
-    """Look a robot model up by name (``thesis`` or ``urdf``)."""
-    try:
-        factory = MODELS[name]
-    except KeyError:
-        raise ValueError(f"unknown robot model {name!r}; choose one of {sorted(MODELS)}") from None
-    return factory()
+    """Look a robot model up: ``thesis`` or ``urdf`` (the iCub right arm's), a description preset
+    (:mod:`common.description`: ``panda``, ``ur5``, ...) or a description's YAML file."""
+    factory = MODELS.get(name)
+    if factory is not None:
+        return factory()
+    from common.description import described_model, preset_names
+
+    if name in preset_names() or name.endswith((".yaml", ".yml")):
+        return described_model(name)
+    raise ValueError(f"unknown robot model {name!r}; choose one of {model_names()} or a description's YAML file")
+
+
+def model_names() -> list[str]:
+    """Every robot a command line may name (the YAML files aside)."""
+    from common.description import preset_names
+
+    return sorted(MODELS) + preset_names()
 
 
 def initial_error_widths(n_links: int, linear_m: float = 0.046, angular_rad: float = np.radians(54.0)) -> Array:

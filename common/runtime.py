@@ -51,7 +51,9 @@ def add_common_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--listen", action="append", default=None, help="Zenoh endpoint to listen on")
     parser.add_argument("--mode", choices=("peer", "client", "router"), default=None)
     parser.add_argument("--prefix", default=None, help="key-expression prefix (default bodyschema/icub)")
-    parser.add_argument("--robot", default=None, help="robot model: thesis or urdf")
+    parser.add_argument(
+        "--robot", default=None, help="robot model: thesis, urdf, a preset (bodyschema robots) or a description YAML"
+    )
     parser.add_argument(
         "--setting", choices=("geometric", "graphical"), default=None, help="geometric noise or rendered + vision"
     )

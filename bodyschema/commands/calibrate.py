@@ -31,8 +31,8 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--robot",
         default=None,
-        choices=sorted(robots.MODELS),
-        help="true robot model (default thesis; urdf if graphical)",
+        help=f"robot: {', '.join(robots.model_names())} or a description's YAML file (default thesis; urdf if "
+        "graphical; the other presets are geometric only for now)",
     )
     p.add_argument(
         "--setting",

@@ -95,6 +95,26 @@ def cmd_derive_dh(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_robots(args: argparse.Namespace) -> int:
+    """The robots a run may name: joints, DH parameters, how many the poses can tell apart."""
+    from common.identifiability import parameter_rank
+
+    if args.configurations < 1:
+        raise CliError(f"--configurations must be >= 1, not {args.configurations}")
+    try:
+        models = [(name, robots.get_model(name)) for name in ([args.robot] if args.robot else robots.model_names())]
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+    print("| robot | joints | DH parameters | identifiable | not identifiable (combinations of the others) |")
+    print("|---|---|---|---|---|")
+    for name, model in models:
+        rank = parameter_rank(model, args.configurations)
+        print(
+            f"| {name} | {model.n_joints} | {rank.n_params} | {rank.rank} | {', '.join(rank.unidentifiable) or '-'} |"
+        )
+    return 0
+
+
 def register(sub: Any) -> None:
     flt = sub.add_parser("faults", help="kill each component and the router at random moments; print the table")
     flt.add_argument("--samples", type=int, default=50)
@@ -127,6 +147,10 @@ def register(sub: Any) -> None:
     der = sub.add_parser("derive-dh", help="derive the URDF right arm's DH table with Pinocchio and check it")
     der.add_argument("--check", type=int, default=1000, help="random configurations for the check")
     der.add_argument("--write", action="store_true", help="store it as the 'urdf' robot model")
+    rob = sub.add_parser("robots", help="the robot presets: joints, DH parameters, the identifiable ones")
+    rob.add_argument("robot", nargs="?", default=None, help="one preset or a description's YAML file")
+    rob.add_argument("--configurations", type=int, default=200, help="random poses of the regressor")
+    rob.set_defaults(handler=cmd_robots)
     flt.set_defaults(handler=cmd_faults)
     cred.set_defaults(handler=cmd_credentials)
     bench.set_defaults(handler=cmd_bench)

@@ -13,6 +13,7 @@ from bodyschema.commands.common import (
     add_wear_arguments,
     change_line,
 )
+from common import robots
 from common.changes import add_change_arguments, change_from_args, change_settings
 from common.truth import run_wear
 from components.estimator.core import ESTIMATORS
@@ -43,6 +44,15 @@ def cmd_up(args: argparse.Namespace) -> int:
         setting = next(s.environment for s in composed if s.name == "planner").get("BODYSCHEMA_SETTING", "geometric")
     except (compose.ComposeError, StopIteration) as exc:
         raise CliError(str(exc) or "the compose file has no planner service") from None
+    if args.robot is not None:
+        if setting == "graphical" and args.robot != "urdf":
+            raise CliError("the graphical setting renders the iCub (robot urdf); other robots run --setting geometric")
+        robot = str(Path(args.robot).resolve()) if Path(args.robot).is_file() else args.robot  # the components' cwd
+        try:
+            robots.get_model(robot)
+        except ValueError as exc:
+            raise CliError(str(exc)) from None
+        overrides["BODYSCHEMA_ROBOT"] = robot
     if args.eyes != "right":
         if setting != "graphical":
             raise CliError("--eyes needs the graphical setting")
@@ -205,6 +215,7 @@ def register(sub: Any) -> None:
     up.add_argument("--samples", type=int, default=None)
     up.add_argument("--seed", type=int, default=None)
     up.add_argument("--method", choices=METHOD_CHOICES, default=None)
+    up.add_argument("--robot", default=None, help="geometric: a preset (bodyschema robots) or a description YAML")
     up.add_argument(
         "--setting",
         choices=("geometric", "graphical"),
