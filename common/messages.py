@@ -56,6 +56,16 @@ class Spec:
     choices: tuple[str, ...] = ()
 
 
+ANY = -1  # a dimension of any size from 1 to MAX_DIM: an arm's joints (any arm), its parameters
+MAX_DIM = 64
+
+
+def _fits(shape: tuple[int, ...], spec: tuple[int, ...]) -> bool:
+    return len(shape) == len(spec) and all(
+        (1 <= n <= MAX_DIM) if want == ANY else n == want for n, want in zip(shape, spec, strict=True)
+    )
+
+
 def _check(name: str, spec: Spec, value: Any) -> Any:
     if spec.kind == "str":
         if not isinstance(value, str) or len(value) > 256:
@@ -87,17 +97,24 @@ def _check(name: str, spec: Spec, value: Any) -> Any:
             raw = base64.b64decode(value, validate=True)
         except (binascii.Error, ValueError):
             raise MessageError(f"field {name!r} is not valid base64") from None
-        n = int(np.prod(spec.shape))
+        shape = spec.shape
+        if ANY in shape:  # a square matrix of any side up to MAX_DIM (the model's parameters)
+            side = math.isqrt(len(raw) // 8)
+            shape = (side, side)
+            if len(raw) % 8 or side * side * 8 != len(raw) or not 1 <= side <= MAX_DIM:
+                raise MessageError(f"field {name!r} holds {len(raw) / 8:g} values: not a square of side 1..{MAX_DIM}")
+        n = int(np.prod(shape))
         if len(raw) != 8 * n:
-            raise MessageError(f"field {name!r} holds {len(raw) // 8} values, expected {n} (shape {spec.shape})")
-        value = np.frombuffer(raw, dtype="<f8").reshape(spec.shape).astype(float)
+            raise MessageError(f"field {name!r} holds {len(raw) // 8} values, expected {n} (shape {shape})")
+        value = np.frombuffer(raw, dtype="<f8").reshape(shape).astype(float)
     # arrays: nested lists of numbers with an exact shape
     try:
         arr = np.array(value, dtype=float)
     except (TypeError, ValueError):
         raise MessageError(f"field {name!r} must be a numeric array of shape {spec.shape}") from None
-    if arr.shape != spec.shape:
-        raise MessageError(f"field {name!r} has shape {arr.shape}, expected {spec.shape}")
+    if not _fits(arr.shape, spec.shape):
+        want = "x".join(f"1..{MAX_DIM}" if d == ANY else str(d) for d in spec.shape)
+        raise MessageError(f"field {name!r} has shape {arr.shape}, expected {want}")
     # Two reductions check everything: a NaN makes min and max NaN, an infinity makes one of them infinite.
     lo_v, hi_v = float(arr.min()), float(arr.max())
     if not (math.isfinite(lo_v) and math.isfinite(hi_v)):
@@ -184,7 +201,7 @@ def _check_version(data: dict[str, Any]) -> None:
 _SEQ = Spec("int", lo=0, hi=MAX_SEQ)
 _STAMP = Spec("float", lo=0.0, hi=1e12)
 _RUN = Spec("str")
-_Q = Spec("array", (7,), -2 * math.pi, 2 * math.pi)
+_Q = Spec("array", (ANY,), -2 * math.pi, 2 * math.pi)  # one arm's joints (the receiver checks how many)
 
 
 @dataclass(frozen=True, eq=False)
@@ -325,14 +342,14 @@ class Estimate(Message):
         "run_id": _RUN,
         "seq": _SEQ,
         "q": _Q,
-        "x": Spec("array", (28,), -100.0, 100.0),
-        "P": Spec("f8", (28, 28), -1e6, 1e6),
+        "x": Spec("array", (ANY,), -100.0, 100.0),
+        "P": Spec("f8", (ANY, ANY), -1e6, 1e6),
         "n_updates": _SEQ,
         "n_rejected": _SEQ,
         "last_accepted": Spec("bool"),
         "last_reason": Spec("str"),
         "stamp": _STAMP,
-        "process_noise": Spec("array", (28,), 0.0, 1e-2),
+        "process_noise": Spec("array", (ANY,), 0.0, 1e-2),
         "last_status": Spec("str", choices=STATUSES),
         "n_changes": _SEQ,
         "change_seq": _SEQ,
@@ -341,6 +358,12 @@ class Estimate(Message):
     }
 
     def validate(self) -> None:
+        n = self.x.size
+        if n != 4 * self.q.size or self.P.shape != (n, n) or self.process_noise.shape != (n,):
+            raise MessageError(
+                f"Estimate: {self.q.size} joints, {n} parameters, P {self.P.shape} and process noise "
+                f"{self.process_noise.shape} do not fit together (4 DH parameters per joint)"
+            )
         if np.abs(self.P - self.P.T).max() > 1e-9 * max(1.0, np.abs(self.P).max()):
             raise MessageError("Estimate: P is not symmetric")
         if self.n_updates + self.n_rejected > self.seq:
@@ -387,10 +410,13 @@ class History(Message):
         if not (len(seqs) == len(qs) == len(acc) == len(reasons) == len(statuses)) or len(seqs) > 100_000:
             raise MessageError("History: lists of different lengths or too long")
         status_spec = Spec("str", choices=STATUSES)
+        joints = [_check("qs", _Q, q).tolist() for q in qs]
+        if len({len(q) for q in joints}) > 1:
+            raise MessageError("History: joint vectors of different lengths (one arm has one number of joints)")
         return cls(
             run_id,
             [_check("seqs", _SEQ, s) for s in seqs],
-            [_check("qs", _Q, q).tolist() for q in qs],
+            joints,
             [_check("accepted", Spec("bool"), a) for a in acc],
             [_check("reasons", Spec("str"), r) for r in reasons],
             [_check("statuses", status_spec, v) for v in statuses],

@@ -69,7 +69,9 @@ def test_camera_frame_is_binary_with_a_json_header() -> None:
         (lambda d: d.update(type="JointState"), "expected a JointTarget"),
         (lambda d: d.pop("seq"), "missing fields"),
         (lambda d: d.update(extra=1), "unknown fields"),
-        (lambda d: d.update(q=[0.0] * 6), "shape"),
+        (lambda d: d.update(q=[]), "shape"),
+        (lambda d: d.update(q=[0.0] * 65), "shape"),
+        (lambda d: d.update(q=[[0.0] * 7]), "shape"),
         (lambda d: d.update(q="zeros"), "numeric array"),
         (lambda d: d.update(seq=-1), "integer"),
         (lambda d: d.update(seq=True), "integer"),
@@ -133,3 +135,24 @@ def test_a_declared_noise_model_round_trips_and_is_validated() -> None:
     data["noise_sigmas"] = [0.002, 0.0, 0.087]
     with pytest.raises(MessageError, match="noise_sigmas"):
         HandObservation.decode(json.dumps(data).encode())
+
+
+def test_any_arm_travels_and_its_sizes_must_fit_together() -> None:
+    # a six-joint arm (a UR5): 24 DH parameters
+    e = Estimate("r1", 2, np.zeros(6), np.arange(24) * 0.01, np.eye(24) * 1e-3, 2, 0, True, "", 1.0, np.zeros(24))
+    back = Estimate.decode(e.encode())
+    assert back.x.shape == (24,) and back.P.shape == (24, 24)
+    for bad in (
+        Estimate("r1", 2, np.zeros(7), np.arange(24) * 0.01, np.eye(24), 2, 0, True, "", 1.0, np.zeros(24)),
+        Estimate("r1", 2, np.zeros(6), np.arange(24) * 0.01, np.eye(20), 2, 0, True, "", 1.0, np.zeros(24)),
+        Estimate("r1", 2, np.zeros(6), np.arange(24) * 0.01, np.eye(24), 2, 0, True, "", 1.0, np.zeros(28)),
+    ):
+        with pytest.raises(MessageError, match="do not fit together"):
+            Estimate.decode(bad.encode())
+    d = json.loads(e.encode())
+    d["P"] = d["P"][:-4]  # 575.5 values: not a square
+    with pytest.raises(MessageError):
+        Estimate.decode(json.dumps(d).encode())
+    h = History("r1", [1, 2], [[0.0] * 6, [0.1] * 7], [True, True], ["", ""], ["accepted", "accepted"])
+    with pytest.raises(MessageError, match="different lengths"):
+        History.decode(h.encode())

@@ -31,9 +31,15 @@ def router_port():  # type: ignore[no-untyped-def]
 
 
 def _run_loop(
-    port: int, state_dir: Path, samples: int, method: str = "al", evals: int = 300, **estimator_settings: object
+    port: int,
+    state_dir: Path,
+    samples: int,
+    method: str = "al",
+    evals: int = 300,
+    robot: str = "thesis",
+    **estimator_settings: object,
 ) -> Estimate:
-    common = {"run_id": "t1", "samples": samples, "seed": 3}
+    common = {"run_id": "t1", "samples": samples, "seed": 3, "robot": robot}
     settings = settings_for(estimator.DEFAULTS, port, state_dir=str(state_dir), **common, **estimator_settings)
     est = Running(estimator.serve, settings)
     sim = Running(simulator.serve, settings_for(simulator.DEFAULTS, port, **common))
@@ -52,12 +58,16 @@ def _run_loop(
     return final
 
 
-def test_three_shells_finish_a_calibration_equal_to_the_in_process_loop(router_port: int, tmp_path: Path) -> None:
-    final = _run_loop(router_port, tmp_path, samples=8)
+@pytest.mark.parametrize("robot", ["thesis", "ur5"])  # the iCub arm, and a six-joint arm from its URDF
+def test_three_shells_finish_a_calibration_equal_to_the_in_process_loop(
+    router_port: int, tmp_path: Path, robot: str
+) -> None:
+    final = _run_loop(router_port, tmp_path, samples=8, robot=robot)
     assert final.seq == 8 and final.n_updates == 8 and final.n_rejected == 0
     # The same cores in one process, same seed and settings: the same estimate, to the last bit of noise.
-    rows = run_calibration(RunConfig(samples=8, seed=3), PlannerConfig(method="al", max_evals=300), rep=0)
-    truth = draw_truth("thesis", 3, 0)
+    run = RunConfig(robot=robot, samples=8, seed=3)
+    rows = run_calibration(run, PlannerConfig(method="al", max_evals=300), rep=0)
+    truth = draw_truth(robot, 3, 0)
     pos, ori = metrics.pose_errors(truth.arm, truth.arm.x, final.x, truth.q_test)
     assert pos == pytest.approx(rows[-1]["pos_err_mm"], rel=1e-9)
     assert ori == pytest.approx(rows[-1]["ori_err_deg"], rel=1e-9)

@@ -341,6 +341,8 @@ class EstimatorService:
             return self.latest, ""  # duplicate: re-send the estimate, apply nothing
         if obs.seq != self.last_seq + 1:
             return None, f"observation for sample {obs.seq} while waiting for {self.last_seq + 1}"
+        if obs.q.size != self.online.ekf.model.n_joints:
+            return None, f"observation at {obs.q.size} joints; this arm has {self.online.ekf.model.n_joints}"
         alternatives = ((obs.alt_position, obs.alt_rotation),) if obs.ok and obs.has_alternative else ()
         given = Sample(
             obs.q.copy(),

@@ -142,7 +142,8 @@ class PlannerService:
         the history, or from ``est``."""
         if est.seq <= self.occlusion_seq:
             return
-        if history is not None and history.run_id == self.run_id:
+        fits = history is not None and all(len(q) == self.model.n_joints for q in history.qs)
+        if history is not None and history.run_id == self.run_id and fits:
             self.outcomes.reset()
             self.occlusion_seq = 0
             for seq, q, status in zip(history.seqs, history.qs, history.statuses, strict=True):
@@ -272,6 +273,9 @@ def serve(settings: dict[str, Any], shutdown: Shutdown) -> int:
                     continue
                 if est.run_id != service.run_id:
                     rejected.warning(f"estimate of unknown run {est.run_id!r}")
+                    continue
+                if est.x.size != service.model.n_params:
+                    rejected.warning(f"estimate of {est.x.size} parameters; this robot has {service.model.n_params}")
                     continue
                 if target is not None and est.seq < target.seq:
                     continue  # the estimate the target in flight was planned from, or older

@@ -105,6 +105,8 @@ class SimulatorService:
             return self.last_outputs, ""  # duplicate: the same sample, re-sent as it was
         if target.seq != self.seq + 1:
             return None, f"target for sample {target.seq} while at sample {self.seq}"
+        if target.q.shape != self.q.shape:
+            return None, f"target for {target.q.size} joints; this arm has {self.q.size}"
         if np.any(target.q < self.truth.lower - 1e-9) or np.any(target.q > self.truth.upper + 1e-9):
             return None, "target outside the joint limits"
         if np.abs(target.q - self.q).max() > self.max_step:
