@@ -29,7 +29,7 @@ from common.runtime import write_text_atomic
 from common.truth import Wear, draw_truth
 from components.estimator import detector
 from components.estimator.core import EKF, EKFConfig
-from components.estimator.refine import RefineResult, identifiability, refine
+from components.estimator.refine import HeldOut, RefineResult, held_out, identifiability, refine
 
 # The statuses a sample can end with, in the order the report counts them, and how it names them.
 STATUS_NAMES: dict[Status, str] = {
@@ -40,6 +40,8 @@ STATUS_NAMES: dict[Status, str] = {
     Status.MISS: "miss",
 }
 RECOVERY_FACTOR = 2.0  # "recovered": the position error back under this times its value before the change
+HELD_OUT_FOLDS = 5  # the held-out check: every fifth sample left out in turn
+HELD_OUT_MIN = 10  # fewer accepted samples than this: no held-out check
 
 
 @dataclass
@@ -109,6 +111,7 @@ class Analysis:
     status_counts: dict[Status, int] = field(default_factory=dict)
     recovery: Recovery | None = None
     refine_from: int = 0  # 0-based index of the first sample of the refinement's last stage (see refine_staged)
+    held_out: HeldOut | None = None  # k-fold: what a user without the truth can read
 
 
 def run_truth(rec: RunRecord) -> Truth:
@@ -277,6 +280,11 @@ def analyse(rec: RunRecord) -> Analysis:
             (k, float(np.linalg.norm(r[:3]) * 1e3), float(np.degrees(np.linalg.norm(r[3:6]))), nis, ok, why)
         )
     ident = identifiability(ekf, result.x_refined, rec.accepted_samples(), np.sqrt(np.diag(rec.p0)))
+    held = None
+    used = rec.accepted_samples()
+    if refine_from == 0 and len(used) >= HELD_OUT_MIN:  # across a detected change no one batch fits both arms
+        start = EKF(model, result.x_refined, rec.P, config)
+        held = held_out(start, rec.x0, rec.p0, used, HELD_OUT_FOLDS, config.gate_threshold)
     traj = np.vstack([rec.q0, *[s.q for s in rec.samples]]) if rec.samples else rec.q0[None]
     movement = float(metrics.accumulated_movement_deg(traj)[-1])
     counted = Counter(rec.statuses)
@@ -292,6 +300,7 @@ def analyse(rec: RunRecord) -> Analysis:
         counts,
         recovery(rec.rows, truth.change),
         refine_from,
+        held,
     )
 
 
@@ -407,6 +416,34 @@ def _change_lines(rec: RunRecord, a: Analysis) -> list[str]:
     return lines
 
 
+def _held_out_lines(a: Analysis) -> list[str]:
+    h = a.held_out
+    if h is None:
+        return []
+    fit = [(p, o) for (_k, p, o, _n, ok, _w) in a.residuals if ok]
+    refined = a.errors.get("refined", (float("nan"), float("nan")))
+    return [
+        "",
+        f"## Held-out check ({h.folds}-fold: each accepted sample predicted by the MAP fitted without it)",
+        "",
+        "What a robot without a simulator can read: the residual of poses the fit did not use. Less the noise "
+        "the observations declare, it estimates the model's own error at unseen poses (an RMS over the run's "
+        "poses; the truth error is a mean over the test poses, known in simulation only).",
+        "",
+        "| figure | position [mm] | orientation [deg] |",
+        "|---|---|---|",
+        f"| held-out residual, median | {np.median(h.pos_mm):.3f} | {np.median(h.ori_deg):.3f} |",
+        f"| in-fit residual, median | {np.median([p for p, _ in fit]):.3f} | {np.median([o for _, o in fit]):.3f} |",
+        f"| model error at unseen poses (held-out RMS less the declared noise) | {h.pose_error_mm:.3f} | "
+        f"{h.pose_error_deg:.3f} |",
+        f"| ... its 95 % upper bound | {h.pose_error_upper_mm:.3f} | {h.pose_error_upper_deg:.3f} |",
+        f"| truth error of the refined estimate (simulation only) | {refined[0]:.3f} | {refined[1]:.3f} |",
+        "",
+        f"Held-out NIS: mean {np.mean(h.nis):.2f}, median {np.median(h.nis):.2f} (chi-square(6): 6 and 5.35 when "
+        "the model and the declared noise are right).",
+    ]
+
+
 def markdown(rec: RunRecord, a: Analysis) -> str:
     s = rec.settings
     truth = a.truth if a.truth is not None else run_truth(rec)
@@ -451,6 +488,7 @@ def markdown(rec: RunRecord, a: Analysis) -> str:
         f"({r.used} samples used{', gated ' + str(len(r.gated)) if r.gated else ''}{window}"
         f"{'' if r.improved else '; refinement did not improve, online estimate kept'}).",
         *_change_lines(rec, a),
+        *_held_out_lines(a),
         "",
         "## Identifiability of the chosen poses (parameters scaled by their prior std)",
         "",

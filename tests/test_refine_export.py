@@ -14,7 +14,7 @@ from bodyschema.calibration import RunConfig, accepted_samples, calibrate
 from common import metrics, robots, runfile
 from common.observation import Observation, Sample
 from components.estimator.core import EKFConfig
-from components.estimator.refine import identifiability, map_cost, refine
+from components.estimator.refine import held_out, identifiability, map_cost, refine
 from components.planner.core import PlannerConfig
 
 
@@ -84,7 +84,7 @@ def test_report_and_export_commands(tmp_path: Path, capsys: pytest.CaptureFixtur
     assert len(rec.samples) == 12 and rec.settings["method"] == "al"
     assert cli.main(["report", str(out)]) == 0
     text = capsys.readouterr().out
-    assert "| refined |" in text and "Identifiability" in text
+    assert "| refined |" in text and "Identifiability" in text and "Held-out check" in text
     assert (out / "report.png").stat().st_size > 10_000
     assert cli.main(["export", str(out)]) == 0
     assert "max position" in capsys.readouterr().out
@@ -112,3 +112,23 @@ def test_gate_with_reanchoring_keeps_outliers_out() -> None:
     assert np.median(ruined[:, 0]) > 3 * np.median(clean[:, 0])
     assert np.median(robust[:, 0]) <= 1.25 * np.median(clean[:, 0])
     assert np.median(robust[:, 1]) <= 1.25 * np.median(clean[:, 1])
+
+
+def test_the_held_out_check_bounds_the_truth_error_and_sees_data_no_arm_explains() -> None:
+    run = calibrate(RunConfig(samples=60, seed=4), PlannerConfig(method="random"), rep=0)
+    samples = accepted_samples(run)
+    assert run.estimator is not None
+    h = held_out(run.estimator.ekf, run.start.x0, run.p0, samples, folds=5)
+    truth = run.truth.arm
+    pos, ori = metrics.pose_errors(truth, truth.x, run.estimator.refine().x_refined, run.truth.q_test)
+    assert h.folds == 5 and len(h.pos_mm) == len(samples)
+    assert h.pose_error_mm <= h.pose_error_upper_mm and pos <= h.pose_error_upper_mm and ori <= h.pose_error_upper_deg
+    assert 3.0 < float(np.mean(h.nis)) < 9.0  # the model and Table 4.3 are right: about 6
+    # Half the samples of an arm whose hand moved 15 mm: no one arm explains them, the held-out figure says so.
+    shifted = [
+        Sample(s.q, Observation(s.obs.position + s.obs.rotation @ np.array([0.015, 0.0, 0.0]), s.obs.rotation,
+                                s.obs.covariance, noise_sigmas=s.obs.noise_sigmas)) if i % 2 else s
+        for i, s in enumerate(samples)
+    ]  # fmt: skip
+    bad = held_out(run.estimator.ekf, run.start.x0, run.p0, shifted, folds=5)
+    assert bad.pose_error_mm > 3.0 and bad.pose_error_mm > 3 * h.pose_error_mm and float(np.mean(bad.nis)) > 12.0

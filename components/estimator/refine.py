@@ -138,3 +138,52 @@ def identifiability(ekf: EKF, x: Array, samples: list[Sample], prior_std: Array,
     o1 = float(np.exp(np.mean(np.log(np.maximum(sv, 1e-300)))) / np.sqrt(len(samples)))
     cond = float(sv[0] / sv[-1]) if sv[-1] > 0 else float("inf")
     return Identifiability(rank, cond, o1, float(sv[n - 1]), sv)
+
+
+@dataclass
+class HeldOut:
+    """Each sample's residual at the MAP fitted without it (k-fold), and what the declared noise explains.
+
+    ``pose_error_mm`` / ``_deg`` estimate the model's own error at poses it was not fitted on: the RMS
+    held-out residual with the declared measurement variance taken out, ``sqrt(max(0, E|r|^2 - tr R))``;
+    a user without the truth reads it where a simulation would print the truth error.
+    """
+
+    folds: int
+    pos_mm: Array  # per held-out sample: |position residual|
+    ori_deg: Array  # |rotation residual|
+    nis: Array  # r^T (R + H P H^T)^-1 r with the fold's covariance: 6 on average if model and noise are right
+    pose_error_mm: float
+    pose_error_deg: float
+    # The same with 1.96 standard errors of the mean excess added: against noise of a few millimetres a
+    # sub-millimetre model error is not resolved by tens of samples, and the bound says how far it may go.
+    pose_error_upper_mm: float = float("nan")
+    pose_error_upper_deg: float = float("nan")
+
+
+def held_out(
+    ekf: EKF, x0: Array, p0: Array, samples: list[Sample], folds: int = 5, gate: float | None = None
+) -> HeldOut:
+    """k-fold cross-validation of the MAP: fold ``f`` holds every ``folds``-th sample from ``f`` (so each fold
+    spans the run), fitted on the others from ``ekf.x`` with the same prior and gate."""
+    n = len(samples)
+    folds = min(folds, n)
+    if folds < 2:
+        raise ValueError(f"a held-out check needs at least 2 samples, not {n}")
+    pos, ori, nis = np.zeros(n), np.zeros(n), np.zeros(n)
+    excess = np.zeros((n, 2))  # |r|^2 - tr R per sample, position (m^2) and rotation (rad^2)
+    for f in range(folds):
+        train = [s for i, s in enumerate(samples) if i % folds != f]
+        start = EKF(ekf.model, ekf.x.copy(), ekf.P.copy(), ekf.config, ekf.compiled)
+        fit = refine(start, x0, p0, train, gate)
+        for i in range(f, n, folds):
+            r, h, cov = ekf.residual_and_jacobian(fit.x_refined, samples[i].q, samples[i].obs)
+            pos[i], ori[i] = np.linalg.norm(r[:3]) * 1e3, np.degrees(np.linalg.norm(r[3:6]))
+            nis[i] = float(r @ np.linalg.solve(cov + h @ fit.covariance @ h.T, r))
+            excess[i] = (r[:3] @ r[:3] - np.trace(cov[:3, :3]), r[3:6] @ r[3:6] - np.trace(cov[3:6, 3:6]))
+    mean, se = excess.mean(axis=0), excess.std(axis=0, ddof=1) / np.sqrt(n)
+    est, upper = np.sqrt(np.maximum(0.0, mean)), np.sqrt(np.maximum(0.0, mean + 1.96 * se))
+    return HeldOut(
+        folds, pos, ori, nis, float(est[0] * 1e3), float(np.degrees(est[1])), float(upper[0] * 1e3),
+        float(np.degrees(upper[1])),
+    )  # fmt: skip
