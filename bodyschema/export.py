@@ -65,8 +65,15 @@ def _link_of(joint: ET.Element, tag: str) -> str:
     return name
 
 
-def calibrated_urdf(model: robots.RobotModel, x: Array, urdf_in: Path | None = None) -> str:
-    """The iCub URDF with its right arm moved to the calibrated DH model ``(model.base, x)``."""
+def calibrated_urdf(
+    model: robots.RobotModel,
+    x: Array,
+    urdf_in: Path | None = None,
+    nominal: robots.RobotModel | None = None,
+    arm_joints: tuple[str, ...] = robots.RIGHT_ARM_JOINTS,
+) -> str:
+    """The URDF (default the iCub's) with the chain of ``arm_joints`` moved to the calibrated DH model
+    ``(model.base, x)``; ``nominal`` is the DH form of that URDF's chain (default the iCub right arm's)."""
     import pinocchio as pin
 
     path = urdf_in or urdf_dh.icub_urdf_path()
@@ -85,10 +92,11 @@ def calibrated_urdf(model: robots.RobotModel, x: Array, urdf_in: Path | None = N
     def world_old(link: str) -> Array:
         return np.asarray(pdata.oMf[pmodel.getFrameId(link)].homogeneous)
 
-    nominal = robots.urdf_model(robots.URDF_MODEL_FILE)
-    f_nom = dh.chain_frames(np.zeros((1, 7)), nominal.x, nominal.base)[0]
-    f_cal = dh.chain_frames(np.zeros((1, 7)), x, model.base)[0]
-    arm = list(robots.RIGHT_ARM_JOINTS)
+    nominal = nominal or robots.urdf_model(robots.URDF_MODEL_FILE)
+    n = len(arm_joints)
+    f_nom = dh.chain_frames(np.zeros((1, n)), nominal.x, nominal.base)[0]
+    f_cal = dh.chain_frames(np.zeros((1, n)), x, model.base)[0]
+    arm = list(arm_joints)
     arm_child = {_link_of(joints[n], "child"): i for i, n in enumerate(arm)}
 
     # World pose at q = 0 of every link under the arm in the calibrated model, and the new frames.
@@ -131,22 +139,91 @@ def calibrated_urdf(model: robots.RobotModel, x: Array, urdf_in: Path | None = N
 
 
 def check_urdf(
-    urdf_path: Path, model: robots.RobotModel, x: Array, n: int = 1000, seed: int = 0
+    urdf_path: Path, model: robots.RobotModel, x: Array, n: int = 1000, seed: int = 0, chain: Any = None
 ) -> tuple[float, float]:
-    """Max position (m) and rotation (rad) difference between the URDF (Pinocchio) and the DH model."""
-    arm = urdf_dh.PinocchioArm(urdf_path)
+    """Max position (m) and rotation (rad) difference between the URDF (Pinocchio) and the DH model;
+    ``chain``: where the arm runs in that URDF (default the iCub right arm's), as ``(base, tip, hold)``."""
+    if chain is None:
+        fk = urdf_dh.PinocchioArm(urdf_path).fk
+    else:
+        from common.urdf_chain import UrdfChain
+
+        fk = UrdfChain(urdf_path, *chain).fk
     q = model.random_joints(np.random.default_rng(seed), n)
-    pos, rot = urdf_dh.pose_errors(arm.fk(q), dh.forward_kinematics(q, x, model.base, model.tool))
+    pos, rot = urdf_dh.pose_errors(fk(q), dh.forward_kinematics(q, x, model.base, model.tool))
     return float(pos.max()), float(rot.max())
 
 
-def export_all(model: robots.RobotModel, x: Array, cov: Array | None, out_dir: Path) -> dict[str, Any]:
-    """Write dh.yaml, dh.json, ikin.ini and icub_calibrated.urdf; check the URDF; return what was done."""
+def joint_origins(urdf_text: str, names: set[str]) -> dict[str, dict[str, list[float]]]:
+    """The origins (xyz m, rpy rad) and axes of the joints ``names`` in a URDF: the overlay for xacro users."""
+    root = ET.fromstring(urdf_text)
+    out: dict[str, dict[str, list[float]]] = {}
+    for j in root.findall("joint"):
+        name = str(j.get("name"))
+        if name not in names:
+            continue
+        t = _origin_matrix(j.find("origin"))
+        entry = {"xyz": [float(v) for v in t[:3, 3]], "rpy": [float(v) for v in rpy_from_matrix(t[:3, :3])]}
+        axis = j.find("axis")
+        if axis is not None:
+            entry["axis"] = [float(v) for v in str(axis.get("xyz", "1 0 0")).split()]
+        out[name] = entry
+    return out
+
+
+def export_all(
+    model: robots.RobotModel, x: Array, cov: Array | None, out_dir: Path, robot: str | None = None
+) -> dict[str, Any]:
+    """Write dh.yaml, dh.json, ikin.ini, the calibrated URDF and the joint-origin overlay; check the URDF.
+
+    ``robot`` is the run's robot setting: a description (a preset or a YAML file) exports that URDF's chain;
+    the iCub right arm's models (``thesis``, ``urdf``, the default) the iCub URDF."""
     out_dir.mkdir(parents=True, exist_ok=True)
     written = write_dh(dh_table(model, x, cov), out_dir)
     ikin = out_dir / "ikin.ini"
     write_text_atomic(ikin, ikin_block(model, x))
-    urdf = out_dir / "icub_calibrated.urdf"
-    write_text_atomic(urdf, calibrated_urdf(model, x))
-    pos, rot = check_urdf(urdf, model, x)
-    return {"files": [str(p) for p in [*written, ikin, urdf]], "urdf_check": {"max_pos_m": pos, "max_rot_rad": rot}}
+    if robot is None or robot in robots.MODELS:
+        text = calibrated_urdf(model, x)
+        urdf, chain = out_dir / "icub_calibrated.urdf", None
+        names = set(robots.RIGHT_ARM_JOINTS)
+    else:
+        from common.description import described_model, load_description
+
+        d = load_description(robot)
+        text = calibrated_urdf(model, x, d["urdf"], described_model(robot), model.joint_names)
+        urdf, chain = out_dir / f"{d['name']}_calibrated.urdf", (d["base_link"], d["tip_link"], d["hold"])
+        names = set(model.joint_names)
+    write_text_atomic(urdf, text)
+    root = ET.fromstring(text)
+    moved = {str(j.get("name")) for j in root.findall("joint")}
+    overlay = out_dir / "joint_origins.yaml"
+    # Every joint whose origin the calibration rewrote (the arm's, and the fixed ones hanging on its links).
+    changed = names | _rewritten(text, urdf_in_text(robot), moved)
+    write_text_atomic(overlay, yaml.safe_dump({"joints": joint_origins(text, changed)}, sort_keys=True))
+    pos, rot = check_urdf(urdf, model, x, chain=chain)
+    return {
+        "files": [str(p) for p in [*written, ikin, urdf, overlay]],
+        "urdf_check": {"max_pos_m": pos, "max_rot_rad": rot},
+    }
+
+
+def urdf_in_text(robot: str | None) -> str:
+    """The nominal URDF's text the calibrated one was written from."""
+    if robot is None or robot in robots.MODELS:
+        return urdf_dh.icub_urdf_path().read_text()
+    from common.description import load_description
+
+    return Path(load_description(robot)["urdf"]).read_text()
+
+
+def _rewritten(new_text: str, old_text: str, names: set[str]) -> set[str]:
+    """The joints among ``names`` whose origin differs between two URDFs (by more than 1e-12)."""
+    new_o = joint_origins(new_text, names)
+    old_o = joint_origins(old_text, names)
+    return {
+        n
+        for n in new_o
+        if n not in old_o
+        or not np.allclose(new_o[n]["xyz"], old_o[n]["xyz"], atol=1e-12)
+        or not np.allclose(new_o[n]["rpy"], old_o[n]["rpy"], atol=1e-12)
+    }

@@ -153,6 +153,12 @@ def matrix_from_rpy(rpy: ArrayLike) -> Array:
 
 def rpy_from_matrix(rot: ArrayLike) -> Array:
     """URDF roll-pitch-yaw angles of a rotation matrix (inverse of :func:`matrix_from_rpy`)."""
+    import warnings
+
     from scipy.spatial.transform import Rotation
 
-    return np.asarray(Rotation.from_matrix(np.asarray(rot, dtype=float)).as_euler("xyz"), dtype=float)
+    with warnings.catch_warnings():
+        # At pitch +-90 deg only roll +- yaw is defined: SciPy sets yaw to zero (still the same rotation) and
+        # warns; a URDF joint turned by a right angle (the SO-101's, a UR5's) is no error.
+        warnings.filterwarnings("ignore", message="Gimbal lock detected")
+        return np.asarray(Rotation.from_matrix(np.asarray(rot, dtype=float)).as_euler("xyz"), dtype=float)

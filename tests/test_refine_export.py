@@ -132,3 +132,16 @@ def test_the_held_out_check_bounds_the_truth_error_and_sees_data_no_arm_explains
     ]  # fmt: skip
     bad = held_out(run.estimator.ekf, run.start.x0, run.p0, shifted, folds=5)
     assert bad.pose_error_mm > 3.0 and bad.pose_error_mm > 3 * h.pose_error_mm and float(np.mean(bad.nis)) > 12.0
+
+
+@pytest.mark.parametrize("name", ["panda", "ur5", "so-arm", "icub-left"])
+def test_any_presets_calibrated_urdf_is_its_calibrated_model(tmp_path: Path, name: str) -> None:
+    model = robots.get_model(name)
+    x = model.x + (np.random.default_rng(6).random(model.n_params) - 0.5) * robots.initial_error_widths(
+        model.n_joints
+    ) * 0.1  # fmt: skip
+    done = export.export_all(model, x, np.eye(model.n_params) * 1e-6, tmp_path, name)
+    assert done["urdf_check"]["max_pos_m"] <= 1e-9 and done["urdf_check"]["max_rot_rad"] <= 1e-9
+    overlay = yaml.safe_load((tmp_path / "joint_origins.yaml").read_text())["joints"]
+    assert set(model.joint_names) <= set(overlay) and all(len(j["xyz"]) == 3 for j in overlay.values())
+    assert (tmp_path / f"{name}_calibrated.urdf").exists()

@@ -71,7 +71,7 @@ def cmd_export(args: argparse.Namespace) -> int:
     else:
         refined = analyse(rec).refined
         x, cov = refined.x_refined, refined.covariance
-    done = export_all(rec.model, x, cov, out)
+    done = export_all(rec.model, x, cov, out, str(rec.settings.get("robot", "thesis")))
     for f in done["files"]:
         print(f"wrote {f}")
     check = done["urdf_check"]
