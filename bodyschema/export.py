@@ -71,9 +71,11 @@ def calibrated_urdf(
     urdf_in: Path | None = None,
     nominal: robots.RobotModel | None = None,
     arm_joints: tuple[str, ...] = robots.RIGHT_ARM_JOINTS,
+    base_link: str | None = None,
 ) -> str:
     """The URDF (default the iCub's) with the chain of ``arm_joints`` moved to the calibrated DH model
-    ``(model.base, x)``; ``nominal`` is the DH form of that URDF's chain (default the iCub right arm's)."""
+    ``(model.base, x)``; ``nominal`` is the DH form of that URDF's chain (default the iCub right arm's), both
+    relative to ``base_link`` (default the URDF's root)."""
     import pinocchio as pin
 
     path = urdf_in or urdf_dh.icub_urdf_path()
@@ -87,15 +89,17 @@ def calibrated_urdf(
 
     pmodel = pin.buildModelFromUrdf(str(path))
     pdata = pmodel.createData()
-    pin.framesForwardKinematics(pmodel, pdata, np.zeros(pmodel.nq))
+    pin.framesForwardKinematics(pmodel, pdata, pin.neutral(pmodel))
 
     def world_old(link: str) -> Array:
         return np.asarray(pdata.oMf[pmodel.getFrameId(link)].homogeneous)
 
     nominal = nominal or robots.urdf_model(robots.URDF_MODEL_FILE)
     n = len(arm_joints)
-    f_nom = dh.chain_frames(np.zeros((1, n)), nominal.x, nominal.base)[0]
-    f_cal = dh.chain_frames(np.zeros((1, n)), x, model.base)[0]
+    # The DH models are relative to the base link; the links' poses below are in the URDF's root frame.
+    w_base = np.eye(4) if base_link is None else world_old(base_link)
+    f_nom = w_base @ dh.chain_frames(np.zeros((1, n)), nominal.x, nominal.base)[0]
+    f_cal = w_base @ dh.chain_frames(np.zeros((1, n)), x, model.base)[0]
     arm = list(arm_joints)
     arm_child = {_link_of(joints[n], "child"): i for i, n in enumerate(arm)}
 
@@ -190,7 +194,7 @@ def export_all(
         from common.description import described_model, load_description
 
         d = load_description(robot)
-        text = calibrated_urdf(model, x, d["urdf"], described_model(robot), model.joint_names)
+        text = calibrated_urdf(model, x, d["urdf"], described_model(robot), model.joint_names, d["base_link"])
         urdf, chain = out_dir / f"{d['name']}_calibrated.urdf", (d["base_link"], d["tip_link"], d["hold"])
         names = set(model.joint_names)
     write_text_atomic(urdf, text)

@@ -279,12 +279,14 @@ def analyse(rec: RunRecord) -> Analysis:
         residuals.append(
             (k, float(np.linalg.norm(r[:3]) * 1e3), float(np.degrees(np.linalg.norm(r[3:6]))), nis, ok, why)
         )
-    ident = identifiability(ekf, result.x_refined, rec.accepted_samples(), np.sqrt(np.diag(rec.p0)))
-    held = None
     used = rec.accepted_samples()
-    if refine_from == 0 and len(used) >= HELD_OUT_MIN:  # across a detected change no one batch fits both arms
-        start = EKF(model, result.x_refined, rec.P, config)
-        held = held_out(start, rec.x0, rec.p0, used, HELD_OUT_FOLDS, config.gate_threshold)
+    ident = identifiability(ekf, result.x_refined, used, np.sqrt(np.diag(rec.p0)))
+    held = None
+    # Across a detected change no one batch fits both arms; the 7-D thesis residual is no pose error in
+    # mm and deg. Each fold's Levenberg-Marquardt starts from the run's online estimate and converges to the
+    # fold's own optimum (the start picks the basin, not the answer).
+    if refine_from == 0 and len(used) >= HELD_OUT_MIN and config.residual == "so3":
+        held = held_out(ekf, rec.x0, rec.p0, used, HELD_OUT_FOLDS, config.gate_threshold)
     traj = np.vstack([rec.q0, *[s.q for s in rec.samples]]) if rec.samples else rec.q0[None]
     movement = float(metrics.accumulated_movement_deg(traj)[-1])
     counted = Counter(rec.statuses)

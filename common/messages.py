@@ -21,6 +21,7 @@ from typing import Any, ClassVar, TypeVar
 import numpy as np
 from numpy.typing import NDArray
 
+from common import dh
 from common.camera import EYES
 from common.observation import STATUSES, Observation
 
@@ -98,7 +99,7 @@ def _check(name: str, spec: Spec, value: Any) -> Any:
         except (binascii.Error, ValueError):
             raise MessageError(f"field {name!r} is not valid base64") from None
         shape = spec.shape
-        if ANY in shape:  # a square matrix of any side up to MAX_DIM (the model's parameters)
+        if shape == (ANY, ANY):  # a square matrix of any side up to MAX_DIM (the model's parameters)
             side = math.isqrt(len(raw) // 8)
             shape = (side, side)
             if len(raw) % 8 or side * side * 8 != len(raw) or not 1 <= side <= MAX_DIM:
@@ -359,10 +360,10 @@ class Estimate(Message):
 
     def validate(self) -> None:
         n = self.x.size
-        if n != 4 * self.q.size or self.P.shape != (n, n) or self.process_noise.shape != (n,):
+        if n != dh.PARAMS_PER_LINK * self.q.size or self.P.shape != (n, n) or self.process_noise.shape != (n,):
             raise MessageError(
                 f"Estimate: {self.q.size} joints, {n} parameters, P {self.P.shape} and process noise "
-                f"{self.process_noise.shape} do not fit together (4 DH parameters per joint)"
+                f"{self.process_noise.shape} do not fit together ({dh.PARAMS_PER_LINK} DH parameters per joint)"
             )
         if np.abs(self.P - self.P.T).max() > 1e-9 * max(1.0, np.abs(self.P).max()):
             raise MessageError("Estimate: P is not symmetric")

@@ -141,14 +141,9 @@ class MarkerNoise:
     def isotropic(self) -> bool:
         return abs(self.los_share - 1 / 3) < 1e-12 and abs(self.normal_share - 1 / 3) < 1e-12
 
-    @property
-    def form(self) -> str:
-        """``corners``, ``shaped`` or ``isotropic`` (the thesis's (4.4) as it is): the command-line name."""
-        return "corners" if self.corners else ("isotropic" if self.isotropic else "shaped")
-
     @classmethod
     def named(cls, form: str) -> MarkerNoise:
-        """The noise model a command line names (see :attr:`form`)."""
+        """The noise model a command line names: ``corners``, ``shaped`` or ``isotropic`` (the thesis's (4.4))."""
         if form == "corners":
             return cls()
         if form == "shaped":
@@ -360,8 +355,8 @@ class PredictedMarkerNoise:
         return 1.0 - unseen
 
     def __call__(self, poses: Array, pose_cov: Array | None = None) -> Array:
-        """The predicted covariance of the observation at each pose: each marker's (4.4) information
-        weighted by the probability that it is found (no information where none will be)."""
+        """The predicted covariance of the observation at each pose: each marker's information (the corners'
+        or (4.4)'s) weighted by the probability that it is found (no information where none will be)."""
         n = len(poses)
         if not self.constant and (self.model.corners or (self.left_eye is not None and self.stereo is not None)):
             return self._corners(poses, pose_cov)
@@ -405,23 +400,30 @@ class PredictedMarkerNoise:
         info = np.zeros((n, 6, 6))
         for index, t_hm in enumerate(self.markers):
             p_eyes = [s[index][0] for s in seen]
+            # Each eye's corner information at every pose, once (the joint PnP's is their sum).
+            own_info = (
+                [corner_information(poses, t_hm, self.marker_length, c, k) / corner_px**2 for c in cams]
+                if self.model.corners or len(self.eyes) > 1
+                else []
+            )
             # The eyes fully dependent (see seen_probability): all find it with the least chance, the
             # likelier eye alone with the difference.
-            both = np.min(p_eyes, axis=0) if len(self.eyes) > 1 else np.zeros(n)
+            both = np.zeros(n)
             if len(self.eyes) > 1:
-                joint = sum(corner_information(poses, t_hm, self.marker_length, c, k) for c in cams)
-                info += both[:, None, None] * np.asarray(joint) / corner_px**2
-            for eye, cam, p_eye in zip(self.eyes, cams, p_eyes, strict=True):
+                both = np.min(p_eyes, axis=0)
+                info += both[:, None, None] * sum(own_info)
+            for e, (eye, p_eye) in enumerate(zip(self.eyes, p_eyes, strict=True)):
                 alone = p_eye - both
                 sel = alone > 0  # with two eyes at most one per pose: its own information only where it counts
                 if not sel.any():
                     continue
-                at = poses[sel] @ t_hm
                 own: Array
                 if self.model.corners:
-                    own = corner_information(poses[sel], t_hm, self.marker_length, cam[sel], k) / corner_px**2
+                    own = own_info[e][sel]
                 else:
-                    own = np.asarray(np.linalg.inv(self.model.hand_covariance(eye, at, t_hm)), dtype=float)
+                    own = np.asarray(
+                        np.linalg.inv(self.model.hand_covariance(eye, poses[sel] @ t_hm, t_hm)), dtype=float
+                    )
                 info[sel] += alone[sel][:, None, None] * own
         out = np.broadcast_to(self.unseen * np.eye(6), (n, 6, 6)).copy()
         ok = np.trace(info, axis1=1, axis2=2) > 0

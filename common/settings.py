@@ -68,9 +68,9 @@ class PlannerSettings(CommonSettings, kw_only=True):
 
 
 class SimulatorSettings(CommonSettings, kw_only=True):
-    # The largest joint move the simulator takes in one sample; the default, a UR5's whole joint range, lets
-    # any target inside the limits through (lower it to refuse larger jumps).
-    max_step_deg: Positive = 720.0
+    # The largest joint move the simulator takes in one sample; unset, any target inside the joint limits
+    # (set it to refuse larger jumps).
+    max_step_deg: Positive | None = None
     # A change of the true arm (common.changes), checked further by common.changes.change_from_settings.
     change: str | None = None
     change_at: int | None = None

@@ -42,14 +42,17 @@ def _hand_and_camera(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, 
     return hand, cam, t_hm
 
 
-def _observe(hand: np.ndarray, cam: np.ndarray, t_hm: np.ndarray, noise_px: float, rng: np.random.Generator) -> Any:
+def _observe(
+    hand: np.ndarray, cam: np.ndarray, t_hm: np.ndarray, noise_px: float, rng: np.random.Generator, sigma_px: float
+) -> Any:
+    """The vision's estimate from the marker's corners with ``noise_px`` of noise, declared as ``sigma_px``."""
     layout = icub_hand_layout()
     uv, _, front = corner_jacobians(hand[None], t_hm, layout.length, cam, K)
     assert front[0]
-    corners = uv[0] + rng.normal(0.0, noise_px, (4, 2))
+    corners = uv[0] + (rng.normal(0.0, noise_px, (4, 2)) if noise_px > 0 else 0.0)
     t_cam_marker = np.linalg.inv(cam) @ hand @ t_hm  # the start; the joint PnP refines it from the corners
     marker = MarkerPose(BACK_ID, corners, t_cam_marker, 0.3, 40.0, 0.0)
-    return estimate_hand_views([([marker], cam)], K, layout, MarkerNoise(), StereoNoise(noise_px))
+    return estimate_hand_views([([marker], cam)], K, layout, MarkerNoise(), StereoNoise(sigma_px))
 
 
 def test_the_mono_corner_covariance_is_consistent_against_the_truth() -> None:
@@ -57,7 +60,7 @@ def test_the_mono_corner_covariance_is_consistent_against_the_truth() -> None:
     nis = []
     for _ in range(300):
         hand, cam, t_hm = _hand_and_camera(rng)
-        est = _observe(hand, cam, t_hm, 0.35, rng)
+        est = _observe(hand, cam, t_hm, 0.35, rng, 0.35)
         assert not isinstance(est, str) and est.information is not None
         t = est.t_root_hand
         e = np.concatenate([t[:3, 3] - hand[:3, 3], so3_log(t[:3, :3] @ hand[:3, :3].T)])
@@ -70,9 +73,11 @@ def test_the_mono_corner_covariance_is_consistent_against_the_truth() -> None:
 def test_the_planner_predicts_the_covariance_the_vision_sends() -> None:
     rng = np.random.default_rng(12)
     hand, cam, t_hm = _hand_and_camera(rng)
-    est = _observe(hand, cam, t_hm, 1e-6, rng)  # exact corners: the covariance is s^2 (J^T J)^-1 at the truth
+    # Exact corners: no residual, so the vision's covariance is s^2 (J^T J)^-1 at the truth, which is what the
+    # planner predicts (the vision raises it where the corners fit worse than their noise; no prediction can).
+    est = _observe(hand, cam, t_hm, 0.0, rng, 0.35)
     assert not isinstance(est, str)
-    planner = PredictedMarkerNoise(MarkerNoise(), cam[:3, 3], (t_hm,), stereo=StereoNoise(1e-6))
+    planner = PredictedMarkerNoise(MarkerNoise(), cam[:3, 3], (t_hm,), stereo=StereoNoise(0.35))
     np.testing.assert_allclose(planner(hand[None])[0], est.covariance, rtol=1e-5, atol=1e-18)
     shaped = PredictedMarkerNoise(MarkerNoise(corners=False), cam[:3, 3], (t_hm,))
     assert not np.allclose(shaped(hand[None])[0], planner(hand[None])[0])

@@ -145,3 +145,15 @@ def test_any_presets_calibrated_urdf_is_its_calibrated_model(tmp_path: Path, nam
     overlay = yaml.safe_load((tmp_path / "joint_origins.yaml").read_text())["joints"]
     assert set(model.joint_names) <= set(overlay) and all(len(j["xyz"]) == 3 for j in overlay.values())
     assert (tmp_path / f"{name}_calibrated.urdf").exists()
+
+
+def test_a_chain_that_starts_below_the_urdfs_root_exports_right(tmp_path: Path) -> None:
+    from common.description import load_description
+
+    desc = tmp_path / "upper.yaml"  # the panda from its first link on: the base is not the URDF's root
+    desc.write_text(f"urdf: {load_description('panda')['urdf']}\nbase_link: panda_link1\ntip_link: panda_hand_tcp\n")
+    model = robots.get_model(str(desc))
+    assert model.n_joints == 6
+    x = model.x + (np.random.default_rng(7).random(model.n_params) - 0.5) * 0.01
+    done = export.export_all(model, x, None, tmp_path / "out", str(desc))
+    assert done["urdf_check"]["max_pos_m"] <= 1e-9 and done["urdf_check"]["max_rot_rad"] <= 1e-9

@@ -110,7 +110,10 @@ def _configs(args: argparse.Namespace, method: str) -> tuple[RunConfig, PlannerC
         if args.delta is not None:
             planner = replace(planner, delta=args.delta)
         run = RunConfig(
-            robot=args.robot or ("urdf" if args.setting == "graphical" else "thesis"),
+            # a description file by its absolute path: the run file must find it from anywhere
+            robot=str(Path(args.robot).resolve())
+            if args.robot and Path(args.robot).is_file()
+            else args.robot or ("urdf" if args.setting == "graphical" else "thesis"),
             setting=args.setting,
             occlusion=not args.no_occlusion,
             occlusion_length=args.occlusion_length,

@@ -142,7 +142,8 @@ class PlannerService:
         the history, or from ``est``."""
         if est.seq <= self.occlusion_seq:
             return
-        fits = history is not None and all(len(q) == self.model.n_joints for q in history.qs)
+        # History.decode holds every joint vector to one length: the first says whether it is this arm's.
+        fits = history is not None and (not history.qs or len(history.qs[0]) == self.model.n_joints)
         if history is not None and history.run_id == self.run_id and fits:
             self.outcomes.reset()
             self.occlusion_seq = 0

@@ -62,7 +62,8 @@ class SimulatorService:
         self.sim = GeometricSimulator(self.truth, GeometricNoise(), change=self.change)
         self.q = start.q0.copy()
         self.seq = 0
-        self.max_step = np.radians(float(settings["max_step_deg"]))
+        step = settings.get("max_step_deg")
+        self.max_step = np.inf if step is None else np.radians(float(step))
         self.last_outputs: tuple[bytes, bytes] | None = None
         self.graphical: Any = None
         self.wear: Any = None

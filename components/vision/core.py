@@ -22,7 +22,7 @@ from numpy.typing import NDArray
 
 from common.markers import DICTIONARY, MarkerLayout
 from common.noise import MarkerNoise, pose_covariance_diagonal, view_geometry
-from common.rotations import so3_exp, so3_log
+from common.rotations import rotation_angle, so3_exp, so3_log
 from common.stereo import StereoNoise, joint_pnp
 
 Array = NDArray[np.float64]
@@ -241,15 +241,10 @@ def estimate_hand_views(
     best = min(solutions, key=lambda s: s.rms_px)
     alternatives = []
     if len(detections) == 1:  # IPPE's mirrored pose, refined the same way, unless it converged onto the best
-        far = [s for s in solutions if _rotation_apart(s.t_root_hand, best.t_root_hand) > 1e-3]
+        far = [s for s in solutions if rotation_angle(s.t_root_hand[:3, :3], best.t_root_hand[:3, :3]) > 1e-3]
         if far:
             alternatives = [far[0].t_root_hand]
     cov = stereo.covariance(best.information, best.residual_var)
     return HandEstimate(
         best.t_root_hand, cov, [m for i in seen for m in usable[i]], alternatives, information=best.information
     )
-
-
-def _rotation_apart(a: Array, b: Array) -> float:
-    """The angle (rad) between the rotations of two poses."""
-    return float(np.linalg.norm(so3_log(a[:3, :3] @ b[:3, :3].T)))
