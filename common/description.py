@@ -17,7 +17,6 @@ iCub's right arm keeps its thesis presets (``thesis``, ``urdf``) so that its res
 from __future__ import annotations
 
 from functools import cache
-from importlib import metadata
 from pathlib import Path
 from typing import Any
 
@@ -37,11 +36,12 @@ def preset_names() -> list[str]:
 
 def _resolve_urdf(value: str, relative_to: Path) -> Path:
     if value.startswith(ERD_PREFIX):
-        rel = "cmeel.prefix/share/example-robot-data/robots/" + value[len(ERD_PREFIX) :]
+        from common.urdf_dh import example_robot_data_file
+
         try:
-            path = Path(str(metadata.distribution("example-robot-data").locate_file(rel)))
-        except metadata.PackageNotFoundError:
-            raise ValueError("example-robot-data is not installed (pip install example-robot-data)") from None
+            return example_robot_data_file("cmeel.prefix/share/example-robot-data/robots/" + value[len(ERD_PREFIX) :])
+        except FileNotFoundError as exc:
+            raise ValueError(f"URDF {value!r}: {exc}") from None
     else:
         path = Path(value) if Path(value).is_absolute() else relative_to / value
     if not path.is_file():

@@ -29,15 +29,20 @@ URDF_RELATIVE = "cmeel.prefix/share/example-robot-data/robots/icub_description/r
 HAND_FRAME = "r_hand_dh_frame"
 
 
-def icub_urdf_path() -> Path:
-    """Path of ``icub.urdf`` inside the installed example-robot-data package."""
+def example_robot_data_file(relative: str) -> Path:
+    """A file of the installed example-robot-data package (``relative`` to its install prefix)."""
     try:
-        path = Path(str(metadata.distribution("example-robot-data").locate_file(URDF_RELATIVE)))
+        path = Path(str(metadata.distribution("example-robot-data").locate_file(relative)))
     except metadata.PackageNotFoundError as exc:
         raise FileNotFoundError("example-robot-data is not installed (pip install example-robot-data)") from exc
     if not path.is_file():
-        raise FileNotFoundError(f"iCub URDF not found at {path}")
+        raise FileNotFoundError(f"{Path(relative).name} not found in example-robot-data ({path})")
     return path
+
+
+def icub_urdf_path() -> Path:
+    """Path of ``icub.urdf`` inside the installed example-robot-data package."""
+    return example_robot_data_file(URDF_RELATIVE)
 
 
 class PinocchioArm:
