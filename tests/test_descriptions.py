@@ -64,3 +64,13 @@ def test_a_preset_calibrates_in_the_geometric_setting() -> None:
     run = calibrate(RunConfig(robot="panda", samples=40, seed=3), PlannerConfig(method="al"), 0)
     first, last = run.rows[0], run.rows[-1]
     assert first["pos_err_mm"] > 50.0 and last["pos_err_mm"] < 5.0 and last["ori_err_deg"] < 2.0
+
+
+def test_the_ur5s_dh_form_has_its_published_lengths() -> None:
+    # Universal Robots' DH table of the UR5: a2 = -0.425, a3 = -0.39225, d4 = 0.10915, d5 = 0.09465,
+    # d6 = 0.0823 (d1 = 0.089159 is where frame 0 sits on the first axis: the base transform holds it).
+    table = robots.state_to_table(robots.get_model("ur5").x)
+    np.testing.assert_allclose(np.abs(table[:, 0]), [0.0, 425.0, 392.25, 0.0, 0.0, 0.0], atol=1e-6)
+    np.testing.assert_allclose(np.abs(table[:, 1]), [0.0, 0.0, 0.0, 109.15, 94.65, 82.3], atol=1e-6)
+    np.testing.assert_allclose(np.abs(table[:, 2]), [90.0, 0.0, 0.0, 90.0, 90.0, 0.0], atol=1e-6)
+    assert robots.get_model("ur5").base[2, 3] == pytest.approx(0.089159, abs=1e-9)
