@@ -67,6 +67,12 @@ def _fits(shape: tuple[int, ...], spec: tuple[int, ...]) -> bool:
     )
 
 
+def _holds_bool(value: Any) -> bool:
+    if isinstance(value, bool):
+        return True
+    return isinstance(value, list) and any(_holds_bool(v) for v in value)
+
+
 def _check(name: str, spec: Spec, value: Any) -> Any:
     if spec.kind == "str":
         if not isinstance(value, str) or len(value) > 256:
@@ -108,7 +114,10 @@ def _check(name: str, spec: Spec, value: Any) -> Any:
         if len(raw) != 8 * n:
             raise MessageError(f"field {name!r} holds {len(raw) // 8} values, expected {n} (shape {shape})")
         value = np.frombuffer(raw, dtype="<f8").reshape(shape).astype(float)
-    # arrays: nested lists of numbers with an exact shape
+    # arrays: nested lists of numbers with an exact shape (true and false are not numbers, though NumPy
+    # would take them for 1 and 0)
+    if spec.kind == "array" and _holds_bool(value):
+        raise MessageError(f"field {name!r} must be a numeric array, not one holding true or false")
     try:
         arr = np.array(value, dtype=float)
     except (TypeError, ValueError):

@@ -156,3 +156,11 @@ def test_any_arm_travels_and_its_sizes_must_fit_together() -> None:
     h = History("r1", [1, 2], [[0.0] * 6, [0.1] * 7], [True, True], ["", ""], ["accepted", "accepted"])
     with pytest.raises(MessageError, match="different lengths"):
         History.decode(h.encode())
+
+
+def test_true_and_false_are_not_joint_angles() -> None:
+    d = json.loads(JointTarget("r1", 4, np.zeros(7), np.zeros(3), 1.0).encode())
+    for q in ([False] * 7, [0.0] * 6 + [True], [False]):
+        d["q"] = q
+        with pytest.raises(MessageError, match="true or false"):
+            JointTarget.decode(json.dumps(d).encode())

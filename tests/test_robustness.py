@@ -83,7 +83,8 @@ def test_mutated_fields_are_refused_or_valid(field: str, value: object, mode: in
         msg = JointTarget.decode(json.dumps(data).encode())
     except MessageError:
         return
-    assert msg.q.shape == (7,) and np.all(np.isfinite(msg.q))  # if it decodes, it is a valid message
+    # if it decodes, it is a valid message: one arm's joints (how many is the receiver's check), finite, in range
+    assert msg.q.ndim == 1 and 1 <= msg.q.size <= 64 and np.all(np.abs(msg.q) <= 2 * np.pi)
 
 
 @settings(max_examples=300, deadline=None)
