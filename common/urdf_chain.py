@@ -21,7 +21,6 @@ import numpy as np
 from numpy.typing import NDArray
 
 from common import dh
-from common.rotations import so3_log
 
 Array = NDArray[np.float64]
 PARALLEL = 1e-9  # |z_i x z_j| below this: parallel axes
@@ -104,13 +103,9 @@ class UrdfChain:
         for k, j in enumerate(self.joint_ids):
             placed = inv @ self.data.oMi[j].homogeneous
             points[k] = placed[:3, 3]  # a revolute joint's frame sits on its axis
-            turned = np.zeros(self.n_joints)
-            turned[k] = 1e-6
-            self._placements(turned)
-            moved = inv @ self.data.oMi[j].homogeneous
-            axis = so3_log(moved[:3, :3] @ placed[:3, :3].T)
+            # the axis: the angular part of the joint's motion subspace (in its own frame), turned into ours
+            axis = placed[:3, :3] @ np.asarray(self.data.joints[j].S, dtype=float).reshape(6)[3:]
             dirs[k] = axis / np.linalg.norm(axis)
-            self._placements(np.zeros(self.n_joints))
         return points, dirs, inv @ tip
 
 
