@@ -142,29 +142,36 @@ def calibrated_urdf(
     return ET.tostring(root, encoding="unicode")
 
 
+# The iCub right arm's chain in its URDF, as (base link, tip link, joints held): what urdf_dh.PinocchioArm is.
+ICUB_RIGHT_CHAIN = ("root_link", urdf_dh.HAND_FRAME, ("torso_pitch", "torso_roll", "torso_yaw"))
+
+
 def check_urdf(
-    urdf_path: Path, model: robots.RobotModel, x: Array, n: int = 1000, seed: int = 0, chain: Any = None
+    urdf_path: Path,
+    model: robots.RobotModel,
+    x: Array,
+    n: int = 1000,
+    seed: int = 0,
+    chain: tuple[str, str, tuple[str, ...]] = ICUB_RIGHT_CHAIN,
 ) -> tuple[float, float]:
     """Max position (m) and rotation (rad) difference between the URDF (Pinocchio) and the DH model;
-    ``chain``: where the arm runs in that URDF (default the iCub right arm's), as ``(base, tip, hold)``."""
-    if chain is None:
-        fk = urdf_dh.PinocchioArm(urdf_path).fk
-    else:
-        from common.urdf_chain import UrdfChain
+    ``chain``: where the arm runs in that URDF, as ``(base link, tip link, joints held)``."""
+    from common.urdf_chain import UrdfChain
 
-        fk = UrdfChain(urdf_path, *chain).fk
     q = model.random_joints(np.random.default_rng(seed), n)
-    pos, rot = urdf_dh.pose_errors(fk(q), dh.forward_kinematics(q, x, model.base, model.tool))
+    fk = UrdfChain(urdf_path, *chain).fk(q)
+    pos, rot = urdf_dh.pose_errors(fk, dh.forward_kinematics(q, x, model.base, model.tool))
     return float(pos.max()), float(rot.max())
 
 
-def joint_origins(urdf_text: str, names: set[str]) -> dict[str, dict[str, list[float]]]:
-    """The origins (xyz m, rpy rad) and axes of the joints ``names`` in a URDF: the overlay for xacro users."""
+def joint_origins(urdf_text: str, names: set[str] | None = None) -> dict[str, dict[str, list[float]]]:
+    """The origins (xyz m, rpy rad) and axes of the joints ``names`` (default all) in a URDF: the overlay for
+    xacro users."""
     root = ET.fromstring(urdf_text)
     out: dict[str, dict[str, list[float]]] = {}
     for j in root.findall("joint"):
         name = str(j.get("name"))
-        if name not in names:
+        if names is not None and name not in names:
             continue
         t = _origin_matrix(j.find("origin"))
         entry = {"xyz": [float(v) for v in t[:3, 3]], "rpy": [float(v) for v in rpy_from_matrix(t[:3, :3])]}
@@ -187,22 +194,21 @@ def export_all(
     ikin = out_dir / "ikin.ini"
     write_text_atomic(ikin, ikin_block(model, x))
     if robot is None or robot in robots.MODELS:
-        text = calibrated_urdf(model, x)
-        urdf, chain = out_dir / "icub_calibrated.urdf", None
-        names = set(robots.RIGHT_ARM_JOINTS)
+        source = urdf_dh.icub_urdf_path()
+        text = calibrated_urdf(model, x, source)
+        urdf, chain, names = out_dir / "icub_calibrated.urdf", ICUB_RIGHT_CHAIN, set(robots.RIGHT_ARM_JOINTS)
     else:
         from common.description import described_model, load_description
 
         d = load_description(robot)
-        text = calibrated_urdf(model, x, d["urdf"], described_model(robot), model.joint_names, d["base_link"])
+        source = d["urdf"]
+        text = calibrated_urdf(model, x, source, described_model(robot), model.joint_names, d["base_link"])
         urdf, chain = out_dir / f"{d['name']}_calibrated.urdf", (d["base_link"], d["tip_link"], d["hold"])
         names = set(model.joint_names)
     write_text_atomic(urdf, text)
-    root = ET.fromstring(text)
-    moved = {str(j.get("name")) for j in root.findall("joint")}
     overlay = out_dir / "joint_origins.yaml"
     # Every joint whose origin the calibration rewrote (the arm's, and the fixed ones hanging on its links).
-    changed = names | _rewritten(text, urdf_in_text(robot), moved)
+    changed = names | _rewritten(text, Path(source).read_text())
     write_text_atomic(overlay, yaml.safe_dump({"joints": joint_origins(text, changed)}, sort_keys=True))
     pos, rot = check_urdf(urdf, model, x, chain=chain)
     return {
@@ -211,19 +217,10 @@ def export_all(
     }
 
 
-def urdf_in_text(robot: str | None) -> str:
-    """The nominal URDF's text the calibrated one was written from."""
-    if robot is None or robot in robots.MODELS:
-        return urdf_dh.icub_urdf_path().read_text()
-    from common.description import load_description
-
-    return Path(load_description(robot)["urdf"]).read_text()
-
-
-def _rewritten(new_text: str, old_text: str, names: set[str]) -> set[str]:
-    """The joints among ``names`` whose origin differs between two URDFs (by more than 1e-12)."""
-    new_o = joint_origins(new_text, names)
-    old_o = joint_origins(old_text, names)
+def _rewritten(new_text: str, old_text: str) -> set[str]:
+    """The joints whose origin differs between two URDFs (by more than 1e-12), or that only the new one has."""
+    new_o = joint_origins(new_text)
+    old_o = joint_origins(old_text)
     return {
         n
         for n in new_o
