@@ -172,7 +172,9 @@ def test_garbage_estimates_make_the_planner_send_nothing() -> None:
         garbage = _invalid(Estimate, _payloads(valid, COUNT, np.random.default_rng(1)), "fz")
         for payload in garbage:
             session.put(keys.estimate, payload)
-        session.put(keys.estimate, valid)  # after the garbage, on the same key: a valid one is still planned from
+        # After the garbage, on the same key: a valid one is still planned from. Sent blocking: Zenoh drops puts
+        # on a congested link by default, and 1500 puts in a burst congest it (the planner never saw it then).
+        session.put(keys.estimate, valid, congestion_control=zenoh.CongestionControl.BLOCK)
         deadline = time.monotonic() + 20
         while not targets and time.monotonic() < deadline:
             time.sleep(0.1)
