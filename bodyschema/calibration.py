@@ -357,6 +357,7 @@ def calibrate(config: RunConfig, planner: PlannerConfig, rep: int) -> Calibratio
             avoid=outcomes.avoided(),
             p_noise=sensor.p_nominal,
             expected=planner.visibility_use == "expected",
+            min_seen=planner.min_seen,
         )
         decision = plan(robot, cost, q, planner, run_start.planner_rng(config.seed, rep, k))
         t1 = time.perf_counter()

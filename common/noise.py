@@ -343,9 +343,12 @@ class PredictedMarkerNoise:
         model learns every miss as the thesis's does."""
         if self.constant:
             return np.ones(len(poses))
-        unseen = np.ones(len(poses))
         sampled = self._sampled(poses, pose_cov)
-        per_eye = [self._markers_seen(poses, pose_cov, eye, sampled) for eye in self.eyes]
+        return self._seen_from([self._markers_seen(poses, pose_cov, eye, sampled) for eye in self.eyes], len(poses))
+
+    def _seen_from(self, per_eye: list[list[tuple[Array, Array, Array]]], n: int) -> Array:
+        """:meth:`seen_probability` of ``n`` poses from each eye's per-marker chances (:meth:`_markers_seen`)."""
+        unseen = np.ones(n)
         for index in range(len(self.markers)):
             # Both eyes see a marker from nearly the same place: what hides it from one (the fingers, its
             # turn away) hides it from the other, so they are taken as fully dependent (the likelier eye's
@@ -354,11 +357,24 @@ class PredictedMarkerNoise:
             unseen *= 1.0 - p
         return 1.0 - unseen
 
+    def covariance_and_seen(self, poses: Array, pose_cov: Array | None = None) -> tuple[Array, Array]:
+        """``(self(poses, pose_cov), self.seen_probability(poses, pose_cov))`` with each marker's chance
+        computed once (the sigma points' detection model is most of either's cost)."""
+        if not self.constant and self._uses_corners:
+            sampled = self._sampled(poses, pose_cov)
+            per_eye = [self._markers_seen(poses, pose_cov, eye, sampled) for eye in self.eyes]
+            return self._corners(poses, pose_cov, per_eye), self._seen_from(per_eye, len(poses))
+        return self(poses, pose_cov), self.seen_probability(poses, pose_cov)
+
+    @property
+    def _uses_corners(self) -> bool:
+        return self.model.corners or (self.left_eye is not None and self.stereo is not None)
+
     def __call__(self, poses: Array, pose_cov: Array | None = None) -> Array:
         """The predicted covariance of the observation at each pose: each marker's information (the corners'
         or (4.4)'s) weighted by the probability that it is found (no information where none will be)."""
         n = len(poses)
-        if not self.constant and (self.model.corners or (self.left_eye is not None and self.stereo is not None)):
+        if not self.constant and self._uses_corners:
             return self._corners(poses, pose_cov)
         if not self.constant and not self.model.isotropic:
             # Each marker's full hand covariance from the eye at rest (its depth error along the line of
@@ -384,7 +400,9 @@ class PredictedMarkerNoise:
             var_r = np.where(info_r > 0, 1.0 / np.maximum(info_r, 1e-300), self.unseen)
         return pose_covariance_diagonal(var_p, var_r)
 
-    def _corners(self, poses: Array, pose_cov: Array | None) -> Array:
+    def _corners(
+        self, poses: Array, pose_cov: Array | None, per_eye: list[list[tuple[Array, Array, Array]]] | None = None
+    ) -> Array:
         """The joint PnP's information (the corner noise through ``J^T J``, each eye looking at the hand):
         per marker, both eyes' where both find it, the finding eye's alone where one does (its (4.4)
         information instead when the model is not the ``corners`` form), each weighted by its probability
@@ -394,8 +412,10 @@ class PredictedMarkerNoise:
         n = len(poses)
         corner_px = (self.stereo or StereoNoise()).sigma_px
         cams = [look_at(e, poses[:, :3, 3]) for e in self.eyes]
-        sampled = self._sampled(poses, pose_cov)
-        seen = [self._markers_seen(poses, pose_cov, e, sampled) for e in self.eyes]
+        if per_eye is None:
+            sampled = self._sampled(poses, pose_cov)
+            per_eye = [self._markers_seen(poses, pose_cov, e, sampled) for e in self.eyes]
+        seen = per_eye
         k = np.array(self.intrinsics)
         info = np.zeros((n, 6, 6))
         for index, t_hm in enumerate(self.markers):

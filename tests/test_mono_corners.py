@@ -92,3 +92,30 @@ def test_an_ambiguous_single_marker_still_offers_its_mirrored_pose() -> None:
     candidates = [est.t_root_hand, *est.alternatives]
     errors = [float(np.degrees(rotation_angle(c[:3, :3], hand[:3, :3]))) for c in candidates]
     assert len(candidates) == 2 and min(errors) < 5.0 < max(errors)
+
+
+def test_the_covariance_and_the_visibility_together_are_each_alone() -> None:
+    from common.detection import stored_detection
+
+    layout = icub_hand_layout()
+    rng = np.random.default_rng(12)
+    for eyes in ("right", "both"):
+        eye = np.array([-0.05, -0.034, 0.35])
+        left = np.array([-0.05, 0.034, 0.35]) if eyes == "both" else None
+        for form in ("corners", "shaped"):
+            noise = PredictedMarkerNoise(
+                MarkerNoise.named(form),
+                eye,
+                tuple(layout.markers.values()),
+                detection=stored_detection(),
+                left_eye=left,
+                stereo=StereoNoise() if left is not None else None,
+            )
+            poses = np.repeat(np.eye(4)[None], 30, axis=0)
+            poses[:, :3, 3] = eye + np.array([-0.3, 0.0, -0.15]) + rng.normal(0.0, 0.05, (30, 3))
+            poses[:, :3, :3] = so3_exp(rng.normal(0.0, 1.0, (30, 3)))
+            cov = np.repeat((1e-6 * np.eye(6))[None], 30, axis=0)
+            both = noise.covariance_and_seen(poses, cov)
+            np.testing.assert_array_equal(both[0], noise(poses, cov))
+            np.testing.assert_array_equal(both[1], noise.seen_probability(poses, cov))
+            assert both[1].max() > 0.0 and both[1].min() < 1.0  # some poses likely, some not

@@ -295,3 +295,27 @@ def test_the_expected_cost_charges_an_unlikely_pose_its_chance_and_the_weighted_
         ACost(model, model.x, p0, weights, geo, expected=True)(qs[:20]),
         ACost(model, model.x, p0, weights, geo, expected=False)(qs[:20]),
     )
+
+
+def test_a_pose_predicted_below_the_visibility_floor_is_chosen_only_where_none_is_above() -> None:
+    model = robots.thesis_model()
+    p0 = initial_covariance(robots.initial_error_widths(7))
+    weights = criterion_weights(model, p0, "scaled")
+    qs = model.random_joints(np.random.default_rng(5), 400)
+    likely = model.fk(qs, model.x)[:, 0, 3] > 0
+    noise = _Visibility()
+    free = ACost(model, model.x, p0, weights, noise)
+    floor = ACost(model, model.x, p0, weights, noise, min_seen=0.5)
+    plain, floored = free(qs), floor(qs)
+    np.testing.assert_array_equal(floored[likely], plain[likely])  # above the floor: the cost unchanged
+    assert floored[~likely].min() > floored[likely].max()  # below it: after every candidate above
+    # Where every candidate is below the floor the likeliest is still preferred.
+    graded = ACost(model, model.x, p0, weights, noise, min_seen=0.95)(qs)
+    assert graded[likely].max() < graded[~likely].min()
+    # The geometric sensor predicts no visibility: the floor does nothing there.
+    geo = GeometricNoise().pose_covariance
+    np.testing.assert_array_equal(
+        ACost(model, model.x, p0, weights, geo, min_seen=0.9)(qs[:20]), ACost(model, model.x, p0, weights, geo)(qs[:20])
+    )
+    with pytest.raises(ValueError, match="min_seen"):
+        PlannerConfig(min_seen=1.0)

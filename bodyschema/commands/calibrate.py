@@ -73,6 +73,12 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
         default="weighted",
         help="graphical: information weighted by each marker's chance (default) or the expected posterior trace",
     )
+    p.add_argument(
+        "--min-seen",
+        type=float,
+        default=PlannerConfig.min_seen,
+        help="graphical: never choose a pose predicted to be seen with less than this probability (0: off)",
+    )
     p.add_argument("--penalty-a", type=float, default=0.0, help="a of the arctan(b p_x) term of (3.33)")
     p.add_argument("--penalty-b", type=float, default=10.0, help="b of the arctan(b p_x) term of (3.33), 1/m")
     p.add_argument("--optimizer", choices=("direct", "direct-numpy", "direct-original", "nlopt"), default="direct")
@@ -101,6 +107,7 @@ def _configs(args: argparse.Namespace, method: str) -> tuple[RunConfig, PlannerC
             max_evals=args.evals,
             criterion=args.criterion,
             visibility_use=args.visibility_use,
+            min_seen=args.min_seen,
             optimizer=args.optimizer,
             penalty_a=args.penalty_a,
             penalty_b=args.penalty_b,

@@ -59,6 +59,10 @@ class PlannerConfig:
     # runs, docs/graphical/expected-cost): "expected" is no more accurate (AL at 50: 0.25 vs 0.31 mm, p 0.05)
     # and discards more (AL 27 vs 15 of 50, p 0.001): it seeks the poses that are informative when seen.
     visibility_use: Literal["expected", "weighted"] = "weighted"
+    # A chance constraint: candidates predicted to be seen with less than this probability (the detection
+    # model times the occlusion model's correction) are ranked after every other; 0 turns it off. A miss
+    # costs a movement and teaches nothing, and A-optimality alone takes a 50 % pose if it is informative.
+    min_seen: float = 0.0
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
@@ -79,6 +83,8 @@ class PlannerConfig:
             raise ValueError("penalty_a and penalty_b must be >= 0")
         if self.visibility_use not in ("expected", "weighted"):
             raise ValueError(f"visibility_use must be expected or weighted, not {self.visibility_use!r}")
+        if not (0.0 <= self.min_seen < 1.0):
+            raise ValueError(f"min_seen must be in [0, 1), not {self.min_seen}")
 
 
 def criterion_weights(model: Chain, p0: Array, criterion: Criterion) -> Array:
@@ -111,6 +117,7 @@ class ACost:
         p_noise: Array | None = None,
         avoid_radius: float = AVOID_RADIUS,
         expected: bool = False,
+        min_seen: float = 0.0,
     ) -> None:
         self.model, self.x, self.P = model, x, p_pred
         # Poses that gave no update (a miss, the gate's refusal): the same estimate would choose them again
@@ -128,7 +135,10 @@ class ACost:
         self.noise, self.success = noise, success
         # The expected posterior trace (PlannerConfig.visibility_use), where the noise model predicts
         # visibility: the gain given a seen sample, times the chance of one (the occlusion model's too).
-        self.expected = expected and getattr(noise, "seen_probability", None) is not None
+        predicts = getattr(noise, "seen_probability", None) is not None
+        self.expected = expected and predicts
+        # PlannerConfig.min_seen, where the noise model predicts visibility (the geometric sensor sees all).
+        self.min_seen = min_seen if predicts else 0.0
         self.penalty_a, self.penalty_b = penalty_a, penalty_b
         self.pwp = (p_pred * weights) @ p_pred  # P W P, once per decision
         self.trace_prior = float(np.sum(weights * np.diag(p_pred)))
@@ -140,23 +150,30 @@ class ACost:
         return gain, poses
 
     def _gain(self, q: Array) -> tuple[Array, Array, Array | None]:
-        """The gain, the poses and (``expected``) each candidate's chance of a seen sample."""
+        """The gain, the poses and (``expected`` or ``min_seen``) each candidate's chance of a seen sample."""
         q = np.ascontiguousarray(q)
         if self.compiled:
             poses, jac = kernels.pose_jacobian_batch(q, self.x, self.model.base, self.model.tool)
         else:
             poses, jac = dh.pose_jacobian(q, self.x, self.model.base, self.model.tool)
         inputs = self._noise_inputs(q, poses, jac)
-        noise = self.noise(*inputs)
         seen: Array | None = None
-        if self.expected:
-            predict: Any = getattr(self.noise, "seen_probability")  # noqa: B009 (the protocol has no such method)
-            found: Array = np.asarray(predict(*inputs), dtype=np.float64)
-            # R given a seen sample: the chance-weighted information (sum p_m I_m) divided by the chance.
-            given = found > 1e-9
-            noise = np.array(noise, dtype=float)
-            noise[given] *= found[given][:, None, None]
+        if self.expected or self.min_seen > 0:
+            both: Any = getattr(self.noise, "covariance_and_seen", None)
+            if both is not None:
+                noise, found = both(*inputs)
+            else:
+                predict: Any = getattr(self.noise, "seen_probability")  # noqa: B009 (the protocol has none)
+                noise, found = self.noise(*inputs), predict(*inputs)
+            found = np.asarray(found, dtype=np.float64)
+            if self.expected:
+                # R given a seen sample: the chance-weighted information (sum p_m I_m) divided by the chance.
+                given = found > 1e-9
+                noise = np.array(noise, dtype=float)
+                noise[given] *= found[given][:, None, None]
             seen = found if self.success is None else found * self.success(q)
+        else:
+            noise = self.noise(*inputs)
         if self.compiled:
             return np.asarray(kernels.aopt_gain_batch(jac, self.P, self.pwp, noise)), poses, seen
         n, m, p = jac.shape
@@ -192,12 +209,17 @@ class ACost:
     def __call__(self, q: Array) -> Array:
         """Cost (3.33) for joints ``q`` of shape ``(N, n)``."""
         gain, poses, seen = self._gain(q)
-        if seen is not None:  # the expected posterior trace: no sample (and no gain) with chance 1 - seen
+        if self.expected and seen is not None:  # the expected posterior trace: no gain with chance 1 - seen
             cost = self.trace_prior - seen * gain
         else:
             cost = self.trace_prior - gain
             if self.success is not None:
                 cost = cost / np.maximum(self.success(q), 1e-6)
+        if self.min_seen > 0 and seen is not None:
+            # Below the floor: after every candidate above it, the less visible the later (so that where
+            # none reaches it the search still ends at the likeliest to be seen).
+            short = self.min_seen - seen
+            cost = np.where(short > 0, cost + AVOID_PENALTY * (abs(self.trace_prior) + 1.0) * (1.0 + short), cost)
         if self.penalty_a:
             cost = cost + self.penalty_a * np.arctan(self.penalty_b * poses[:, 0, 3])
         if self.avoid is not None:

@@ -69,6 +69,7 @@ class PlannerService:
                 penalty_a=float(settings["penalty_a"]),
                 penalty_b=float(settings["penalty_b"]),
                 visibility_use=settings["visibility_use"],
+                min_seen=float(settings["min_seen"]),
             )
             if settings["gamma"] is not None:
                 cfg = replace(cfg, gamma=float(settings["gamma"]))
@@ -185,6 +186,7 @@ class PlannerService:
             avoid=self.outcomes.avoided(),
             p_noise=self.p_nominal,
             expected=cfg.visibility_use == "expected",
+            min_seen=cfg.min_seen,
         )
         seq = est.seq + 1
         decision = plan(self.model, cost, est.q, self.config, run_start.planner_rng(self.seed, 0, seq))
@@ -218,6 +220,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--evals", type=int, default=None)
     parser.add_argument("--criterion", choices=("scaled", "trace"), default=None)
     parser.add_argument("--visibility-use", choices=("expected", "weighted"), default=None)
+    parser.add_argument("--min-seen", type=float, default=None, help="graphical: least predicted visibility")
     parser.add_argument("--retry-s", type=float, default=None, help="re-send a target after this long")
     parser.add_argument("--occlusion-length", type=float, default=None, help="graphical: occlusion kernel scale")
     parser.add_argument(
