@@ -124,11 +124,11 @@ def stored_detection(path: Path = DETECTION_FILE) -> DetectionModel:
         raise ValueError(f"cannot read the marker detection model {path}: {exc}") from None
 
 
-_EPS = 1e-4
+LOGIT_EPS = 1e-4  # probabilities are clipped to [eps, 1 - eps] before the logit
 
 
 def logit(p: Array) -> Array:
-    q = np.clip(np.asarray(p, dtype=float), _EPS, 1.0 - _EPS)
+    q = np.clip(np.asarray(p, dtype=float), LOGIT_EPS, 1.0 - LOGIT_EPS)
     return np.log(q / (1.0 - q))
 
 

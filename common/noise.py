@@ -266,6 +266,18 @@ class PredictedMarkerNoise:
     max_view_angle_deg: float = 75.0  # ArUco finds the 4x4 markers up to about here (rendered frames)
     max_azimuth_deg: float = 85.0  # neck yaw 55 + eye version 30
     elevation_deg: tuple[float, float] = (-75.0, 45.0)  # neck pitch -40..30 + eye tilt -35..15
+    # With the detection model, the gaze range is no hard edge: beyond it the eye looks as far as it can
+    # and the hand may still be in the image (half the field of view is 32 deg across, 25 up and down, and
+    # the eye's parallax as the neck turns adds more). Measured on 500 Random attempts (worn arm, seed 7800):
+    # up to 40 deg beyond the range the table alone predicts the found rate (0.44-0.60 vs 0.42-0.55 seen),
+    # from 40 on it falls (0.36 found at 40-50, 0.29 at 50-60, none beyond 60). So the chance is the
+    # table's up to ``beyond_range_deg[0]`` past the range, then tapers linearly to 0 at ``[1]``.
+    beyond_range_deg: tuple[float, float] = (40.0, 60.0)
+    # Likewise ``min_distance``: with the detection model the chance tapers from the table's at
+    # ``min_distance`` to 0 at ``closest`` (the same 500 attempts: found 0.67-0.86 at 0.15-0.2 m where the
+    # table says 0.67-0.71, 0.29 at 0.10-0.15 where it says 0.64). A taper rather than the table all the way
+    # in: too few such views to trust, and the planner would seek them out (the information grows as 1/r^2).
+    closest: float = 0.12
     # The rate at which markers are found (common.detection), in place of the hard thresholds above: None
     # keeps the thesis's geometry. With it the planner passes the hand pose's covariance (sigma points).
     detection: DetectionModel | None = None
@@ -282,18 +294,26 @@ class PredictedMarkerNoise:
     def wants_pose_covariance(self) -> bool:
         return self.detection is not None and not self.constant
 
-    def _in_range(self, poses: Array) -> NDArray[np.bool_]:
+    def _in_range(self, poses: Array) -> Array:
+        """How far each hand pose is inside the gaze range: 1 inside, 0 outside (the thesis's geometry), or
+        with the detection model the taper of ``beyond_range_deg`` past the edge."""
         d = poses[:, :3, 3] - self.eye
         azimuth = np.degrees(np.arctan2(d[:, 1], -d[:, 0]))
         elevation = np.degrees(np.arctan2(d[:, 2], np.hypot(d[:, 0], d[:, 1])))
         lo, hi = self.elevation_deg
-        return (np.abs(azimuth) <= self.max_azimuth_deg) & (elevation >= lo) & (elevation <= hi)
+        beyond = np.maximum.reduce(
+            [np.abs(azimuth) - self.max_azimuth_deg, lo - elevation, elevation - hi, np.zeros(len(poses))]
+        )
+        if self.detection is None:
+            return np.where(beyond > 0.0, 0.0, 1.0)
+        full, none = self.beyond_range_deg
+        return np.clip((none - beyond) / max(none - full, 1e-9), 0.0, 1.0)
 
     @property
     def eyes(self) -> tuple[Array, ...]:
         return (self.eye,) if self.left_eye is None else (self.eye, self.left_eye)
 
-    def _sampled(self, poses: Array, pose_cov: Array | None) -> tuple[list[Array], list[NDArray[np.bool_]]]:
+    def _sampled(self, poses: Array, pose_cov: Array | None) -> tuple[list[Array], list[Array]]:
         """The hand poses the prediction averages over (the sigma points, or the poses themselves) and
         whether each is inside the gaze range: the same for every eye and marker, so computed once."""
         points = [poses] if pose_cov is None or self.detection is None else _sigma_poses(poses, pose_cov)
@@ -304,7 +324,7 @@ class PredictedMarkerNoise:
         poses: Array,
         pose_cov: Array | None = None,
         eye_position: Array | None = None,
-        sampled: tuple[list[Array], list[NDArray[np.bool_]]] | None = None,
+        sampled: tuple[list[Array], list[Array]] | None = None,
     ) -> list[tuple[Array, Array, Array]]:
         """Per marker: (probability it is found, r, phi at the pose itself) at the hand poses ``(N, 4, 4)``.
 
@@ -325,14 +345,13 @@ class PredictedMarkerNoise:
                 if self.detection is None:
                     rk, phik = (r, phi) if pts is poses else view_geometry(eye, pts @ t_hand_marker)
                     hit = (phik < self.max_view_angle_deg) & (rk >= self.min_distance)
-                    p += np.where(hit & reachable, 1.0, 0.0)
+                    p += np.where(hit, reachable, 0.0)
                 else:
                     rk, phik, psik = view_direction(at, pts @ t_hand_marker)
-                    # The model, within the hard gates: a hand closer than min_distance is in the face (the
-                    # fit has few such views, and a planner would seek out their optimistic rates).
-                    gate = reachable & (rk >= self.min_distance)
+                    # The model, tapered past the gaze range and closer than min_distance (see the fields).
                     found = recalibrate(self.detection.probability(rk, phik, psik, index), self.recalibration)
-                    p += np.where(gate, found, 0.0)
+                    near = np.clip((rk - self.closest) / max(self.min_distance - self.closest, 1e-9), 0.0, 1.0)
+                    p += reachable * near * found
             out.append((p / len(points), r, phi))
         return out
 

@@ -97,3 +97,30 @@ def test_the_runs_recalibration_learns_an_optimistic_model_and_starts_at_the_ide
     assert 0.5 < recalibrate(np.array([0.85]), few.params)[0] < 0.85
     with pytest.raises(ValueError, match="probability"):
         few.add(1.5, True)
+
+
+def test_the_recalibration_is_the_map_fit_and_ignores_the_models_certainties() -> None:
+    from scipy.optimize import minimize
+
+    from common.detection import LOGIT_EPS, logit
+    from components.planner.recalibration import VisibilityCalibration
+
+    rng = np.random.default_rng(8)
+    # Outcomes almost separated by the model (where a full Newton step overshot to beta ~ 50), and hard
+    # gates' zeros that are found half the time (which the map cannot move and must not learn from).
+    p = np.concatenate([rng.uniform(0.6, 0.99, 25), rng.uniform(0.05, 0.3, 10), np.zeros(15)])
+    found = np.concatenate([rng.random(25) < 0.95, rng.random(10) < 0.05, rng.random(15) < 0.5])
+    cal = VisibilityCalibration()
+    for pi, fi in zip(p, found, strict=True):
+        cal.add(float(pi), bool(fi))
+    keep = (p > LOGIT_EPS) & (p < 1 - LOGIT_EPS)
+    x, y = logit(p[keep]), found[keep].astype(float)
+    lam = cal.prior_weight * 0.25
+
+    def objective(w: np.ndarray) -> float:
+        z = w[0] + w[1] * x
+        return float(np.sum(np.logaddexp(0, z) - y * z) + 0.5 * lam * (w[0] ** 2 + (w[1] - 1) ** 2))
+
+    best = minimize(objective, [0.0, 1.0]).x
+    np.testing.assert_allclose(cal.params, best, atol=1e-4)
+    assert 0.3 < cal.params[1] < 5.0

@@ -15,8 +15,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.special import expit
 
-from common.detection import logit
+from common.detection import LOGIT_EPS, logit
 
 Array = NDArray[np.float64]
 
@@ -39,19 +40,40 @@ class VisibilityCalibration:
         self.params = self._fit()
 
     def _fit(self) -> tuple[float, float]:
-        x = logit(np.array(self.predicted))
-        y = np.array(self.found, dtype=float)
+        """The MAP ``(alpha, beta)``: damped Newton from the identity on the attempts the map can move.
+
+        A probability the model gives as 0 or 1 (a hard gate: outside the gaze range, in the face) stays
+        what it is under the map (:func:`common.detection.recalibrate`), so it says nothing about the map;
+        kept in, its clipped logit (-9.2) dominated the fit. The objective is convex; Newton's full step
+        is not safe on it (nearly separable outcomes overshoot to a huge ``beta``, where every probability
+        saturates and the Hessian vanishes, so it stayed there: measured beta 40-60 on Random's 50 attempts
+        where the MAP is about 1), hence the halving until the objective falls.
+        """
+        p = np.array(self.predicted)
+        movable = (p > LOGIT_EPS) & (p < 1.0 - LOGIT_EPS)
+        x = logit(p[movable])
+        y = np.array(self.found, dtype=float)[movable]
         design = np.column_stack([np.ones_like(x), x])
-        w = np.array(self.params, dtype=float)
         prior = np.array([0.0, 1.0])
         lam = self.prior_weight * 0.25  # a logistic attempt's information at p = 1/2 is 1/4
-        for _ in range(30):
-            p = 1.0 / (1.0 + np.exp(-np.clip(design @ w, -30.0, 30.0)))
-            grad = design.T @ (y - p) - lam * (w - prior)
-            hess = (design * (p * (1 - p))[:, None]).T @ design + lam * np.eye(2)
+
+        def objective(w: Array) -> float:
+            z = design @ w
+            return float(np.sum(np.logaddexp(0.0, z) - y * z) + 0.5 * lam * np.sum((w - prior) ** 2))
+
+        w = prior.copy()
+        f = objective(w)
+        for _ in range(50):
+            q = expit(design @ w)
+            grad = design.T @ (q - y) + lam * (w - prior)
+            hess = (design * (q * (1 - q))[:, None]).T @ design + lam * np.eye(2)
             step = np.linalg.solve(hess, grad)
-            w = w + step
-            if np.abs(step).max() < 1e-10:
+            t = 1.0
+            while t > 1e-6 and objective(w - t * step) > f:
+                t *= 0.5
+            w, f_old = w - t * step, f
+            f = objective(w)
+            if f_old - f < 1e-12:
                 break
         return float(w[0]), float(w[1])
 
