@@ -34,7 +34,7 @@ from common.changes import Change, changed_model
 from common.runtime import write_text_atomic
 from components.estimator.core import EKF, EKFConfig
 from components.estimator.refine import refine
-from components.planner.core import PlannerConfig
+from components.planner.core import PlannerConfig, default_gamma
 
 ESTIMATOR_VARIANTS: dict[str, EKFConfig] = {
     "smoother": EKFConfig(estimator="smoother"),
@@ -81,7 +81,8 @@ def _run(args: tuple[Settings, Task]) -> dict[str, Any]:
         ekf=ESTIMATOR_VARIANTS[task.estimator],
         change=change,
     )
-    run = calibrate(config, PlannerConfig(method=task.method), task.rep)  # type: ignore[arg-type]
+    planner = PlannerConfig(method=task.method, gamma=default_gamma(s.setting))  # type: ignore[arg-type]
+    run = calibrate(config, planner, task.rep)
     out: dict[str, Any] = {
         "task": task.__dict__,
         "pos": [r["pos_err_mm"] for r in run.rows],

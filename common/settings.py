@@ -65,7 +65,7 @@ class PlannerSettings(CommonSettings, kw_only=True):
     visibility: Literal["detection", "geometry"] = "detection"
     noise_use: Literal["full", "naive-ekf", "naive-al"] = "full"
     visibility_use: Literal["expected", "weighted"] = "weighted"  # components.planner.core.PlannerConfig
-    min_seen: Annotated[float, msgspec.Meta(ge=0, lt=1)] = 0.0  # components.planner.core.PlannerConfig
+    min_seen: Annotated[float, msgspec.Meta(ge=0, lt=1)] = 0.8  # components.planner.core.PlannerConfig
 
 
 class SimulatorSettings(CommonSettings, kw_only=True):

@@ -90,3 +90,16 @@ def test_a_component_with_a_malformed_environment_exits_2_before_it_connects(mon
     assert estimator.main(["--connect", "tcp/127.0.0.1:1"]) == 2
     err = capsys.readouterr().err.strip()
     assert err == "estimator: error: setting 'state_every': expected `int`, got `str`"
+
+
+def test_the_planner_settings_defaults_are_the_planner_cores() -> None:
+    from dataclasses import fields
+
+    from common.settings import PlannerSettings
+    from components.planner.core import PlannerConfig
+
+    planner = PlannerSettings()
+    for f in fields(PlannerConfig):
+        # the shell's method is the main job's (UCSAL); gamma and delta unset mean the core's
+        if f.name != "method" and hasattr(planner, f.name) and getattr(planner, f.name) is not None:
+            assert getattr(planner, f.name) == f.default, f.name

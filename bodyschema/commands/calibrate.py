@@ -24,7 +24,7 @@ from common.changes import add_change_arguments, change_from_args
 from common.noise import MarkerNoise
 from common.runtime import write_text_atomic
 from components.estimator.core import ESTIMATORS, EKFConfig
-from components.planner.core import Method, PlannerConfig
+from components.planner.core import Method, PlannerConfig, default_gamma
 
 
 def _add_run_options(p: argparse.ArgumentParser) -> None:
@@ -112,8 +112,7 @@ def _configs(args: argparse.Namespace, method: str) -> tuple[RunConfig, PlannerC
             penalty_a=args.penalty_a,
             penalty_b=args.penalty_b,
         )
-        if args.gamma is not None:
-            planner = replace(planner, gamma=args.gamma)
+        planner = replace(planner, gamma=default_gamma(args.setting) if args.gamma is None else args.gamma)
         if args.delta is not None:
             planner = replace(planner, delta=args.delta)
         run = RunConfig(

@@ -36,6 +36,18 @@ Criterion = Literal["trace", "scaled"]
 Optimizer = Literal["direct", "direct-numpy", "direct-original", "nlopt"]
 METHODS: tuple[str, ...] = ("random", "al", "ucsal", "ccsal")
 
+# UCSAL's movement weight (deg^-2) where none is given: the thesis's 3e-7 in the geometric setting. In the
+# graphical one a sample is worth less against its movement (the vision's corner covariance is the PnP's
+# own), and 3e-7 stalled UCSAL after about 20 samples (0.41 mm at 20 and at 50, worse than Random); 3e-8
+# was chosen on development seeds (7600, docs/graphical/ucsal-gamma.md) and measured on the protocol's.
+DEFAULT_GAMMA = {"geometric": 3e-7, "graphical": 3e-8}
+
+
+def default_gamma(setting: str) -> float:
+    """UCSAL's gamma for ``setting`` when none is given."""
+    return DEFAULT_GAMMA.get(setting, DEFAULT_GAMMA["geometric"])
+
+
 NoiseModel = Callable[[Array], Array]  # poses (N, 4, 4) -> measurement covariances (N, 6, 6)
 SuccessModel = Callable[[Array], Array]  # joints (N, n) -> detection probability (N,)
 
@@ -62,7 +74,9 @@ class PlannerConfig:
     # A chance constraint: candidates predicted to be seen with less than this probability (the detection
     # model times the occlusion model's correction) are ranked after every other; 0 turns it off. A miss
     # costs a movement and teaches nothing, and A-optimality alone takes a 50 % pose if it is informative.
-    min_seen: float = 0.0
+    # Chosen on development seeds (7600, worn arm, 10 x 50): AL discarded 11.5 of 50 with 0.8 against 25.5
+    # without, and was more accurate at 20 and 50 samples (0.32 / 0.14 mm against 0.67 / 0.19).
+    min_seen: float = 0.8
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:

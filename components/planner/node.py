@@ -39,7 +39,15 @@ from common.settings import PlannerSettings
 from common.settings import defaults as settings_defaults
 from common.settings import keys as settings_keys
 from common.stereo import StereoNoise
-from components.planner.core import ACost, PlannerConfig, criterion_weights, fixation_point, plan, prediction_state
+from components.planner.core import (
+    ACost,
+    PlannerConfig,
+    criterion_weights,
+    default_gamma,
+    fixation_point,
+    plan,
+    prediction_state,
+)
 from components.planner.occlusion import OcclusionModel
 from components.planner.outcomes import Outcomes
 from components.planner.recalibration import VisibilityCalibration
@@ -71,8 +79,8 @@ class PlannerService:
                 visibility_use=settings["visibility_use"],
                 min_seen=float(settings["min_seen"]),
             )
-            if settings["gamma"] is not None:
-                cfg = replace(cfg, gamma=float(settings["gamma"]))
+            gamma = settings["gamma"]
+            cfg = replace(cfg, gamma=default_gamma(str(settings["setting"])) if gamma is None else float(gamma))
             if settings["delta"] is not None:
                 cfg = replace(cfg, delta=float(settings["delta"]))
         except (TypeError, ValueError) as exc:
