@@ -396,4 +396,6 @@ def save_results(
         from bodyschema import plots as plotting
 
         plotting.plot_all(rows, out_dir)
+        if config.setting == "graphical":
+            plotting.plot_visibility(summary["visibility"]["calibration"], out_dir / "visibility.png")
     return summary

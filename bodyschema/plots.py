@@ -101,3 +101,30 @@ def plot_discarded(data: dict[str, dict[str, np.ndarray]], labels: Sequence[str]
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def plot_visibility(cal: dict[str, list[dict[str, float]]], path: Path, min_attempts: int = 30) -> None:
+    """The planner's visibility calibration: predicted against found, per variant and bin of the prediction
+    (bins with at least ``min_attempts`` attempts filled, the others hollow), the diagonal and +-0.1 around it."""
+    fig, ax = plt.subplots(figsize=(5.5, 5))
+    grid = np.linspace(0.0, 1.0, 2)
+    ax.fill_between(grid, grid - 0.1, grid + 0.1, color="0.9", label="within 0.1")
+    ax.plot(grid, grid, color="0.5", lw=0.8)
+    for j, (label, bins) in enumerate(sorted(cal.items())):
+        color = f"C{j % 10}"
+        p = np.array([b["predicted"] for b in bins])
+        o = np.array([b["observed"] for b in bins])
+        n = np.array([b["n"] for b in bins])
+        many = n >= min_attempts
+        ax.plot(p, o, color=color, lw=0.8, alpha=0.6)
+        ax.scatter(p[many], o[many], s=10 + 0.3 * n[many], color=color, label=label)
+        ax.scatter(p[~many], o[~many], s=12, facecolors="none", edgecolors=color)
+    ax.set_xlim(0, 1)
+    ax.set_ylim(0, 1)
+    ax.set_xlabel("Predicted probability that a marker is found")
+    ax.set_ylabel("Observed rate")
+    ax.set_title(f"Visibility of the chosen poses (filled: >= {min_attempts} attempts)")
+    ax.legend(fontsize=7, loc="upper left")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

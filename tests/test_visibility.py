@@ -54,8 +54,13 @@ def test_a_frame_takes_the_cause_of_the_marker_nearest_to_being_seen() -> None:
     assert visibility.cause_of("no hand marker visible (truth: hidden by the body)") == "hidden by the body"
 
 
-def test_the_calibration_bins_predictions_against_outcomes() -> None:
+def test_the_calibration_bins_predictions_against_outcomes(tmp_path) -> None:  # type: ignore[no-untyped-def]
     p = [0.05] * 10 + [0.95] * 20 + [float("nan")]
     seen = [False] * 9 + [True] + [True] * 15 + [False] * 5 + [True]
     bins = visibility.calibration(p, seen)
     assert [(b["n"], round(b["observed"], 2)) for b in bins] == [(10, 0.1), (20, 0.75)]
+    from bodyschema.plots import plot_visibility
+
+    path = tmp_path / "visibility.png"
+    plot_visibility({"al": bins, "random": visibility.calibration([0.5] * 40, [True] * 25 + [False] * 15)}, path)
+    assert path.stat().st_size > 10_000  # a figure, not an empty file
