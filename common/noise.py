@@ -251,6 +251,8 @@ class PredictedMarkerNoise:
     eye fixates the hand frame, not the marker) and the hand is in the face: such markers count as unseen.
     A hand outside the gaze range (neck + eye: azimuth within ``max_azimuth_deg`` of straight ahead,
     elevation within ``elevation_deg``; root x points backwards, z up) cannot be fixated and is unseen too.
+    (So the thesis's geometry, ``detection`` None. With the detection model both edges taper instead: see
+    ``beyond_range_deg`` and ``closest``.)
     A pose with no marker facing the eye would give no sample at all: its variance is ``unseen`` (1 m^2),
     i.e. no information; the occlusion model covers the misses geometry cannot predict. ``constant``
     replaces the model by its value at ``reference``: the Naive AL of Table 5.3.

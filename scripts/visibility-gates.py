@@ -63,6 +63,7 @@ def main() -> int:
     noise = log[0]["noise"]
     # no gates (``closest`` exists from session 8 on: the script also runs on the code before it)
     wide = {"max_azimuth_deg": 180.0, "elevation_deg": (-90.0, 90.0), "min_distance": 0.0, "closest": 0.0}
+    wide["recalibration"] = (0.0, 1.0)  # the table itself, not a run's correction of it
     open_noise = replace(noise, **{k: v for k, v in wide.items() if hasattr(noise, k)})
     table = np.array([float(open_noise.seen_probability(a["pose"][None])[0]) for a in log])
     excess, dist = np.array([a["excess"] for a in log]), np.array([a["dist"] for a in log])

@@ -103,3 +103,14 @@ def test_the_planner_settings_defaults_are_the_planner_cores() -> None:
         # the shell's method is the main job's (UCSAL); gamma and delta unset mean the core's
         if f.name != "method" and hasattr(planner, f.name) and getattr(planner, f.name) is not None:
             assert getattr(planner, f.name) == f.default, f.name
+
+
+def test_the_calibrate_commands_defaults_are_the_planner_cores() -> None:
+    from bodyschema.cli import build_parser
+    from bodyschema.commands.calibrate import _configs
+    from components.planner.core import PlannerConfig, default_gamma
+
+    for setting in ("geometric", "graphical"):
+        args = build_parser().parse_args(["calibrate", "--setting", setting])
+        _, planner = _configs(args, "al")
+        assert planner == PlannerConfig(method="al", gamma=default_gamma(setting))

@@ -77,7 +77,8 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
         "--min-seen",
         type=float,
         default=PlannerConfig.min_seen,
-        help="graphical: never choose a pose predicted to be seen with less than this probability (0: off)",
+        help="graphical: rank every pose predicted to be seen with less than this probability after those above "
+        "it (where none is, the likeliest is chosen; 0: off)",
     )
     p.add_argument("--penalty-a", type=float, default=0.0, help="a of the arctan(b p_x) term of (3.33)")
     p.add_argument("--penalty-b", type=float, default=10.0, help="b of the arctan(b p_x) term of (3.33), 1/m")

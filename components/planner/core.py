@@ -231,7 +231,10 @@ class ACost:
                 cost = cost / np.maximum(self.success(q), 1e-6)
         if self.min_seen > 0 and seen is not None:
             # Below the floor: after every candidate above it, the less visible the later (so that where
-            # none reaches it the search still ends at the likeliest to be seen).
+            # none reaches it the search still ends at the likeliest to be seen; graded only roughly where the
+            # cost is divided by a tiny success). ``seen`` clips the occlusion correction at 1 before the
+            # product, as the cost does; the recorded prediction clips after it (a little higher where the
+            # correction exceeds 1).
             short = self.min_seen - seen
             cost = np.where(short > 0, cost + AVOID_PENALTY * (abs(self.trace_prior) + 1.0) * (1.0 + short), cost)
         if self.penalty_a:

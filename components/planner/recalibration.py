@@ -1,4 +1,4 @@
-"""The run's own correction of the detection model: Platt scaling learnt from every outcome.
+"""The run's own correction of the detection model: Platt scaling learnt from the run's outcomes.
 
 The detection model (common.detection) is calibrated on random configurations; the planner does not choose
 at random, and it chooses where the model is most optimistic, so among its chosen poses the model
@@ -31,6 +31,10 @@ class VisibilityCalibration:
     found: list[bool] = field(default_factory=list)
     params: tuple[float, float] = (0.0, 1.0)
 
+    def __post_init__(self) -> None:
+        if not self.prior_weight > 0:
+            raise ValueError(f"prior_weight must be > 0 (no attempts leave the map unidentified): {self.prior_weight}")
+
     def add(self, p: float, found: bool) -> None:
         """One attempt: the raw model's probability ``p`` for the chosen pose and the outcome."""
         if not 0.0 <= p <= 1.0:
@@ -42,12 +46,13 @@ class VisibilityCalibration:
     def _fit(self) -> tuple[float, float]:
         """The MAP ``(alpha, beta)``: damped Newton from the identity on the attempts the map can move.
 
-        A probability the model gives as 0 or 1 (a hard gate: outside the gaze range, in the face) stays
-        what it is under the map (:func:`common.detection.recalibrate`), so it says nothing about the map;
-        kept in, its clipped logit (-9.2) dominated the fit. The objective is convex; Newton's full step
-        is not safe on it (nearly separable outcomes overshoot to a huge ``beta``, where every probability
-        saturates and the Hessian vanishes, so it stayed there: measured beta 40-60 on Random's 50 attempts
-        where the MAP is about 1), hence the halving until the objective falls.
+        A probability the model gives as 0 (a hard gate: past the gaze range's taper, in the face) stays 0
+        under the map (:func:`common.detection.recalibrate`), so it says nothing about the map; kept in, its
+        clipped logit (-9.2) dominated the fit. One of 1 is left out alike (its clipped logit as extreme).
+        The objective is convex; Newton's full step is not safe on it (nearly separable outcomes overshoot
+        to a huge ``beta``, where every probability saturates and the Hessian vanishes, so it stayed there:
+        measured beta 40-60 on Random's 50 attempts where the MAP is about 1), hence the halving until the
+        objective falls.
         """
         p = np.array(self.predicted)
         movable = (p > LOGIT_EPS) & (p < 1.0 - LOGIT_EPS)
@@ -71,8 +76,10 @@ class VisibilityCalibration:
             t = 1.0
             while t > 1e-6 and objective(w - t * step) > f:
                 t *= 0.5
-            w, f_old = w - t * step, f
-            f = objective(w)
+            f_new = objective(w - t * step)
+            if f_new > f:  # no step lowers it: at the optimum to rounding
+                break
+            w, f_old, f = w - t * step, f, f_new
             if f_old - f < 1e-12:
                 break
         return float(w[0]), float(w[1])
