@@ -92,3 +92,30 @@ def test_cli_calibrate_prints_the_result(capsys: pytest.CaptureFixture[str], tmp
     assert "after:" in out and "position error" in out
     assert (tmp_path / "run.json").stat().st_size > 100
     assert np.isfinite(float(out.split("after:  position error ")[1].split()[0]))
+
+
+def test_compare_pairs_each_variant_with_the_baseline_by_repetition(tmp_path: Path) -> None:
+    from bodyschema import cli, compare
+    from bodyschema.experiment import write_csv
+
+    rng = np.random.default_rng(3)
+    rows = []
+    for rep in range(12):
+        base = rng.uniform(1.0, 2.0)
+        for method, factor in (("random", 1.0), ("al", 0.5), ("ccsal", 1.0)):
+            for k in (0, 1, 2):
+                noise = 0.0 if method != "ccsal" else rng.normal(0.0, 0.01)
+                err = base * factor + noise if k else 100.0
+                rows.append({"method": method, "param": "", "rep": rep, "iteration": k, "movement_deg": 0.0,
+                             "pos_err_mm": err, "ori_err_deg": err / 2})  # fmt: skip
+    write_csv(rows, tmp_path / "results.csv")
+    found = {(r.label, r.metric): r for r in compare.compare(rows, "random", [2])}
+    al = found[("al", "pos_err_mm")]
+    assert al.n == 12 and al.ratio == pytest.approx(0.5) and al.p < 0.01 and al.verdict == "better"
+    assert found[("ccsal", "ori_err_deg")].verdict == "n.s."  # equal to Random up to noise
+    text = compare.run(tmp_path, "random", [2])
+    assert "| al | 2 | 12 |" in text and "(n.s.)" in text
+    # Across folders: the same variant of the second against the first (itself here: ratio 1, no test).
+    same = compare.compare(rows, "random", [2], other=rows)
+    assert all(r.ratio == pytest.approx(1.0) and r.verdict == "n.s." for r in same)
+    assert cli.main(["compare", str(tmp_path), "--baseline", "nothing"]) == 2

@@ -1,4 +1,5 @@
-"""``report`` and ``export``: what a finished run says, and the calibrated model written out."""
+"""``report``, ``export`` and ``compare``: what a finished run says, the calibrated model written out, and
+an experiment's variants against a baseline over the same repetitions."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ from typing import Any
 
 from bodyschema.commands.common import (
     CliError,
+    csv_list,
 )
 
 
@@ -93,3 +95,22 @@ def register(sub: Any) -> None:
     exp_.add_argument("--online", action="store_true", help="export the online estimate instead of the refined")
     rpt.set_defaults(handler=cmd_report)
     exp_.set_defaults(handler=cmd_export)
+
+    cmp_ = sub.add_parser("compare", help="an experiment's variants against a baseline, paired by repetition")
+    cmp_.add_argument("results", type=Path, help="an experiment's --out folder (or its results.csv)")
+    cmp_.add_argument("--baseline", default="random", help="the variant label to compare against (default random)")
+    cmp_.add_argument(
+        "--against", type=Path, default=None, help="a second results folder: each of its variants against the same here"
+    )
+    cmp_.add_argument("--at", type=lambda s: csv_list(int, s), default=[20, 50], help="iterations (default 20,50)")
+    cmp_.set_defaults(handler=cmd_compare)
+
+
+def cmd_compare(args: argparse.Namespace) -> int:
+    from bodyschema import compare
+
+    try:
+        print(compare.run(args.results, args.baseline, args.at, args.against), end="")
+    except (OSError, ValueError, KeyError) as exc:
+        raise CliError(str(exc)) from None
+    return 0
