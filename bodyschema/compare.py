@@ -107,9 +107,9 @@ def format_table(result: Sequence[Paired], across: bool) -> str:
     lines = [head, "|---" * (3 + 4 * len(METRICS)) + "|"]
     keyed = {(r.label, r.iteration, r.metric): r for r in result}
     seen: list[tuple[str, int]] = []
-    for r in result:
-        if (r.label, r.iteration) not in seen:
-            seen.append((r.label, r.iteration))
+    for row in result:
+        if (row.label, row.iteration) not in seen:
+            seen.append((row.label, row.iteration))
     for label, k in seen:
         cells = [label, str(k)]
         n = ""
@@ -121,7 +121,7 @@ def format_table(result: Sequence[Paired], across: bool) -> str:
                 continue
             n = str(r.n)
             p = "n/a" if not np.isfinite(r.p) else f"{r.p:.2g}"
-            mark = "" if r.verdict in ("better",) else f" ({r.verdict})"
+            mark = "" if r.verdict == "better" else f" ({r.verdict})"
             parts += [f"{r.median:.3g}", f"{r.baseline_median:.3g}", f"{r.ratio:.2f}", p + mark]
         lines.append("| " + " | ".join([*cells, n, *parts]) + " |")
     return "\n".join(lines) + "\n"
