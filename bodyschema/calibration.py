@@ -9,6 +9,7 @@ sees the same robot, start and test set in the same repetition (common random nu
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from functools import lru_cache
 from typing import Any, Literal
@@ -230,6 +231,9 @@ class GeometricSensor:
         return self.sim.observe(q, run_start.noise_rng(self.config.seed, self.rep, k), seq=k), "", {}
 
 
+FrameSink = Callable[[int, Array, Any], None]  # (sample, joints, components.simulator.graphical.Frame)
+
+
 @lru_cache(maxsize=2)
 def _graphical_simulator(wear: Wear | None, eyes: str = "right") -> Any:
     """One scene per process, wear and eyes (SAPIEN's warm-up, ~5-10 s, is paid once a process; a scene for
@@ -247,13 +251,19 @@ class GraphicalSensor:
     """
 
     def __init__(
-        self, config: RunConfig, robot: robots.RobotDescription, wear: Wear | None, change: Change | None = None
+        self,
+        config: RunConfig,
+        robot: robots.RobotDescription,
+        wear: Wear | None,
+        change: Change | None = None,
+        frame_sink: FrameSink | None = None,
     ) -> None:
         from common.gaze import rest_eyes
         from components.vision.core import MarkerDetector
 
         # The robot's side (fixation, predictions) sees only its description; the renderer holds the truth.
         self.config, self.robot, self.change = config, robot, change
+        self.frame_sink = frame_sink  # gets every rendered frame (dataset-from-run)
         self.wear = wear
         self.sim = _graphical_simulator(wear, config.eyes)
         self.layout = self.sim.layout
@@ -298,6 +308,8 @@ class GraphicalSensor:
         t0 = time.perf_counter()
         fixation = fixation_point(self.robot, ekf.x, ekf.P, q)
         frame = self.sim.capture(q, fixation, rendered_arm(self.change, k, self.wear))
+        if self.frame_sink is not None:
+            self.frame_sink(k, q, frame)
         t1 = time.perf_counter()
         views = [(self.detector.detect(v.pixels, v.intrinsics), v.t_root_cam) for v in frame.views]
         est = estimate_hand_views(views, frame.intrinsics, self.layout, self.config.marker_noise, StereoNoise())
@@ -313,8 +325,10 @@ class GraphicalSensor:
         return Observation(t[:3, 3].copy(), t[:3, :3].copy(), cov, alternatives), "", timing
 
 
-def calibrate(config: RunConfig, planner: PlannerConfig, rep: int) -> CalibrationRun:
-    """The loop of Fig. 4.6 with the in-process cores."""
+def calibrate(
+    config: RunConfig, planner: PlannerConfig, rep: int, frame_sink: FrameSink | None = None
+) -> CalibrationRun:
+    """The loop of Fig. 4.6 with the in-process cores (graphical: ``frame_sink`` gets every frame)."""
     t_start = time.perf_counter()
     start = draw_start(config, rep)
     robot = start.robot  # what the planner and the estimator know
@@ -326,7 +340,7 @@ def calibrate(config: RunConfig, planner: PlannerConfig, rep: int) -> Calibratio
     change = run_change(config, rep)
     sensor: GeometricSensor | GraphicalSensor
     if config.setting == "graphical":
-        sensor = GraphicalSensor(config, robot, repetition_wear(config, rep), change)
+        sensor = GraphicalSensor(config, robot, repetition_wear(config, rep), change, frame_sink)
     else:
         sensor = GeometricSensor(config, truth, rep)
     use_occlusion = config.setting == "graphical" and config.occlusion

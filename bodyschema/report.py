@@ -54,6 +54,7 @@ class Truth:
     change: Change | None = None
     n_samples: int = 0
     notes: list[str] = field(default_factory=list)  # what the run file did not say, and what was assumed
+    known: bool = True  # False for recorded data (calibrate --dataset): no errors against a truth
 
 
 @dataclass
@@ -123,6 +124,9 @@ def run_truth(rec: RunRecord) -> Truth:
     truth = model
     label = f"nominal `{model.name}` model"
     setting = settings.get("setting")
+    if setting == "dataset":
+        where = settings.get("dataset", "?")
+        return Truth(model, model, f"not known (recorded data, `{where}`)", None, n, [], known=False)
     # Run files record the wear as {"seed", "mm", "deg"} (or null: unworn); older ones a bare wear seed.
     wear_data = settings.get("wear")
     if wear_data is None and settings.get("wear_seed") is not None:
@@ -271,6 +275,7 @@ def analyse(rec: RunRecord) -> Analysis:
             ("online", truth.end, result.x_online),
             ("refined", truth.end, result.x_refined),
         )
+        if truth.known
     }
     residuals = []
     for k, (s, ok, why) in enumerate(zip(rec.samples, rec.accepted, rec.reasons, strict=True), start=1):
@@ -466,13 +471,18 @@ def markdown(rec: RunRecord, a: Analysis) -> str:
         "",
         "## Error against the truth (mean over the test configurations)",
         "",
-        f"Truth: the arm at sample {n}: {truth.label}. The initial estimate is measured against the arm at sample 0"
-        + (", before the change." if truth.change is not None and truth.change.at <= n else "."),
-        *[f"Note: {note}." for note in truth.notes],
-        "",
-        "| estimate | position [mm] | orientation [deg] | against |",
-        "|---|---|---|---|",
     ]
+    if not truth.known:
+        lines += [f"Truth: {truth.label}. The held-out check below is this run's measure of accuracy."]
+    else:
+        lines += [
+            f"Truth: the arm at sample {n}: {truth.label}. The initial estimate is measured against the arm at "
+            "sample 0" + (", before the change." if truth.change is not None and truth.change.at <= n else "."),
+            *[f"Note: {note}." for note in truth.notes],
+            "",
+            "| estimate | position [mm] | orientation [deg] | against |",
+            "|---|---|---|---|",
+        ]
     for name, (p, o) in a.errors.items():
         lines.append(f"| {name} | {p:.3f} | {o:.3f} | the arm at sample {0 if name == 'initial' else n} |")
     r = a.refined
@@ -510,7 +520,8 @@ def markdown(rec: RunRecord, a: Analysis) -> str:
     for i, name in enumerate(labels):
         lines.append(
             f"| {name} | {tables[0][i]:.3f} | {tables[1][i]:.3f} | {tables[2][i]:.3f} | {std[i]:.3f} | "
-            f"{tables[3][i]:.3f} |" + (f" {tables[4][i]:.3f} |" if changed else "")
+            + (f"{tables[3][i]:.3f} |" if truth.known else "? |")
+            + (f" {tables[4][i]:.3f} |" if changed else "")
         )
     lines += ["", "## Samples (residuals at the refined estimate)", "", "| # | pos [mm] | rot [deg] | NIS | status |"]
     lines.append("|---|---|---|---|---|")
@@ -535,7 +546,7 @@ def plot(rec: RunRecord, a: Analysis, path: Path) -> None:
 
     fig, axes = plt.subplots(1, 2, figsize=(12, 4))
     change = None if a.truth is None else a.truth.change
-    if rec.rows:
+    if rec.rows and a.errors:
         it = [row["iteration"] for row in rec.rows]
         axes[0].plot(it, [row["pos_err_mm"] for row in rec.rows], label="position [mm]")
         axes[0].plot(it, [row["ori_err_deg"] for row in rec.rows], label="orientation [deg]")

@@ -163,6 +163,10 @@ def _gate(value: float | None) -> dict[str, Any]:
 def cmd_calibrate(args: argparse.Namespace) -> int:
     from bodyschema.calibration import calibrate
 
+    if args.dataset is not None:
+        from bodyschema.commands.datasets import cmd_calibrate_dataset
+
+        return cmd_calibrate_dataset(args)
     run, planner = _configs(args, args.method)
     t0 = time.perf_counter()
     result = calibrate(run, planner, rep=0)
@@ -176,43 +180,50 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     if run.change is not None:
         print(f"  the arm changed: {change_line(run.change)} (errors against the arm at each sample)")
     if args.out:
-        from common import runfile
-
-        settings = {
-            "run_id": f"calibrate-{run.seed}",
-            "robot": run.robot,
-            "seed": run.seed,
-            "rep": 0,
-            "method": planner.method,
-            "samples": run.samples,
-            "residual": run.ekf.residual,
-            "gate_probability": run.ekf.gate_probability,
-            "estimator": run.ekf.estimator,
-            "setting": run.setting,
-            "wear": None if (w := repetition_wear(run, 0)) is None else w.describe(),
-            "n_test": run.n_test,
-            "change": None if run.change is None else run.change.describe(),  # rep 0: the change as given
-        }
-        assert result.estimator is not None
-        record = runfile.RunRecord(
-            settings,
-            result.start.x0,
-            result.p0,
-            result.start.q0,
-            result.samples,
-            result.accepted,
-            result.reasons,
-            result.ekf.x,
-            result.ekf.P,
-            rows,
-            wall,
-            statuses=list(result.estimator.statuses),
-            changes=[c.to_json() for c in result.estimator.changes],
-        )
-        args.out.mkdir(parents=True, exist_ok=True)
-        write_text_atomic(args.out / "run.json", json.dumps(runfile.to_json(record)) + "\n")
+        write_run(args.out, run, planner, result, wall)
         print(f"  run written to {args.out / 'run.json'}")
     return 0
+
+
+def write_run(out: Path, run: RunConfig, planner: PlannerConfig, result: Any, wall: float) -> None:
+    """The run file of a harness calibration (``calibrate --out``): what `report` and `export` read."""
+    from common import runfile
+
+    rows = result.rows
+    # the settings the report needs to find the truth and the test set again
+    settings = {
+        "run_id": f"calibrate-{run.seed}",
+        "robot": run.robot,
+        "seed": run.seed,
+        "rep": 0,
+        "method": planner.method,
+        "samples": run.samples,
+        "residual": run.ekf.residual,
+        "gate_probability": run.ekf.gate_probability,
+        "estimator": run.ekf.estimator,
+        "setting": run.setting,
+        "wear": None if (w := repetition_wear(run, 0)) is None else w.describe(),
+        "n_test": run.n_test,
+        "change": None if run.change is None else run.change.describe(),  # rep 0: the change as given
+    }
+    assert result.estimator is not None
+    record = runfile.RunRecord(
+        settings,
+        result.start.x0,
+        result.p0,
+        result.start.q0,
+        result.samples,
+        result.accepted,
+        result.reasons,
+        result.ekf.x,
+        result.ekf.P,
+        rows,
+        wall,
+        statuses=list(result.estimator.statuses),
+        changes=[c.to_json() for c in result.estimator.changes],
+    )
+    out.mkdir(parents=True, exist_ok=True)
+    write_text_atomic(out / "run.json", json.dumps(runfile.to_json(record)) + "\n")
 
 
 def cmd_experiment(args: argparse.Namespace) -> int:
@@ -252,6 +263,9 @@ def register(sub: Any) -> None:
     cal.add_argument("--method", choices=METHOD_CHOICES, default="ucsal")
     _add_run_options(cal)
     cal.add_argument("--out", type=Path, default=None, help="write the run (run.json) into this folder")
+    from bodyschema.commands.datasets import add_dataset_options
+
+    add_dataset_options(cal)
     cal.set_defaults(handler=cmd_calibrate)
 
     exp = sub.add_parser("experiment", help="the Table 5.2 protocol over methods and parameter sweeps")

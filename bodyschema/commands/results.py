@@ -46,6 +46,22 @@ def with_up_truth(rec: Any, path: Path) -> Any:
     return dataclasses.replace(rec, settings={**rec.settings, **extra})
 
 
+def with_dataset_truth(rec: Any, path: Path) -> Any:
+    """A dataset's run measured against the simulator's truth that ``dataset-from-run`` wrote beside it (the
+    metrics' business: the calibration never read it)."""
+    import dataclasses
+    import json
+
+    try:
+        data = json.loads(path.read_text())
+        extra = {key: data[key] for key in ("setting", "wear", "change", "seed", "rep")}
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise CliError(f"{path}: not a dataset's truth.json ({exc})") from None
+    if str(data.get("robot")) != str(rec.settings.get("robot")):
+        raise CliError(f"{path}: the truth of robot {data.get('robot')!r}, the run is of {rec.settings.get('robot')!r}")
+    return dataclasses.replace(rec, settings={**rec.settings, **extra})
+
+
 def cmd_report(args: argparse.Namespace) -> int:
     from bodyschema.report import write_report
     from common.runfile import RunRecord
@@ -53,6 +69,8 @@ def cmd_report(args: argparse.Namespace) -> int:
     rec = _load_run(args.run)
     assert isinstance(rec, RunRecord)
     rec = with_up_truth(rec, args.run)
+    if args.truth is not None:
+        rec = with_dataset_truth(rec, args.truth)
     out = args.out or (args.run if args.run.is_dir() else args.run.parent)
     text, _ = write_report(rec, out)
     print(text)
@@ -88,6 +106,9 @@ def register(sub: Any) -> None:
     rpt = sub.add_parser("report", help="summary of a run: errors, residuals, parameters, identifiability")
     rpt.add_argument("run", type=Path, help="run folder or run.json (calibrate --out), or an estimator checkpoint")
     rpt.add_argument("--out", type=Path, default=None, help="where report.md and report.png go (default: beside)")
+    rpt.add_argument(
+        "--truth", type=Path, default=None, help="a simulated dataset's truth.json: measure the errors against it"
+    )
 
     exp_ = sub.add_parser("export", help="write the calibrated model: DH table, iKin block, URDF (checked)")
     exp_.add_argument("run", type=Path)

@@ -1,0 +1,112 @@
+"""Calibration from a recorded dataset (`calibrate --dataset DIR`): the vision, the online estimator and the
+batch MAP on images that were taken, not rendered here.
+
+The robot's nominal model is the starting estimate, with a prior of its factory tolerances (2 mm / 1 deg
+per DH parameter, ``--prior nominal``, the default) or the thesis's wide one around it (46 mm / 54 deg
+widths, ``--prior wide``). Each sample's views go through the same detector and hand estimate as the
+graphical setting's (OpenCV's ArUco, the joint PnP over every view's corners), then the online estimator in
+file order; a sample whose images show no usable marker is a miss. The result is a run file that `report`
+(with a held-out check in place of the truth) and `export` read like any other.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from bodyschema.dataset import Dataset
+from common import robots
+from common.noise import MarkerNoise
+from common.observation import Observation, Sample
+from common.priors import initial_covariance, nominal_covariance
+from common.runfile import RunRecord
+from components.estimator.core import EKFConfig
+from components.estimator.online import OnlineEstimator
+
+Array = NDArray[np.float64]
+PRIORS = ("nominal", "wide")
+
+
+@dataclass(frozen=True)
+class DatasetResult:
+    record: RunRecord
+    misses: int
+    wall_s: float
+
+
+def observe(ds: Dataset, views: list[Any], noise: MarkerNoise) -> Observation | str:
+    """One sample's observation from its images, or the reason there is none."""
+    from common.stereo import StereoNoise
+    from components.vision.core import MarkerDetector, estimate_hand_views
+
+    detector = MarkerDetector(ds.layout.length)
+    k = ds.camera.intrinsics
+    found = [(detector.detect(ds.image(v), k), v.t_root_cam) for v in views]
+    est = estimate_hand_views(found, k, ds.layout, noise, StereoNoise())
+    if isinstance(est, str):
+        return est
+    t = est.t_root_hand
+    alternatives = tuple((a[:3, 3].copy(), a[:3, :3].copy()) for a in est.alternatives)
+    return Observation(t[:3, 3].copy(), t[:3, :3].copy(), est.covariance, alternatives)
+
+
+def calibrate_dataset(
+    ds: Dataset, ekf: EKFConfig | None = None, prior: str = "nominal", noise: MarkerNoise | None = None
+) -> DatasetResult:
+    """The online estimate over the dataset's samples in order, recorded as a run file."""
+    ekf = ekf or EKFConfig()
+    noise = noise or MarkerNoise()
+    if prior not in PRIORS:
+        raise ValueError(f"prior must be one of {PRIORS}, not {prior!r}")
+    t0 = time.perf_counter()
+    model = robots.get_model(ds.robot)
+    robot = model.describe(model.x)  # what the robot knows: its nominal model
+    x0 = model.x.copy()
+    widths = robots.initial_error_widths(model.n_joints)
+    wide = initial_covariance(np.where(widths > 0, widths, 1e-6))
+    p0 = nominal_covariance(model.n_joints) if prior == "nominal" else wide
+    est = OnlineEstimator(robot, x0, p0, ekf)
+    misses = 0
+    samples = ds.samples()
+    for _sample, _t, q, views in samples:
+        obs = observe(ds, views, noise)
+        if isinstance(obs, str):
+            misses += 1
+            est.miss(Sample(q.copy(), Observation(np.zeros(3), np.eye(3), np.eye(6))), f"miss: {obs}")
+        else:
+            est.step(q, obs)
+    wall = time.perf_counter() - t0
+    settings = {
+        "run_id": f"dataset-{ds.root.name}",
+        "robot": ds.robot,
+        "setting": "dataset",
+        "dataset": str(ds.root),
+        "method": "recorded",
+        "samples": len(samples),
+        "seed": 0,
+        "rep": 0,
+        "prior": prior,
+        "residual": ekf.residual,
+        "gate_probability": ekf.gate_probability,
+        "estimator": ekf.estimator,
+    }
+    record = RunRecord(
+        settings,
+        x0,
+        p0,
+        samples[0][2].copy(),
+        list(est.samples),
+        list(est.accepted),
+        list(est.reasons),
+        est.x.copy(),
+        est.P.copy(),
+        [],
+        wall,
+        statuses=list(est.statuses),
+        changes=[c.to_json() for c in est.changes],
+    )
+    return DatasetResult(record, misses, wall)
