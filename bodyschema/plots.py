@@ -118,7 +118,7 @@ def plot_visibility(cal: dict[str, list[dict[str, float]]], path: Path, min_atte
         n = np.array([b["n"] for b in bins])
         many = n >= min_attempts
         ax.plot(p, o, color=color, lw=0.8, alpha=0.6)
-        ax.scatter(p[many], o[many], s=10 + 0.3 * n[many], color=color, label=label)
+        ax.scatter(p[many], o[many], s=np.minimum(12 + 0.1 * n[many], 120), color=color, label=label)
         ax.scatter(p[~many], o[~many], s=12, facecolors="none", edgecolors=color)
     ax.set_xlim(0, 1)
     ax.set_ylim(0, 1)
