@@ -38,9 +38,11 @@ METHODS: tuple[str, ...] = ("random", "al", "ucsal", "ccsal")
 
 # UCSAL's movement weight (deg^-2) where none is given: the thesis's 3e-7 in the geometric setting. In the
 # graphical one a sample is worth less against its movement (the vision's corner covariance is the PnP's
-# own), and 3e-7 stalled UCSAL after about 20 samples (0.41 mm at 20 and at 50, worse than Random); 3e-8
-# was chosen on development seeds (7600, docs/graphical/ucsal-gamma.md) and measured on the protocol's.
-DEFAULT_GAMMA = {"geometric": 3e-7, "graphical": 3e-8}
+# own), and 3e-7 stalled UCSAL after about 20 samples (0.41 mm at 20 and at 50, worse than Random). 3e-8,
+# chosen on development seeds (7600), still stalled on the protocol's after 20 (0.22 mm at 50 against
+# Random's 0.20); 1e-8, chosen on the same development seeds (0.18 against 0.21 mm at 50 for 14 % more
+# movement), is measured on the protocol's in docs/graphical/ucsal-gamma.md.
+DEFAULT_GAMMA = {"geometric": 3e-7, "graphical": 1e-8}
 
 
 def default_gamma(setting: str) -> float:
