@@ -319,3 +319,27 @@ def test_a_pose_predicted_below_the_visibility_floor_is_chosen_only_where_none_i
     )
     with pytest.raises(ValueError, match="min_seen"):
         PlannerConfig(min_seen=1.0)
+
+
+def test_ccsal_looks_beyond_its_box_when_nothing_in_it_is_likely_to_be_seen() -> None:
+    model = robots.thesis_model()
+    p0 = initial_covariance(robots.initial_error_widths(7))
+    weights = criterion_weights(model, p0, "scaled")
+    cost = ACost(model, model.x, p0, weights, _Visibility(), min_seen=0.5)  # seen 0.9 where the hand's x > 0
+    config = PlannerConfig(method="ccsal", max_evals=300, min_seen=0.5)
+    rng = np.random.default_rng(6)
+    hidden = None
+    for q in model.random_joints(rng, 400):  # a start whose whole box shows the hand at x <= 0 only
+        lo, hi = search_box(model, q, config)
+        box = model.denormalise(lo + rng.random((2000, 7)) * (hi - lo))
+        if np.all(model.fk(box, model.x)[:, 0, 3] <= 0):
+            hidden = q
+            break
+    assert hidden is not None
+    decision = plan(model, cost, hidden, config, rng)
+    assert model.fk(decision.q[None], model.x)[0, 0, 3] > 0  # left the box for a pose likely to be seen
+    # Where the box holds such a pose CCSAL stays in it.
+    inside = plan(model, cost, decision.q, config, rng)
+    lo, hi = search_box(model, decision.q, config)
+    u = model.normalise(inside.q)
+    assert np.all(u >= lo - 1e-9) and np.all(u <= hi + 1e-9)

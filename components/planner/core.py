@@ -213,6 +213,14 @@ class ACost:
             return (poses_n,)
         return poses_n, np.einsum("nij,jk,nlk->nil", jac_n, self.p_noise, jac_n, optimize=True)
 
+    def shortfall(self, q: Array) -> Array:
+        """How far below the visibility floor each candidate ``q`` (N, n) is predicted (0 where it is not,
+        or without a floor)."""
+        if self.min_seen <= 0:
+            return np.zeros(len(q))
+        _, _, seen = self._gain(q)
+        return np.zeros(len(q)) if seen is None else np.maximum(self.min_seen - seen, 0.0)
+
     def seen_probability(self, q: Array, noise: NoiseModel | None = None) -> Array:
         """The noise model's (or ``noise``'s) probability that the hand is seen at joints ``q`` (N, n) (1
         without one)."""
@@ -278,6 +286,19 @@ def plan(
     if config.method == "random":
         return Decision(model.random_joints(rng), float("nan"), 0)
     lo, hi = search_box(model, q_prev, config)
+    decision = _search(model, cost, q_prev, config, lo, hi)
+    if config.method == "ccsal" and cost.shortfall(decision.q[None])[0] > 0:
+        # Nothing in CCSAL's box is likely enough to be seen (a start where the hand is hidden, say: measured,
+        # one worn-arm run in 25 never saw it in 50 samples): look for the hand in the whole joint space, and
+        # take that pose if it is likelier to be seen. A robot that cannot see its hand learns nothing.
+        wide = _search(model, cost, q_prev, config, np.zeros(model.n_joints), np.ones(model.n_joints))
+        if cost.shortfall(wide.q[None])[0] < cost.shortfall(decision.q[None])[0]:
+            return Decision(wide.q, wide.objective, decision.evaluations + wide.evaluations)
+    return decision
+
+
+def _search(model: Chain, cost: ACost, q_prev: Array, config: PlannerConfig, lo: Array, hi: Array) -> Decision:
+    """DIRECT over the normalised box ``lo..hi`` of the method's objective."""
     span = hi - lo
     q_prev_deg = np.degrees(q_prev)
 
