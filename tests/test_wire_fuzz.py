@@ -110,12 +110,15 @@ def test_malformed_payloads_change_no_state(tmp_path) -> None:  # type: ignore[n
         # Valid targets that the arm must refuse: outside the joint limits, or a jump beyond one step.
         far = q0.copy()
         far[0] = -6.0
-        for q in (np.full(7, 3.0), np.full(7, -3.0), far):
-            session.put(keys.target, JointTarget("fz", 1, q, np.zeros(3), 1.0).encode())
+        for q in (np.full(7, 3.0), np.full(7, -3.0), far):  # blocking too (see below): they must arrive
+            target = JointTarget("fz", 1, q, np.zeros(3), 1.0).encode()
+            session.put(keys.target, target, congestion_control=zenoh.CongestionControl.BLOCK)
         # Then one valid target, after all of it on the same keys: the components take their inboxes in
         # order, so once its estimate is out, every payload before it has been judged. The arm moved once,
         # and the estimate is exactly that of a fresh estimator given the one observation that came of it.
-        session.put(keys.target, valid_target)
+        # Sent blocking: Zenoh drops puts on a congested link by default, and after the burst it was (1 CI
+        # run in ~10 here never got its estimate).
+        session.put(keys.target, valid_target, congestion_control=zenoh.CongestionControl.BLOCK)
         after, deadline = None, time.monotonic() + 30
         while time.monotonic() < deadline:
             after = query_one(session, keys.latest_estimate, 1.0)
