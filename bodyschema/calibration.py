@@ -317,12 +317,9 @@ class GraphicalSensor:
         if isinstance(est, str):
             cause = min((miss_cause(v, self.layout) for v in frame.views), key=CAUSES.index)
             return None, f"{est} (truth: {cause})", timing
-        cov = est.covariance
-        if self.config.noise_use == "naive-ekf":
-            cov = self.config.marker_noise.covariance(*NAIVE_REFERENCE)
-        t = est.t_root_hand
-        alternatives = tuple((a[:3, 3].copy(), a[:3, :3].copy()) for a in est.alternatives)
-        return Observation(t[:3, 3].copy(), t[:3, :3].copy(), cov, alternatives), "", timing
+        naive = self.config.noise_use == "naive-ekf"
+        cov = self.config.marker_noise.covariance(*NAIVE_REFERENCE) if naive else None
+        return est.observation(cov), "", timing
 
 
 def calibrate(

@@ -38,20 +38,15 @@ class DatasetResult:
     wall_s: float
 
 
-def observe(ds: Dataset, views: list[Any], noise: MarkerNoise) -> Observation | str:
-    """One sample's observation from its images, or the reason there is none."""
+def observe(ds: Dataset, views: list[Any], noise: MarkerNoise, detector: Any) -> Observation | str:
+    """One sample's observation from its images (``detector``: a vision MarkerDetector), or why there is none."""
     from common.stereo import StereoNoise
-    from components.vision.core import MarkerDetector, estimate_hand_views
+    from components.vision.core import estimate_hand_views
 
-    detector = MarkerDetector(ds.layout.length)
     k = ds.camera.intrinsics
     found = [(detector.detect(ds.image(v), k), v.t_root_cam) for v in views]
     est = estimate_hand_views(found, k, ds.layout, noise, StereoNoise())
-    if isinstance(est, str):
-        return est
-    t = est.t_root_hand
-    alternatives = tuple((a[:3, 3].copy(), a[:3, :3].copy()) for a in est.alternatives)
-    return Observation(t[:3, 3].copy(), t[:3, :3].copy(), est.covariance, alternatives)
+    return est if isinstance(est, str) else est.observation()
 
 
 def calibrate_dataset(
@@ -69,11 +64,14 @@ def calibrate_dataset(
     widths = robots.initial_error_widths(model.n_joints)
     wide = initial_covariance(np.where(widths > 0, widths, 1e-6))
     p0 = nominal_covariance(model.n_joints) if prior == "nominal" else wide
+    from components.vision.core import MarkerDetector
+
     est = OnlineEstimator(robot, x0, p0, ekf)
+    detector = MarkerDetector(ds.layout.length)
     misses = 0
     samples = ds.samples()
     for _sample, _t, q, views in samples:
-        obs = observe(ds, views, noise)
+        obs = observe(ds, views, noise, detector)
         if isinstance(obs, str):
             misses += 1
             est.miss(Sample(q.copy(), Observation(np.zeros(3), np.eye(3), np.eye(6))), f"miss: {obs}")

@@ -287,12 +287,13 @@ def plan(
         return Decision(model.random_joints(rng), float("nan"), 0)
     lo, hi = search_box(model, q_prev, config)
     decision = _search(model, cost, q_prev, config, lo, hi)
-    if config.method == "ccsal" and cost.shortfall(decision.q[None])[0] > 0:
+    short = cost.shortfall(decision.q[None])[0] if config.method == "ccsal" else 0.0
+    if short > 0:
         # Nothing in CCSAL's box is likely enough to be seen (a start where the hand is hidden, say: measured,
         # one worn-arm run in 25 never saw it in 50 samples): look for the hand in the whole joint space, and
         # take that pose if it is likelier to be seen. A robot that cannot see its hand learns nothing.
         wide = _search(model, cost, q_prev, config, np.zeros(model.n_joints), np.ones(model.n_joints))
-        if cost.shortfall(wide.q[None])[0] < cost.shortfall(decision.q[None])[0]:
+        if cost.shortfall(wide.q[None])[0] < short:
             return Decision(wide.q, wide.objective, decision.evaluations + wide.evaluations)
     return decision
 

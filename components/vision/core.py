@@ -22,6 +22,7 @@ from numpy.typing import NDArray
 
 from common.markers import DICTIONARY, MarkerLayout
 from common.noise import MarkerNoise, pose_covariance_diagonal, view_geometry
+from common.observation import Observation
 from common.rotations import rotation_angle, so3_exp, so3_log
 from common.stereo import StereoNoise, joint_pnp
 
@@ -54,6 +55,13 @@ class HandEstimate:
     markers: list[MarkerPose]
     alternatives: list[Array] = field(default_factory=list)  # other hand poses the image allows
     information: Array | None = None  # the joint PnP's J^T J (per unit pixel variance) when it made the estimate
+
+    def observation(self, covariance: Array | None = None) -> Observation:
+        """The estimator's observation of this estimate (with ``covariance`` in place of its own if given)."""
+        t = self.t_root_hand
+        alternatives = tuple((a[:3, 3].copy(), a[:3, :3].copy()) for a in self.alternatives)
+        cov = self.covariance if covariance is None else covariance
+        return Observation(t[:3, 3].copy(), t[:3, :3].copy(), cov, alternatives)
 
 
 # OpenCV's sub-pixel corners of a marker lie inside the true ones: on rendered frames by a median 0.23-0.29 px
