@@ -132,8 +132,8 @@ def write_camera(path: Path, camera: Camera) -> None:
 
 
 def write_layout(path: Path, layout: MarkerLayout) -> None:
-    markers = {str(mid): {"position": row_from_pose(t)[:3], "rotation": row_from_pose(t)[3:]}
-               for mid, t in layout.markers.items()}  # fmt: skip
+    rows = {str(mid): row_from_pose(t) for mid, t in layout.markers.items()}
+    markers = {mid: {"position": r[:3], "rotation": r[3:]} for mid, r in rows.items()}
     import yaml
 
     path.write_text(yaml.safe_dump({"length": float(layout.length), "markers": markers}, sort_keys=False))
