@@ -258,7 +258,7 @@ class GraphicalSensor:
         change: Change | None = None,
         frame_sink: FrameSink | None = None,
     ) -> None:
-        from common.gaze import rest_eyes
+        from common.gaze import planner_fixated_eyes, rest_eyes
         from components.vision.core import MarkerDetector
 
         # The robot's side (fixation, predictions) sees only its description; the renderer holds the truth.
@@ -281,6 +281,7 @@ class GraphicalSensor:
             left_eye=left_eye,
             stereo=StereoNoise() if left_eye is not None else None,
             marker_length=self.layout.length,
+            fixated=planner_fixated_eyes(config.eyes, self.sim.gaze.head) if detection is not None else None,
         )
         self.p_nominal = nominal_covariance(robot.n_joints)
         self.detection = detection

@@ -156,3 +156,109 @@ def rest_eyes(eyes: str, head: HeadKinematics | None = None) -> tuple[Array, Arr
     if eyes == "both":
         return neutral_eye_position("right", head), neutral_eye_position("left", head)
     return neutral_eye_position(eyes, head), None
+
+
+class FixatedEyes:
+    """Where the eyes will be once the gaze fixates each of many points: :meth:`GazeController.fixate`'s
+    neck solution (and :meth:`~GazeController.fixate_both`'s for both eyes) for ``(N, 3)`` points at once.
+
+    The planner predicts visibility for thousands of candidate poses per decision; one bounded
+    ``least_squares`` each (as the simulator solves its one gaze) would cost seconds. The head's pose is a
+    product of fixed transforms and the two neck rotations (roll held at zero, the torso at rest), read once
+    from the same URDF through Pinocchio, so a projected Gauss-Newton on (pitch, yaw) runs for all points in
+    numpy; it converges to the simulator's solution (a test holds it to 1e-6 m over the arm's reach).
+    Why it matters: turning to the hand moves the eyes by centimetres (the left eye's distance to the hand
+    5 cm nearer than from rest at the median of AL's stereo attempts), most near the face, where a marker
+    closer than 0.2 m is lost.
+    """
+
+    def __init__(self, eyes: str, head: HeadKinematics | None = None, iterations: int = 30) -> None:
+        import pinocchio as pin
+
+        check_eyes(eyes)
+        head = head or HeadKinematics()
+        self.eyes: tuple[str, ...] = ("right", "left") if eyes == "both" else (eyes,)
+        self.iterations = iterations
+        self.lower, self.upper = head.lower[[0, 2]].copy(), head.upper[[0, 2]].copy()
+        model, data = head.model, head.model.createData()
+        joints = [model.getJointId(n) for n in NECK_JOINTS]
+        q0 = pin.neutral(model)
+        pin.forwardKinematics(model, data, q0)
+        # T_root_head(pitch, yaw) = before @ R(a_pitch, pitch) @ between @ R(a_yaw, yaw) @ after (roll = 0).
+        self._before = np.asarray((data.oMi[model.parents[joints[0]]] * model.jointPlacements[joints[0]]).homogeneous)
+        self._between = np.asarray((model.jointPlacements[joints[1]] * model.jointPlacements[joints[2]]).homogeneous)
+        self._after = np.asarray(model.frames[head.frame_id].placement.homogeneous)
+        self._axes = [self._axis(model, j, q0) for j in (joints[0], joints[2])]
+
+    @staticmethod
+    def _axis(model: object, joint: int, q0: Array) -> Array:
+        """A revolute joint's axis in its own frame, read off a small turn (any Pinocchio revolute type)."""
+        import pinocchio as pin
+
+        m = model  # pinocchio.Model
+        data = m.createData()  # type: ignore[attr-defined]
+        q = q0.copy()
+        q[m.joints[joint].idx_q] = 0.1  # type: ignore[attr-defined]
+        pin.forwardKinematics(m, data, q)
+        rot = np.asarray(data.oMi[m.parents[joint]].rotation @ m.jointPlacements[joint].rotation).T  # type: ignore[attr-defined]
+        turn = pin.log3(rot @ data.oMi[joint].rotation)
+        return np.asarray(turn, dtype=float) / 0.1
+
+    def head_poses(self, neck: Array) -> Array:
+        """``(N, 4, 4)`` head poses for neck ``(N, 2)`` (pitch, yaw; rad)."""
+        out = self._before @ _rotations(self._axes[0], neck[:, 0]) @ self._between
+        return np.asarray(out @ _rotations(self._axes[1], neck[:, 1]) @ self._after)
+
+    def _residual(self, neck: Array, points: Array) -> Array:
+        t = self.head_poses(neck)
+        eye = np.einsum("nij,j->ni", t[:, :3, :3], EYE_IN_HEAD[self.eyes[0]]) + t[:, :3, 3]
+        to_point = points - eye
+        unit = to_point / np.maximum(np.linalg.norm(to_point, axis=1, keepdims=True), 1e-9)
+        return np.asarray(t[:, :3, :3] @ FORWARD_IN_HEAD - unit)
+
+    def necks(self, points: Array) -> Array:
+        """``(N, 2)`` neck (pitch, yaw) fixating each point with the first eye, from the neutral neck."""
+        points = np.asarray(points, dtype=float).reshape(-1, 3)
+        v = np.clip(np.zeros((len(points), 2)), self.lower, self.upper)
+        todo = np.arange(len(points))  # the points not converged yet (most take 4-6 steps)
+        h = 1e-6
+        for _ in range(self.iterations):
+            if len(todo) == 0:
+                break
+            vt, pt = v[todo], points[todo]
+            r = self._residual(vt, pt)
+            jac = np.stack([(self._residual(vt + h * np.eye(2)[i], pt) - r) / h for i in range(2)], axis=2)
+            jtj = np.einsum("nki,nkj->nij", jac, jac) + 1e-9 * np.eye(2)
+            grad = np.einsum("nki,nk->ni", jac, r)
+            # A coordinate at its bound that descent pushes outwards is held there and the step solved for the
+            # other alone (clipping the joint step instead stops short of the bounded minimum).
+            held = ((vt <= self.lower) & (grad > 0)) | ((vt >= self.upper) & (grad < 0))
+            free = (~held).astype(float)
+            jtj = jtj * free[:, :, None] * free[:, None, :] + np.eye(2) * (1.0 - free)[:, :, None]
+            step = -np.linalg.solve(jtj, (grad * free)[..., None])[..., 0]
+            new = np.clip(vt + step, self.lower, self.upper)
+            v[todo] = new
+            todo = todo[np.max(np.abs(new - vt), axis=1) >= 1e-9]
+        return v
+
+    def __call__(self, points: Array) -> Array:
+        """``(N, n_eyes, 3)``: each eye's centre (the order of ``eyes``) when the gaze fixates each point."""
+        t = self.head_poses(self.necks(points))
+        return np.stack([np.einsum("nij,j->ni", t[:, :3, :3], EYE_IN_HEAD[e]) + t[:, :3, 3] for e in self.eyes], 1)
+
+
+def _rotations(axis: Array, angles: Array) -> Array:
+    """``(N, 4, 4)`` homogeneous rotations by ``angles`` (rad) about the unit ``axis`` (Rodrigues)."""
+    k = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
+    s, c = np.sin(angles)[:, None, None], np.cos(angles)[:, None, None]
+    out = np.tile(np.eye(4), (len(angles), 1, 1))
+    out[:, :3, :3] = np.eye(3) + s * k + (1.0 - c) * (k @ k)
+    return out
+
+
+def planner_fixated_eyes(eyes: str, head: HeadKinematics | None = None) -> FixatedEyes | None:
+    """The fixated eyes an ``eyes`` setting's planner predicts its near gate from (``PredictedMarkerNoise.
+    fixated``): with both eyes, where the fixating head puts them; with one, None (the eye at rest, with which
+    its gates were measured and meet their calibration: docs/graphical/visibility.md)."""
+    check_eyes(eyes)
+    return FixatedEyes(eyes, head) if eyes == "both" else None

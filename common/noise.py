@@ -13,6 +13,7 @@ further its view angle from 45 deg (:class:`MarkerNoise`, thesis 4.4 and Fig. 4.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -289,6 +290,13 @@ class PredictedMarkerNoise:
     # mono (4.4); the hand is seen when any marker is found by any eye (the eyes fully dependent).
     left_eye: Array | None = None
     stereo: StereoNoise | None = None
+    # Where the eyes will be once the gaze fixates each hand pose (common.gaze.FixatedEyes: ``(N, 3)`` points
+    # to ``(N, n_eyes, 3)``), or None. With it the near gate (``closest`` to ``min_distance``) measures each
+    # marker's distance from there, not from the eye at rest: the head turns to the hand and brings the eyes
+    # up to 5-8 cm nearer (the left eye 5 cm at the median of AL's stereo attempts), so a hand predicted
+    # 0.21 m from the resting left eye is lost at 0.15. The table's inputs stay the resting eye's (it was
+    # fitted so).
+    fixated: Callable[[Array], Array] | None = None
     marker_length: float = 0.03
     intrinsics: tuple[float, float, float, float] = tuple(CameraSpec().intrinsics)
 
@@ -327,13 +335,15 @@ class PredictedMarkerNoise:
         pose_cov: Array | None = None,
         eye_position: Array | None = None,
         sampled: tuple[list[Array], list[Array]] | None = None,
+        moved: Array | None = None,
     ) -> list[tuple[Array, Array, Array]]:
         """Per marker: (probability it is found, r, phi at the pose itself) at the hand poses ``(N, 4, 4)``.
 
         Without a detection table: the hard thresholds (0 or 1). With one: the table's rate, averaged over
         the unscented sigma points of the hand pose when its covariance ``pose_cov`` ``(N, 6, 6)`` (position,
         root-frame rotation vector) is given: what the planner's uncertainty about where the hand will be
-        does to whether it will be seen.
+        does to whether it will be seen. ``moved`` ``(N, 3)``: where this eye will be at each pose (the near
+        gate's distance is measured from there; see ``fixated``).
         """
         at = self.eye if eye_position is None else eye_position
         eye = np.eye(4)
@@ -349,10 +359,12 @@ class PredictedMarkerNoise:
                     hit = (phik < self.max_view_angle_deg) & (rk >= self.min_distance)
                     p += np.where(hit, reachable, 0.0)
                 else:
-                    rk, phik, psik = view_direction(at, pts @ t_hand_marker)
+                    t_root_marker = pts @ t_hand_marker
+                    rk, phik, psik = view_direction(at, t_root_marker)
                     # The model, tapered past the gaze range and closer than min_distance (see the fields).
                     found = recalibrate(self.detection.probability(rk, phik, psik, index), self.recalibration)
-                    near = np.clip((rk - self.closest) / max(self.min_distance - self.closest, 1e-9), 0.0, 1.0)
+                    rn = rk if moved is None else np.linalg.norm(t_root_marker[:, :3, 3] - moved, axis=1)
+                    near = np.clip((rn - self.closest) / max(self.min_distance - self.closest, 1e-9), 0.0, 1.0)
                     p += reachable * near * found
             out.append((p / len(points), r, phi))
         return out
@@ -364,8 +376,16 @@ class PredictedMarkerNoise:
         model learns every miss as the thesis's does."""
         if self.constant:
             return np.ones(len(poses))
+        return self._seen_from(self._per_eye(poses, pose_cov), len(poses))
+
+    def _per_eye(self, poses: Array, pose_cov: Array | None) -> list[list[tuple[Array, Array, Array]]]:
+        """:meth:`_markers_seen` for each eye, the sigma points and the fixated eyes computed once."""
         sampled = self._sampled(poses, pose_cov)
-        return self._seen_from([self._markers_seen(poses, pose_cov, eye, sampled) for eye in self.eyes], len(poses))
+        moved = None if self.fixated is None or self.detection is None else self.fixated(poses[:, :3, 3])
+        return [
+            self._markers_seen(poses, pose_cov, eye, sampled, None if moved is None else moved[:, e])
+            for e, eye in enumerate(self.eyes)
+        ]
 
     def _seen_from(self, per_eye: list[list[tuple[Array, Array, Array]]], n: int) -> Array:
         """:meth:`seen_probability` of ``n`` poses from each eye's per-marker chances (:meth:`_markers_seen`)."""
@@ -382,8 +402,7 @@ class PredictedMarkerNoise:
         """``(self(poses, pose_cov), self.seen_probability(poses, pose_cov))`` with each marker's chance
         computed once (the sigma points' detection model is most of either's cost)."""
         if not self.constant and self._uses_corners:
-            sampled = self._sampled(poses, pose_cov)
-            per_eye = [self._markers_seen(poses, pose_cov, eye, sampled) for eye in self.eyes]
+            per_eye = self._per_eye(poses, pose_cov)
             return self._corners(poses, pose_cov, per_eye), self._seen_from(per_eye, len(poses))
         return self(poses, pose_cov), self.seen_probability(poses, pose_cov)
 
@@ -401,7 +420,7 @@ class PredictedMarkerNoise:
             # Each marker's full hand covariance from the eye at rest (its depth error along the line of
             # sight, the lever arm), fused by information weighted with its probability of being found.
             info = np.zeros((n, 6, 6))
-            for t_hand_marker, (p, _, _) in zip(self.markers, self._markers_seen(poses, pose_cov), strict=True):
+            for t_hand_marker, (p, _, _) in zip(self.markers, self._per_eye(poses, pose_cov)[0], strict=True):
                 cov = self.model.hand_covariance(self.eye, poses @ t_hand_marker, t_hand_marker)
                 info += p[:, None, None] * np.linalg.inv(cov)
             seen = np.trace(info, axis1=1, axis2=2) > 0
@@ -413,7 +432,7 @@ class PredictedMarkerNoise:
             var_p, var_r = self.model.variances(np.full(n, self.reference[0]), np.full(n, self.reference[1]))
         else:
             info_p, info_r = np.zeros(n), np.zeros(n)
-            for p, r, phi in self._markers_seen(poses, pose_cov):
+            for p, r, phi in self._per_eye(poses, pose_cov)[0]:
                 vp, vr = self.model.variances(r, phi)
                 info_p += p / vp
                 info_r += p / vr
@@ -434,8 +453,7 @@ class PredictedMarkerNoise:
         corner_px = (self.stereo or StereoNoise()).sigma_px
         cams = [look_at(e, poses[:, :3, 3]) for e in self.eyes]
         if per_eye is None:
-            sampled = self._sampled(poses, pose_cov)
-            per_eye = [self._markers_seen(poses, pose_cov, e, sampled) for e in self.eyes]
+            per_eye = self._per_eye(poses, pose_cov)
         seen = per_eye
         k = np.array(self.intrinsics)
         info = np.zeros((n, 6, 6))

@@ -108,7 +108,7 @@ class PlannerService:
             if not 0.0 < length <= 10.0:
                 raise ConfigError(f"occlusion_length must be in (0, 10], not {length}")
             # Imported here: the geometric setting needs neither Pinocchio's head nor OpenCV (~100 MiB).
-            from common.gaze import rest_eyes
+            from common.gaze import planner_fixated_eyes, rest_eyes
             from common.markers import icub_hand_layout
 
             layout = icub_hand_layout()
@@ -123,6 +123,7 @@ class PlannerService:
                 raise ConfigError(str(exc)) from None
             try:
                 eye, left_eye = rest_eyes(str(settings["eyes"]))
+                fixated = planner_fixated_eyes(str(settings["eyes"])) if detection is not None else None
             except ValueError as exc:
                 raise ConfigError(str(exc)) from None
             self.noise = PredictedMarkerNoise(
@@ -134,6 +135,7 @@ class PlannerService:
                 left_eye=left_eye,
                 stereo=StereoNoise() if left_eye is not None else None,
                 marker_length=layout.length,
+                fixated=fixated,
             )
             self.p_nominal = nominal_covariance(self.model.n_joints)
             self.outcomes = Outcomes(
