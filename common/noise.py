@@ -291,12 +291,16 @@ class PredictedMarkerNoise:
     left_eye: Array | None = None
     stereo: StereoNoise | None = None
     # Where the eyes will be once the gaze fixates each hand pose (common.gaze.FixatedEyes: ``(N, 3)`` points
-    # to ``(N, n_eyes, 3)``), or None. With it the near gate (``closest`` to ``min_distance``) measures each
-    # marker's distance from there, not from the eye at rest: the head turns to the hand and brings the eyes
-    # up to 5-8 cm nearer (the left eye 5 cm at the median of AL's stereo attempts), so a hand predicted
-    # 0.21 m from the resting left eye is lost at 0.15. The table's inputs stay the resting eye's (it was
+    # to ``(N, n_eyes, 3)``), or None. With it the near gate measures each marker's distance from there, not
+    # from the eye at rest: the head turns to the hand and brings the eyes nearer (on 100 Random stereo
+    # attempts, seed 7701, the distance from rest was 4.6 cm (right) and 7.4 cm (left) too long at the median,
+    # from the fixated eyes 0.2-0.3 cm: scripts/eye-distance.py). Measured from the real eye the found rate
+    # falls below 0.16 m (4000 eye views of AL and Random, seed 7700: 0.73 at 0.16-0.2 m, 0.68 at 0.14-0.16,
+    # 0.56 at 0.12-0.14, 0.38 at 0.10-0.12, against 0.77 at 0.2-0.25), so the taper is then ``fixated_near``:
+    # the table's chance from [1] on, none at [0]. The table's own inputs stay the resting eye's (it was
     # fitted so).
     fixated: Callable[[Array], Array] | None = None
+    fixated_near: tuple[float, float] = (0.07, 0.16)
     marker_length: float = 0.03
     intrinsics: tuple[float, float, float, float] = tuple(CameraSpec().intrinsics)
 
@@ -363,8 +367,11 @@ class PredictedMarkerNoise:
                     rk, phik, psik = view_direction(at, t_root_marker)
                     # The model, tapered past the gaze range and closer than min_distance (see the fields).
                     found = recalibrate(self.detection.probability(rk, phik, psik, index), self.recalibration)
-                    rn = rk if moved is None else np.linalg.norm(t_root_marker[:, :3, 3] - moved, axis=1)
-                    near = np.clip((rn - self.closest) / max(self.min_distance - self.closest, 1e-9), 0.0, 1.0)
+                    if moved is None:
+                        rn, (none, full) = rk, (self.closest, self.min_distance)
+                    else:
+                        rn, (none, full) = np.linalg.norm(t_root_marker[:, :3, 3] - moved, axis=1), self.fixated_near
+                    near = np.clip((rn - none) / max(full - none, 1e-9), 0.0, 1.0)
                     p += reachable * near * found
             out.append((p / len(points), r, phi))
         return out

@@ -53,8 +53,8 @@ def test_one_eye_fixates_by_itself_and_the_planner_moves_only_both_eyes(gaze: Ga
 
 
 def test_the_near_gate_measures_from_where_the_eye_will_be() -> None:
-    # A marker facing the eye 0.3 m away at rest; if fixating brings the eye to 0.15 m of it, the chance is the
-    # near gate's taper of the table's: (0.15 - closest) / (min_distance - closest) of it.
+    # A marker facing the eye 0.3 m away at rest; if fixating brings the eye to 0.1 m of it, the chance is the
+    # near gate's taper of the table's: (0.1 - none) / (full - none) of it (fixated_near = (none, full)).
     eye = np.zeros(3)
     poses = np.tile(np.eye(4), (3, 1, 1))
     poses[:, :3, 3] = [[-0.3, 0.0, 0.0], [-0.3, 0.02, 0.0], [-0.3, 0.0, 0.02]]
@@ -64,11 +64,13 @@ def test_the_near_gate_measures_from_where_the_eye_will_be() -> None:
     at_rest = PredictedMarkerNoise(MarkerNoise(), eye, markers, detection=det)
 
     def closer(points: np.ndarray) -> np.ndarray:
-        return np.asarray(points + np.array([0.15, 0.0, 0.0]))[:, None, :]
+        return np.asarray(points + np.array([0.1, 0.0, 0.0]))[:, None, :]
 
     moved = PredictedMarkerNoise(MarkerNoise(), eye, markers, detection=det, fixated=closer)
     p_rest, p_moved = at_rest.seen_probability(poses), moved.seen_probability(poses)
-    taper = (0.15 - at_rest.closest) / (at_rest.min_distance - at_rest.closest)
+    none, full = moved.fixated_near
+    taper = (0.1 - none) / (full - none)
+    assert 0.1 < taper < 0.9
     assert np.all(p_rest > 0.3)
     np.testing.assert_allclose(p_moved, taper * p_rest, rtol=1e-9)
     # The covariance follows the same chances (less information where the marker is less likely found).
