@@ -11,11 +11,9 @@ from __future__ import annotations
 
 import csv
 import json
-import multiprocessing as mp
-import os
 import sys
 import time
-from collections.abc import Iterable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -23,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from bodyschema import visibility
-from bodyschema.calibration import RunConfig, describe, run_calibration, run_change
+from bodyschema.calibration import RunConfig, describe, run_change
 from common.runtime import write_text_atomic
 from components.planner.core import PlannerConfig
 
@@ -56,6 +54,8 @@ CSV_COLUMNS = (
     "miss_cause",
 )
 TEXT_COLUMNS = ("method", "param", "miss_cause")
+# How long things took: the only columns that differ between two runs of the same experiment.
+TIMING_COLUMNS = ("plan_ms", "update_ms", "iteration_ms", "render_ms", "detect_ms")
 
 
 @dataclass(frozen=True)
@@ -109,13 +109,6 @@ def make_variants(
     return list(unique.values())
 
 
-def _run_task(task: tuple[RunConfig, Variant, int, bool]) -> tuple[Variant, int, list[dict[str, Any]]]:
-    config, variant, rep, refine = task
-    if variant.noise_use != config.noise_use:
-        config = replace(config, noise_use=variant.noise_use)  # type: ignore[arg-type]
-    return variant, rep, run_calibration(config, variant.planner, rep, refine_at_end=refine)
-
-
 class Progress:
     """A one-line progress bar on stderr (silent when stderr is not a terminal, except at the end)."""
 
@@ -148,25 +141,20 @@ def run_experiment(
     workers: int | None = None,
     progress: bool = True,
     refine: bool = False,
+    executor: str = "local",
+    address: str | None = None,
 ) -> list[dict[str, Any]]:
-    """Run every variant for ``repetitions`` repetitions; returns the CSV rows, sorted."""
+    """Run every variant for ``repetitions`` repetitions on ``executor`` (bodyschema.executors); returns the
+    CSV rows, sorted (so the same whichever executor ran them and in whichever order they completed)."""
+    from bodyschema import executors
+
     tasks = [(config, v, rep, refine) for rep in range(repetitions) for v in variants]
-    workers = max(1, min(workers or os.cpu_count() or 1, len(tasks)))
     bar = Progress(len(tasks), progress)
     rows: list[dict[str, Any]] = []
-
-    def collect(results: Iterable[tuple[Variant, int, list[dict[str, Any]]]]) -> None:
-        for variant, rep, run_rows in results:
-            for r in run_rows:
-                rows.append({"method": variant.method, "param": variant.param, "rep": rep, **r})
-            bar.step()
-
-    if workers == 1:
-        collect(map(_run_task, tasks))
-    else:
-        # fork keeps start-up cheap; the cores hold no threads or open sessions at this point.
-        with mp.get_context("fork").Pool(workers) as pool:
-            collect(pool.imap_unordered(_run_task, tasks, chunksize=1))
+    for variant, rep, run_rows in executors.results(executor, tasks, workers, address):
+        for r in run_rows:
+            rows.append({"method": variant.method, "param": variant.param, "rep": rep, **r})
+        bar.step()
     rows.sort(key=lambda r: (r["method"], r["param"], r["rep"], r["iteration"]))
     return rows
 

@@ -166,10 +166,12 @@ class FixatedEyes:
     ``least_squares`` each (as the simulator solves its one gaze) would cost seconds. The head's pose is a
     product of fixed transforms and the two neck rotations (roll held at zero, the torso at rest), read once
     from the same URDF through Pinocchio, so a projected Gauss-Newton on (pitch, yaw) runs for all points in
-    numpy; it converges to the simulator's solution (a test holds it to 1e-6 m over the arm's reach).
-    Why it matters: turning to the hand moves the eyes by centimetres (the left eye's distance to the hand
-    5 cm nearer than from rest at the median of AL's stereo attempts), most near the face, where a marker
-    closer than 0.2 m is lost.
+    numpy; it converges to the simulator's solution (a test holds the eyes to 1e-5 m where the neck is inside
+    its limits; with the neck at a limit, the hand beyond the gaze's reach, convergence is slow and the two
+    may differ by centimetres, where the gaze-range taper predicts the hand unseen anyway).
+    Why it matters: turning to the hand moves the eyes by centimetres (the distance to the hand 4.5 cm
+    (right eye) and 7.1 cm (left) shorter than from rest at the median of 500 Random stereo attempts:
+    scripts/eye-distance.py), which decides whether a marker near the face is found.
     """
 
     def __init__(self, eyes: str, head: HeadKinematics | None = None, iterations: int = 30) -> None:
@@ -220,7 +222,7 @@ class FixatedEyes:
         """``(N, 2)`` neck (pitch, yaw) fixating each point with the first eye, from the neutral neck."""
         points = np.asarray(points, dtype=float).reshape(-1, 3)
         v = np.clip(np.zeros((len(points), 2)), self.lower, self.upper)
-        todo = np.arange(len(points))  # the points not converged yet (most take 4-6 steps)
+        todo = np.arange(len(points))  # the points not converged yet (a hand within reach takes a few steps)
         h = 1e-6
         for _ in range(self.iterations):
             if len(todo) == 0:

@@ -245,7 +245,8 @@ class PredictedMarkerNoise:
     """(4.4) predicted for hand poses the camera has not seen yet (the planner's R, Section 5.3.3).
 
     Each marker's distance and view angle are taken from a fixed viewpoint (the eye with the neck at rest:
-    the gaze moves the eye by a few centimetres, which the prediction ignores); markers facing away from
+    the gaze moves the eye by centimetres, which the prediction ignores but in the near gate of ``fixated``,
+    both eyes' setting); markers facing away from
     it or seen too obliquely to be found (view angle >= ``max_view_angle_deg``) contribute nothing, the
     others fuse by inverse variance as the vision does.
     (4.4) is least at r = 0, but a marker closer than ``min_distance`` to the eye overflows the image (the
@@ -253,7 +254,7 @@ class PredictedMarkerNoise:
     A hand outside the gaze range (neck + eye: azimuth within ``max_azimuth_deg`` of straight ahead,
     elevation within ``elevation_deg``; root x points backwards, z up) cannot be fixated and is unseen too.
     (So the thesis's geometry, ``detection`` None. With the detection model both edges taper instead: see
-    ``beyond_range_deg`` and ``closest``.)
+    ``beyond_range_deg`` and ``closest``, or ``fixated_near`` with ``fixated``.)
     A pose with no marker facing the eye would give no sample at all: its variance is ``unseen`` (1 m^2),
     i.e. no information; the occlusion model covers the misses geometry cannot predict. ``constant``
     replaces the model by its value at ``reference``: the Naive AL of Table 5.3.
@@ -292,9 +293,10 @@ class PredictedMarkerNoise:
     stereo: StereoNoise | None = None
     # Where the eyes will be once the gaze fixates each hand pose (common.gaze.FixatedEyes: ``(N, 3)`` points
     # to ``(N, n_eyes, 3)``), or None. With it the near gate measures each marker's distance from there, not
-    # from the eye at rest: the head turns to the hand and brings the eyes nearer (on 100 Random stereo
-    # attempts, seed 7701, the distance from rest was 4.6 cm (right) and 7.4 cm (left) too long at the median,
-    # from the fixated eyes 0.2-0.3 cm: scripts/eye-distance.py). Measured from the real eye the found rate
+    # from the eye at rest: the head turns to the hand and brings the eyes nearer (on 500 Random stereo
+    # attempts, seed 7700, the distance from rest was 4.5 cm (right) and 7.1 cm (left) too long at the
+    # median, 7.5 / 9.1 cm at the 90th percentile; from the fixated eyes under 1 mm, 0.5 cm at the 90th:
+    # scripts/eye-distance.py). Measured from the real eye the found rate
     # falls below 0.16 m (4000 eye views of AL and Random, seed 7700: 0.73 at 0.16-0.2 m, 0.68 at 0.14-0.16,
     # 0.56 at 0.12-0.14, 0.38 at 0.10-0.12, against 0.77 at 0.2-0.25), so the taper is then ``fixated_near``:
     # the table's chance from [1] on, none at [0]. The table's own inputs stay the resting eye's (it was

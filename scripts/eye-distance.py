@@ -4,10 +4,11 @@
 
 Calibrations on the rendered worn arm; at every attempt, the distance from each eye to the palm marker as
 the planner predicts it (the hand where its prediction state puts it) from the eye at rest and from where
-:class:`common.gaze.FixatedEyes` says the eye will be once the head fixates the hand, against the distance
-in the rendered frame (the real eye, the true hand). Prints the error's median and 90th percentile per eye,
-and the misses' causes per eye (judged from the truth). The near gate of the visibility prediction
-(``PredictedMarkerNoise.closest`` to ``min_distance``) is only as good as this distance.
+:class:`common.gaze.FixatedEyes` says the eye will be once the head fixates the hand frame (as the planner
+and the simulator do), against the distance in the rendered frame (the real eye, the true hand). Prints the
+error's median and 90th percentile per eye, and the misses' causes per eye (judged from the truth). The
+near gate of the visibility prediction (``PredictedMarkerNoise.fixated_near`` with both eyes, ``closest``
+to ``min_distance`` with one) is only as good as this distance.
 """
 
 from __future__ import annotations
@@ -47,12 +48,13 @@ def probe(method: str, reps: int, seed: int, eyes: str) -> list[dict[str, Any]]:
         finally:
             self.sim.capture = capture
         mid, t_hm = next(iter(self.layout.markers.items()))
-        predicted = (state["pose"] @ t_hm)[:3, 3]
+        predicted = (state["pose"] @ t_hm)[:3, 3]  # the marker; the gaze fixates the hand frame's origin
         views = frames[-1].views
         true = [(v.t_root_hand_true @ t_hm)[:3, 3] - v.t_root_cam[:3, 3] for v in views]
         log.append(
             {
                 "predicted": predicted,
+                "fixation": state["pose"][:3, 3].copy(),
                 "true": [float(np.linalg.norm(d)) for d in true],
                 "causes": [marker_cause(v, t_hm, self.layout.length, v.marker_pixels.get(mid)) for v in views],
                 "seen": obs is not None,
@@ -79,7 +81,7 @@ def main() -> int:
     names = ("right", "left") if args.eyes == "both" else (args.eyes,)
     rest = [e for e in rest_eyes(args.eyes) if e is not None]
     predicted = np.array([a["predicted"] for a in log])
-    fixated = FixatedEyes(args.eyes)(predicted)
+    fixated = FixatedEyes(args.eyes)(np.array([a["fixation"] for a in log]))
     true = np.array([a["true"] for a in log])
     print(f"{len(log)} attempts ({args.method}, seed {args.seed}, {args.reps} runs x 50, eyes {args.eyes})\n")
     print("| eye | predicted from | median error, m | 90th percentile, m | median bias, m |\n|---|---|---|---|---|")

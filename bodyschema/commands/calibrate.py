@@ -250,7 +250,14 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     )
     print(f"bodyschema experiment: {len(variants)} variants x {args.reps} repetitions -> {args.out}", file=sys.stderr)
     t0 = time.perf_counter()
-    rows = run_experiment(run, variants, args.reps, args.workers, refine=args.refine)
+    from bodyschema.executors import ExecutorError
+
+    try:
+        rows = run_experiment(
+            run, variants, args.reps, args.workers, refine=args.refine, executor=args.executor, address=args.address
+        )
+    except ExecutorError as exc:
+        raise CliError(str(exc)) from None
     wall = time.perf_counter() - t0
     summary = save_results(rows, args.out, run, variants, plots=not args.no_plots)
     print(format_summary(summary))
@@ -274,7 +281,13 @@ def register(sub: Any) -> None:
     exp.add_argument("--gammas", type=lambda s: csv_list(float, s), default=[], help="UCSAL gamma sweep")
     exp.add_argument("--deltas", type=lambda s: csv_list(float, s), default=[], help="CCSAL delta sweep")
     exp.add_argument("--evals-sweep", type=lambda s: csv_list(int, s), default=[], help="AL budget sweep")
-    exp.add_argument("--workers", type=int, default=None, help="parallel processes (default: all cores)")
+    exp.add_argument(
+        "--workers", type=int, default=None, help="processes, or Ray actors (default: the cores, or the cluster's)"
+    )
+    exp.add_argument(
+        "--executor", choices=("local", "ray"), default="local", help="where the runs execute (ray: a Ray cluster)"
+    )
+    exp.add_argument("--address", default=None, help="--executor ray: the cluster to join (default: start one here)")
     exp.add_argument("--out", type=Path, default=Path("results/experiment"))
     exp.add_argument("--no-plots", action="store_true")
     exp.add_argument("--refine", action="store_true", help="also report the batch-refined error of each run")
