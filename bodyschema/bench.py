@@ -298,39 +298,56 @@ def protocol_figure() -> Figure:
     return Figure("full geometric protocol: R, AL, UCSAL, CCSAL x 50 reps x 50 samples", wall / 60, "min", "<= 10")
 
 
-def render_figures(frames: int) -> list[Figure]:
-    """Render + detect per sample in the graphical setting, after the renderer's one-time warm-up."""
-    import importlib.util
-
-    if importlib.util.find_spec("sapien") is None:
-        note = "SAPIEN not installed (scripts/setup-graphical.sh)"
-        return [Figure("graphical: render + detect per sample", float("nan"), "ms", "<= 100", None, note)]
-    from components.simulator.graphical import GraphicalSimulator
+def _render_timing(renderer: str, frames: int) -> tuple[float, float, float, float]:
+    """Median render + detect and render alone per frame (ms), the warm-up (s) and the detection rate, on
+    the same ``frames`` random configurations whatever the renderer."""
+    from components.simulator.graphical import GraphicalConfig, GraphicalSimulator
     from components.vision.core import MarkerDetector
 
     t0 = time.perf_counter()
-    sim = GraphicalSimulator()
+    sim = GraphicalSimulator(GraphicalConfig(shader=renderer))
     truth = get_model("urdf")
     rng = np.random.default_rng(7)
     q = truth.random_joints(rng)
     sim.capture(q, truth.fk(q[None], truth.x)[0, :3, 3])
     warm = time.perf_counter() - t0
     detector = MarkerDetector(sim.layout.length)
-    render, total = [], []
+    render, total, found = [], [], 0
     for _ in range(frames):
         q = truth.random_joints(rng)
         t1 = time.perf_counter()
         frame = sim.capture(q, truth.fk(q[None], truth.x)[0, :3, 3])
         t2 = time.perf_counter()
-        detector.detect(frame.pixels, frame.intrinsics)
+        found += bool(detector.detect(frame.pixels, frame.intrinsics))
         t3 = time.perf_counter()
         render.append((t2 - t1) * 1e3)
         total.append((t3 - t1) * 1e3)
-    note = f"640x480, CPU (lavapipe), {frames} frames; render alone {np.median(render):.1f} ms"
-    return [
-        Figure("graphical: render + detect per sample (median)", float(np.median(total)), "ms", "<= 100", None, note),
-        Figure("graphical: renderer warm-up, once per process", warm, "s", "paid once", None, "first frame included"),
-    ]
+    return float(np.median(total)), float(np.median(render)), warm, found / frames
+
+
+def render_figures(frames: int) -> list[Figure]:
+    """Render + detect per sample in the graphical setting, after the renderer's one-time warm-up: SAPIEN's
+    default pipeline and the lit one (components.simulator.scene), on the same frames in this run."""
+    import importlib.util
+
+    if importlib.util.find_spec("sapien") is None:
+        note = "SAPIEN not installed (scripts/setup-graphical.sh)"
+        return [Figure("graphical: render + detect per sample", float("nan"), "ms", "<= 100", None, note)]
+    out = []
+    base_total, base_render, warm, base_found = _render_timing("default", frames)
+    note = f"640x480, CPU (lavapipe), {frames} frames; render alone {base_render:.1f} ms; found {base_found:.0%}"
+    out.append(Figure("graphical: render + detect per sample (median)", base_total, "ms", "<= 100", None, note))
+    out.append(
+        Figure("graphical: renderer warm-up, once per process", warm, "s", "paid once", None, "first frame included")
+    )
+    total, render, _, found = _render_timing("lit", frames)
+    note = f"the same frames; render alone {render:.1f} ms; found {found:.0%}"
+    out.append(
+        Figure(
+            "graphical, --renderer lit: render + detect per sample", total, "ms", ">= 2x (issue 16)", base_total, note
+        )
+    )
+    return out
 
 
 def run_bench(full: bool, out: Path) -> list[Figure]:

@@ -81,6 +81,7 @@ class RunConfig:
     wear: bool = True
     wear_seed: int | None = None
     eyes: str = "right"  # graphical: right, left (mono, the thesis's) or both (stereo: the joint PnP)
+    renderer: str = "default"  # graphical: SAPIEN's default pipeline or "lit" (components.simulator.scene)
     wear_mm: float = 2.0
     wear_deg: float = 1.0
     # The true arm changes from sample ``change.at`` on (common.changes); repetition ``rep`` of an experiment
@@ -96,6 +97,10 @@ class RunConfig:
         if self.noise_use not in NOISE_USES:
             raise ValueError(f"noise_use must be one of {NOISE_USES}, not {self.noise_use!r}")
         check_eyes(self.eyes)
+        if self.renderer not in ("default", "lit"):
+            raise ValueError(f"renderer must be 'default' or 'lit', not {self.renderer[:40]!r}")
+        if self.renderer != "default" and self.setting != "graphical":
+            raise ValueError("a renderer other than the default needs the graphical setting")
         if self.eyes != "right" and self.setting != "graphical":
             raise ValueError("eyes other than the right one need the graphical setting")
         if self.visibility not in ("detection", "geometry"):
@@ -235,12 +240,12 @@ FrameSink = Callable[[int, Array, Any], None]  # (sample, joints, components.sim
 
 
 @lru_cache(maxsize=2)
-def _graphical_simulator(wear: Wear | None, eyes: str = "right") -> Any:
+def _graphical_simulator(wear: Wear | None, eyes: str = "right", renderer: str = "default") -> Any:
     """One scene per process, wear and eyes (SAPIEN's warm-up, ~5-10 s, is paid once a process; a scene for
     another wear ~0.1 s, so each repetition's arm gets its own)."""
     from components.simulator.graphical import GraphicalConfig, GraphicalSimulator
 
-    return GraphicalSimulator(GraphicalConfig(eye=eyes, wear=wear))
+    return GraphicalSimulator(GraphicalConfig(eye=eyes, wear=wear, shader=renderer))
 
 
 class GraphicalSensor:
@@ -265,7 +270,7 @@ class GraphicalSensor:
         self.config, self.robot, self.change = config, robot, change
         self.frame_sink = frame_sink  # gets every rendered frame (dataset-from-run)
         self.wear = wear
-        self.sim = _graphical_simulator(wear, config.eyes)
+        self.sim = _graphical_simulator(wear, config.eyes, config.renderer)
         self.layout = self.sim.layout
         self.detector = MarkerDetector(self.layout.length)
         self.eye, left_eye = rest_eyes(config.eyes, self.sim.gaze.head)

@@ -35,13 +35,13 @@ def _nis(t: Any, hand: Any, cov: Any) -> float:
     return float(err @ np.linalg.solve(cov, err))
 
 
-def measure(frames: int, seed: int = 0) -> dict[str, Any]:
+def measure(frames: int, seed: int = 0, renderer: str = "default") -> dict[str, Any]:
     """Render ``frames`` random configurations and collect per-frame and per-marker records."""
-    from components.simulator.graphical import GraphicalSimulator
+    from components.simulator.graphical import GraphicalConfig, GraphicalSimulator
     from components.vision.core import MarkerDetector, estimate_hand, estimate_hand_views
 
     t0 = time.perf_counter()
-    sim = GraphicalSimulator()
+    sim = GraphicalSimulator(GraphicalConfig(shader=renderer))
     truth = robots.get_model("urdf")
     detector = MarkerDetector(sim.layout.length)
     rng = np.random.default_rng([seed, 91])
@@ -132,7 +132,14 @@ def measure(frames: int, seed: int = 0) -> dict[str, Any]:
         per_frame.append(rec)
         if (i + 1) % 100 == 0:
             print(f"  {i + 1}/{frames} frames", flush=True)
-    return {"frames": per_frame, "markers": per_marker, "warm_up_s": warm_up_s, "example": example, "sim": sim}
+    return {
+        "frames": per_frame,
+        "markers": per_marker,
+        "warm_up_s": warm_up_s,
+        "example": example,
+        "sim": sim,
+        "renderer": renderer,
+    }
 
 
 def fit(markers: list[dict[str, Any]]) -> dict[str, Any]:
@@ -184,6 +191,7 @@ def summarise(data: dict[str, Any]) -> dict[str, Any]:
     good = [f for f in fused if f["rot_err_deg"] <= GROSS_DEG]
     out: dict[str, Any] = {
         "frames": len(frames),
+        "renderer": data.get("renderer", "default"),
         "warm_up_s": data["warm_up_s"],
         "render_ms_median": _pct([f["render_ms"] for f in frames], 50),
         "detect_ms_median": _pct([f["detect_ms"] for f in frames], 50),
@@ -237,7 +245,7 @@ def _bin(label: str, sel: list[dict[str, Any]], det: list[dict[str, Any]]) -> di
 def format_summary(s: dict[str, Any]) -> str:
     f = s["fit"]
     lines = [
-        f"frames {s['frames']}, detection rate {s['detection_rate']:.1%}, "
+        f"frames {s['frames']} (renderer {s.get('renderer', 'default')}), detection rate {s['detection_rate']:.1%}, "
         f"gross flips {s['gross_rate']:.1%} of detections ({s['gross_rate_best_of_alternatives']:.1%} when the "
         f"better of a pose and its IPPE alternative is kept; {s['ambiguous_rate']:.0%} of detections carry one)",
         f"position error median {s['pos_err_mm']['median']:.2f} mm, p95 {s['pos_err_mm']['p95']:.2f} mm "
@@ -315,8 +323,10 @@ def plot(data: dict[str, Any], fitted: dict[str, Any], out: Path) -> None:
     plt.close(fig)
 
 
-def run(frames: int, out: Path, seed: int = 0, picture: Path | None = None) -> dict[str, Any]:
-    data = measure(frames, seed)
+def run(
+    frames: int, out: Path, seed: int = 0, picture: Path | None = None, renderer: str = "default"
+) -> dict[str, Any]:
+    data = measure(frames, seed, renderer)
     summary = summarise(data)
     out.mkdir(parents=True, exist_ok=True)
     write_text_atomic(out / "vision_accuracy.json", json.dumps(summary, indent=2) + "\n")

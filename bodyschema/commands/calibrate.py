@@ -131,6 +131,7 @@ def _configs(args: argparse.Namespace, method: str) -> tuple[RunConfig, PlannerC
             wear_mm=args.wear_mm,
             wear_deg=args.wear_deg,
             eyes=args.eyes,
+            renderer=args.renderer,
             noise_use=args.noise_use,
             samples=args.samples,
             seed=args.seed,

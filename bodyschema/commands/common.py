@@ -50,6 +50,12 @@ def add_wear_arguments(p: argparse.ArgumentParser) -> None:
         default="right",
         help="graphical: which eyes see the hand (right: the thesis's mono; both: stereo, the joint PnP)",
     )
+    p.add_argument(
+        "--renderer",
+        choices=("default", "lit"),
+        default="default",
+        help="graphical: SAPIEN's default pipeline, or lit (one forward pass: faster, the same detection)",
+    )
 
 
 def add_auth_arguments(p: argparse.ArgumentParser) -> None:

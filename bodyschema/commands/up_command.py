@@ -57,6 +57,8 @@ def cmd_up(args: argparse.Namespace) -> int:
         if setting != "graphical":
             raise CliError("--eyes needs the graphical setting")
         overrides["BODYSCHEMA_EYES"] = args.eyes  # the simulator renders them, the vision fuses, the planner predicts
+    if args.renderer != "default" and setting != "graphical":
+        raise CliError("--renderer needs the graphical setting")
     try:
         change = change_from_args(args)
     except ValueError as exc:
@@ -73,6 +75,8 @@ def cmd_up(args: argparse.Namespace) -> int:
     )
     if args.wear_seed is not None:
         sim_env["BODYSCHEMA_WEAR_SEED"] = str(args.wear_seed)
+    if args.renderer != "default":
+        sim_env["BODYSCHEMA_RENDERER"] = args.renderer  # how the frames are drawn: the simulator's business
     try:
         data = compose.load_compose(args.compose)
         services = compose.services_from_compose(data, "tcp/127.0.0.1:0", args.data_dir, overrides)

@@ -41,7 +41,7 @@ def cmd_vision_accuracy(args: argparse.Namespace) -> int:
         print(stereo_accuracy.format_summary(stereo_accuracy.run(args.frames, args.out, args.seed)))
         print(f"results in {args.out}")
         return 0
-    summary = run(args.frames, args.out, args.seed, args.picture)
+    summary = run(args.frames, args.out, args.seed, args.picture, args.renderer)
     print(format_summary(summary))
     print(f"results in {args.out}")
     return 0
@@ -65,5 +65,6 @@ def register(sub: Any) -> None:
     vis.add_argument(
         "--eyes", choices=("right", "both"), default="right", help="both: stereo against mono on the same frames"
     )
+    vis.add_argument("--renderer", choices=("default", "lit"), default="default", help="how the frames are drawn")
     vfit.set_defaults(handler=cmd_visibility_fit)
     vis.set_defaults(handler=cmd_vision_accuracy)

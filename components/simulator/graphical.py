@@ -46,10 +46,13 @@ class GraphicalConfig:
     camera: CameraSpec = field(default_factory=CameraSpec)
     eye: str = "right"  # right, left or both
     wear: Wear | None = None
-    shader: str = "default"
+    shader: str = "default"  # a renderer name (components.simulator.scene.RENDERERS) or a shader directory
 
     def __post_init__(self) -> None:
         eyes_of(self.eye)
+        from components.simulator.scene import shader_dir
+
+        shader_dir(self.shader)
 
 
 @dataclass(frozen=True)

@@ -82,7 +82,8 @@ class SimulatorService:
             self.wear = wear
             if wear is not None:
                 self.truth = truth_model(wear)  # the worn arm (same joint limits)
-            self.graphical = GraphicalSimulator(GraphicalConfig(eye=settings["eyes"], wear=wear))  # warm-up once
+            config = GraphicalConfig(eye=settings["eyes"], wear=wear, shader=str(settings["renderer"]))
+            self.graphical = GraphicalSimulator(config)  # warm-up once
 
     def resync(self, est: Estimate) -> None:
         """After a restart: the arm is where the last applied sample left it."""

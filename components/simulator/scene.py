@@ -148,6 +148,29 @@ def _pose_from_sapien(pose) -> Array:
     return np.asarray(pose.to_transformation_matrix(), dtype=float)
 
 
+RENDERERS = ("default", "lit")
+LIT_SHADER = Path(__file__).with_name("shaders") / "lit"
+
+
+def shader_dir(renderer: str) -> str:
+    """SAPIEN's camera shader directory for a renderer name.
+
+    ``default``: SAPIEN's deferred pipeline (image-based light, shadow-capable, three passes). ``lit``: ours
+    (``shaders/lit``), one forward pass of the scene's ambient and directional lights on Lambertian surfaces,
+    which is what the lights here amount to (no shadows are cast, the markers are matte); on lavapipe the
+    colour picture costs a third to a half of the default's (``bodyschema bench``), with the markers found as
+    often and measured as well (``bodyschema vision-accuracy --renderer``, docs/graphical/renderer.md). The
+    background is black instead of the default's grey environment. Another value is a shader directory.
+    """
+    if renderer == "default":
+        return "default"
+    if renderer == "lit":
+        return str(LIT_SHADER)
+    if Path(renderer).is_dir():
+        return renderer
+    raise ValueError(f"renderer must be one of {', '.join(RENDERERS)} or a shader directory, not {renderer[:60]!r}")
+
+
 class IcubScene:
     """One SAPIEN scene with the posed iCub, the two hand markers and the right (and left) eye camera."""
 
@@ -170,8 +193,8 @@ class IcubScene:
         self.urdf = render_urdf(Path(work_dir or self._tmp.name), wear, shift)
         self.t_hand_link_dh = hand_frame_offset(self.urdf.read_text())
         sapien.render.set_log_level("error")
-        if shader != "default":
-            sapien.render.set_camera_shader_dir(shader)
+        # Set every time: the shader directory is SAPIEN's global, and the cameras added below take it.
+        sapien.render.set_camera_shader_dir(shader_dir(shader))
         self.scene = sapien.Scene()
         self.scene.set_ambient_light([0.45, 0.45, 0.45])
         self.scene.add_directional_light([0.6, 0.3, -1.0], [0.9, 0.9, 0.9])

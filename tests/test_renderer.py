@@ -1,0 +1,64 @@
+"""The renderers: SAPIEN's default pipeline and the one-pass lit shader draw markers the vision recovers."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from common import robots
+from common.markers import PALM_ID
+from common.noise import MarkerNoise, view_geometry
+from common.rotations import rotation_angle
+from tests.graphical import require_sapien
+
+
+def test_a_renderer_is_named_or_a_shader_directory(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    from bodyschema.calibration import RunConfig
+    from components.simulator.graphical import GraphicalConfig
+    from components.simulator.scene import LIT_SHADER, shader_dir
+
+    assert shader_dir("default") == "default"
+    assert shader_dir("lit") == str(LIT_SHADER) and (LIT_SHADER / "gbuffer.frag").is_file()
+    assert shader_dir(str(tmp_path)) == str(tmp_path)
+    with pytest.raises(ValueError, match="renderer must be one of"):
+        GraphicalConfig(shader="raytraced")
+    with pytest.raises(ValueError, match="renderer must be"):
+        RunConfig(setting="graphical", robot="urdf", renderer="fast")
+    with pytest.raises(ValueError, match="needs the graphical setting"):
+        RunConfig(setting="geometric", renderer="lit")
+
+
+def test_the_lit_renderer_draws_markers_the_vision_recovers_where_the_default_does() -> None:
+    require_sapien()
+    from components.simulator.graphical import GraphicalConfig, GraphicalSimulator
+    from components.vision.core import MarkerDetector, estimate_hand
+
+    truth = robots.get_model("urdf")
+    sims = {name: GraphicalSimulator(GraphicalConfig(shader=name)) for name in ("default", "lit")}
+    detector = MarkerDetector(sims["lit"].layout.length)
+    rng = np.random.default_rng(3)
+    checked = 0
+    for _ in range(60):
+        q = truth.random_joints(rng)
+        frames = {n: s.capture(q, truth.fk(q[None], truth.x)[0, :3, 3]) for n, s in sims.items()}
+        lit = frames["lit"]
+        assert np.abs(lit.t_root_hand_true - frames["default"].t_root_hand_true).max() < 1e-9  # the same scene
+        # Each scene keeps its own shader (SAPIEN's shader directory is global): lit's background is black.
+        assert np.median(lit.pixels) < np.median(frames["default"].pixels)
+        phi = view_geometry(lit.t_root_cam, lit.t_root_hand_true @ sims["lit"].layout.markers[PALM_ID])[1]
+        if not (20.0 < phi < 60.0 and lit.gaze.on_target):
+            continue
+        for name, frame in frames.items():
+            est = estimate_hand(
+                detector.detect(frame.pixels, frame.intrinsics), frame.t_root_cam, sims[name].layout, MarkerNoise()
+            )
+            assert not isinstance(est, str), (name, est)
+            assert np.linalg.norm(est.t_root_hand[:3, 3] - frame.t_root_hand_true[:3, 3]) < 0.01
+            assert np.degrees(rotation_angle(est.t_root_hand[:3, :3], frame.t_root_hand_true[:3, :3])) < 5.0
+        # The markers' segmentation (the miss causes' truth) comes from the lit shader too.
+        shown, full = lit.views[0].marker_pixels[PALM_ID]
+        assert full > 0 and shown > 0.5 * full
+        checked += 1
+        if checked == 3:
+            break
+    assert checked == 3, "no well-placed palm among 60 random configurations"
