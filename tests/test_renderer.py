@@ -62,3 +62,22 @@ def test_the_lit_renderer_draws_markers_the_vision_recovers_where_the_default_do
         if checked == 3:
             break
     assert checked == 3, "no well-placed palm among 60 random configurations"
+
+
+def test_the_miss_causes_segmentation_is_read_when_asked_and_never_from_a_later_frame() -> None:
+    require_sapien()
+    from bodyschema.calibration import _graphical_simulator
+
+    sim = _graphical_simulator(None)
+    truth = robots.get_model("urdf")
+    rng = np.random.default_rng(11)
+    qs = [truth.random_joints(rng) for _ in range(2)]
+    first = sim.capture(qs[0], truth.fk(qs[0][None], truth.x)[0, :3, 3])
+    eager = sim.scene.marker_pixels(first.t_root_cam, first.intrinsics, "right")
+    assert dict(first.marker_pixels) == eager  # asked before the eye renders again: this frame's
+    second = sim.capture(qs[1], truth.fk(qs[1][None], truth.x)[0, :3, 3])
+    assert dict(first.marker_pixels) == eager  # read once, kept
+    later = sim.capture(qs[0], truth.fk(qs[0][None], truth.x)[0, :3, 3])
+    with pytest.raises(RuntimeError, match="segmentation is gone"):
+        second.marker_pixels.get(0)
+    assert dict(later.marker_pixels) == eager  # the same pose again gives the same segmentation

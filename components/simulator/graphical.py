@@ -16,6 +16,7 @@ rendered URDF (:func:`length_shift`, checked against the DH truth with Pinocchio
 from __future__ import annotations
 
 import re
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from functools import cache
 
@@ -66,7 +67,37 @@ class View:
     gaze: Gaze
     t_root_hand_true: Array
     # Per marker: (pixels shown, pixels its quad would cover if nothing hid it): for the miss causes only.
-    marker_pixels: dict[int, tuple[int, int]] = field(default_factory=dict)
+    marker_pixels: Mapping[int, tuple[int, int]] = field(default_factory=dict)
+
+
+class MarkerPixels(Mapping[int, tuple[int, int]]):
+    """A view's :meth:`IcubScene.marker_pixels`, read from the eye's segmentation picture when first asked.
+
+    Only a miss needs it (its cause), and reading the picture back and filling the quads is 3-4 ms of a
+    frame that the detector finds in most samples. It must be asked before that eye renders again (the
+    harness and ``visibility-fit`` ask at once): later, it refuses rather than answer from another frame.
+    """
+
+    def __init__(self, scene: IcubScene, t_root_cam: Array, intrinsics: Array, eye: str) -> None:
+        self._scene, self._t, self._k, self._eye = scene, t_root_cam, intrinsics, eye
+        self._render = scene.renders[eye]
+        self._value: dict[int, tuple[int, int]] | None = None
+
+    def _get(self) -> dict[int, tuple[int, int]]:
+        if self._value is None:
+            if self._scene.renders[self._eye] != self._render:
+                raise RuntimeError(f"the {self._eye} eye has rendered since this frame: its segmentation is gone")
+            self._value = self._scene.marker_pixels(self._t, self._k, self._eye)
+        return self._value
+
+    def __getitem__(self, key: int) -> tuple[int, int]:
+        return self._get()[key]
+
+    def __iter__(self) -> Iterator[int]:
+        return iter(self._get())
+
+    def __len__(self) -> int:
+        return len(self._get())
 
 
 @dataclass(frozen=True)
@@ -96,7 +127,7 @@ class Frame:
         return self.views[0].t_root_hand_true
 
     @property
-    def marker_pixels(self) -> dict[int, tuple[int, int]]:
+    def marker_pixels(self) -> Mapping[int, tuple[int, int]]:
         return self.views[0].marker_pixels
 
 
@@ -141,7 +172,7 @@ class GraphicalSimulator:
         views = []
         for eye, gaze in zip(eyes, gazes, strict=True):
             pixels = scene.render(gaze.t_root_cam, eye)
-            shown = scene.marker_pixels(gaze.t_root_cam, intrinsics, eye)
+            shown = MarkerPixels(scene, gaze.t_root_cam, intrinsics, eye)
             views.append(View(eye, pixels, gaze.t_root_cam, intrinsics, gaze, truth, shown))
         return Frame(tuple(views))
 

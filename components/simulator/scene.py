@@ -215,6 +215,7 @@ class IcubScene:
             eye: self.scene.add_camera(f"{eye}_eye", camera.width, camera.height, 1.0, camera.near, camera.far)
             for eye in ("right", "left")
         }
+        self.renders = dict.fromkeys(self.cameras, 0)  # pictures taken per eye (MarkerPixels checks its own)
         for cam in self.cameras.values():
             cam.set_focal_lengths(camera.fx, camera.fy)
             cam.set_principal_point(camera.cx + 0.5, camera.cy + 0.5)
@@ -275,6 +276,7 @@ class IcubScene:
         cam.entity.set_pose(_pose_to_sapien(t))
         self.scene.update_render()
         cam.take_picture()
+        self.renders[eye] += 1
         rgba = cam.get_picture("Color")
         return (np.clip(rgba[..., :3], 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
 
