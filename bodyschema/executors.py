@@ -88,6 +88,7 @@ def ray_results(
     ray = _import_ray()
     started = not ray.is_initialized()
     if started:
+        _check_reachable(address)
         try:
             ray.init(
                 address=address,
@@ -112,6 +113,24 @@ def ray_results(
     finally:
         if started:
             ray.shutdown()
+
+
+def _check_reachable(address: str | None, timeout_s: float = 5.0) -> None:
+    """A ``HOST:PORT`` (or ``ray://HOST:PORT``) address must answer on its port: Ray's own client would
+    retry an unreachable one for minutes, logging, before it gives up."""
+    import socket
+
+    if address is None or address == "auto":
+        return
+    hostport = address.removeprefix("ray://")
+    host, sep, port = hostport.rpartition(":")
+    if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise ExecutorError(f"--address must be auto or HOST:PORT, not {address[:80]!r}")
+    try:
+        with socket.create_connection((host, int(port)), timeout=timeout_s):
+            pass
+    except OSError as exc:
+        raise ExecutorError(f"no Ray cluster at {address[:80]!r}: {exc.strerror or exc}") from None
 
 
 def _runtime_env() -> dict[str, Any]:

@@ -79,3 +79,8 @@ def test_the_executor_names_what_it_lacks() -> None:
         run_experiment(config, variants, 1, progress=False, executor="slurm")
     with pytest.raises(executors.ExecutorError, match="--address is for --executor ray"):
         run_experiment(config, variants, 1, progress=False, address="10.0.0.1:6379")
+    # An address nothing answers at, or not an address: one line at once (Ray's client would retry for minutes).
+    with pytest.raises(executors.ExecutorError, match=r"no Ray cluster at '127\.0\.0\.1:1'"):
+        run_experiment(config, variants, 1, progress=False, executor="ray", address="127.0.0.1:1")
+    with pytest.raises(executors.ExecutorError, match="must be auto or HOST:PORT"):
+        run_experiment(config, variants, 1, progress=False, executor="ray", address="cluster")
