@@ -103,7 +103,7 @@ def ray_results(
         cpus = int(ray.cluster_resources().get("CPU", 1))
         n = max(1, min(workers or cpus, len(tasks)))
         actor = ray.remote(num_cpus=1, max_restarts=-1, max_task_retries=RETRIES)(RunWorker)
-        actors = [actor.remote() for _ in range(n)]
+        actors = [actor.options(runtime_env=_actor_env(cpus, n)).remote() for _ in range(n)]
         if on_workers is not None:
             on_workers(actors)
         from ray.util import ActorPool
@@ -138,6 +138,15 @@ def _runtime_env() -> dict[str, Any]:
     machines needs the project installed there, as the Dockerfile's image has it)."""
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     return {"env_vars": {"PYTHONPATH": os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH", "")) if p)}}
+
+
+def _actor_env(cpus: int, actors: int) -> dict[str, Any]:
+    """Each actor's CPU renderer (lavapipe) gets the cluster's CPUs per actor as rasterising threads, unless
+    the user set ``LP_NUM_THREADS``: left alone it spawns one per core in every actor, and two actors on two
+    cores then contend (measured here: 2 workers took 0.78x of 1 worker's wall time, 0.63x with one thread
+    each, the same 2-worker time)."""
+    threads = os.environ.get("LP_NUM_THREADS", str(max(1, cpus // max(1, actors))))
+    return {"env_vars": {**_runtime_env()["env_vars"], "LP_NUM_THREADS": threads}}
 
 
 def results(executor: str, tasks: Sequence[Task], workers: int | None, address: str | None = None) -> Iterator[Result]:
