@@ -86,9 +86,9 @@ def ray_results(
 
     ``on_workers`` (tests, benchmarks) is called with the actor handles once they exist."""
     ray = _import_ray()
-    started = not ray.is_initialized()
+    _check_reachable(address)
+    started = not ray.is_initialized()  # already connected (a caller's session): its cluster runs the tasks
     if started:
-        _check_reachable(address)
         try:
             ray.init(
                 address=address,
