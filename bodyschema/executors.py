@@ -98,9 +98,17 @@ def ray_results(
                 runtime_env=_runtime_env(),
             )
         except (ConnectionError, RuntimeError, ValueError) as exc:
-            raise ExecutorError(f"no Ray cluster at {address!r}: {str(exc).splitlines()[0][:160]}") from None
+            why = (str(exc).splitlines() or [type(exc).__name__])[0][:160]
+            where = f"no Ray cluster at {address!r}" if address else "Ray could not start a cluster here"
+            raise ExecutorError(f"{where}: {why}") from None
     try:
-        cpus = int(ray.cluster_resources().get("CPU", 1))
+        cpus = int(ray.cluster_resources().get("CPU", 0))
+        if cpus < 1:
+            raise ExecutorError("the Ray cluster has no CPUs for the workers (each takes one)")
+        if workers is not None and workers > cpus:
+            # Each actor holds its CPU for the whole run: one more than the cluster has would never start,
+            # and the tasks queued on it would wait for ever.
+            raise ExecutorError(f"--workers {workers} is more than the Ray cluster's {cpus} CPUs (one per worker)")
         n = max(1, min(workers or cpus, len(tasks)))
         actor = ray.remote(num_cpus=1, max_restarts=-1, max_task_retries=RETRIES)(RunWorker)
         actors = [actor.options(runtime_env=_actor_env(cpus, n)).remote() for _ in range(n)]
@@ -124,7 +132,8 @@ def _check_reachable(address: str | None, timeout_s: float = 5.0) -> None:
         return
     hostport = address.removeprefix("ray://")
     host, sep, port = hostport.rpartition(":")
-    if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+    host = host.removeprefix("[").removesuffix("]")  # [::1]:6379
+    if not sep or not host or not (port.isascii() and port.isdigit()) or not 0 < int(port) < 65536:
         raise ExecutorError(f"--address must be auto or HOST:PORT, not {address[:80]!r}")
     try:
         with socket.create_connection((host, int(port)), timeout=timeout_s):

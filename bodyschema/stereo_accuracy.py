@@ -37,12 +37,12 @@ def _errors(t: Any, hand: Any, cov: Any) -> dict[str, float]:
     }
 
 
-def measure(frames: int, seed: int, stereo: StereoNoise) -> list[dict[str, Any]]:
+def measure(frames: int, seed: int, stereo: StereoNoise, renderer: str = "default") -> list[dict[str, Any]]:
     """One record per stereo frame: the mono and the stereo measurement (absent where none was made)."""
     from components.simulator.graphical import GraphicalConfig, GraphicalSimulator
     from components.vision.core import MarkerDetector, estimate_hand_views
 
-    sim = GraphicalSimulator(GraphicalConfig(eye="both"))
+    sim = GraphicalSimulator(GraphicalConfig(eye="both", shader=renderer))
     truth = robots.get_model("urdf")
     detector = MarkerDetector(sim.layout.length)
     rng = np.random.default_rng([seed, 93])
@@ -122,10 +122,10 @@ def format_summary(s: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def run(frames: int, out: Path, seed: int = 0) -> dict[str, Any]:
+def run(frames: int, out: Path, seed: int = 0, renderer: str = "default") -> dict[str, Any]:
     t0 = time.perf_counter()
     stereo = StereoNoise()
-    records = measure(frames, seed, stereo)
+    records = measure(frames, seed, stereo, renderer)
     summary = summarise(records, stereo)
     summary["wall_s"] = time.perf_counter() - t0
     out.mkdir(parents=True, exist_ok=True)

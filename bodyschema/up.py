@@ -302,9 +302,9 @@ def run_up(
         if "--method" in cmd:
             recorded["method"] = cmd[cmd.index("--method") + 1]
         recorded.pop("connect", None)
-        if "simulator" in stack.by_name:  # the simulator's own settings (the change), for its replay
+        if "simulator" in stack.by_name:  # the simulator's own settings (change, renderer), for its replay
             for k, v in stack.by_name["simulator"].environment.items():
-                if k.startswith("BODYSCHEMA_CHANGE"):
+                if k.startswith("BODYSCHEMA_CHANGE") or k == "BODYSCHEMA_RENDERER":
                     recorded[k.removeprefix("BODYSCHEMA_").lower()] = v
         recorder = LiveRecorder(watcher.session, settings["prefix"], record, recorded)
     live_view = None

@@ -84,3 +84,9 @@ def test_the_executor_names_what_it_lacks() -> None:
         run_experiment(config, variants, 1, progress=False, executor="ray", address="127.0.0.1:1")
     with pytest.raises(executors.ExecutorError, match="must be auto or HOST:PORT"):
         run_experiment(config, variants, 1, progress=False, executor="ray", address="cluster")
+
+
+def test_more_workers_than_the_cluster_has_cpus_is_refused_not_a_hang(cluster: None) -> None:
+    config, variants = _experiment(2)
+    with pytest.raises(executors.ExecutorError, match="more than the Ray cluster's 2 CPUs"):
+        run_experiment(config, variants, 2, workers=3, progress=False, executor="ray")

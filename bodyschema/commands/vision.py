@@ -38,7 +38,7 @@ def cmd_vision_accuracy(args: argparse.Namespace) -> int:
     if args.eyes == "both":
         from bodyschema import stereo_accuracy
 
-        print(stereo_accuracy.format_summary(stereo_accuracy.run(args.frames, args.out, args.seed)))
+        print(stereo_accuracy.format_summary(stereo_accuracy.run(args.frames, args.out, args.seed, args.renderer)))
         print(f"results in {args.out}")
         return 0
     summary = run(args.frames, args.out, args.seed, args.picture, args.renderer)

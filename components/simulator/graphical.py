@@ -78,8 +78,8 @@ class MarkerPixels(Mapping[int, tuple[int, int]]):
     harness and ``visibility-fit`` ask at once): later, it refuses rather than answer from another frame.
     """
 
-    def __init__(self, scene: IcubScene, t_root_cam: Array, intrinsics: Array, eye: str) -> None:
-        self._scene, self._t, self._k, self._eye = scene, t_root_cam, intrinsics, eye
+    def __init__(self, scene: IcubScene, t_root_cam: Array, intrinsics: Array, eye: str, t_observed: Array) -> None:
+        self._scene, self._t, self._k, self._eye, self._observed = scene, t_root_cam, intrinsics, eye, t_observed
         self._render = scene.renders[eye]
         self._value: dict[int, tuple[int, int]] | None = None
 
@@ -87,7 +87,7 @@ class MarkerPixels(Mapping[int, tuple[int, int]]):
         if self._value is None:
             if self._scene.renders[self._eye] != self._render:
                 raise RuntimeError(f"the {self._eye} eye has rendered since this frame: its segmentation is gone")
-            self._value = self._scene.marker_pixels(self._t, self._k, self._eye)
+            self._value = self._scene.marker_pixels(self._t, self._k, self._eye, self._observed)
         return self._value
 
     def __getitem__(self, key: int) -> tuple[int, int]:
@@ -172,7 +172,7 @@ class GraphicalSimulator:
         views = []
         for eye, gaze in zip(eyes, gazes, strict=True):
             pixels = scene.render(gaze.t_root_cam, eye)
-            shown = MarkerPixels(scene, gaze.t_root_cam, intrinsics, eye)
+            shown = MarkerPixels(scene, gaze.t_root_cam, intrinsics, eye, truth)
             views.append(View(eye, pixels, gaze.t_root_cam, intrinsics, gaze, truth, shown))
         return Frame(tuple(views))
 

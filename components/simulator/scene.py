@@ -156,15 +156,18 @@ def shader_dir(renderer: str) -> str:
     """SAPIEN's camera shader directory for a renderer name.
 
     ``default``: SAPIEN's deferred pipeline (image-based light, shadow-capable, three passes). ``lit``: ours
-    (``shaders/lit``), one forward pass of the scene's ambient and directional lights on Lambertian surfaces,
-    which is what the lights here amount to (no shadows are cast, the markers are matte); on lavapipe the
-    colour picture costs a third to a half of the default's (``bodyschema bench``), with the markers found as
-    often and measured as well (``bodyschema vision-accuracy --renderer``, docs/graphical/renderer.md). The
-    background is black instead of the default's grey environment. Another value is a shader directory.
+    (``shaders/lit``), one forward pass of the scene's ambient and directional lights on Lambertian surfaces
+    (no shadows are cast here and the markers are matte; what it leaves out is the default's image-based
+    light and specular term, so its frames are darker, the background black instead of grey); on lavapipe
+    the colour picture costs a third to a half of the default's (``bodyschema bench``), with the markers found
+    as often and measured as well (``bodyschema vision-accuracy --renderer``, docs/graphical/renderer.md).
+    Another value is a shader directory.
     """
     if renderer == "default":
         return "default"
     if renderer == "lit":
+        if not (LIT_SHADER / "gbuffer.frag").is_file():
+            raise ValueError(f"the lit renderer's shaders are missing from {LIT_SHADER} (a broken install)")
         return str(LIT_SHADER)
     if Path(renderer).is_dir():
         return renderer
@@ -280,13 +283,18 @@ class IcubScene:
         rgba = cam.get_picture("Color")
         return (np.clip(rgba[..., :3], 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
 
-    def marker_pixels(self, t_root_cam: Array, intrinsics: Array, eye: str = "right") -> dict[int, tuple[int, int]]:
+    def marker_pixels(
+        self, t_root_cam: Array, intrinsics: Array, eye: str = "right", t_observed: Array | None = None
+    ) -> dict[int, tuple[int, int]]:
         """Per marker of the last :meth:`render`: (pixels it shows, pixels its quad would cover unhidden).
 
         The first from the renderer's segmentation, the second by filling the quad's projected corners;
         where the first falls short of the second, the body hides the marker. For evaluation only (truth).
+        ``t_observed``: the observed frame as it was rendered (default: as the scene is posed now).
         """
         import cv2
+
+        observed = self.observed_pose() if t_observed is None else t_observed
 
         seg = self.cameras[eye].get_picture("Segmentation")[..., 1]
         h_img, w_img = seg.shape
@@ -297,7 +305,7 @@ class IcubScene:
         out = {}
         for mid, entity in self.markers.items():
             shown = int((seg == entity.per_scene_id).sum())
-            corners = cam_from_root @ self.observed_pose() @ self.layout.markers[mid] @ quad
+            corners = cam_from_root @ observed @ self.layout.markers[mid] @ quad
             if np.any(corners[2] <= 1e-3):
                 out[mid] = (shown, 0)
                 continue
