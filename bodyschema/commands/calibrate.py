@@ -203,6 +203,8 @@ def write_run(out: Path, run: RunConfig, planner: PlannerConfig, result: Any, wa
         "gate_probability": run.ekf.gate_probability,
         "estimator": run.ekf.estimator,
         "setting": run.setting,
+        "eyes": run.eyes,
+        "renderer": run.renderer,
         "wear": None if (w := repetition_wear(run, 0)) is None else w.describe(),
         "n_test": run.n_test,
         "change": None if run.change is None else run.change.describe(),  # rep 0: the change as given
