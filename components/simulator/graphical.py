@@ -74,7 +74,8 @@ class MarkerPixels(Mapping[int, tuple[int, int]]):
     """A view's :meth:`IcubScene.marker_pixels`, read from the eye's segmentation picture when first asked.
 
     Only a miss needs it (its cause), and reading the picture back and filling the quads is 3-4 ms of a
-    frame that the detector finds in most samples. It must be asked before that eye renders again (the
+    frame that the detector finds in most samples (with both eyes the right eye's is read before the left
+    eye's update, so only the last eye's waits). It must be asked before that eye renders again (the
     harness and ``visibility-fit`` ask at once): later, it refuses rather than answer from another frame.
     """
 
@@ -82,6 +83,10 @@ class MarkerPixels(Mapping[int, tuple[int, int]]):
         self._scene, self._t, self._k, self._eye, self._observed = scene, t_root_cam, intrinsics, eye, t_observed
         self._render = scene.renders[eye]
         self._value: dict[int, tuple[int, int]] | None = None
+
+    def load(self) -> None:
+        """Read it now (before the scene is updated for another eye)."""
+        self._get()
 
     def _get(self) -> dict[int, tuple[int, int]]:
         if self._value is None:
@@ -170,7 +175,12 @@ class GraphicalSimulator:
         intrinsics = self.config.camera.intrinsics
         truth = scene.observed_pose()
         views = []
+        shown: MarkerPixels | None = None
         for eye, gaze in zip(eyes, gazes, strict=True):
+            if shown is not None:
+                # Read before another eye updates the scene: SAPIEN then takes the earlier eye's picture for
+                # stale (it warns; the picture is still that frame's: checked on 60 stereo views).
+                shown.load()
             pixels = scene.render(gaze.t_root_cam, eye)
             shown = MarkerPixels(scene, gaze.t_root_cam, intrinsics, eye, truth)
             views.append(View(eye, pixels, gaze.t_root_cam, intrinsics, gaze, truth, shown))
