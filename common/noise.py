@@ -245,10 +245,10 @@ class PredictedMarkerNoise:
     """(4.4) predicted for hand poses the camera has not seen yet (the planner's R, Section 5.3.3).
 
     Each marker's distance and view angle are taken from a fixed viewpoint (the eye with the neck at rest:
-    the gaze moves the eye by centimetres, which the prediction ignores but in the near gate of ``fixated``,
-    both eyes' setting); markers facing away from
-    it or seen too obliquely to be found (view angle >= ``max_view_angle_deg``) contribute nothing, the
-    others fuse by inverse variance as the vision does.
+    the gaze moves the eye by centimetres, which the prediction ignores except in the near gate when
+    ``fixated`` is given, as with both eyes); markers facing away from it or seen too obliquely to be found
+    (view angle >= ``max_view_angle_deg``) contribute nothing, the others fuse by inverse variance as the
+    vision does.
     (4.4) is least at r = 0, but a marker closer than ``min_distance`` to the eye overflows the image (the
     eye fixates the hand frame, not the marker) and the hand is in the face: such markers count as unseen.
     A hand outside the gaze range (neck + eye: azimuth within ``max_azimuth_deg`` of straight ahead,
@@ -296,11 +296,10 @@ class PredictedMarkerNoise:
     # from the eye at rest: the head turns to the hand and brings the eyes nearer (on 500 Random stereo
     # attempts, seed 7700, the distance from rest was 4.5 cm (right) and 7.1 cm (left) too long at the
     # median, 7.5 / 9.1 cm at the 90th percentile; from the fixated eyes under 1 mm, 0.5 cm at the 90th:
-    # scripts/eye-distance.py). Measured from the real eye the found rate
-    # falls below 0.16 m (4000 eye views of AL and Random, seed 7700: 0.73 at 0.16-0.2 m, 0.68 at 0.14-0.16,
-    # 0.56 at 0.12-0.14, 0.38 at 0.10-0.12, against 0.77 at 0.2-0.25), so the taper is then ``fixated_near``:
-    # the table's chance from [1] on, none at [0]. The table's own inputs stay the resting eye's (it was
-    # fitted so).
+    # scripts/eye-distance.py). Measured from the real eye the found rate falls below 0.16 m (4000 eye views
+    # of AL and Random, seed 7700: 0.73 at 0.16-0.2 m, 0.68 at 0.14-0.16, 0.56 at 0.12-0.14, 0.38 at
+    # 0.10-0.12, against 0.77 at 0.2-0.25), so the taper is then ``fixated_near``: the table's chance from [1]
+    # on, none at [0]. The table's own inputs stay the resting eye's (it was fitted so).
     fixated: Callable[[Array], Array] | None = None
     fixated_near: tuple[float, float] = (0.07, 0.16)
     marker_length: float = 0.03
