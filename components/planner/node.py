@@ -108,7 +108,7 @@ class PlannerService:
             if not 0.0 < length <= 10.0:
                 raise ConfigError(f"occlusion_length must be in (0, 10], not {length}")
             # Imported here: the geometric setting needs neither Pinocchio's head nor OpenCV (~100 MiB).
-            from common.gaze import planner_fixated_eyes, rest_eyes
+            from common.gaze import HeadKinematics, planner_fixated_eyes, rest_eyes
             from common.markers import icub_hand_layout
 
             layout = icub_hand_layout()
@@ -122,8 +122,9 @@ class PlannerService:
             except ValueError as exc:
                 raise ConfigError(str(exc)) from None
             try:
-                eye, left_eye = rest_eyes(str(settings["eyes"]))
-                fixated = planner_fixated_eyes(str(settings["eyes"])) if detection is not None else None
+                head = HeadKinematics()  # the URDF's head, loaded once for the eyes at rest and fixated
+                eye, left_eye = rest_eyes(str(settings["eyes"]), head)
+                fixated = planner_fixated_eyes(str(settings["eyes"]), head) if detection is not None else None
             except ValueError as exc:
                 raise ConfigError(str(exc)) from None
             self.noise = PredictedMarkerNoise(
