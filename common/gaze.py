@@ -21,6 +21,7 @@ from numpy.typing import NDArray
 from scipy.optimize import least_squares
 
 from common.camera import check_eyes
+from common.rotations import matrix_from_angle_axis
 from common.urdf_dh import icub_urdf_path
 
 Array = NDArray[np.float64]
@@ -74,8 +75,8 @@ class HeadKinematics:
 
 
 def eye_in_root(t_root_head: Array, eye: str = "right") -> Array:
-    """Centre of ``eye`` in the root frame, given the head link's pose."""
-    return t_root_head[:3, :3] @ EYE_IN_HEAD[eye] + t_root_head[:3, 3]
+    """Centre of ``eye`` in the root frame, given the head link's pose (``(4, 4)``, or ``(N, 4, 4)``: ``(N, 3)``)."""
+    return np.asarray(t_root_head[..., :3, :3] @ EYE_IN_HEAD[eye] + t_root_head[..., :3, 3])
 
 
 def look_rotation(forward: Array, up: Array) -> Array:
@@ -213,8 +214,7 @@ class FixatedEyes:
 
     def _residual(self, neck: Array, points: Array) -> Array:
         t = self.head_poses(neck)
-        eye = np.einsum("nij,j->ni", t[:, :3, :3], EYE_IN_HEAD[self.eyes[0]]) + t[:, :3, 3]
-        to_point = points - eye
+        to_point = points - eye_in_root(t, self.eyes[0])
         unit = to_point / np.maximum(np.linalg.norm(to_point, axis=1, keepdims=True), 1e-9)
         return np.asarray(t[:, :3, :3] @ FORWARD_IN_HEAD - unit)
 
@@ -246,15 +246,13 @@ class FixatedEyes:
     def __call__(self, points: Array) -> Array:
         """``(N, n_eyes, 3)``: each eye's centre (the order of ``eyes``) when the gaze fixates each point."""
         t = self.head_poses(self.necks(points))
-        return np.stack([np.einsum("nij,j->ni", t[:, :3, :3], EYE_IN_HEAD[e]) + t[:, :3, 3] for e in self.eyes], 1)
+        return np.stack([eye_in_root(t, e) for e in self.eyes], 1)
 
 
 def _rotations(axis: Array, angles: Array) -> Array:
-    """``(N, 4, 4)`` homogeneous rotations by ``angles`` (rad) about the unit ``axis`` (Rodrigues)."""
-    k = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
-    s, c = np.sin(angles)[:, None, None], np.cos(angles)[:, None, None]
+    """``(N, 4, 4)`` homogeneous rotations by ``angles`` (rad) about the unit ``axis``."""
     out = np.tile(np.eye(4), (len(angles), 1, 1))
-    out[:, :3, :3] = np.eye(3) + s * k + (1.0 - c) * (k @ k)
+    out[:, :3, :3] = matrix_from_angle_axis(angles, axis)
     return out
 
 
