@@ -386,13 +386,16 @@ class PredictedMarkerNoise:
             return np.ones(len(poses))
         return self._seen_from(self._per_eye(poses, pose_cov), len(poses))
 
-    def _per_eye(self, poses: Array, pose_cov: Array | None) -> list[list[tuple[Array, Array, Array]]]:
-        """:meth:`_markers_seen` for each eye, the sigma points and the fixated eyes computed once."""
+    def _per_eye(
+        self, poses: Array, pose_cov: Array | None, first_only: bool = False
+    ) -> list[list[tuple[Array, Array, Array]]]:
+        """:meth:`_markers_seen` for each eye (or the first alone), the sigma points and the fixated eyes
+        computed once."""
         sampled = self._sampled(poses, pose_cov)
         moved = None if self.fixated is None or self.detection is None else self.fixated(poses[:, :3, 3])
         return [
             self._markers_seen(poses, pose_cov, eye, sampled, None if moved is None else moved[:, e])
-            for e, eye in enumerate(self.eyes)
+            for e, eye in enumerate(self.eyes[:1] if first_only else self.eyes)
         ]
 
     def _seen_from(self, per_eye: list[list[tuple[Array, Array, Array]]], n: int) -> Array:
@@ -428,7 +431,8 @@ class PredictedMarkerNoise:
             # Each marker's full hand covariance from the eye at rest (its depth error along the line of
             # sight, the lever arm), fused by information weighted with its probability of being found.
             info = np.zeros((n, 6, 6))
-            for t_hand_marker, (p, _, _) in zip(self.markers, self._per_eye(poses, pose_cov)[0], strict=True):
+            seen = self._per_eye(poses, pose_cov, first_only=True)[0]
+            for t_hand_marker, (p, _, _) in zip(self.markers, seen, strict=True):
                 cov = self.model.hand_covariance(self.eye, poses @ t_hand_marker, t_hand_marker)
                 info += p[:, None, None] * np.linalg.inv(cov)
             seen = np.trace(info, axis1=1, axis2=2) > 0
@@ -440,7 +444,7 @@ class PredictedMarkerNoise:
             var_p, var_r = self.model.variances(np.full(n, self.reference[0]), np.full(n, self.reference[1]))
         else:
             info_p, info_r = np.zeros(n), np.zeros(n)
-            for p, r, phi in self._per_eye(poses, pose_cov)[0]:
+            for p, r, phi in self._per_eye(poses, pose_cov, first_only=True)[0]:
                 vp, vr = self.model.variances(r, phi)
                 info_p += p / vp
                 info_r += p / vr
