@@ -19,7 +19,7 @@ from numpy.typing import NDArray
 
 from bodyschema.visibility import CAUSES, cause_of, miss_cause
 from common import metrics, robots, run_start
-from common.camera import check_eyes
+from common.camera import RENDERERS, check_eyes
 from common.changes import Change, changed_model
 from common.detection import stored_detection
 from common.noise import NAIVE_REFERENCE, GeometricNoise, MarkerNoise, PredictedMarkerNoise
@@ -97,8 +97,8 @@ class RunConfig:
         if self.noise_use not in NOISE_USES:
             raise ValueError(f"noise_use must be one of {NOISE_USES}, not {self.noise_use!r}")
         check_eyes(self.eyes)
-        if self.renderer not in ("default", "lit"):
-            raise ValueError(f"renderer must be 'default' or 'lit', not {self.renderer[:40]!r}")
+        if self.renderer not in RENDERERS:
+            raise ValueError(f"renderer must be one of {', '.join(RENDERERS)}, not {self.renderer[:40]!r}")
         if self.renderer != "default" and self.setting != "graphical":
             raise ValueError("a renderer other than the default needs the graphical setting")
         if self.eyes != "right" and self.setting != "graphical":

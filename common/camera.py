@@ -10,6 +10,7 @@ from numpy.typing import NDArray
 Array = NDArray[np.float64]
 
 EYES = ("right", "left", "both")  # which eyes take the picture; "both": the right and the left (stereo)
+RENDERERS = ("default", "lit")  # how the frames are drawn: components.simulator.scene.shader_dir
 
 
 def check_eyes(eyes: object) -> str:

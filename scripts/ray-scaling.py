@@ -19,13 +19,15 @@ from typing import Any
 
 import numpy as np
 
+from common.camera import RENDERERS
+
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--reps", type=int, default=4)
     parser.add_argument("--samples", type=int, default=15)
     parser.add_argument("--setting", choices=("geometric", "graphical"), default="graphical")
-    parser.add_argument("--renderer", choices=("default", "lit"), default="default")
+    parser.add_argument("--renderer", choices=RENDERERS, default="default")
     parser.add_argument("--seed", type=int, default=9700)
     args = parser.parse_args()
 

@@ -7,7 +7,7 @@ import os
 from pathlib import Path
 from typing import Any
 
-from common.camera import EYES
+from common.camera import EYES, RENDERERS
 from common.changes import Change
 from common.truth import MAX_WEAR_DEG, MAX_WEAR_MM
 
@@ -52,7 +52,7 @@ def add_wear_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--renderer",
-        choices=("default", "lit"),
+        choices=RENDERERS,
         default="default",
         help="graphical: SAPIEN's default pipeline, or lit (one forward pass: faster, the same detection)",
     )

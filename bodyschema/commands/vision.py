@@ -10,6 +10,7 @@ from typing import Any
 from bodyschema.commands.common import (
     CliError,
 )
+from common.camera import RENDERERS
 from common.runtime import write_text_atomic
 
 
@@ -65,6 +66,6 @@ def register(sub: Any) -> None:
     vis.add_argument(
         "--eyes", choices=("right", "both"), default="right", help="both: stereo against mono on the same frames"
     )
-    vis.add_argument("--renderer", choices=("default", "lit"), default="default", help="how the frames are drawn")
+    vis.add_argument("--renderer", choices=RENDERERS, default="default", help="how the frames are drawn")
     vfit.set_defaults(handler=cmd_visibility_fit)
     vis.set_defaults(handler=cmd_vision_accuracy)

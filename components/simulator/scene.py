@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from common.camera import CameraSpec
+from common.camera import RENDERERS, CameraSpec
 from common.markers import DICTIONARY, MarkerLayout
 from common.robots import RIGHT_ARM_JOINTS
 from common.rotations import matrix_from_rpy, rpy_from_matrix, so3_exp
@@ -148,7 +148,6 @@ def _pose_from_sapien(pose) -> Array:
     return np.asarray(pose.to_transformation_matrix(), dtype=float)
 
 
-RENDERERS = ("default", "lit")
 LIT_SHADER = Path(__file__).with_name("shaders") / "lit"
 
 
