@@ -21,7 +21,7 @@ from bodyschema.visibility import CAUSES, cause_of, miss_cause
 from common import metrics, robots, run_start
 from common.camera import RENDERERS, check_eyes
 from common.changes import Change, changed_model
-from common.detection import stored_detection
+from common.detection import stored_detection, stored_eye_detection
 from common.noise import NAIVE_REFERENCE, GeometricNoise, MarkerNoise, PredictedMarkerNoise
 from common.observation import Observation, Sample
 from common.priors import PriorKind, initial_covariance, nominal_covariance
@@ -236,7 +236,8 @@ class GeometricSensor:
         return self.sim.observe(q, run_start.noise_rng(self.config.seed, self.rep, k), seq=k), "", {}
 
 
-FrameSink = Callable[[int, Array, Any], None]  # (sample, joints, components.simulator.graphical.Frame)
+# (sample, joints, components.simulator.graphical.Frame, the hand pose (4, 4) the planner predicted there)
+FrameSink = Callable[[int, Array, Any, Array | None], None]
 
 
 @lru_cache(maxsize=2)
@@ -277,6 +278,7 @@ class GraphicalSensor:
         markers = tuple(self.layout.markers.values())
         constant = self.config.noise_use != "full"
         detection = stored_detection() if config.visibility == "detection" else None
+        both = left_eye is not None and detection is not None
         self.noise = PredictedMarkerNoise(
             self.config.marker_noise,
             self.eye,
@@ -287,7 +289,9 @@ class GraphicalSensor:
             stereo=StereoNoise() if left_eye is not None else None,
             marker_length=self.layout.length,
             fixated=planner_fixated_eyes(config.eyes, self.sim.gaze.head) if detection is not None else None,
+            eye_detection=stored_eye_detection() if both else None,
         )
+        self.predicted: Array | None = None  # the hand pose the planner predicted for the latest chosen pose
         self.p_nominal = nominal_covariance(robot.n_joints)
         self.detection = detection
 
@@ -302,6 +306,8 @@ class GraphicalSensor:
         """What the planner predicted for the pose it chose: the raw detection model's probability of a
         seen marker (the recalibration learns from it), its noise model's as planned with, and that times
         the occlusion model's correction (clipped at 1)."""
+        x = cost.x if cost.x_noise is None else cost.x_noise
+        self.predicted = self.robot.fk(q[None], x)[0]
         raw = float(cost.seen_probability(q[None], self.noise)[0])
         p = float(cost.seen_probability(q[None])[0])
         eta = float(outcomes.correction(q[None])[0]) if outcomes.use_success else 1.0
@@ -315,7 +321,7 @@ class GraphicalSensor:
         fixation = fixation_point(self.robot, ekf.x, ekf.P, q)
         frame = self.sim.capture(q, fixation, rendered_arm(self.change, k, self.wear))
         if self.frame_sink is not None:
-            self.frame_sink(k, q, frame)
+            self.frame_sink(k, q, frame, self.predicted)
         t1 = time.perf_counter()
         views = [(self.detector.detect(v.pixels, v.intrinsics), v.t_root_cam) for v in frame.views]
         est = estimate_hand_views(views, frame.intrinsics, self.layout, self.config.marker_noise, StereoNoise())

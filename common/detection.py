@@ -26,6 +26,10 @@ from scipy.special import expit
 
 Array = NDArray[np.float64]
 DETECTION_FILE = Path(__file__).with_name("data") / "marker_detection.json"
+# Both eyes: a table per eye, fitted to the views of calibration runs from the fixated eyes
+# (``bodyschema visibility-fit --eyes both``; common.noise.PredictedMarkerNoise.eye_detection).
+EYE_DETECTION_FILE = Path(__file__).with_name("data") / "marker_detection_eyes.json"
+EYE_TABLES = ("right", "left")
 N_FEATURES = 11
 
 
@@ -122,6 +126,16 @@ def stored_detection(path: Path = DETECTION_FILE) -> DetectionModel:
         return DetectionModel.from_json(json.loads(path.read_text()))
     except (OSError, ValueError) as exc:
         raise ValueError(f"cannot read the marker detection model {path}: {exc}") from None
+
+
+@cache
+def stored_eye_detection(path: Path = EYE_DETECTION_FILE) -> tuple[DetectionModel, ...]:
+    """The per-eye tables (right, left) fitted to runs' views from the fixated eyes, committed with the code."""
+    try:
+        data = json.loads(path.read_text())
+        return tuple(DetectionModel.from_json(data[eye]) for eye in EYE_TABLES)
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise ValueError(f"cannot read the per-eye marker detection tables {path}: {exc}") from None
 
 
 LOGIT_EPS = 1e-4  # probabilities are clipped to [eps, 1 - eps] before the logit

@@ -302,14 +302,28 @@ class PredictedMarkerNoise:
     # on, none at [0]. The table's own inputs stay the resting eye's (it was fitted so).
     fixated: Callable[[Array], Array] | None = None
     fixated_near: tuple[float, float] = (0.07, 0.16)
+    # Both eyes: one table per eye (right, left) fitted to the views of calibration runs, each marker seen from
+    # where ``fixated`` puts that eye and the hand where the planner predicts it (``visibility-fit --eyes
+    # both``), in place of ``detection``'s resting-eye inputs. The resting eye's table under-predicted the
+    # stereo outcomes in its middle by 0.1-0.2 (Random, 25 runs); fitted on the runs' own predictions, such
+    # a table already averages over the estimate's error, so it is evaluated at the predicted pose alone (no
+    # sigma points, which would count that error twice). Only views the gates leave whole (inside the gaze
+    # range, at least ``fixated_near[1]`` away) were fitted: the tapers stay as they are.
+    eye_detection: tuple[DetectionModel, ...] | None = None
     marker_length: float = 0.03
     intrinsics: tuple[float, float, float, float] = tuple(CameraSpec().intrinsics)
 
+    def __post_init__(self) -> None:
+        if self.eye_detection is not None and (
+            self.detection is None or self.fixated is None or len(self.eye_detection) != len(self.eyes)
+        ):
+            raise ValueError("per-eye detection tables need the detection model, the fixated eyes and one per eye")
+
     @property
     def wants_pose_covariance(self) -> bool:
-        return self.detection is not None and not self.constant
+        return self.detection is not None and not self.constant and self.eye_detection is None
 
-    def _in_range(self, poses: Array) -> Array:
+    def in_gaze_range(self, poses: Array) -> Array:
         """How far each hand pose is inside the gaze range: 1 inside, 0 outside (the thesis's geometry), or
         with the detection model the taper of ``beyond_range_deg`` past the edge."""
         d = poses[:, :3, 3] - self.eye
@@ -331,8 +345,9 @@ class PredictedMarkerNoise:
     def _sampled(self, poses: Array, pose_cov: Array | None) -> tuple[list[Array], list[Array]]:
         """The hand poses the prediction averages over (the sigma points, or the poses themselves) and
         whether each is inside the gaze range: the same for every eye and marker, so computed once."""
-        points = [poses] if pose_cov is None or self.detection is None else _sigma_poses(poses, pose_cov)
-        return points, [self._in_range(pts) for pts in points]
+        sigma = pose_cov is not None and self.detection is not None and self.eye_detection is None
+        points = _sigma_poses(poses, pose_cov) if sigma and pose_cov is not None else [poses]
+        return points, [self.in_gaze_range(pts) for pts in points]
 
     def _markers_seen(
         self,
@@ -341,6 +356,7 @@ class PredictedMarkerNoise:
         eye_position: Array | None = None,
         sampled: tuple[list[Array], list[Array]] | None = None,
         moved: Array | None = None,
+        table: DetectionModel | None = None,
     ) -> list[tuple[Array, Array, Array]]:
         """Per marker: (probability it is found, r, phi at the pose itself) at the hand poses ``(N, 4, 4)``.
 
@@ -348,7 +364,8 @@ class PredictedMarkerNoise:
         the unscented sigma points of the hand pose when its covariance ``pose_cov`` ``(N, 6, 6)`` (position,
         root-frame rotation vector) is given: what the planner's uncertainty about where the hand will be
         does to whether it will be seen. ``moved`` ``(N, 3)``: where this eye will be at each pose (the near
-        gate's distance is measured from there; see ``fixated``).
+        gate's distance is measured from there; see ``fixated``). ``table``: this eye's own detection table,
+        seen from ``moved`` (see ``eye_detection``).
         """
         at = self.eye if eye_position is None else eye_position
         eye = np.eye(4)
@@ -365,9 +382,10 @@ class PredictedMarkerNoise:
                     p += np.where(hit, reachable, 0.0)
                 else:
                     t_root_marker = pts @ t_hand_marker
-                    rk, phik, psik = view_direction(at, t_root_marker)
+                    model, seen_from = (self.detection, at) if table is None or moved is None else (table, moved)
+                    rk, phik, psik = view_direction(seen_from, t_root_marker)
                     # The model, tapered past the gaze range and closer than min_distance (see the fields).
-                    found = recalibrate(self.detection.probability(rk, phik, psik, index), self.recalibration)
+                    found = recalibrate(model.probability(rk, phik, psik, index), self.recalibration)
                     if moved is None:
                         rn, (none, full) = rk, (self.closest, self.min_distance)
                     else:
@@ -393,8 +411,9 @@ class PredictedMarkerNoise:
         computed once."""
         sampled = self._sampled(poses, pose_cov)
         moved = None if self.fixated is None or self.detection is None else self.fixated(poses[:, :3, 3])
+        tables = self.eye_detection or (None,) * len(self.eyes)
         return [
-            self._markers_seen(poses, pose_cov, eye, sampled, None if moved is None else moved[:, e])
+            self._markers_seen(poses, pose_cov, eye, sampled, None if moved is None else moved[:, e], tables[e])
             for e, eye in enumerate(self.eyes[:1] if first_only else self.eyes)
         ]
 

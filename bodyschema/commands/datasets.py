@@ -30,7 +30,7 @@ def cmd_dataset_from_run(args: argparse.Namespace) -> int:
     writer: DatasetWriter | None = None
     t0 = time.perf_counter()
 
-    def sink(k: int, q: Any, frame: Any) -> None:
+    def sink(k: int, q: Any, frame: Any, predicted: Any) -> None:
         nonlocal writer
         view0 = frame.views[0]
         if writer is None:

@@ -18,6 +18,8 @@ def cmd_visibility_fit(args: argparse.Namespace) -> int:
     from bodyschema.visibility import fit_detection
     from common.detection import DETECTION_FILE
 
+    if args.eyes == "both":
+        return _fit_eye_tables(args)
     if not 10 <= args.frames <= 100_000:
         raise CliError("--frames must be in 10..100000")
     model, info = fit_detection(args.frames, args.seed, args.views)
@@ -28,6 +30,44 @@ def cmd_visibility_fit(args: argparse.Namespace) -> int:
     for b in info["calibration"]:
         span = f"{b['lo']:.1f}-{b['hi']:.1f}"
         print(f"  predicted {span}: {b['n']:5d} views, predicted {b['predicted']:.2f}, found {b['observed']:.2f}")
+    return 0
+
+
+def _fit_eye_tables(args: argparse.Namespace) -> int:
+    """Both eyes: record the views of Random calibration runs (or read them) and fit a table per eye."""
+    import numpy as np
+
+    from bodyschema.visibility_runs import COLUMNS, fit_eye_tables, record_run_views
+    from common.detection import EYE_DETECTION_FILE, EYE_TABLES
+
+    if not 1 <= args.runs <= 1000:
+        raise CliError(f"--runs must be in 1..1000, not {args.runs}")
+    if args.views is not None and args.views.exists():
+        try:
+            views = np.loadtxt(args.views, delimiter=",", skiprows=1, ndmin=2)
+        except ValueError as exc:
+            raise CliError(f"cannot read the views file {args.views}: {exc}") from None
+        if views.shape[1] != len(COLUMNS):
+            raise CliError(f"{args.views}: {views.shape[1]} columns, expected {len(COLUMNS)} ({','.join(COLUMNS)})")
+        source: dict[str, Any] = {"views_file": str(args.views)}
+    else:
+        views = record_run_views(args.runs, args.seed, renderer=args.renderer)
+        source = {"runs": args.runs, "seed": args.seed, "method": "random", "renderer": args.renderer}
+        if args.views is not None:
+            np.savetxt(args.views, views, delimiter=",", header=",".join(COLUMNS), comments="", fmt="%.6g")
+    try:
+        tables, info = fit_eye_tables(views)
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+    out = args.out or EYE_DETECTION_FILE
+    doc = {name: t.to_json() for name, t in zip(EYE_TABLES, tables, strict=True)}
+    write_text_atomic(out, json.dumps({**doc, "fit": {**source, **info}}, indent=1) + "\n")
+    print(f"bodyschema visibility-fit --eyes both: {len(views)} eye-marker views -> {out}")
+    for name in EYE_TABLES:
+        print(f"  {name} eye: {info[name]['views']} whole views")
+        for b in info[name]["calibration"]:
+            span = f"{b['lo']:.1f}-{b['hi']:.1f}"
+            print(f"    predicted {span}: {b['n']:5d} views, predicted {b['predicted']:.2f}, found {b['observed']:.2f}")
     return 0
 
 
@@ -52,7 +92,15 @@ def register(sub: Any) -> None:
     vfit = sub.add_parser(
         "visibility-fit", help="graphical: fit the planner's marker detection table to rendered frames"
     )
-    vfit.add_argument("--frames", type=int, default=1500)
+    vfit.add_argument("--frames", type=int, default=1500, help="one eye: rendered frames to fit on")
+    vfit.add_argument(
+        "--eyes",
+        choices=("right", "both"),
+        default="right",
+        help="both: a table per eye from the views of Random calibration runs (common/data/marker_detection_eyes.json)",
+    )
+    vfit.add_argument("--runs", type=int, default=20, help="both eyes: Random calibration runs (50 samples each)")
+    vfit.add_argument("--renderer", choices=RENDERERS, default="default", help="both eyes: how the runs are drawn")
     vfit.add_argument("--seed", type=int, default=9100, help="default 9100: not a seed of the tests")
     vfit.add_argument("--out", type=Path, default=None, help="default: the model committed with the code")
     vfit.add_argument(

@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from common import kernels, run_start
-from common.detection import stored_detection
+from common.detection import stored_detection, stored_eye_detection
 from common.keys import Keys
 from common.messages import Estimate, History, JointTarget, MessageError
 from common.noise import GeometricNoise, MarkerNoise, PredictedMarkerNoise
@@ -119,6 +119,8 @@ class PlannerService:
                 raise ConfigError(f"visibility must be detection or geometry, not {str(settings['visibility'])[:40]!r}")
             try:
                 detection = stored_detection() if settings["visibility"] == "detection" else None
+                both = settings["eyes"] == "both" and detection is not None
+                eye_detection = stored_eye_detection() if both else None
             except ValueError as exc:
                 raise ConfigError(str(exc)) from None
             try:
@@ -137,6 +139,7 @@ class PlannerService:
                 stereo=StereoNoise() if left_eye is not None else None,
                 marker_length=layout.length,
                 fixated=fixated,
+                eye_detection=eye_detection,
             )
             self.p_nominal = nominal_covariance(self.model.n_joints)
             self.outcomes = Outcomes(

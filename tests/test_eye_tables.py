@@ -1,0 +1,147 @@
+"""Both eyes' detection tables: each eye seen from where it will be, fitted to runs' views (issue 12)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from bodyschema.cli import main
+from bodyschema.visibility_runs import COLUMNS, fit_eye_tables
+from common.detection import EYE_TABLES, DetectionModel, stored_detection, stored_eye_detection, view_direction
+from common.noise import MarkerNoise, PredictedMarkerNoise
+from tests.graphical import require_sapien
+
+
+def _facing_poses() -> np.ndarray:
+    """Three hand poses 0.3 m in front of an eye at the origin, the marker's normal towards it."""
+    poses = np.tile(np.eye(4), (3, 1, 1))
+    poses[:, :3, 3] = [[-0.3, 0.0, 0.0], [-0.3, 0.03, 0.0], [-0.3, 0.0, 0.03]]
+    poses[:, :3, :3] = np.array([[0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]]).T
+    return poses
+
+
+def _moved(points: np.ndarray) -> np.ndarray:
+    """Two eyes that will be 8 cm nearer the hands than at rest, 6 cm apart: ``(N, 2, 3)``."""
+    eyes = np.array([[-0.08, -0.03, 0.0], [-0.08, 0.03, 0.0]])
+    return np.broadcast_to(eyes, (len(points), 2, 3)).copy()
+
+
+def test_each_eye_sees_with_its_own_table_from_where_it_will_be() -> None:
+    poses, markers = _facing_poses(), (np.eye(4),)
+    det = stored_detection()
+    right, left = stored_eye_detection()
+    noise = PredictedMarkerNoise(
+        MarkerNoise(), np.zeros(3), markers, detection=det, left_eye=np.array([0.0, 0.06, 0.0]), fixated=_moved,
+        eye_detection=(right, left),
+    )  # fmt: skip
+    moved = _moved(poses[:, :3, 3])
+    expected = [table.probability(*view_direction(moved[:, e], poses), 0) for e, table in enumerate((right, left))]
+    assert np.all(np.linalg.norm(moved - poses[:, None, :3, 3], axis=2) > noise.fixated_near[1])  # no near taper
+    np.testing.assert_allclose(noise.seen_probability(poses), np.max(expected, axis=0), rtol=1e-12)
+    # Fitted on the runs' own predictions, the tables take no sigma points: a pose covariance changes nothing.
+    assert not noise.wants_pose_covariance
+    cov = np.tile(np.diag([1e-4] * 3 + [1e-2] * 3), (3, 1, 1))
+    np.testing.assert_allclose(noise.seen_probability(poses, cov), noise.seen_probability(poses), rtol=1e-12)
+    # The resting eyes' table predicts something else for the same poses (so the tables are in use).
+    rest = PredictedMarkerNoise(MarkerNoise(), np.zeros(3), markers, detection=det, left_eye=np.array([0.0, 0.06, 0.0]))
+    assert np.abs(rest.seen_probability(poses) - noise.seen_probability(poses)).max() > 0.01
+
+
+def test_eye_tables_need_the_fixated_eyes_and_one_table_per_eye() -> None:
+    tables = stored_eye_detection()
+    with pytest.raises(ValueError, match="per-eye"):
+        det = stored_detection()
+        PredictedMarkerNoise(MarkerNoise(), np.zeros(3), (np.eye(4),), detection=det, eye_detection=tables)
+    with pytest.raises(ValueError, match="per-eye"):  # one eye, two tables
+        PredictedMarkerNoise(
+            MarkerNoise(), np.zeros(3), (np.eye(4),), detection=stored_detection(), fixated=_moved, eye_detection=tables
+        )
+
+
+def test_the_committed_tables_load_and_a_broken_file_is_one_line(tmp_path: Path) -> None:
+    tables = stored_eye_detection()
+    assert len(tables) == len(EYE_TABLES) and all(t.views > 1000 for t in tables)
+    bad = tmp_path / "eyes.json"
+    bad.write_text(json.dumps({"right": tables[0].to_json()}))
+    with pytest.raises(ValueError, match="per-eye marker detection tables") as err:
+        stored_eye_detection(bad)
+    assert "\n" not in str(err.value)
+
+
+def _views(tables: tuple[DetectionModel, ...], n: int, seed: int) -> np.ndarray:
+    """Eye-marker views with outcomes drawn from ``tables`` (whole ones, and some cut by the gates)."""
+    rng = np.random.default_rng(seed)
+    rows = []
+    for e, table in enumerate(tables):
+        r, phi, psi = rng.uniform(0.16, 0.45, n), rng.uniform(0.0, 85.0, n), rng.uniform(-180.0, 180.0, n)
+        marker = rng.integers(0, 2, n)
+        whole = rng.random(n) < 0.9
+        p = np.where(whole, table.probability(r, phi, psi, marker), 0.0)  # cut views: never found
+        rows.append(np.column_stack([np.full(n, e), marker, r, phi, psi, whole, rng.random(n) < p]))
+    return np.vstack(rows).astype(float)
+
+
+def test_the_fit_recovers_each_eyes_table_from_whole_views_only() -> None:
+    truth = stored_eye_detection()
+    fitted, info = fit_eye_tables(_views(truth, 6000, 3))
+    rng = np.random.default_rng(4)
+    r, phi, psi = rng.uniform(0.18, 0.4, 500), rng.uniform(0.0, 70.0, 500), rng.uniform(-180.0, 180.0, 500)
+    for e, name in enumerate(EYE_TABLES):
+        gap = np.abs(fitted[e].probability(r, phi, psi, 1) - truth[e].probability(r, phi, psi, 1))
+        assert gap.mean() < 0.03, name  # the cut views (never found) did not drag it down
+        assert info[name]["views"] == pytest.approx(0.9 * 6000, rel=0.05)
+
+
+def test_visibility_fit_both_eyes_from_a_views_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    views = tmp_path / "views.csv"
+    np.savetxt(views, _views(stored_eye_detection(), 800, 5), delimiter=",", header=",".join(COLUMNS), comments="")
+    out = tmp_path / "eyes.json"
+    assert main(["visibility-fit", "--eyes", "both", "--views", str(views), "--out", str(out)]) == 0
+    assert len(stored_eye_detection(out)) == 2
+    assert "right eye" in capsys.readouterr().out
+    views.write_text("r,phi,psi\n0.2,10,0\n")
+    assert main(["visibility-fit", "--eyes", "both", "--views", str(views), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "columns" in err and "\n" not in err
+
+
+def test_runs_views_are_seen_from_where_the_simulators_gaze_puts_each_eye(monkeypatch: pytest.MonkeyPatch) -> None:
+    require_sapien()
+    from bodyschema import calibration
+    from bodyschema.visibility_runs import record_run_views
+    from common.gaze import GazeController
+    from common.markers import icub_hand_layout
+
+    predicted_poses: list[np.ndarray] = []
+    real = calibration.calibrate
+
+    def keeping(*args: Any, frame_sink: Any = None, **kw: Any) -> Any:
+        def sink(k: int, q: np.ndarray, frame: Any, predicted: np.ndarray | None) -> None:
+            assert predicted is not None
+            predicted_poses.append(predicted)
+            frame_sink(k, q, frame, predicted)
+
+        return real(*args, frame_sink=sink, **kw)
+
+    monkeypatch.setattr(calibration, "calibrate", keeping)
+    views = record_run_views(1, seed=7720, samples=4)
+    assert views.shape == (4 * 4, len(COLUMNS)) and len(predicted_poses) == 4
+    gaze, markers = GazeController(), list(icub_hand_layout().markers.values())
+    checked = 0
+    for a, predicted in enumerate(predicted_poses):
+        # Each eye's distance to each marker, from the simulator's own gaze at the predicted hand.
+        right, left = gaze.fixate_both(predicted[:3, 3])
+        for e, eye in enumerate((right, left)):
+            for m, t_hand_marker in enumerate(markers):
+                row = views[4 * a + 2 * e + m]
+                assert (row[0], row[1]) == (e, m)
+                if right.on_target and left.on_target:  # with the neck at a limit the two solvers may differ
+                    r = np.linalg.norm((predicted @ t_hand_marker)[:3, 3] - eye.t_root_cam[:3, 3])
+                    assert row[2] == pytest.approx(r, abs=1e-3)
+                    checked += 1
+    assert checked > 0
+    assert set(np.unique(views[:, 5:7])) <= {0.0, 1.0}
