@@ -234,3 +234,23 @@ def test_the_smoother_takes_table_4_3_at_its_predicted_angle_and_the_thesis_ekf_
     # The sample as recorded (and journalled) holds the covariance the update used.
     np.testing.assert_array_equal(smoother.samples[0].obs.covariance, resolved.covariance)
     np.testing.assert_array_equal(thesis.samples[0].obs.covariance, s.obs.covariance)
+
+
+def test_an_overconfident_estimate_is_no_change_and_a_real_change_still_is() -> None:
+    from components.estimator import detector
+
+    # Six observations of a two-link chain whose estimate is 5 sigmas (of its own P) off in every direction:
+    # "no change, P understated" explains them; a change of one parameter (far beyond P) is a change.
+    rng = np.random.default_rng(11)
+    groups, p0, p_ref = detector.parameter_groups(2), np.eye(8) * 1e-2, np.eye(8) * 1e-6
+    jacobians = [rng.normal(size=(6, 8)) for _ in range(6)]
+    meas = np.eye(6) * 1e-6
+    off = rng.normal(size=8) * 5e-3  # 5 sigmas of P in each parameter
+    noise = [rng.normal(size=6) * 1e-3 for _ in jacobians]
+    overconfident = [(h @ off + e, h, meas) for h, e in zip(jacobians, noise, strict=True)]
+    assert detector.best_group(overconfident, p_ref, groups, p0) is None
+    step = np.zeros(8)
+    step[dh.OFFSET] = 0.05  # the first joint's offset, 50 sigmas of P
+    changed = [(h @ step + e, h, meas) for h, e in zip(jacobians, noise, strict=True)]
+    found = detector.best_group(changed, p_ref, groups, p0)
+    assert found is not None and dh.OFFSET in found[3]

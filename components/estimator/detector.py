@@ -32,6 +32,7 @@ MIN_POST = 3  # a change is accepted only with at least this many observations a
 MAX_REOPEN = 8  # at most this many parameters re-opened together (else only the best group's)
 MAX_ONSETS = 12  # candidate onsets tried when the detector fires (the latest observations of the excursion)
 _PARAM_NAMES = ("a", "d", "alpha", "offset")
+MISMATCH_MAX = 64.0  # the "no change" alternative takes the estimate's covariance up to this many times P's
 
 
 def cusum_step(g: float, start: int, nis: float, index: int, slack: float, cap: float) -> tuple[float, int]:
@@ -73,6 +74,24 @@ def _log_gauss(r: Array, cov: Array) -> float:
     return float(-0.5 * z @ z - np.log(np.diag(chol)).sum() - 0.5 * r.size * math.log(2 * math.pi))
 
 
+def _mismatch_evidence(r: Array, meas: Array, hph: Array) -> float:
+    """max over 1 <= lam <= MISMATCH_MAX of log N(r; 0, meas + lam hph): no change, the estimate's share of
+    the innovations' covariance understated. One eigendecomposition of hph whitened by ``meas`` gives every
+    lam's likelihood in closed form."""
+    try:
+        chol = np.linalg.cholesky(meas)
+    except np.linalg.LinAlgError:
+        return -math.inf
+    w = np.linalg.solve(chol, hph)
+    m = np.linalg.solve(chol, w.T)  # L^-1 hph L^-T
+    mu, vec = np.linalg.eigh(0.5 * (m + m.T))
+    mu = np.maximum(mu, 0.0)
+    z2 = (vec.T @ np.linalg.solve(chol, r)) ** 2
+    lams = np.geomspace(1.0, MISMATCH_MAX, 25)[:, None]
+    ll = -0.5 * (z2 / (1.0 + lams * mu) + np.log1p(lams * mu)).sum(axis=1)
+    return float(ll.max() - np.log(np.diag(chol)).sum() - 0.5 * r.size * math.log(2 * math.pi))
+
+
 def best_group(
     residuals: list[tuple[Array, Array, Array]],
     p_ref: Array,
@@ -92,7 +111,8 @@ def best_group(
         return None
     r = np.concatenate([res for res, _, _ in residuals])
     h = np.vstack([jac for _, jac, _ in residuals])
-    s = h @ p_ref @ h.T
+    hph = h @ p_ref @ h.T  # the estimate's share of the innovations' covariance
+    s = hph.copy()
     at = 0
     for _, _, cov in residuals:
         m = cov.shape[0]
@@ -108,6 +128,11 @@ def best_group(
     w_h = np.linalg.solve(chol, h)
     w_r = np.linalg.solve(chol, r)
     none = float(-0.5 * w_r @ w_r - np.log(np.diag(chol)).sum() - 0.5 * r.size * math.log(2 * math.pi))
+    # No change, but an estimate less certain than its covariance says: the innovations' covariance with
+    # the estimate's share inflated. A sample near the identity orientation fixes the hand's rotation about
+    # two axes to ~0.1 deg (Table 4.3's axis noise scales with the angle) and can lie many of P's sigmas off
+    # an estimate that is right within its data; a change moves the hand by far more than a few P's.
+    mismatch = _mismatch_evidence(r, s - hph, hph)
     a_all, c_all = w_h.T @ w_h, w_h.T @ w_r
     scored = []
     for name, group in groups:
@@ -122,7 +147,8 @@ def best_group(
             continue
         scored.append((none + gain, name, group))
     scored.sort(key=lambda t: -t[0])
-    if not scored or scored[0][0] <= none:
+    # "A change" is one hypothesis against "none" (or the mismatch): its prior is shared by the groups.
+    if not scored or scored[0][0] <= max(none, mismatch) + math.log(len(groups)):
         return None
     # A few samples rarely tell apart parameters that move the hand alike (a joint's offset and its link's
     # length, say): re-open every group nearly as likely as the best one, so the right one is among them.
