@@ -76,7 +76,8 @@ class RunConfig:
     occlusion: bool = True
     occlusion_length: float = 0.2
     # How the planner predicts whether a pose shows a marker: "detection" (the rendered-frame detection
-    # table over the hand pose's uncertainty, common.detection) or "geometry" (the thesis's hard thresholds).
+    # table over the hand pose's uncertainty, common.detection; with both eyes a table per eye fitted to
+    # runs' views) or "geometry" (the thesis's hard thresholds).
     visibility: Visibility = "detection"
     wear: bool = True
     wear_seed: int | None = None
@@ -269,7 +270,7 @@ class GraphicalSensor:
 
         # The robot's side (fixation, predictions) sees only its description; the renderer holds the truth.
         self.config, self.robot, self.change = config, robot, change
-        self.frame_sink = frame_sink  # gets every rendered frame (dataset-from-run)
+        self.frame_sink = frame_sink  # every rendered frame (dataset-from-run, visibility-fit --eyes both)
         self.wear = wear
         self.sim = _graphical_simulator(wear, config.eyes, config.renderer)
         self.layout = self.sim.layout

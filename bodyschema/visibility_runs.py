@@ -7,8 +7,9 @@ centimetres nearer, and a run's eyes fixate where the *estimate* puts the hand, 
 stereo tables are fitted to what the planner will have in a run: Random calibration runs of worn arms
 (Random's poses do not depend on any visibility prediction), each attempt's markers seen from where
 :class:`common.gaze.FixatedEyes` puts each eye for the hand pose the planner predicted, and whether that
-eye's detector found each marker in the rendered frame. Only views the planner's gates leave whole (inside
-the gaze range, the marker at least ``fixated_near[1]`` from the fixated eye) are fitted; the gates' tapers
+eye's detector found each marker in the rendered frame. Only views the planner's gates leave whole (at most
+``beyond_range_deg[0]`` past the gaze range, the marker at least ``fixated_near[1]`` from the fixated eye) are
+fitted; the gates' tapers
 were measured on their own (common.noise.PredictedMarkerNoise).
 """
 

@@ -245,10 +245,10 @@ class PredictedMarkerNoise:
     """(4.4) predicted for hand poses the camera has not seen yet (the planner's R, Section 5.3.3).
 
     Each marker's distance and view angle are taken from a fixed viewpoint (the eye with the neck at rest:
-    the gaze moves the eye by centimetres, which the prediction ignores except in the near gate when
-    ``fixated`` is given, as with both eyes); markers facing away from it or seen too obliquely to be found
-    (view angle >= ``max_view_angle_deg``) contribute nothing, the others fuse by inverse variance as the
-    vision does.
+    the gaze moves the eye by centimetres, which one eye's prediction ignores; with both eyes, ``fixated``
+    and ``eye_detection`` see each marker from where each eye will be); markers facing away from it or seen
+    too obliquely to be found (view angle >= ``max_view_angle_deg``) contribute nothing, the others fuse by
+    inverse variance as the vision does.
     (4.4) is least at r = 0, but a marker closer than ``min_distance`` to the eye overflows the image (the
     eye fixates the hand frame, not the marker) and the hand is in the face: such markers count as unseen.
     A hand outside the gaze range (neck + eye: azimuth within ``max_azimuth_deg`` of straight ahead,
@@ -283,7 +283,8 @@ class PredictedMarkerNoise:
     # in: too few such views to trust, and the planner would seek them out (the information grows as 1/r^2).
     closest: float = 0.12
     # The rate at which markers are found (common.detection), in place of the hard thresholds above: None
-    # keeps the thesis's geometry. With it the planner passes the hand pose's covariance (sigma points).
+    # keeps the thesis's geometry. With it the planner passes the hand pose's covariance (sigma points), except
+    # with ``eye_detection``.
     detection: DetectionModel | None = None
     recalibration: tuple[float, float] = (0.0, 1.0)  # the run's Platt correction of the detection model
     # Both eyes: the left eye at rest (the right one is ``eye``) and the joint PnP's corner noise. A marker
@@ -299,7 +300,8 @@ class PredictedMarkerNoise:
     # scripts/eye-distance.py). Measured from the real eye the found rate falls below 0.16 m (4000 eye views
     # of AL and Random, seed 7700: 0.73 at 0.16-0.2 m, 0.68 at 0.14-0.16, 0.56 at 0.12-0.14, 0.38 at
     # 0.10-0.12, against 0.77 at 0.2-0.25), so the taper is then ``fixated_near``: the table's chance from [1]
-    # on, none at [0]. The table's own inputs stay the resting eye's (it was fitted so).
+    # on, none at [0]. ``detection``'s own inputs stay the resting eye's (it was fitted so); with both eyes
+    # ``eye_detection`` takes the fixated eyes'.
     fixated: Callable[[Array], Array] | None = None
     fixated_near: tuple[float, float] = (0.07, 0.16)
     # Both eyes: one table per eye (right, left) fitted to the views of calibration runs, each marker seen from
@@ -307,8 +309,9 @@ class PredictedMarkerNoise:
     # both``), in place of ``detection``'s resting-eye inputs. The resting eye's table under-predicted the
     # stereo outcomes in its middle by 0.1-0.2 (Random, 25 runs); fitted on the runs' own predictions, such
     # a table already averages over the estimate's error, so it is evaluated at the predicted pose alone (no
-    # sigma points, which would count that error twice). Only views the gates leave whole (inside the gaze
-    # range, at least ``fixated_near[1]`` away) were fitted: the tapers stay as they are.
+    # sigma points, which would count that error twice). Only views the gates leave whole (no more than
+    # ``beyond_range_deg[0]`` past the gaze range, at least ``fixated_near[1]`` away) were fitted: the tapers
+    # stay as they are. (The joint PnP's corner information is still taken from the resting eyes.)
     eye_detection: tuple[DetectionModel, ...] | None = None
     marker_length: float = 0.03
     intrinsics: tuple[float, float, float, float] = tuple(CameraSpec().intrinsics)
@@ -362,8 +365,8 @@ class PredictedMarkerNoise:
 
         Without a detection table: the hard thresholds (0 or 1). With one: the table's rate, averaged over
         the unscented sigma points of the hand pose when its covariance ``pose_cov`` ``(N, 6, 6)`` (position,
-        root-frame rotation vector) is given: what the planner's uncertainty about where the hand will be
-        does to whether it will be seen. ``moved`` ``(N, 3)``: where this eye will be at each pose (the near
+        root-frame rotation vector) is given (not with ``eye_detection``): what the planner's uncertainty
+        about where the hand will be does to whether it will be seen. ``moved`` ``(N, 3)``: where this eye will be at each pose (the near
         gate's distance is measured from there; see ``fixated``). ``table``: this eye's own detection table,
         seen from ``moved`` (see ``eye_detection``).
         """

@@ -103,10 +103,22 @@ def test_visibility_fit_both_eyes_from_a_views_file(tmp_path: Path, capsys: pyte
     assert main(["visibility-fit", "--eyes", "both", "--views", str(views), "--out", str(out)]) == 0
     assert len(stored_eye_detection(out)) == 2
     assert "right eye" in capsys.readouterr().out
-    views.write_text("r,phi,psi\n0.2,10,0\n")
-    assert main(["visibility-fit", "--eyes", "both", "--views", str(views), "--out", str(out)]) == 2
-    err = capsys.readouterr().err.strip()
-    assert "columns" in err and "\n" not in err
+    header = ",".join(COLUMNS)
+    for text, says in (
+        ("r,phi,psi\n0.2,10,0\n", "columns"),
+        (header + "\n", "no views"),
+        (header + "\n0,0,0.2,10,0,1,1\n2,0,0.2,10,0,1,1\n", "row 3: bad eye"),
+        (header + "\n0,0,0.2,10,0,1,0.5\n", "bad found"),
+        (header + "\n0,x,0.2,10,0,1,1\n", "cannot read"),
+    ):
+        views.write_text(text)
+        assert main(["visibility-fit", "--eyes", "both", "--views", str(views), "--out", str(out)]) == 2, text
+        err = capsys.readouterr().err.strip()
+        assert says in err and "\n" not in err, err
+    # Nothing is rendered when the result could not be written.
+    nowhere = tmp_path / "missing" / "eyes.json"
+    assert main(["visibility-fit", "--eyes", "both", "--runs", "1", "--out", str(nowhere)]) == 2
+    assert "cannot write" in capsys.readouterr().err
 
 
 def test_runs_views_are_seen_from_where_the_simulators_gaze_puts_each_eye(monkeypatch: pytest.MonkeyPatch) -> None:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 from pathlib import Path
 from typing import Any
 
@@ -42,26 +43,31 @@ def _fit_eye_tables(args: argparse.Namespace) -> int:
 
     if not 1 <= args.runs <= 1000:
         raise CliError(f"--runs must be in 1..1000, not {args.runs}")
+    out = args.out or EYE_DETECTION_FILE
     if args.views is not None and args.views.exists():
-        try:
-            views = np.loadtxt(args.views, delimiter=",", skiprows=1, ndmin=2)
-        except ValueError as exc:
-            raise CliError(f"cannot read the views file {args.views}: {exc}") from None
-        if views.shape[1] != len(COLUMNS):
-            raise CliError(f"{args.views}: {views.shape[1]} columns, expected {len(COLUMNS)} ({','.join(COLUMNS)})")
+        views = _read_views(args.views, COLUMNS)
         source: dict[str, Any] = {"views_file": str(args.views)}
     else:
+        # Where the results go must be writable before the runs are rendered (minutes), not after.
+        for path in [out] + ([] if args.views is None else [args.views]):
+            if not path.parent.is_dir() or not os.access(path.parent, os.W_OK):
+                raise CliError(f"cannot write {path}: its folder does not exist or is not writable")
         views = record_run_views(args.runs, args.seed, renderer=args.renderer)
         source = {"runs": args.runs, "seed": args.seed, "method": "random", "renderer": args.renderer}
         if args.views is not None:
-            np.savetxt(args.views, views, delimiter=",", header=",".join(COLUMNS), comments="", fmt="%.6g")
+            try:
+                np.savetxt(args.views, views, delimiter=",", header=",".join(COLUMNS), comments="", fmt="%.6g")
+            except OSError as exc:
+                raise CliError(f"cannot write {args.views}: {exc}") from None
     try:
         tables, info = fit_eye_tables(views)
     except ValueError as exc:
         raise CliError(str(exc)) from None
-    out = args.out or EYE_DETECTION_FILE
     doc = {name: t.to_json() for name, t in zip(EYE_TABLES, tables, strict=True)}
-    write_text_atomic(out, json.dumps({**doc, "fit": {**source, **info}}, indent=1) + "\n")
+    try:
+        write_text_atomic(out, json.dumps({**doc, "fit": {**source, **info}}, indent=1) + "\n")
+    except OSError as exc:
+        raise CliError(f"cannot write {out}: {exc}") from None
     print(f"bodyschema visibility-fit --eyes both: {len(views)} eye-marker views -> {out}")
     for name in EYE_TABLES:
         print(f"  {name} eye: {info[name]['views']} whole views")
@@ -69,6 +75,38 @@ def _fit_eye_tables(args: argparse.Namespace) -> int:
             span = f"{b['lo']:.1f}-{b['hi']:.1f}"
             print(f"    predicted {span}: {b['n']:5d} views, predicted {b['predicted']:.2f}, found {b['observed']:.2f}")
     return 0
+
+
+def _read_views(path: Path, columns: tuple[str, ...]) -> Any:
+    """The views CSV of an earlier ``visibility-fit --eyes both``, checked column by column."""
+    import warnings
+
+    import numpy as np
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # an empty file: numpy warns, the check below says it in one line
+            views = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+    except (OSError, ValueError) as exc:
+        raise CliError(f"cannot read the views file {path}: {str(exc).splitlines()[0] if str(exc) else exc}") from None
+    if views.size == 0:
+        raise CliError(f"{path}: no views (only a header, or empty)")
+    if views.shape[1] != len(columns):
+        raise CliError(f"{path}: {views.shape[1]} columns, expected {len(columns)} ({','.join(columns)})")
+    from common.markers import icub_hand_layout
+
+    n_markers = len(icub_hand_layout().markers)
+    checks = {
+        "eye": np.isin(views[:, 0], (0, 1)),
+        "marker": np.isin(views[:, 1], range(n_markers)),
+        "whole": np.isin(views[:, 5], (0, 1)),
+        "found": np.isin(views[:, 6], (0, 1)),
+        "r,phi,psi": np.isfinite(views[:, 2:5]).all(axis=1),
+    }
+    for name, ok in checks.items():
+        if not ok.all():
+            raise CliError(f"{path}: row {int(np.argmin(ok)) + 2}: bad {name} value(s)")
+    return views
 
 
 def cmd_vision_accuracy(args: argparse.Namespace) -> int:

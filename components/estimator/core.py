@@ -68,7 +68,8 @@ class EKFConfig:
     detect_slack: float = 8.0
     detect_cap: float = 20.0
     detect_slow_every: int = 0  # every this many samples a structured test over the last 30 observations (0: off)
-    detect_slow_evidence: float = 13.8  # its threshold on the log-evidence over no change (ln 1e6)
+    detect_slow_evidence: float = 13.8  # its threshold on the log-evidence over no change (ln 1e6; and
+    # over the detector's own bar: an understated covariance, the groups' prior share)
     drift_horizon: int = 60
     drift_evidence: float = 6.9  # a random walk explains the last 20 samples e^6.9 = 1000 times better: drift
 

@@ -9,11 +9,16 @@ threshold 30) it takes three in a row to fire; a change of several millimetres a
 three samples, a smaller one (a mean NIS of 13) within about six.
 
 Which parameters changed is a model choice between parameter groups (each single DH parameter, each
-link, all joint offsets, everything) and no change at all: for a group ``g`` the innovations since the
-onset are ``r = H_g delta + e`` with ``delta ~ N(0, P0_g)`` (a change as large as the prior allows) and
+link, all joint offsets) and no change at all: for a group ``g`` the innovations since the onset are
+``r = H_g delta + e`` with ``delta ~ N(0, P0_g)`` (a change as large as the prior allows) and
 ``e ~ N(0, S)``, so their evidence is ``N(r; 0, S + H_g P0_g H_g^T)``; the highest evidence wins
 (Bayesian model selection pays for a larger group's extra parameters by itself, and a false alarm of the
 CUSUM usually leaves "no change" the best explanation), and ``delta``'s posterior mean is the change.
+"No change" has a second form, an estimate less certain than its covariance says (``S`` with the
+estimate's share inflated up to ``MISMATCH_MAX`` times), and "a change" is one hypothesis whose prior the
+groups share (each pays ``log(len(groups))``): a geometric AL run (seed 5000, rep 15) raised an alarm on two
+samples near the identity orientation, which fix the hand's rotation about two axes to ~0.1 deg and lay
+many of the estimate's sigmas off it; the batch MAP over the same samples was as far off.
 """
 
 from __future__ import annotations
@@ -101,7 +106,8 @@ def best_group(
     gate: float | None = None,
 ) -> tuple[float, float, str, list[int], Array] | None:
     """The group whose change explains the innovations best: (log-evidence, its excess over no change,
-    name, parameters, change); None if no change explains them better than none.
+    name, parameters, change); None if no change explains them better than no change (or an understated
+    covariance) does, after the groups' share of the prior.
 
     ``residuals`` holds, per observation since the onset, the residual at the estimate before the onset,
     its Jacobian and its measurement covariance; ``p_ref`` is that estimate's covariance, which all the
