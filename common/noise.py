@@ -366,9 +366,9 @@ class PredictedMarkerNoise:
         Without a detection table: the hard thresholds (0 or 1). With one: the table's rate, averaged over
         the unscented sigma points of the hand pose when its covariance ``pose_cov`` ``(N, 6, 6)`` (position,
         root-frame rotation vector) is given (not with ``eye_detection``): what the planner's uncertainty
-        about where the hand will be does to whether it will be seen. ``moved`` ``(N, 3)``: where this eye will be at each pose (the near
-        gate's distance is measured from there; see ``fixated``). ``table``: this eye's own detection table,
-        seen from ``moved`` (see ``eye_detection``).
+        about where the hand will be does to whether it will be seen. ``moved`` ``(N, 3)``: where this eye
+        will be at each pose (the near gate's distance is measured from there; see ``fixated``). ``table``:
+        this eye's own detection table, seen from ``moved`` (see ``eye_detection``).
         """
         at = self.eye if eye_position is None else eye_position
         eye = np.eye(4)
