@@ -357,6 +357,9 @@ def run_bench(full: bool, out: Path) -> list[Figure]:
     figures += loop_figures(50, out.parent / "bench-up")  # 50 samples: a steadier median than 20
     if full:
         figures.append(protocol_figure())
+    from bodyschema.bench_planning import graphical_decision_figures
+
+    figures += graphical_decision_figures(10 if not full else 40)
     figures += render_figures(40 if not full else 200)
     out.parent.mkdir(parents=True, exist_ok=True)
     write_text_atomic(

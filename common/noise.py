@@ -203,22 +203,22 @@ ISOTROPIC_MARKER_NOISE = MarkerNoise.named("isotropic")  # the thesis's (4.4) as
 NAIVE_REFERENCE = (0.3, 45.0)
 
 
-def _sigma_poses(poses: Array, pose_cov: Array) -> list[Array]:
+def _sigma_poses(poses: Array, pose_cov: Array) -> Array:
     """The 2 x 6 unscented sigma points (kappa = 0, equal weights) of hand poses with covariance ``pose_cov``
-    of (position, root-frame rotation vector): ``exp(d) T`` for ``d = +-sqrt(6) L e_k``."""
+    of (position, root-frame rotation vector): ``exp(d) T`` for ``d = +-sqrt(6) L e_k``, as ``(12, N, 4, 4)``
+    (all at once: the planner predicts for a few dozen candidates at a time, where a loop over the points
+    cost more in numpy's per-call overhead than in arithmetic)."""
     from common.rotations import so3_exp
 
-    n = len(poses)
     chol = np.linalg.cholesky(0.5 * (pose_cov + np.swapaxes(pose_cov, 1, 2)) + 1e-12 * np.eye(6))
-    out = []
-    for k in range(6):
-        for sign in (1.0, -1.0):
-            d = sign * np.sqrt(6.0) * chol[:, :, k]
-            pts = poses.copy()
-            pts[:, :3, 3] += d[:, :3]
-            pts[:, :3, :3] = so3_exp(d[:, 3:]) @ poses[:, :3, :3]
-            out.append(pts)
-    return out if n else [poses]
+    signs = np.array([1.0, -1.0])
+    # d[k, sign] = sign * sqrt(6) * chol[:, :, k], in the order (k, sign) of the points.
+    d = (signs[None, :, None, None] * np.sqrt(6.0)) * np.moveaxis(chol, 2, 0)[:, None]
+    d = d.reshape(12, len(poses), 6)
+    pts = np.broadcast_to(poses, (12, *poses.shape)).copy()
+    pts[:, :, :3, 3] += d[:, :, :3]
+    pts[:, :, :3, :3] = so3_exp(d[:, :, 3:]) @ poses[:, :3, :3]
+    return pts
 
 
 def pose_covariance_diagonal(var_pos: Array, var_rot: Array) -> Array:
@@ -345,19 +345,20 @@ class PredictedMarkerNoise:
     def eyes(self) -> tuple[Array, ...]:
         return (self.eye,) if self.left_eye is None else (self.eye, self.left_eye)
 
-    def _sampled(self, poses: Array, pose_cov: Array | None) -> tuple[list[Array], list[Array]]:
-        """The hand poses the prediction averages over (the sigma points, or the poses themselves) and
-        whether each is inside the gaze range: the same for every eye and marker, so computed once."""
+    def _sampled(self, poses: Array, pose_cov: Array | None) -> tuple[Array, Array]:
+        """The hand poses the prediction averages over, ``(S, N, 4, 4)`` (the sigma points, or the poses
+        themselves with S = 1), and how far each is inside the gaze range ``(S, N)``: the same for every eye
+        and marker, so computed once."""
         sigma = pose_cov is not None and self.detection is not None and self.eye_detection is None
-        points = _sigma_poses(poses, pose_cov) if sigma and pose_cov is not None else [poses]
-        return points, [self.in_gaze_range(pts) for pts in points]
+        points = _sigma_poses(poses, pose_cov) if sigma and pose_cov is not None and len(poses) else poses[None]
+        return points, self.in_gaze_range(points.reshape(-1, 4, 4)).reshape(points.shape[:2])
 
     def _markers_seen(
         self,
         poses: Array,
         pose_cov: Array | None = None,
         eye_position: Array | None = None,
-        sampled: tuple[list[Array], list[Array]] | None = None,
+        sampled: tuple[Array, Array] | None = None,
         moved: Array | None = None,
         table: DetectionModel | None = None,
     ) -> list[tuple[Array, Array, Array]]:
@@ -374,28 +375,34 @@ class PredictedMarkerNoise:
         eye = np.eye(4)
         eye[:3, 3] = at
         points, in_range = sampled if sampled is not None else self._sampled(poses, pose_cov)
+        n_points, n = points.shape[:2]
+        flat, reachable = points.reshape(-1, 4, 4), in_range.reshape(-1)
+        model, seen_from = (self.detection, at) if table is None or moved is None else (table, moved)
+        if moved is not None:
+            moved = np.broadcast_to(moved, (n_points, n, 3)).reshape(-1, 3)
+            seen_from = moved if seen_from is not at else at
         out = []
         for index, t_hand_marker in enumerate(self.markers):
             r, phi = view_geometry(eye, poses @ t_hand_marker)
-            p = np.zeros(len(poses))
-            for pts, reachable in zip(points, in_range, strict=True):
-                if self.detection is None:
-                    rk, phik = (r, phi) if pts is poses else view_geometry(eye, pts @ t_hand_marker)
-                    hit = (phik < self.max_view_angle_deg) & (rk >= self.min_distance)
-                    p += np.where(hit, reachable, 0.0)
+            t_root_marker = flat @ t_hand_marker
+            if model is None:
+                rk, phik = view_geometry(eye, t_root_marker)
+                hit = (phik < self.max_view_angle_deg) & (rk >= self.min_distance)
+                chance = np.where(hit, reachable, 0.0)
+            else:
+                rk, phik, psik = view_direction(seen_from, t_root_marker)
+                # The model, tapered past the gaze range and closer than min_distance (see the fields).
+                found = recalibrate(model.probability(rk, phik, psik, index), self.recalibration)
+                if moved is None:
+                    rn, (none, full) = rk, (self.closest, self.min_distance)
                 else:
-                    t_root_marker = pts @ t_hand_marker
-                    model, seen_from = (self.detection, at) if table is None or moved is None else (table, moved)
-                    rk, phik, psik = view_direction(seen_from, t_root_marker)
-                    # The model, tapered past the gaze range and closer than min_distance (see the fields).
-                    found = recalibrate(model.probability(rk, phik, psik, index), self.recalibration)
-                    if moved is None:
-                        rn, (none, full) = rk, (self.closest, self.min_distance)
-                    else:
-                        rn, (none, full) = np.linalg.norm(t_root_marker[:, :3, 3] - moved, axis=1), self.fixated_near
-                    near = np.clip((rn - none) / max(full - none, 1e-9), 0.0, 1.0)
-                    p += reachable * near * found
-            out.append((p / len(points), r, phi))
+                    rn, (none, full) = np.linalg.norm(t_root_marker[:, :3, 3] - moved, axis=1), self.fixated_near
+                near = np.clip((rn - none) / max(full - none, 1e-9), 0.0, 1.0)
+                chance = reachable * near * found
+            p = np.zeros(n)
+            for row in chance.reshape(n_points, n):  # summed point by point, in order
+                p += row
+            out.append((p / n_points, r, phi))
         return out
 
     def seen_probability(self, poses: Array, pose_cov: Array | None = None) -> Array:
