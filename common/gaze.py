@@ -228,8 +228,13 @@ class FixatedEyes:
             if len(todo) == 0:
                 break
             vt, pt = v[todo], points[todo]
-            r = self._residual(vt, pt)
-            jac = np.stack([(self._residual(vt + h * np.eye(2)[i], pt) - r) / h for i in range(2)], axis=2)
+            # The residual and its two forward differences in one batch (a few dozen points per call: numpy's
+            # per-call overhead, not the arithmetic, is what three calls cost).
+            both = self._residual(
+                np.concatenate([vt, vt + h * np.eye(2)[0], vt + h * np.eye(2)[1]]), np.tile(pt, (3, 1))
+            )
+            r, r0, r1 = np.split(both, 3)
+            jac = np.stack([(r0 - r) / h, (r1 - r) / h], axis=2)
             jtj = np.einsum("nki,nkj->nij", jac, jac) + 1e-9 * np.eye(2)
             grad = np.einsum("nki,nk->ni", jac, r)
             # A coordinate at its bound that descent pushes outwards is held there and the step solved for the
