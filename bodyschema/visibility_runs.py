@@ -23,11 +23,11 @@ from numpy.typing import NDArray
 from common.detection import EYE_TABLES, DetectionModel, view_direction
 
 Array = NDArray[np.float64]
-COLUMNS = ("eye", "marker", "r", "phi", "psi", "whole", "found")
+COLUMNS = ("attempt", "eye", "marker", "r", "phi", "psi", "whole", "found")
 
 
 def record_run_views(runs: int, seed: int, samples: int = 50, renderer: str = "default") -> Array:
-    """``(M, 7)`` rows of :data:`COLUMNS`, one per eye and marker of every attempt of ``runs`` Random stereo
+    """``(M, 8)`` rows of :data:`COLUMNS`, one per eye and marker of every attempt of ``runs`` Random stereo
     calibrations (graphical, worn arms, seed ``seed``, repetitions 0..runs-1)."""
     from bodyschema.calibration import RunConfig, calibrate
     from common.detection import stored_detection
@@ -62,6 +62,7 @@ def record_run_views(runs: int, seed: int, samples: int = 50, renderer: str = "d
     def sink(k: int, q: Array, frame: Any, predicted: Array | None) -> None:
         if predicted is None:
             return
+        attempt = len(rows) // (len(frame.views) * len(markers))
         moved = fixated(predicted[None, :3, 3])[0]
         reach = float(gates.in_gaze_range(predicted[None])[0])
         for e, view in enumerate(frame.views):
@@ -70,7 +71,7 @@ def record_run_views(runs: int, seed: int, samples: int = 50, renderer: str = "d
                 t_root_marker = predicted @ t_hand_marker
                 r, phi, psi = (float(v) for v in view_direction(moved[e], t_root_marker))
                 whole = reach >= 1.0 and r >= gates.fixated_near[1]
-                rows.append((e, index, r, phi, psi, float(whole), float(mid in found)))
+                rows.append((attempt, e, index, r, phi, psi, float(whole), float(mid in found)))
 
     for rep in range(runs):
         calibrate(config, PlannerConfig("random"), rep, frame_sink=sink)
@@ -79,16 +80,66 @@ def record_run_views(runs: int, seed: int, samples: int = 50, renderer: str = "d
 
 
 def fit_eye_tables(views: Array) -> tuple[tuple[DetectionModel, ...], dict[str, Any]]:
-    """One table per eye from :func:`record_run_views`' rows (the whole views), and each one's calibration
-    on its own views."""
-    from bodyschema.visibility import calibration
+    """One table per eye from :func:`record_run_views`' rows, and how well they are calibrated.
 
-    tables, info = [], {}
+    Each eye's logistic is first fitted to its own whole views, then the two are refined together on what
+    the planner predicts from them: that the hand is seen (some marker found by some eye) in the attempts
+    whose views are all whole, the eyes fully dependent (a marker's chance the likelier eye's) and the
+    markers independent, as ``PredictedMarkerNoise`` combines them. Fitted per eye alone, the tables
+    over-promised the hand in the middle of the range (predicted 0.4-0.5 seen 0.33 of 46 held-out attempts,
+    seed 6000): the likelier eye of two is the more optimistic one. Refined jointly, the held-out
+    log-likelihood rose on both development seeds tried (6000: -497.5 to -465.0, 7700: -197.3 to -189.9).
+    The refinement fits the hand, not each eye: the tables are then what the combination needs (kept with
+    each eye's own views in the cost as well, the hand's calibration fell back to the per-eye fit's).
+    """
+    from scipy.optimize import minimize
+
+    from bodyschema.visibility import calibration
+    from common.detection import N_FEATURES, features
+
+    n_eyes = len(EYE_TABLES)
+    tables: list[DetectionModel] = []
+    info: dict[str, Any] = {}
     for e, name in enumerate(EYE_TABLES):
-        v = views[(views[:, 0] == e) & (views[:, 5] > 0.5)]
-        model = DetectionModel.fit(v[:, 2], v[:, 3], v[:, 4], v[:, 1], v[:, 6])
-        facing = v[:, 3] < 90.0
-        p = model.probability(v[facing, 2], v[facing, 3], v[facing, 4], v[facing, 1])
-        info[name] = {"views": len(v), "calibration": calibration(p.tolist(), (v[facing, 6] > 0.5).tolist())}
-        tables.append(model)
+        v = views[(views[:, 1] == e) & (views[:, 6] > 0.5)]
+        tables.append(DetectionModel.fit(v[:, 3], v[:, 4], v[:, 5], v[:, 2], v[:, 7]))
+        info[name] = {"whole views": len(v)}
+    attempts = _attempts(views, n_eyes)
+    if len(attempts):
+        a = attempts  # (A, eyes, markers, columns)
+        feats = features(a[..., 3], a[..., 4], a[..., 5], a[..., 2])  # (A, eyes, markers, N_FEATURES)
+        facing, seen = a[..., 4] < 90.0, a[..., 7].max(axis=(1, 2)) > 0.5
+
+        def hand(w: Array) -> Array:
+            z = np.einsum("aemf,ef->aem", feats, w.reshape(n_eyes, N_FEATURES))
+            p = np.where(facing, 1.0 / (1.0 + np.exp(-np.clip(z, -30.0, 30.0))), 0.0)
+            return np.asarray(1.0 - np.prod(1.0 - p.max(axis=1), axis=1))
+
+        def cost(w: Array) -> float:
+            h = np.clip(hand(w), 1e-9, 1.0 - 1e-9)
+            return float(-np.sum(np.where(seen, np.log(h), np.log(1.0 - h))) + 0.5 * 1e-2 * w @ w)
+
+        w0 = np.concatenate([t.weights for t in tables])
+        result = minimize(cost, w0, method="L-BFGS-B")
+        if np.all(np.isfinite(result.x)) and result.fun <= cost(w0):
+            w = result.x.reshape(n_eyes, N_FEATURES)
+            tables = [DetectionModel(w[e], t.views) for e, t in enumerate(tables)]
+        info["attempts"] = len(a)
+        info["log-likelihood per eye / joint"] = [-cost(w0), -float(min(result.fun, cost(w0)))]
+        info["calibration"] = calibration(hand(np.concatenate([t.weights for t in tables])).tolist(), seen.tolist())
     return tuple(tables), info
+
+
+def _attempts(views: Array, n_eyes: int) -> Array:
+    """``(A, eyes, markers, columns)``: the attempts whose every eye-marker view is whole and present."""
+    n_markers = int(views[:, 2].max()) + 1 if len(views) else 0
+    out = []
+    for attempt in np.unique(views[:, 0]):
+        rows = views[views[:, 0] == attempt]
+        if len(rows) != n_eyes * n_markers or not np.all(rows[:, 6] > 0.5):
+            continue
+        grid = np.full((n_eyes, n_markers, views.shape[1]), np.nan)
+        grid[rows[:, 1].astype(int), rows[:, 2].astype(int)] = rows
+        if np.all(np.isfinite(grid)):
+            out.append(grid)
+    return np.array(out).reshape(-1, n_eyes, n_markers, views.shape[1])

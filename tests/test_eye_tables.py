@@ -73,32 +73,49 @@ def test_the_committed_tables_load_and_a_broken_file_is_one_line(tmp_path: Path)
 
 
 def _views(tables: tuple[DetectionModel, ...], n: int, seed: int) -> np.ndarray:
-    """Eye-marker views with outcomes drawn from ``tables`` (whole ones, and some cut by the gates)."""
+    """``n`` attempts of two eyes and two markers with outcomes drawn from ``tables``, the eyes fully
+    dependent (one uniform per marker decides both eyes: what one eye's chance misses the likelier one may
+    still see), some attempts cut by the gates (never found)."""
     rng = np.random.default_rng(seed)
     rows = []
-    for e, table in enumerate(tables):
-        r, phi, psi = rng.uniform(0.16, 0.45, n), rng.uniform(0.0, 85.0, n), rng.uniform(-180.0, 180.0, n)
-        marker = rng.integers(0, 2, n)
-        whole = rng.random(n) < 0.9
-        p = np.where(whole, table.probability(r, phi, psi, marker), 0.0)  # cut views: never found
-        rows.append(np.column_stack([np.full(n, e), marker, r, phi, psi, whole, rng.random(n) < p]))
-    return np.vstack(rows).astype(float)
+    for attempt in range(n):
+        whole = rng.random() < 0.9
+        u = rng.random(2)
+        for e, table in enumerate(tables):
+            r, phi, psi = rng.uniform(0.16, 0.45, 2), rng.uniform(0.0, 85.0, 2), rng.uniform(-180.0, 180.0, 2)
+            p = table.probability(r, phi, psi, np.arange(2)) if whole else np.zeros(2)
+            for m in range(2):
+                rows.append((attempt, e, m, r[m], phi[m], psi[m], whole, u[m] < p[m]))
+    return np.array(rows, dtype=float)
 
 
-def test_the_fit_recovers_each_eyes_table_from_whole_views_only() -> None:
+def test_the_fit_recovers_the_hands_chance_from_whole_attempts_only() -> None:
     truth = stored_eye_detection()
-    fitted, info = fit_eye_tables(_views(truth, 6000, 3))
-    rng = np.random.default_rng(4)
-    r, phi, psi = rng.uniform(0.18, 0.4, 500), rng.uniform(0.0, 70.0, 500), rng.uniform(-180.0, 180.0, 500)
-    for e, name in enumerate(EYE_TABLES):
-        gap = np.abs(fitted[e].probability(r, phi, psi, 1) - truth[e].probability(r, phi, psi, 1))
-        assert gap.mean() < 0.03, name  # the cut views (never found) did not drag it down
-        assert info[name]["views"] == pytest.approx(0.9 * 6000, rel=0.05)
+    fitted, info = fit_eye_tables(_views(truth, 3000, 3))
+    held_out = _views(truth, 2000, 4)
+    attempts = held_out.reshape(-1, 2, 2, held_out.shape[1])  # attempt, eye, marker
+
+    def hand(tables: tuple[DetectionModel, ...]) -> np.ndarray:
+        per_eye = [
+            t.probability(attempts[:, e, :, 3], attempts[:, e, :, 4], attempts[:, e, :, 5], attempts[:, e, :, 2])
+            for e, t in enumerate(tables)
+        ]
+        p = np.stack(per_eye, axis=1)
+        return np.asarray(1.0 - np.prod(1.0 - p.max(axis=1), axis=1))
+
+    whole = attempts[:, 0, 0, 6] > 0.5
+    gap = np.abs(hand(fitted) - hand(truth))[whole]
+    assert gap.mean() < 0.03  # the cut attempts (never found) did not drag it down
+    for name in EYE_TABLES:
+        assert info[name]["whole views"] == pytest.approx(0.9 * 3000 * 2, rel=0.05)
+    assert info["attempts"] == pytest.approx(0.9 * 3000, rel=0.05)
+    before, after = info["log-likelihood per eye / joint"]
+    assert after >= before
 
 
 def test_visibility_fit_both_eyes_from_a_views_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     views = tmp_path / "views.csv"
-    np.savetxt(views, _views(stored_eye_detection(), 800, 5), delimiter=",", header=",".join(COLUMNS), comments="")
+    np.savetxt(views, _views(stored_eye_detection(), 400, 5), delimiter=",", header=",".join(COLUMNS), comments="")
     out = tmp_path / "eyes.json"
     assert main(["visibility-fit", "--eyes", "both", "--views", str(views), "--out", str(out)]) == 0
     assert len(stored_eye_detection(out)) == 2
@@ -107,9 +124,10 @@ def test_visibility_fit_both_eyes_from_a_views_file(tmp_path: Path, capsys: pyte
     for text, says in (
         ("r,phi,psi\n0.2,10,0\n", "columns"),
         (header + "\n", "no views"),
-        (header + "\n0,0,0.2,10,0,1,1\n2,0,0.2,10,0,1,1\n", "row 3: bad eye"),
-        (header + "\n0,0,0.2,10,0,1,0.5\n", "bad found"),
-        (header + "\n0,x,0.2,10,0,1,1\n", "cannot read"),
+        (header + "\n0,0,0,0.2,10,0,1,1\n0,2,0,0.2,10,0,1,1\n", "row 3: bad eye"),
+        (header + "\n0,0,0,0.2,10,0,1,0.5\n", "bad found"),
+        (header + "\n0.5,0,0,0.2,10,0,1,1\n", "bad attempt"),
+        (header + "\n0,0,x,0.2,10,0,1,1\n", "cannot read"),
     ):
         views.write_text(text)
         assert main(["visibility-fit", "--eyes", "both", "--views", str(views), "--out", str(out)]) == 2, text
@@ -150,10 +168,10 @@ def test_runs_views_are_seen_from_where_the_simulators_gaze_puts_each_eye(monkey
         for e, eye in enumerate((right, left)):
             for m, t_hand_marker in enumerate(markers):
                 row = views[4 * a + 2 * e + m]
-                assert (row[0], row[1]) == (e, m)
+                assert (row[0], row[1], row[2]) == (a, e, m)
                 if right.on_target and left.on_target:  # with the neck at a limit the two solvers may differ
                     r = np.linalg.norm((predicted @ t_hand_marker)[:3, 3] - eye.t_root_cam[:3, 3])
-                    assert row[2] == pytest.approx(r, abs=1e-3)
+                    assert row[3] == pytest.approx(r, abs=1e-3)
                     checked += 1
     assert checked > 0
-    assert set(np.unique(views[:, 5:7])) <= {0.0, 1.0}
+    assert set(np.unique(views[:, 6:8])) <= {0.0, 1.0}

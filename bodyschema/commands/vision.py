@@ -70,10 +70,14 @@ def _fit_eye_tables(args: argparse.Namespace) -> int:
         raise CliError(f"cannot write {out}: {exc}") from None
     print(f"bodyschema visibility-fit --eyes both: {len(views)} eye-marker views -> {out}")
     for name in EYE_TABLES:
-        print(f"  {name} eye: {info[name]['views']} whole views")
-        for b in info[name]["calibration"]:
-            span = f"{b['lo']:.1f}-{b['hi']:.1f}"
-            print(f"    predicted {span}: {b['n']:5d} views, predicted {b['predicted']:.2f}, found {b['observed']:.2f}")
+        print(f"  {name} eye: {info[name]['whole views']} whole views")
+    before, after = info.get("log-likelihood per eye / joint", (float("nan"), float("nan")))
+    print(
+        f"  {info.get('attempts', 0)} whole attempts; hand seen, log-likelihood {before:.1f} per eye, {after:.1f} joint"
+    )
+    for b in info.get("calibration", []):
+        span = f"{b['lo']:.1f}-{b['hi']:.1f}"
+        print(f"    predicted {span}: {b['n']:5d} attempts, predicted {b['predicted']:.2f}, seen {b['observed']:.2f}")
     return 0
 
 
@@ -97,11 +101,12 @@ def _read_views(path: Path, columns: tuple[str, ...]) -> Any:
 
     n_markers = len(icub_hand_layout().markers)
     checks = {
-        "eye": np.isin(views[:, 0], (0, 1)),
-        "marker": np.isin(views[:, 1], range(n_markers)),
-        "whole": np.isin(views[:, 5], (0, 1)),
-        "found": np.isin(views[:, 6], (0, 1)),
-        "r,phi,psi": np.isfinite(views[:, 2:5]).all(axis=1),
+        "attempt": (views[:, 0] >= 0) & (views[:, 0] == np.round(views[:, 0])),
+        "eye": np.isin(views[:, 1], (0, 1)),
+        "marker": np.isin(views[:, 2], range(n_markers)),
+        "whole": np.isin(views[:, 6], (0, 1)),
+        "found": np.isin(views[:, 7], (0, 1)),
+        "r,phi,psi": np.isfinite(views[:, 3:6]).all(axis=1),
     }
     for name, ok in checks.items():
         if not ok.all():
