@@ -80,53 +80,37 @@ def record_run_views(runs: int, seed: int, samples: int = 50, renderer: str = "d
 
 
 def fit_eye_tables(views: Array) -> tuple[tuple[DetectionModel, ...], dict[str, Any]]:
-    """One table per eye from :func:`record_run_views`' rows, and how well they are calibrated.
+    """One table per eye, fitted to its own whole views of :func:`record_run_views`' rows, and how well they
+    predict the hand seen (some marker found by some eye) in the attempts whose views are all whole, combined
+    as ``PredictedMarkerNoise`` combines them (a marker's chance the likelier eye's, markers independent).
 
-    Each eye's logistic is first fitted to its own whole views, then the two are refined together on what
-    the planner predicts from them: that the hand is seen (some marker found by some eye) in the attempts
-    whose views are all whole, the eyes fully dependent (a marker's chance the likelier eye's) and the
-    markers independent, as ``PredictedMarkerNoise`` combines them. Fitted per eye alone, the tables
-    over-promised the hand in the middle of the range (predicted 0.4-0.5 seen 0.33 of 46 held-out attempts,
-    seed 6000): the likelier eye of two is the more optimistic one. Refined jointly, the held-out
-    log-likelihood rose on both development seeds tried (6000: -497.5 to -465.0, 7700: -197.3 to -189.9).
-    The refinement fits the hand, not each eye: the tables are then what the combination needs (kept with
-    each eye's own views in the cost as well, the hand's calibration fell back to the per-eye fit's).
+    Tried and not kept (session 10): refining the two tables jointly on that hand-level outcome. It raised
+    the held-out log-likelihood of the hand seen on the tables alone (seed 6000: -497.5 to -465.0; 7700:
+    -197.3 to -189.9), but in the stereo protocol (25 worn arms, seed 6000) AL ended worse (0.08 against 0.06
+    mm at 50 samples) with a visibility bin off by +0.17: the refined tables are what the max over the eyes
+    needs, no longer each eye's chance, which the predicted stereo information also weighs.
     """
-    from scipy.optimize import minimize
-
     from bodyschema.visibility import calibration
-    from common.detection import N_FEATURES, features
 
     n_eyes = len(EYE_TABLES)
     tables: list[DetectionModel] = []
     info: dict[str, Any] = {}
     for e, name in enumerate(EYE_TABLES):
         v = views[(views[:, 1] == e) & (views[:, 6] > 0.5)]
-        tables.append(DetectionModel.fit(v[:, 3], v[:, 4], v[:, 5], v[:, 2], v[:, 7]))
-        info[name] = {"whole views": len(v)}
-    attempts = _attempts(views, n_eyes)
-    if len(attempts):
-        a = attempts  # (A, eyes, markers, columns)
-        feats = features(a[..., 3], a[..., 4], a[..., 5], a[..., 2])  # (A, eyes, markers, N_FEATURES)
-        facing, seen = a[..., 4] < 90.0, a[..., 7].max(axis=(1, 2)) > 0.5
-
-        def hand(w: Array) -> Array:
-            z = np.einsum("aemf,ef->aem", feats, w.reshape(n_eyes, N_FEATURES))
-            p = np.where(facing, 1.0 / (1.0 + np.exp(-np.clip(z, -30.0, 30.0))), 0.0)
-            return np.asarray(1.0 - np.prod(1.0 - p.max(axis=1), axis=1))
-
-        def cost(w: Array) -> float:
-            h = np.clip(hand(w), 1e-9, 1.0 - 1e-9)
-            return float(-np.sum(np.where(seen, np.log(h), np.log(1.0 - h))) + 0.5 * 1e-2 * w @ w)
-
-        w0 = np.concatenate([t.weights for t in tables])
-        result = minimize(cost, w0, method="L-BFGS-B")
-        if np.all(np.isfinite(result.x)) and result.fun <= cost(w0):
-            w = result.x.reshape(n_eyes, N_FEATURES)
-            tables = [DetectionModel(w[e], t.views) for e, t in enumerate(tables)]
+        model = DetectionModel.fit(v[:, 3], v[:, 4], v[:, 5], v[:, 2], v[:, 7])
+        facing = v[:, 4] < 90.0
+        p = model.probability(v[facing, 3], v[facing, 4], v[facing, 5], v[facing, 2])
+        info[name] = {"whole views": len(v), "calibration": calibration(p.tolist(), (v[facing, 7] > 0.5).tolist())}
+        tables.append(model)
+    a = _attempts(views, n_eyes)  # (A, eyes, markers, columns)
+    if len(a):
+        chance = np.stack(
+            [tables[e].probability(a[:, e, :, 3], a[:, e, :, 4], a[:, e, :, 5], a[:, e, :, 2]) for e in range(n_eyes)],
+            axis=1,
+        )
+        hand = 1.0 - np.prod(1.0 - chance.max(axis=1), axis=1)
         info["attempts"] = len(a)
-        info["log-likelihood per eye / joint"] = [-cost(w0), -float(min(result.fun, cost(w0)))]
-        info["calibration"] = calibration(hand(np.concatenate([t.weights for t in tables])).tolist(), seen.tolist())
+        info["calibration"] = calibration(hand.tolist(), (a[..., 7].max(axis=(1, 2)) > 0.5).tolist())
     return tuple(tables), info
 
 

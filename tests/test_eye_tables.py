@@ -89,28 +89,20 @@ def _views(tables: tuple[DetectionModel, ...], n: int, seed: int) -> np.ndarray:
     return np.array(rows, dtype=float)
 
 
-def test_the_fit_recovers_the_hands_chance_from_whole_attempts_only() -> None:
+def test_the_fit_recovers_each_eyes_table_from_whole_views_only() -> None:
     truth = stored_eye_detection()
     fitted, info = fit_eye_tables(_views(truth, 3000, 3))
-    held_out = _views(truth, 2000, 4)
-    attempts = held_out.reshape(-1, 2, 2, held_out.shape[1])  # attempt, eye, marker
-
-    def hand(tables: tuple[DetectionModel, ...]) -> np.ndarray:
-        per_eye = [
-            t.probability(attempts[:, e, :, 3], attempts[:, e, :, 4], attempts[:, e, :, 5], attempts[:, e, :, 2])
-            for e, t in enumerate(tables)
-        ]
-        p = np.stack(per_eye, axis=1)
-        return np.asarray(1.0 - np.prod(1.0 - p.max(axis=1), axis=1))
-
-    whole = attempts[:, 0, 0, 6] > 0.5
-    gap = np.abs(hand(fitted) - hand(truth))[whole]
-    assert gap.mean() < 0.03  # the cut attempts (never found) did not drag it down
-    for name in EYE_TABLES:
+    rng = np.random.default_rng(4)
+    r, phi, psi = rng.uniform(0.18, 0.4, 500), rng.uniform(0.0, 70.0, 500), rng.uniform(-180.0, 180.0, 500)
+    for e, name in enumerate(EYE_TABLES):
+        gap = np.abs(fitted[e].probability(r, phi, psi, 1) - truth[e].probability(r, phi, psi, 1))
+        assert gap.mean() < 0.03, name  # the cut views (never found) did not drag it down
         assert info[name]["whole views"] == pytest.approx(0.9 * 3000 * 2, rel=0.05)
+    # The hand seen, over the whole attempts: the eyes here are fully dependent, as the prediction takes them.
     assert info["attempts"] == pytest.approx(0.9 * 3000, rel=0.05)
-    before, after = info["log-likelihood per eye / joint"]
-    assert after >= before
+    for b in info["calibration"]:
+        if b["n"] >= 200:
+            assert abs(b["observed"] - b["predicted"]) < 0.1, b
 
 
 def test_visibility_fit_both_eyes_from_a_views_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

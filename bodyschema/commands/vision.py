@@ -71,10 +71,10 @@ def _fit_eye_tables(args: argparse.Namespace) -> int:
     print(f"bodyschema visibility-fit --eyes both: {len(views)} eye-marker views -> {out}")
     for name in EYE_TABLES:
         print(f"  {name} eye: {info[name]['whole views']} whole views")
-    before, after = info.get("log-likelihood per eye / joint", (float("nan"), float("nan")))
-    print(
-        f"  {info.get('attempts', 0)} whole attempts; hand seen, log-likelihood {before:.1f} per eye, {after:.1f} joint"
-    )
+        for b in info[name]["calibration"]:
+            span = f"{b['lo']:.1f}-{b['hi']:.1f}"
+            print(f"    predicted {span}: {b['n']:5d} views, predicted {b['predicted']:.2f}, found {b['observed']:.2f}")
+    print(f"  the hand seen, {info.get('attempts', 0)} whole attempts:")
     for b in info.get("calibration", []):
         span = f"{b['lo']:.1f}-{b['hi']:.1f}"
         print(f"    predicted {span}: {b['n']:5d} attempts, predicted {b['predicted']:.2f}, seen {b['observed']:.2f}")
