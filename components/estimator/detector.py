@@ -37,7 +37,10 @@ MIN_POST = 3  # a change is accepted only with at least this many observations a
 MAX_REOPEN = 8  # at most this many parameters re-opened together (else only the best group's)
 MAX_ONSETS = 12  # candidate onsets tried when the detector fires (the latest observations of the excursion)
 _PARAM_NAMES = ("a", "d", "alpha", "offset")
-MISMATCH_MAX = 64.0  # the "no change" alternative takes the estimate's covariance up to this many times P's
+# The "no change" alternative takes the estimate's covariance up to this many times P's: 16 (4 sigmas) is what
+# the false alarm it was made for needed (seed 5000, rep 15: likeliest at 8-16); at 64 a 20 mm tool change at
+# sample 20, when the hand is still known to ~2 mm, passed for no change for 11 samples.
+MISMATCH_MAX = 16.0
 
 
 def cusum_step(g: float, start: int, nis: float, index: int, slack: float, cap: float) -> tuple[float, int]:
