@@ -9,8 +9,7 @@ stereo tables are fitted to what the planner will have in a run: Random calibrat
 :class:`common.gaze.FixatedEyes` puts each eye for the hand pose the planner predicted, and whether that
 eye's detector found each marker in the rendered frame. Only views the planner's gates leave whole (at most
 ``beyond_range_deg[0]`` past the gaze range, the marker at least ``fixated_near[1]`` from the fixated eye) are
-fitted; the gates' tapers
-were measured on their own (common.noise.PredictedMarkerNoise).
+fitted; the gates' tapers were measured on their own (common.noise.PredictedMarkerNoise).
 """
 
 from __future__ import annotations

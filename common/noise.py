@@ -377,10 +377,9 @@ class PredictedMarkerNoise:
         points, in_range = sampled if sampled is not None else self._sampled(poses, pose_cov)
         n_points, n = points.shape[:2]
         flat, reachable = points.reshape(-1, 4, 4), in_range.reshape(-1)
-        model, seen_from = (self.detection, at) if table is None or moved is None else (table, moved)
-        if moved is not None:
+        if moved is not None:  # one row per point, as ``flat``
             moved = np.broadcast_to(moved, (n_points, n, 3)).reshape(-1, 3)
-            seen_from = moved if seen_from is not at else at
+        model, seen_from = (self.detection, at) if table is None or moved is None else (table, moved)
         out = []
         for index, t_hand_marker in enumerate(self.markers):
             r, phi = view_geometry(eye, poses @ t_hand_marker)
