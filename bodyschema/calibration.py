@@ -307,8 +307,9 @@ class GraphicalSensor:
         """What the planner predicted for the pose it chose: the raw detection model's probability of a
         seen marker (the recalibration learns from it), its noise model's as planned with, and that times
         the occlusion model's correction (clipped at 1)."""
-        x = cost.x if cost.x_noise is None else cost.x_noise
-        self.predicted = self.robot.fk(q[None], x)[0]
+        if self.frame_sink is not None:  # only the sink reads it
+            x = cost.x if cost.x_noise is None else cost.x_noise
+            self.predicted = self.robot.fk(q[None], x)[0]
         raw = float(cost.seen_probability(q[None], self.noise)[0])
         p = float(cost.seen_probability(q[None])[0])
         eta = float(outcomes.correction(q[None])[0]) if outcomes.use_success else 1.0
