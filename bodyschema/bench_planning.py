@@ -15,12 +15,10 @@ def graphical_decision_figures(decisions: int) -> list[Any]:
     shrinking by halves (the early decisions predict from the factory model, the later from the estimate)."""
     from bodyschema.bench import Figure
     from bodyschema.calibration import RunConfig, draw_start
-    from common.detection import stored_detection, stored_eye_detection
-    from common.gaze import HeadKinematics, planner_fixated_eyes, rest_eyes
+    from common.gaze import HeadKinematics
     from common.markers import icub_hand_layout
-    from common.noise import PredictedMarkerNoise
+    from common.planner_noise import planner_marker_noise
     from common.priors import initial_covariance, nominal_covariance
-    from common.stereo import StereoNoise
     from components.planner.core import ACost, PlannerConfig, criterion_weights, plan, prediction_state
     from components.planner.outcomes import Outcomes
     from components.planner.recalibration import VisibilityCalibration
@@ -33,18 +31,7 @@ def graphical_decision_figures(decisions: int) -> list[Any]:
     outcomes = Outcomes(robot, None, VisibilityCalibration())
     figures = []
     for eyes in ("right", "both"):
-        eye, left = rest_eyes(eyes, head)
-        noise = PredictedMarkerNoise(
-            config.marker_noise,
-            eye,
-            tuple(layout.markers.values()),
-            detection=stored_detection(),
-            left_eye=left,
-            stereo=StereoNoise() if left is not None else None,
-            marker_length=layout.length,
-            fixated=planner_fixated_eyes(eyes, head),
-            eye_detection=stored_eye_detection() if left is not None else None,
-        )
+        noise = planner_marker_noise(eyes, "detection", marker_noise=config.marker_noise, head=head, layout=layout)
         rng = np.random.default_rng(1)
         times = []
         for i in range(decisions + 1):  # the first one warms the compiled code up
@@ -63,6 +50,6 @@ def graphical_decision_figures(decisions: int) -> list[Any]:
             plan(robot, cost, q, PlannerConfig("al"), np.random.default_rng(i))
             times.append(time.perf_counter() - t0)
         ms = float(np.median(times[1:]) * 1e3)
-        note = "sigma points of the hand pose" if left is None else "each eye's table from the fixated eyes"
+        note = "sigma points of the hand pose" if noise.left_eye is None else "each eye's table from the fixated eyes"
         figures.append(Figure(f"graphical planner decision, AL, eyes {eyes} (median)", ms, "ms", "printed", None, note))
     return figures

@@ -21,9 +21,9 @@ from bodyschema.visibility import CAUSES, cause_of, miss_cause
 from common import metrics, robots, run_start
 from common.camera import RENDERERS, check_eyes
 from common.changes import Change, changed_model
-from common.detection import stored_detection, stored_eye_detection
-from common.noise import NAIVE_REFERENCE, GeometricNoise, MarkerNoise, PredictedMarkerNoise
+from common.noise import NAIVE_REFERENCE, GeometricNoise, MarkerNoise
 from common.observation import Observation, Sample
+from common.planner_noise import planner_marker_noise
 from common.priors import PriorKind, initial_covariance, nominal_covariance
 from common.rotations import so3_exp
 from common.run_start import RunStart
@@ -265,7 +265,6 @@ class GraphicalSensor:
         change: Change | None = None,
         frame_sink: FrameSink | None = None,
     ) -> None:
-        from common.gaze import planner_fixated_eyes, rest_eyes
         from components.vision.core import MarkerDetector
 
         # The robot's side (fixation, predictions) sees only its description; the renderer holds the truth.
@@ -275,26 +274,17 @@ class GraphicalSensor:
         self.sim = _graphical_simulator(wear, config.eyes, config.renderer)
         self.layout = self.sim.layout
         self.detector = MarkerDetector(self.layout.length)
-        self.eye, left_eye = rest_eyes(config.eyes, self.sim.gaze.head)
-        markers = tuple(self.layout.markers.values())
-        constant = self.config.noise_use != "full"
-        detection = stored_detection() if config.visibility == "detection" else None
-        both = left_eye is not None and detection is not None
-        self.noise = PredictedMarkerNoise(
-            self.config.marker_noise,
-            self.eye,
-            markers,
-            constant=constant,
-            detection=detection,
-            left_eye=left_eye,
-            stereo=StereoNoise() if left_eye is not None else None,
-            marker_length=self.layout.length,
-            fixated=planner_fixated_eyes(config.eyes, self.sim.gaze.head) if detection is not None else None,
-            eye_detection=stored_eye_detection() if both else None,
+        self.noise = planner_marker_noise(
+            config.eyes,
+            config.visibility,
+            naive=self.config.noise_use != "full",
+            marker_noise=self.config.marker_noise,
+            head=self.sim.gaze.head,
+            layout=self.layout,
         )
+        self.eye, self.detection = self.noise.eye, self.noise.detection
         self.predicted: Array | None = None  # the hand pose the planner predicted for the latest chosen pose
         self.p_nominal = nominal_covariance(robot.n_joints)
-        self.detection = detection
 
     def planner_noise(self) -> Any:
         return self.noise

@@ -20,13 +20,14 @@ import numpy as np
 from numpy.typing import NDArray
 
 from common.detection import EYE_TABLES, DetectionModel, view_direction
+from common.noise import PredictedMarkerNoise
 
 Array = NDArray[np.float64]
-COLUMNS = ("attempt", "eye", "marker", "r", "phi", "psi", "whole", "found")
+COLUMNS = ("attempt", "eye", "marker", "r", "phi", "psi", "whole", "found", "beyond")
 
 
 def record_run_views(runs: int, seed: int, samples: int = 50, renderer: str = "default") -> Array:
-    """``(M, 8)`` rows of :data:`COLUMNS`, one per eye and marker of every attempt of ``runs`` Random stereo
+    """``(M, 9)`` rows of :data:`COLUMNS`, one per eye and marker of every attempt of ``runs`` Random stereo
     calibrations (graphical, worn arms, seed ``seed``, repetitions 0..runs-1)."""
     from bodyschema.calibration import RunConfig, calibrate
     from common.detection import stored_detection
@@ -63,6 +64,7 @@ def record_run_views(runs: int, seed: int, samples: int = 50, renderer: str = "d
             return
         attempt = len(rows) // (len(frame.views) * len(markers))
         moved = fixated(predicted[None, :3, 3])[0]
+        beyond = float(gates.beyond_gaze_range(predicted[None])[0])
         reach = float(gates.in_gaze_range(predicted[None])[0])
         for e, view in enumerate(frame.views):
             found = {m.marker_id for m in detector.detect(view.pixels, view.intrinsics) if m.reprojection_px <= 2.0}
@@ -70,7 +72,7 @@ def record_run_views(runs: int, seed: int, samples: int = 50, renderer: str = "d
                 t_root_marker = predicted @ t_hand_marker
                 r, phi, psi = (float(v) for v in view_direction(moved[e], t_root_marker))
                 whole = reach >= 1.0 and r >= gates.fixated_near[1]
-                rows.append((attempt, e, index, r, phi, psi, float(whole), float(mid in found)))
+                rows.append((attempt, e, index, r, phi, psi, float(whole), float(mid in found), beyond))
 
     for rep in range(runs):
         calibrate(config, PlannerConfig("random"), rep, frame_sink=sink)
@@ -78,10 +80,25 @@ def record_run_views(runs: int, seed: int, samples: int = 50, renderer: str = "d
     return np.array(rows, dtype=float).reshape(-1, len(COLUMNS))
 
 
-def fit_eye_tables(views: Array) -> tuple[tuple[DetectionModel, ...], dict[str, Any]]:
-    """One table per eye, fitted to its own whole views of :func:`record_run_views`' rows, and how well they
-    predict the hand seen (some marker found by some eye) in the attempts whose views are all whole, combined
-    as ``PredictedMarkerNoise`` combines them (a marker's chance the likelier eye's, markers independent).
+NEAR = PredictedMarkerNoise.fixated_near  # the near gate's taper from the fixated eye (m): none, full
+TAPER_START = PredictedMarkerNoise.beyond_range_deg  # the gaze range's taper the fit starts from (deg)
+MIN_BEYOND = 20  # attempts past the gaze range below which the taper is not fitted (the start is kept)
+
+
+def fit_eye_tables(
+    views: Array, rounds: int = 5
+) -> tuple[tuple[DetectionModel, ...], tuple[float, float], dict[str, Any]]:
+    """One table per eye and the gaze range's taper, fitted to :func:`record_run_views`' rows; and how well
+    they predict the hand seen (some marker found by some eye), combined as ``PredictedMarkerNoise`` combines
+    them (a marker's chance the likelier eye's, times the near gate's and the gaze range's tapers, markers
+    independent).
+
+    Each eye's table is fitted to its views the gates leave whole (at most the taper's first angle past the
+    gaze range, at least ``NEAR[1]`` from the fixated eye); the taper (the tables' chance up to ``full`` deg
+    past the range, falling linearly to none at ``none``) by maximum likelihood of the hand seen over all
+    attempts, the tables given; the two alternately until the taper stays put. Why the taper is fitted: the
+    one measured on mono attempts (full to 40 deg past, none at 60) promised 0.48 to the stereo Random
+    attempts past 40 deg of which 0.10 were seen (25 worn arms, seed 6000, session 10).
 
     Tried and not kept (session 10): refining the two tables jointly on that hand-level outcome. It raised
     the held-out log-likelihood of the hand seen on the tables alone (seed 6000: -497.5 to -465.0; 7700:
@@ -89,37 +106,103 @@ def fit_eye_tables(views: Array) -> tuple[tuple[DetectionModel, ...], dict[str, 
     mm at 50 samples) with a visibility bin off by +0.17: the refined tables are what the max over the eyes
     needs, no longer each eye's chance, which the predicted stereo information also weighs.
     """
+    taper = TAPER_START
+    a = _attempts(views, len(EYE_TABLES))  # (A, eyes, markers, columns)
+    for _ in range(rounds):
+        tables = _fit_tables(views, taper[0])
+        fitted = fit_gaze_taper(a, tables, taper)
+        if fitted == taper:
+            break
+        taper = fitted
+    info = _fit_report(views, a, tables, taper)
+    return tables, taper, info
+
+
+def _fit_tables(views: Array, full: float) -> tuple[DetectionModel, ...]:
+    """Each eye's table from its views at most ``full`` deg past the gaze range and not in the near taper."""
+    tables = []
+    for e in range(len(EYE_TABLES)):
+        v = views[(views[:, 1] == e) & (views[:, 8] <= full) & (views[:, 3] >= NEAR[1])]
+        tables.append(DetectionModel.fit(v[:, 3], v[:, 4], v[:, 5], v[:, 2], v[:, 7]))
+    return tuple(tables)
+
+
+def marker_chances(attempts: Array, tables: tuple[DetectionModel, ...]) -> Array:
+    """``(A, markers)``: each marker's chance in each of ``attempts`` ``(A, eyes, markers, columns)``, the
+    likelier eye's table times the near gate's taper (before the gaze range's)."""
+    a = attempts
+    near = np.clip((a[..., 3] - NEAR[0]) / (NEAR[1] - NEAR[0]), 0.0, 1.0)
+    per_eye = [t.probability(a[:, e, :, 3], a[:, e, :, 4], a[:, e, :, 5], a[:, e, :, 2]) for e, t in enumerate(tables)]
+    return np.asarray((near * np.stack(per_eye, axis=1)).max(axis=1))
+
+
+def hand_chance(attempts: Array, tables: tuple[DetectionModel, ...], taper: tuple[float, float]) -> Array:
+    """The chance that some marker is found by some eye in each of ``attempts`` ``(A, eyes, markers,
+    columns)``, as ``PredictedMarkerNoise`` predicts it at the predicted pose (no sigma points)."""
+    if not len(attempts):
+        return np.zeros(0)
+    return _with_taper(marker_chances(attempts, tables), attempts[:, 0, 0, 8], taper)
+
+
+def _with_taper(markers: Array, beyond: Array, taper: tuple[float, float]) -> Array:
+    full, none = taper
+    reach = np.clip((none - beyond) / (none - full), 0.0, 1.0)
+    return np.asarray(1.0 - np.prod(1.0 - reach[:, None] * markers, axis=1))
+
+
+def fit_gaze_taper(
+    attempts: Array, tables: tuple[DetectionModel, ...], start: tuple[float, float] = TAPER_START
+) -> tuple[float, float]:
+    """The gaze range's taper (``full``, ``none``: deg past the range) most likely to give the attempts' hand
+    outcomes with ``tables``, on a 1-degree grid (full 0..80, none full+1..120); ``start`` when fewer than
+    :data:`MIN_BEYOND` attempts lie past the range (too few to fit: the taper would chase noise)."""
+    beyond = attempts[:, 0, 0, 8] if len(attempts) else np.zeros(0)
+    past = attempts[beyond > 0.0]
+    if len(past) < MIN_BEYOND:
+        return start
+    seen = past[..., 7].max(axis=(1, 2)) > 0.5
+    markers, beyond = marker_chances(past, tables), past[:, 0, 0, 8]
+    best, best_ll = start, -np.inf
+    for full in range(0, 81):
+        for none in range(full + 1, 121):
+            p = np.clip(_with_taper(markers, beyond, (float(full), float(none))), 1e-9, 1.0 - 1e-9)
+            ll = float(np.sum(np.where(seen, np.log(p), np.log1p(-p))))
+            if ll > best_ll + 1e-9:
+                best, best_ll = (float(full), float(none)), ll
+    return best
+
+
+def _fit_report(
+    views: Array, attempts: Array, tables: tuple[DetectionModel, ...], taper: tuple[float, float]
+) -> dict[str, Any]:
+    """Each eye's table against its own whole views, and the hand seen against the prediction over every
+    attempt (and over those past the gaze range)."""
     from bodyschema.visibility import calibration
 
-    n_eyes = len(EYE_TABLES)
-    tables: list[DetectionModel] = []
     info: dict[str, Any] = {}
     for e, name in enumerate(EYE_TABLES):
-        v = views[(views[:, 1] == e) & (views[:, 6] > 0.5)]
-        model = DetectionModel.fit(v[:, 3], v[:, 4], v[:, 5], v[:, 2], v[:, 7])
-        facing = v[:, 4] < 90.0
-        p = model.probability(v[facing, 3], v[facing, 4], v[facing, 5], v[facing, 2])
-        info[name] = {"whole views": len(v), "calibration": calibration(p.tolist(), (v[facing, 7] > 0.5).tolist())}
-        tables.append(model)
-    a = _attempts(views, n_eyes)  # (A, eyes, markers, columns)
-    if len(a):
-        chance = np.stack(
-            [tables[e].probability(a[:, e, :, 3], a[:, e, :, 4], a[:, e, :, 5], a[:, e, :, 2]) for e in range(n_eyes)],
-            axis=1,
-        )
-        hand = 1.0 - np.prod(1.0 - chance.max(axis=1), axis=1)
-        info["attempts"] = len(a)
-        info["calibration"] = calibration(hand.tolist(), (a[..., 7].max(axis=(1, 2)) > 0.5).tolist())
-    return tuple(tables), info
+        v = views[(views[:, 1] == e) & (views[:, 8] <= taper[0]) & (views[:, 3] >= NEAR[1]) & (views[:, 4] < 90.0)]
+        p = tables[e].probability(v[:, 3], v[:, 4], v[:, 5], v[:, 2])
+        info[name] = {"whole views": len(v), "calibration": calibration(p.tolist(), (v[:, 7] > 0.5).tolist())}
+    hand, seen = hand_chance(attempts, tables, taper), attempts[..., 7].max(axis=(1, 2)) > 0.5
+    past = attempts[:, 0, 0, 8] > 0.0 if len(attempts) else np.zeros(0, dtype=bool)
+    info["attempts"] = len(attempts)
+    info["calibration"] = calibration(hand.tolist(), seen.tolist())
+    info["past the gaze range"] = {
+        "attempts": int(past.sum()),
+        "predicted": float(hand[past].mean()) if past.any() else None,
+        "seen": float(seen[past].mean()) if past.any() else None,
+    }
+    return info
 
 
 def _attempts(views: Array, n_eyes: int) -> Array:
-    """``(A, eyes, markers, columns)``: the attempts whose every eye-marker view is whole and present."""
+    """``(A, eyes, markers, columns)``: the attempts whose every eye-marker view is present."""
     n_markers = int(views[:, 2].max()) + 1 if len(views) else 0
     out = []
     for attempt in np.unique(views[:, 0]):
         rows = views[views[:, 0] == attempt]
-        if len(rows) != n_eyes * n_markers or not np.all(rows[:, 6] > 0.5):
+        if len(rows) != n_eyes * n_markers:
             continue
         grid = np.full((n_eyes, n_markers, views.shape[1]), np.nan)
         grid[rows[:, 1].astype(int), rows[:, 2].astype(int)] = rows

@@ -138,6 +138,19 @@ def stored_eye_detection(path: Path = EYE_DETECTION_FILE) -> tuple[DetectionMode
         raise ValueError(f"cannot read the per-eye marker detection tables {path}: {exc}") from None
 
 
+@cache
+def stored_eye_gaze_taper(path: Path = EYE_DETECTION_FILE) -> tuple[float, float]:
+    """The gaze range's taper fitted with the per-eye tables (``PredictedMarkerNoise.beyond_range_deg``: the
+    tables' chance up to the first angle past the range, none from the second on)."""
+    try:
+        full, none = (float(v) for v in json.loads(path.read_text())["beyond_range_deg"])
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise ValueError(f"cannot read the per-eye tables' gaze taper in {path}: {exc}") from None
+    if not 0.0 <= full < none <= 180.0:
+        raise ValueError(f"the gaze taper in {path} must be 0 <= full < none <= 180 deg, not {full}, {none}")
+    return full, none
+
+
 LOGIT_EPS = 1e-4  # probabilities are clipped to [eps, 1 - eps] before the logit
 
 

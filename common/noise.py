@@ -329,17 +329,22 @@ class PredictedMarkerNoise:
     def in_gaze_range(self, poses: Array) -> Array:
         """How far each hand pose is inside the gaze range: 1 inside, 0 outside (the thesis's geometry), or
         with the detection model the taper of ``beyond_range_deg`` past the edge."""
-        d = poses[:, :3, 3] - self.eye
-        azimuth = np.degrees(np.arctan2(d[:, 1], -d[:, 0]))
-        elevation = np.degrees(np.arctan2(d[:, 2], np.hypot(d[:, 0], d[:, 1])))
-        lo, hi = self.elevation_deg
-        beyond = np.maximum.reduce(
-            [np.abs(azimuth) - self.max_azimuth_deg, lo - elevation, elevation - hi, np.zeros(len(poses))]
-        )
+        beyond = self.beyond_gaze_range(poses)
         if self.detection is None:
             return np.where(beyond > 0.0, 0.0, 1.0)
         full, none = self.beyond_range_deg
         return np.clip((none - beyond) / max(none - full, 1e-9), 0.0, 1.0)
+
+    def beyond_gaze_range(self, poses: Array) -> Array:
+        """How many degrees each hand pose ``(N, 4, 4)`` lies past the gaze range seen from ``eye`` (0 inside):
+        the larger of the azimuth's and the elevation's excess."""
+        d = poses[:, :3, 3] - self.eye
+        azimuth = np.degrees(np.arctan2(d[:, 1], -d[:, 0]))
+        elevation = np.degrees(np.arctan2(d[:, 2], np.hypot(d[:, 0], d[:, 1])))
+        lo, hi = self.elevation_deg
+        return np.maximum.reduce(
+            [np.abs(azimuth) - self.max_azimuth_deg, lo - elevation, elevation - hi, np.zeros(len(poses))]
+        )
 
     @property
     def eyes(self) -> tuple[Array, ...]:

@@ -11,7 +11,14 @@ import pytest
 
 from bodyschema.cli import main
 from bodyschema.visibility_runs import COLUMNS, fit_eye_tables
-from common.detection import EYE_TABLES, DetectionModel, stored_detection, stored_eye_detection, view_direction
+from common.detection import (
+    EYE_TABLES,
+    DetectionModel,
+    stored_detection,
+    stored_eye_detection,
+    stored_eye_gaze_taper,
+    view_direction,
+)
 from common.noise import MarkerNoise, PredictedMarkerNoise
 from tests.graphical import require_sapien
 
@@ -70,39 +77,63 @@ def test_the_committed_tables_load_and_a_broken_file_is_one_line(tmp_path: Path)
     with pytest.raises(ValueError, match="per-eye marker detection tables") as err:
         stored_eye_detection(bad)
     assert "\n" not in str(err.value)
+    full, none = stored_eye_gaze_taper()
+    assert 0.0 <= full < none
+    for taper, says in (("missing", "cannot read"), ([50.0, 40.0], "full < none"), ("ab", "cannot read")):
+        doc = {"right": tables[0].to_json(), "left": tables[1].to_json()}
+        bad.write_text(json.dumps(doc if taper == "missing" else {**doc, "beyond_range_deg": taper}))
+        with pytest.raises(ValueError, match=says) as err:
+            stored_eye_gaze_taper.__wrapped__(bad)
+        assert "\n" not in str(err.value)
+
+
+TAPER = (25.0, 45.0)  # the gaze range's taper the synthetic outcomes are drawn with (deg past the range)
 
 
 def _views(tables: tuple[DetectionModel, ...], n: int, seed: int) -> np.ndarray:
     """``n`` attempts of two eyes and two markers with outcomes drawn from ``tables``, the eyes fully
     dependent (one uniform per marker decides both eyes: what one eye's chance misses the likelier one may
-    still see), some attempts cut by the gates (never found)."""
+    still see); a fifth of the attempts past the gaze range, found as :data:`TAPER` tapers the chance."""
     rng = np.random.default_rng(seed)
     rows = []
     for attempt in range(n):
-        whole = rng.random() < 0.9
+        beyond = 0.0 if rng.random() < 0.8 else rng.uniform(0.0, 80.0)
+        reach = np.clip((TAPER[1] - beyond) / (TAPER[1] - TAPER[0]), 0.0, 1.0)
         u = rng.random(2)
         for e, table in enumerate(tables):
             r, phi, psi = rng.uniform(0.16, 0.45, 2), rng.uniform(0.0, 85.0, 2), rng.uniform(-180.0, 180.0, 2)
-            p = table.probability(r, phi, psi, np.arange(2)) if whole else np.zeros(2)
+            p = reach * table.probability(r, phi, psi, np.arange(2))
             for m in range(2):
-                rows.append((attempt, e, m, r[m], phi[m], psi[m], whole, u[m] < p[m]))
+                rows.append((attempt, e, m, r[m], phi[m], psi[m], beyond <= 40.0, u[m] < p[m], beyond))
     return np.array(rows, dtype=float)
 
 
-def test_the_fit_recovers_each_eyes_table_from_whole_views_only() -> None:
+def test_the_fit_recovers_each_eyes_table_and_the_gaze_taper() -> None:
     truth = stored_eye_detection()
-    fitted, info = fit_eye_tables(_views(truth, 3000, 3))
+    fitted, taper, info = fit_eye_tables(_views(truth, 3000, 3))
+    assert abs(taper[0] - TAPER[0]) <= 6.0 and abs(taper[1] - TAPER[1]) <= 6.0, taper
     rng = np.random.default_rng(4)
     r, phi, psi = rng.uniform(0.18, 0.4, 500), rng.uniform(0.0, 70.0, 500), rng.uniform(-180.0, 180.0, 500)
     for e, name in enumerate(EYE_TABLES):
         gap = np.abs(fitted[e].probability(r, phi, psi, 1) - truth[e].probability(r, phi, psi, 1))
-        assert gap.mean() < 0.03, name  # the cut views (never found) did not drag it down
-        assert info[name]["whole views"] == pytest.approx(0.9 * 3000 * 2, rel=0.05)
-    # The hand seen, over the whole attempts: the eyes here are fully dependent, as the prediction takes them.
-    assert info["attempts"] == pytest.approx(0.9 * 3000, rel=0.05)
+        assert gap.mean() < 0.03, name  # the views past the taper's start (rarely found) did not drag it down
+        assert info[name]["whole views"] == pytest.approx((0.8 + 0.2 * taper[0] / 80.0) * 3000 * 2, rel=0.05)
+    # The hand seen, over every attempt: the eyes here are fully dependent, as the prediction takes them.
+    assert info["attempts"] == 3000
     for b in info["calibration"]:
         if b["n"] >= 200:
             assert abs(b["observed"] - b["predicted"]) < 0.1, b
+    past = info["past the gaze range"]
+    assert past["attempts"] == pytest.approx(0.2 * 3000, rel=0.15)
+    assert abs(past["predicted"] - past["seen"]) < 0.05
+
+
+def test_too_few_attempts_past_the_range_keep_the_start_taper() -> None:
+    views = _views(stored_eye_detection(), 400, 6)
+    attempts = views.reshape(-1, 4, 9)
+    inside = attempts[attempts[:, 0, 8] == 0.0]
+    few = np.concatenate([inside, attempts[attempts[:, 0, 8] > 0.0][:5]]).reshape(-1, 9)
+    assert fit_eye_tables(few)[1] == PredictedMarkerNoise.beyond_range_deg
 
 
 def test_visibility_fit_both_eyes_from_a_views_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -111,15 +142,18 @@ def test_visibility_fit_both_eyes_from_a_views_file(tmp_path: Path, capsys: pyte
     out = tmp_path / "eyes.json"
     assert main(["visibility-fit", "--eyes", "both", "--views", str(views), "--out", str(out)]) == 0
     assert len(stored_eye_detection(out)) == 2
+    assert stored_eye_gaze_taper(out)[0] < stored_eye_gaze_taper(out)[1]
     assert "right eye" in capsys.readouterr().out
     header = ",".join(COLUMNS)
     for text, says in (
         ("r,phi,psi\n0.2,10,0\n", "columns"),
         (header + "\n", "no views"),
-        (header + "\n0,0,0,0.2,10,0,1,1\n0,2,0,0.2,10,0,1,1\n", "row 3: bad eye"),
-        (header + "\n0,0,0,0.2,10,0,1,0.5\n", "bad found"),
-        (header + "\n0.5,0,0,0.2,10,0,1,1\n", "bad attempt"),
-        (header + "\n0,0,x,0.2,10,0,1,1\n", "cannot read"),
+        (header + "\n0,0,0,0.2,10,0,1,1,0\n0,2,0,0.2,10,0,1,1,0\n", "row 3: bad eye"),
+        (header + "\n0,0,0,0.2,10,0,1,0.5,0\n", "bad found"),
+        (header + "\n0.5,0,0,0.2,10,0,1,1,0\n", "bad attempt"),
+        (header + "\n0,0,0,0.2,10,0,1,1,-3\n", "bad beyond"),
+        (header + "\n0,0,0,0.2,10,0,1,1\n", "columns"),  # a views file of session 10 (no beyond)
+        (header + "\n0,0,x,0.2,10,0,1,1,0\n", "cannot read"),
     ):
         views.write_text(text)
         assert main(["visibility-fit", "--eyes", "both", "--views", str(views), "--out", str(out)]) == 2, text
@@ -166,4 +200,4 @@ def test_runs_views_are_seen_from_where_the_simulators_gaze_puts_each_eye(monkey
                     assert row[3] == pytest.approx(r, abs=1e-3)
                     checked += 1
     assert checked > 0
-    assert set(np.unique(views[:, 6:8])) <= {0.0, 1.0}
+    assert set(np.unique(views[:, 6:8])) <= {0.0, 1.0} and np.all(views[:, 8] >= 0.0)

@@ -60,10 +60,11 @@ def _fit_eye_tables(args: argparse.Namespace) -> int:
             except OSError as exc:
                 raise CliError(f"cannot write {args.views}: {exc}") from None
     try:
-        tables, info = fit_eye_tables(views)
+        tables, taper, info = fit_eye_tables(views)
     except ValueError as exc:
         raise CliError(str(exc)) from None
-    doc = {name: t.to_json() for name, t in zip(EYE_TABLES, tables, strict=True)}
+    doc: dict[str, Any] = {name: t.to_json() for name, t in zip(EYE_TABLES, tables, strict=True)}
+    doc["beyond_range_deg"] = list(taper)
     try:
         write_text_atomic(out, json.dumps({**doc, "fit": {**source, **info}}, indent=1) + "\n")
     except OSError as exc:
@@ -74,7 +75,12 @@ def _fit_eye_tables(args: argparse.Namespace) -> int:
         for b in info[name]["calibration"]:
             span = f"{b['lo']:.1f}-{b['hi']:.1f}"
             print(f"    predicted {span}: {b['n']:5d} views, predicted {b['predicted']:.2f}, found {b['observed']:.2f}")
-    print(f"  the hand seen, {info.get('attempts', 0)} whole attempts:")
+    past = info["past the gaze range"]
+    print(f"  gaze range taper: the tables' chance to {taper[0]:.0f} deg past the range, none from {taper[1]:.0f}")
+    if past["attempts"]:
+        n, p, seen = past['attempts'], past['predicted'], past['seen']
+        print(f"    {n} attempts past the range: predicted {p:.2f}, seen {seen:.2f}")
+    print(f"  the hand seen, {info.get('attempts', 0)} attempts:")
     for b in info.get("calibration", []):
         span = f"{b['lo']:.1f}-{b['hi']:.1f}"
         print(f"    predicted {span}: {b['n']:5d} attempts, predicted {b['predicted']:.2f}, seen {b['observed']:.2f}")
@@ -107,6 +113,7 @@ def _read_views(path: Path, columns: tuple[str, ...]) -> Any:
         "whole": np.isin(views[:, 6], (0, 1)),
         "found": np.isin(views[:, 7], (0, 1)),
         "r,phi,psi": np.isfinite(views[:, 3:6]).all(axis=1),
+        "beyond": np.isfinite(views[:, 8]) & (views[:, 8] >= 0),
     }
     for name, ok in checks.items():
         if not ok.all():

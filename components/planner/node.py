@@ -18,10 +18,9 @@ from typing import Any
 import numpy as np
 
 from common import kernels, run_start
-from common.detection import stored_detection, stored_eye_detection
 from common.keys import Keys
 from common.messages import Estimate, History, JointTarget, MessageError
-from common.noise import GeometricNoise, MarkerNoise, PredictedMarkerNoise
+from common.noise import GeometricNoise
 from common.priors import initial_covariance, nominal_covariance
 from common.runtime import (
     ConfigError,
@@ -38,7 +37,6 @@ from common.runtime import (
 from common.settings import PlannerSettings
 from common.settings import defaults as settings_defaults
 from common.settings import keys as settings_keys
-from common.stereo import StereoNoise
 from components.planner.core import (
     ACost,
     PlannerConfig,
@@ -108,39 +106,16 @@ class PlannerService:
             if not 0.0 < length <= 10.0:
                 raise ConfigError(f"occlusion_length must be in (0, 10], not {length}")
             # Imported here: the geometric setting needs neither Pinocchio's head nor OpenCV (~100 MiB).
-            from common.gaze import HeadKinematics, planner_fixated_eyes, rest_eyes
-            from common.markers import icub_hand_layout
+            from common.planner_noise import planner_marker_noise
 
-            layout = icub_hand_layout()
-            markers = tuple(layout.markers.values())
-            constant = settings["noise_use"] == "naive-al"
             self.visibility = str(settings["visibility"])
-            if settings["visibility"] not in ("detection", "geometry"):
-                raise ConfigError(f"visibility must be detection or geometry, not {str(settings['visibility'])[:40]!r}")
             try:
-                detection = stored_detection() if settings["visibility"] == "detection" else None
-                both = settings["eyes"] == "both" and detection is not None
-                eye_detection = stored_eye_detection() if both else None
+                self.noise = planner_marker_noise(
+                    str(settings["eyes"]), self.visibility, naive=settings["noise_use"] == "naive-al"
+                )
             except ValueError as exc:
                 raise ConfigError(str(exc)) from None
-            try:
-                head = HeadKinematics()  # the URDF's head, loaded once for the eyes at rest and fixated
-                eye, left_eye = rest_eyes(str(settings["eyes"]), head)
-                fixated = planner_fixated_eyes(str(settings["eyes"]), head) if detection is not None else None
-            except ValueError as exc:
-                raise ConfigError(str(exc)) from None
-            self.noise = PredictedMarkerNoise(
-                MarkerNoise(),
-                eye,
-                markers,
-                constant=constant,
-                detection=detection,
-                left_eye=left_eye,
-                stereo=StereoNoise() if left_eye is not None else None,
-                marker_length=layout.length,
-                fixated=fixated,
-                eye_detection=eye_detection,
-            )
+            detection = self.noise.detection
             self.p_nominal = nominal_covariance(self.model.n_joints)
             self.outcomes = Outcomes(
                 self.model,

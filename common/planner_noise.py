@@ -1,0 +1,64 @@
+"""The planner's prediction of the marker noise and visibility for a setting, built in one place.
+
+The harness's graphical sensor, the planner's shell, the planning bench and ``visibility-fit`` all need the
+same :class:`common.noise.PredictedMarkerNoise` for an eyes / visibility / noise setting: the eyes at rest,
+the hand's markers, the detection table (mono) or each eye's table with its own gaze-range taper (both
+eyes), the fixating head and the stereo noise. Built here so the four cannot drift apart.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+from common.camera import check_eyes
+from common.detection import stored_detection, stored_eye_detection, stored_eye_gaze_taper
+from common.markers import MarkerLayout, icub_hand_layout
+from common.noise import MarkerNoise, PredictedMarkerNoise
+from common.stereo import StereoNoise
+
+if TYPE_CHECKING:
+    from common.gaze import HeadKinematics
+
+VISIBILITIES = ("detection", "geometry")
+
+
+def planner_marker_noise(
+    eyes: str,
+    visibility: str,
+    *,
+    naive: bool = False,
+    marker_noise: MarkerNoise | None = None,
+    head: HeadKinematics | None = None,
+    layout: MarkerLayout | None = None,
+) -> PredictedMarkerNoise:
+    """The prediction an ``eyes`` (right / left / both) and ``visibility`` (detection: the fitted tables;
+    geometry: the thesis's hard gates) setting plans with; ``naive`` is Table 5.3's constant noise (Naive AL).
+
+    With both eyes and the detection tables, each eye's table is evaluated from where the fixating head puts
+    it, and the gaze range tapers as fitted with those tables (``visibility-fit --eyes both``). Raises
+    ValueError (one line) for an unknown setting or an unreadable stored table.
+    """
+    check_eyes(eyes)
+    if visibility not in VISIBILITIES:
+        raise ValueError(f"visibility must be detection or geometry, not {str(visibility)[:40]!r}")
+    # Imported here: Pinocchio's head is only needed once a graphical prediction is built.
+    from common.gaze import HeadKinematics, planner_fixated_eyes, rest_eyes
+
+    head = head or HeadKinematics()
+    layout = layout or icub_hand_layout()
+    eye, left_eye = rest_eyes(eyes, head)
+    detection = stored_detection() if visibility == "detection" else None
+    both = left_eye is not None and detection is not None
+    return PredictedMarkerNoise(
+        marker_noise or MarkerNoise(),
+        eye,
+        tuple(layout.markers.values()),
+        constant=naive,
+        detection=detection,
+        left_eye=left_eye,
+        stereo=StereoNoise() if left_eye is not None else None,
+        marker_length=layout.length,
+        fixated=planner_fixated_eyes(eyes, head) if detection is not None else None,
+        eye_detection=stored_eye_detection() if both else None,
+        beyond_range_deg=stored_eye_gaze_taper() if both else PredictedMarkerNoise.beyond_range_deg,
+    )
