@@ -329,11 +329,13 @@ def visibility_summary(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
     """Misses by cause, the visibility calibration, and the samples discarded per run, per variant."""
     labelled = [{**r, "label": _label(r)} for r in rows if int(r["iteration"]) >= 1]
     cal: dict[str, list[dict[str, float]]] = {}
+    checks: dict[str, dict[str, float | None]] = {}
     discarded: dict[str, dict[str, Any]] = {}
     for label in sorted({r["label"] for r in labelled}):
         mine = [r for r in labelled if r["label"] == label]
         p = [float(r.get("p_seen", float("nan")) or float("nan")) for r in mine]
         cal[label] = visibility.calibration(p, [not r.get("miss_cause") for r in mine])
+        checks[label] = visibility.calibration_check(p, [not r.get("miss_cause") for r in mine])
         last = max(int(r["iteration"]) for r in mine)
         ends = [r for r in mine if int(r["iteration"]) == last]
         d = np.array([float(r["discarded"]) for r in ends])
@@ -344,7 +346,12 @@ def visibility_summary(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
             "discarded_iqr": [float(v) for v in np.percentile(d, [25, 75])],
             "misses_median": float(np.median(m)),
         }
-    return {"causes": visibility.cause_table(labelled), "calibration": cal, "discarded": discarded}
+    return {
+        "causes": visibility.cause_table(labelled),
+        "calibration": cal,
+        "calibration_check": checks,
+        "discarded": discarded,
+    }
 
 
 def _fmt(v: Any) -> str:
@@ -371,7 +378,7 @@ def save_results(
     if config.setting == "graphical":
         summary["visibility"] = visibility_summary(rows)
         vis = summary["visibility"]
-        text += "\n\n" + visibility.format_tables(vis["causes"], vis["calibration"])
+        text += "\n\n" + visibility.format_tables(vis["causes"], vis["calibration"], vis["calibration_check"])
         text += "\n### Samples discarded per run (misses + refused), at the last iteration\n\n"
         text += "| variant | samples | discarded median [IQR] | misses median |\n|---|---|---|---|\n"
         for label, d in vis["discarded"].items():

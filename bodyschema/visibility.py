@@ -110,8 +110,48 @@ def calibration(p_seen: Sequence[float], seen: Sequence[bool]) -> list[dict[str,
     return rows
 
 
-def format_tables(causes: dict[str, dict[str, int]], cal: dict[str, list[dict[str, float]]]) -> str:
-    """Markdown of the miss causes per variant and of the visibility calibration per variant."""
+def calibration_check(
+    p_seen: Sequence[float],
+    seen: Sequence[bool],
+    min_attempts: int = 30,
+    within: float = 0.1,
+    draws: int = 2000,
+    seed: int = 0,
+) -> dict[str, float | None]:
+    """How far the binned calibration's worst bin (>= ``min_attempts``) is from the diagonal, and what a
+    perfectly calibrated predictor would show on the same predictions: outcomes drawn as Bernoulli(p) ``draws``
+    times (a parametric bootstrap, seeded). ``p_value``: the share of draws whose worst gap is at least the
+    observed one (small: a real miscalibration, not the bins' sampling noise); ``p_beyond``: the share whose
+    worst gap exceeds ``within`` (how often a calibrated predictor would miss a "within 0.1" target with bins
+    this size: 0.37 for 25 stereo Random runs' 1250 attempts, whose middle bins hold ~55 each)."""
+    p = np.asarray(p_seen, dtype=float)
+    s = np.asarray(seen, dtype=float)
+    keep = np.isfinite(p)
+    p, s = np.clip(p[keep], 0.0, 1.0), s[keep]
+    index = np.clip(np.digitize(p, BINS) - 1, 0, len(BINS) - 2)
+    counts = np.bincount(index, minlength=len(BINS) - 1)
+    big = counts >= min_attempts
+    if not big.any():
+        return {"worst_gap": None, "p_value": None, "p_beyond": None}
+    predicted = np.bincount(index, weights=p, minlength=len(BINS) - 1)
+
+    def worst(outcomes: np.ndarray) -> np.ndarray:  # (D, n) -> (D,) the largest |gap| over the big bins
+        observed = np.stack([np.bincount(index, weights=o, minlength=len(BINS) - 1) for o in outcomes])
+        return np.asarray(np.abs((observed - predicted)[:, big] / counts[big]).max(axis=1))
+
+    gap = float(worst(s[None])[0])
+    rng = np.random.default_rng(seed)
+    sims = worst(rng.random((draws, len(p))) < p)
+    return {"worst_gap": gap, "p_value": float(np.mean(sims >= gap - 1e-12)), "p_beyond": float(np.mean(sims > within))}
+
+
+def format_tables(
+    causes: dict[str, dict[str, int]],
+    cal: dict[str, list[dict[str, float]]],
+    checks: dict[str, dict[str, float | None]] | None = None,
+) -> str:
+    """Markdown of the miss causes per variant, of the visibility calibration per variant, and (``checks``,
+    :func:`calibration_check` per variant) of how its worst bin compares with a calibrated predictor's."""
     lines = ["### Misses by cause (judged from the truth)", "", "| variant | " + " | ".join(CAUSES) + " |"]
     lines.append("|---" * (len(CAUSES) + 1) + "|")
     for label, counts in sorted(causes.items()):
@@ -125,6 +165,13 @@ def format_tables(causes: dict[str, dict[str, int]], cal: dict[str, list[dict[st
                 f"| {label} | {b['lo']:.1f}-{b['hi']:.1f} | {b['n']} | {b['predicted']:.2f} | {b['observed']:.2f} "
                 f"| {gap:+.2f} |"
             )
+    if checks:
+        lines += ["", "Worst bin (>= 30 attempts) against a calibrated predictor on the same predictions (2000 draws):"]
+        lines += ["", "| variant | worst gap | p (a calibrated one as far off) | p (a calibrated one beyond 0.1) |"]
+        lines.append("|---|---|---|---|")
+        for label, c in sorted(checks.items()):
+            if c["worst_gap"] is not None:
+                lines.append(f"| {label} | {c['worst_gap']:.3f} | {c['p_value']:.3f} | {c['p_beyond']:.3f} |")
     return "\n".join(lines) + "\n"
 
 

@@ -64,3 +64,19 @@ def test_the_calibration_bins_predictions_against_outcomes(tmp_path) -> None:  #
     path = tmp_path / "visibility.png"
     plot_visibility({"al": bins, "random": visibility.calibration([0.5] * 40, [True] * 25 + [False] * 15)}, path)
     assert path.stat().st_size > 10_000  # a figure, not an empty file
+
+
+def test_the_calibration_check_tells_a_biased_predictor_from_small_bins_noise() -> None:
+    rng = np.random.default_rng(11)
+    p = rng.uniform(0.0, 1.0, 1200)
+    calibrated = visibility.calibration_check(p, rng.random(1200) < p, seed=1)
+    biased = visibility.calibration_check(p, rng.random(1200) < 0.7 * p, seed=1)
+    assert calibrated["p_value"] is not None and biased["p_value"] is not None
+    assert calibrated["p_value"] > 0.01 and biased["p_value"] < 0.001
+    assert biased["worst_gap"] is not None and biased["worst_gap"] > 0.2
+    # ~120 attempts a bin: a calibrated predictor rarely strays beyond 0.1; with ~40 a bin it often does.
+    assert calibrated["p_beyond"] is not None and calibrated["p_beyond"] < 0.2
+    small = visibility.calibration_check(p[:400], rng.random(400) < p[:400], seed=1)
+    assert small["p_beyond"] is not None and small["p_beyond"] > calibrated["p_beyond"]
+    # No bin with 30 attempts: nothing to check.
+    assert visibility.calibration_check(p[:20], p[:20] > 0.5)["worst_gap"] is None

@@ -78,7 +78,7 @@ def _fit_eye_tables(args: argparse.Namespace) -> int:
     past = info["past the gaze range"]
     print(f"  gaze range taper: the tables' chance to {taper[0]:.0f} deg past the range, none from {taper[1]:.0f}")
     if past["attempts"]:
-        n, p, seen = past['attempts'], past['predicted'], past['seen']
+        n, p, seen = past["attempts"], past["predicted"], past["seen"]
         print(f"    {n} attempts past the range: predicted {p:.2f}, seen {seen:.2f}")
     print(f"  the hand seen, {info.get('attempts', 0)} attempts:")
     for b in info.get("calibration", []):
