@@ -94,7 +94,16 @@ class RunConfig:
             raise ValueError(f"setting must be 'geometric' or 'graphical', not {self.setting!r}")
         robots.get_model(self.robot)  # an unknown robot or a bad description file: one line, now
         if self.setting == "graphical" and self.robot != "urdf":
-            raise ValueError("the graphical setting's truth is the rendered URDF arm: use robot 'urdf'")
+            if not has_fixed_camera(self.robot):
+                raise ValueError(
+                    "the graphical setting renders the iCub ('urdf') or a description with markers and a camera"
+                )
+            if self.eyes != "right":
+                raise ValueError("a fixed camera is one camera: eyes is for the iCub only")
+            if self.visibility != "geometry":
+                raise ValueError("a fixed camera has no fitted detection table yet: use visibility geometry")
+            if self.change is not None:
+                raise ValueError("a change of the arm is rendered for the iCub only (robot 'urdf')")
         if self.noise_use not in NOISE_USES:
             raise ValueError(f"noise_use must be one of {NOISE_USES}, not {self.noise_use!r}")
         check_eyes(self.eyes)
@@ -141,9 +150,13 @@ def draw_run_truth(config: RunConfig, rep: int) -> RunTruth:
     """The arm the simulator renders in repetition ``rep`` (for the simulator and the metrics only)."""
     wear = repetition_wear(config, rep)
     if wear is not None:
+        label = f"worn arm (wear seed {wear.seed}, {wear.mm:g} mm / {wear.deg:g} deg)"
+        if config.robot != "urdf":
+            from components.simulator.arm_scene import described_truth
+
+            return draw_truth(config.robot, config.seed, rep, config.n_test, described_truth(config.robot, wear), label)
         from components.simulator.graphical import truth_model
 
-        label = f"worn arm (wear seed {wear.seed}, {wear.mm:g} mm / {wear.deg:g} deg)"
         return draw_truth(config.robot, config.seed, rep, config.n_test, truth_model(wear), label)
     label = "nominal = truth (unworn URDF, --no-wear)" if config.setting == "graphical" else ""
     return draw_truth(config.robot, config.seed, rep, config.n_test, label=label)
@@ -289,6 +302,12 @@ class GraphicalSensor:
     def planner_noise(self) -> Any:
         return self.noise
 
+    def rendered_arm(self, k: int) -> Any:
+        """How the arm rendered at sample ``k`` differs from the scene's (the run's change)."""
+        from components.simulator.graphical import rendered_arm
+
+        return rendered_arm(self.change, k, self.wear)
+
     def prediction_state(self, ekf: EKF, q: Array) -> Array | None:
         """Visibility and noise are predicted with the nominal model until the estimate is good."""
         return prediction_state(self.robot, ekf.x, ekf.P, q)
@@ -306,12 +325,11 @@ class GraphicalSensor:
         return raw, p, min(1.0, p * eta)
 
     def measure(self, q: Array, ekf: EKF, k: int) -> tuple[Observation | None, str, dict[str, float]]:
-        from components.simulator.graphical import rendered_arm
         from components.vision.core import estimate_hand_views
 
         t0 = time.perf_counter()
         fixation = fixation_point(self.robot, ekf.x, ekf.P, q)
-        frame = self.sim.capture(q, fixation, rendered_arm(self.change, k, self.wear))
+        frame = self.sim.capture(q, fixation, self.rendered_arm(k))
         if self.frame_sink is not None:
             self.frame_sink(k, q, frame, self.predicted)
         t1 = time.perf_counter()
@@ -324,6 +342,63 @@ class GraphicalSensor:
         naive = self.config.noise_use == "naive-ekf"
         cov = self.config.marker_noise.covariance(*NAIVE_REFERENCE) if naive else None
         return est.observation(cov), "", timing
+
+
+class FixedCameraSensor(GraphicalSensor):
+    """The graphical setting for an arm with a camera fixed beside it (a description's ``markers`` and
+    ``camera``, issue 15): the camera's picture of the true arm, wherever the estimate puts the hand; the
+    planner predicts from the camera's position and field of view with the thesis's geometry gates."""
+
+    def __init__(
+        self,
+        config: RunConfig,
+        robot: robots.RobotDescription,
+        wear: Wear | None,
+        change: Change | None = None,
+        frame_sink: FrameSink | None = None,
+    ) -> None:
+        from common.planner_noise import fixed_camera_noise
+        from components.vision.core import MarkerDetector
+
+        if change is not None:
+            raise ValueError("a change of the arm is rendered for the iCub only (robot 'urdf')")
+        self.config, self.robot, self.change = config, robot, change
+        self.frame_sink = frame_sink
+        self.wear = wear
+        self.sim = _fixed_camera_simulator(config.robot, wear, config.renderer)
+        self.layout = self.sim.layout
+        self.detector = MarkerDetector(self.layout.length)
+        self.noise = fixed_camera_noise(
+            self.sim.camera,
+            self.layout,
+            config.visibility,
+            naive=config.noise_use != "full",
+            marker_noise=config.marker_noise,
+        )
+        self.eye, self.detection = self.noise.eye, None
+        self.predicted: Array | None = None
+        self.p_nominal = nominal_covariance(robot.n_joints)
+
+    def rendered_arm(self, k: int) -> Any:
+        return None
+
+
+@lru_cache(maxsize=2)
+def _fixed_camera_simulator(robot: str, wear: Wear | None, renderer: str = "default") -> Any:
+    """One scene per process, arm and wear (as :func:`_graphical_simulator`)."""
+    from components.simulator.fixed_camera import FixedCameraSimulator
+
+    return FixedCameraSimulator(robot, wear, renderer)
+
+
+def has_fixed_camera(robot: str) -> bool:
+    """Whether ``robot`` is a description with markers and a fixed camera (the graphical setting's other arms)."""
+    if robot in robots.MODELS:
+        return False
+    from common.description import load_description
+
+    d = load_description(robot)
+    return d["markers"] is not None and d["camera"] is not None
 
 
 def calibrate(
@@ -340,7 +415,9 @@ def calibrate(
     ekf = estimator.ekf
     change = run_change(config, rep)
     sensor: GeometricSensor | GraphicalSensor
-    if config.setting == "graphical":
+    if config.setting == "graphical" and has_fixed_camera(config.robot):
+        sensor = FixedCameraSensor(config, robot, repetition_wear(config, rep), change, frame_sink)
+    elif config.setting == "graphical":
         sensor = GraphicalSensor(config, robot, repetition_wear(config, rep), change, frame_sink)
     else:
         sensor = GeometricSensor(config, truth, rep)

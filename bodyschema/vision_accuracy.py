@@ -67,7 +67,7 @@ def measure(frames: int, seed: int = 0, renderer: str = "default") -> dict[str, 
             "detect_ms": (t3 - t2) * 1e3,
             "r": float(geo[best][0]),
             "phi": float(geo[best][1]),
-            "on_target": bool(frame.gaze.on_target),
+            "on_target": frame.gaze is None or bool(frame.gaze.on_target),  # a fixed camera has no gaze
             "detected": any(m.marker_id in sim.layout.markers for m in found),
         }
         for m in found:

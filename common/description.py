@@ -8,6 +8,14 @@ any other)::
     base_link: panda_link0        # the frame the calibration measures in
     tip_link: panda_hand_tcp      # the observed frame
     hold: []                      # joints on the path kept at zero (an iCub's torso)
+    markers:                      # the graphical setting: ArUco markers (DICT_4X4_50) on the observed frame
+      length: 0.05                # the black square's side (m)
+      poses:                      # marker id -> where it sits in the tip link's frame (m), its normal, its up
+        0: {position: [0.034, 0.0, -0.075], normal: [1, 0, 0], up: [0, 0, 1]}
+    camera:                       # the graphical setting: a camera fixed beside the arm, in the base frame
+      position: [1.1, 0.0, 0.7]
+      look_at: [0.4, 0.0, 0.3]
+      up: [0, 0, 1]               # optional (default +z); width, height, fx, fy, cx, cy optional too
 
 Its kinematic model is the chain's exact standard-DH form (:func:`common.urdf_chain.dh_from_chain`) as a
 :class:`common.robots.RobotModel`: the nominal parameters a robot of this description believes. The
@@ -20,13 +28,18 @@ from functools import cache
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import yaml
+from numpy.typing import NDArray
 
+from common.camera import CameraSpec, FixedCamera, look_at
+from common.markers import MarkerLayout
 from common.robots import RobotModel
 
 PRESET_DIR = Path(__file__).with_name("data") / "robots"
 ERD_PREFIX = "example-robot-data:"
-KEYS = {"name", "urdf", "base_link", "tip_link", "hold"}
+KEYS = {"name", "urdf", "base_link", "tip_link", "hold", "markers", "camera"}
+CAMERA_KEYS = {"position", "look_at", "up", "width", "height", "fx", "fy", "cx", "cy"}
 
 
 def preset_names() -> list[str]:
@@ -76,7 +89,73 @@ def load_description(source: str) -> dict[str, Any]:
         "base_link": data["base_link"],
         "tip_link": data["tip_link"],
         "hold": tuple(hold),
+        "markers": None if data.get("markers") is None else _markers(data["markers"], path),
+        "camera": None if data.get("camera") is None else _camera(data["camera"], path),
     }
+
+
+def _vector(value: Any, what: str, path: Path, n: int = 3) -> NDArray[np.float64]:
+    try:
+        v = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        v = np.zeros(0)
+    if v.shape != (n,) or not np.all(np.isfinite(v)):
+        raise ValueError(f"{path}: {what} must be {n} finite numbers, not {str(value)[:40]!r}")
+    return v
+
+
+def _markers(data: Any, path: Path) -> MarkerLayout:
+    """The ``markers`` section: each marker's pose in the tip frame from its position, normal and up."""
+    if not isinstance(data, dict) or set(data) != {"length", "poses"}:
+        raise ValueError(f"{path}: markers must be a mapping of length and poses")
+    length = data["length"]
+    if isinstance(length, bool) or not isinstance(length, int | float) or not 0.005 <= float(length) <= 0.5:
+        raise ValueError(f"{path}: markers.length must be in 0.005..0.5 m, not {str(length)[:20]!r}")
+    poses = data["poses"]
+    if not isinstance(poses, dict) or not poses:
+        raise ValueError(f"{path}: markers.poses must map marker ids (0..49) to poses")
+    markers: dict[int, NDArray[np.float64]] = {}
+    for mid, pose in poses.items():
+        if not isinstance(mid, int) or not 0 <= mid < 50:
+            raise ValueError(f"{path}: marker id {str(mid)[:20]!r} is not in 0..49 (DICT_4X4_50)")
+        if not isinstance(pose, dict) or set(pose) != {"position", "normal", "up"}:
+            raise ValueError(f"{path}: marker {mid} needs position, normal and up")
+        where = f"marker {mid}"
+        position = _vector(pose["position"], f"{where} position", path)
+        normal, up = _vector(pose["normal"], f"{where} normal", path), _vector(pose["up"], f"{where} up", path)
+        if np.linalg.norm(normal) < 1e-9:
+            raise ValueError(f"{path}: {where} normal is zero")
+        z = normal / np.linalg.norm(normal)
+        y = up - (up @ z) * z
+        if np.linalg.norm(y) < 1e-6:
+            raise ValueError(f"{path}: {where} up is along its normal")
+        y /= np.linalg.norm(y)
+        t = np.eye(4)
+        t[:3, 0], t[:3, 1], t[:3, 2], t[:3, 3] = np.cross(y, z), y, z, position
+        markers[mid] = t
+    return MarkerLayout(float(length), markers)
+
+
+def _camera(data: Any, path: Path) -> FixedCamera:
+    """The ``camera`` section: a camera fixed in the base frame, looking at a point."""
+    if not isinstance(data, dict) or not {"position", "look_at"} <= set(data) <= CAMERA_KEYS:
+        raise ValueError(
+            f"{path}: camera must be a mapping of position and look_at (optional: up, width, height, fx, fy, cx, cy)"
+        )
+    position = _vector(data["position"], "camera position", path)
+    target = _vector(data["look_at"], "camera look_at", path)
+    up = _vector(data.get("up", [0.0, 0.0, 1.0]), "camera up", path)
+    pinhole: dict[str, Any] = {}
+    for key in ("width", "height", "fx", "fy", "cx", "cy"):
+        if key in data:
+            value = data[key]
+            if isinstance(value, bool) or not isinstance(value, int | float) or not np.isfinite(value) or value <= 0:
+                raise ValueError(f"{path}: camera {key} must be a positive number, not {str(value)[:20]!r}")
+            pinhole[key] = int(value) if key in ("width", "height") else float(value)
+    try:
+        return FixedCamera(look_at(position, target, up), CameraSpec(**pinhole))
+    except ValueError as exc:
+        raise ValueError(f"{path}: camera: {exc}") from None
 
 
 @cache

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from common.camera import CameraSpec
+from common.camera import CameraSpec, FixedCamera
 from common.detection import DetectionModel, recalibrate, view_direction
 from common.rotations import angle_axis_from_matrix, left_jacobian, matrix_from_angle_axis
 from common.stereo import StereoNoise
@@ -313,6 +313,11 @@ class PredictedMarkerNoise:
     # ``beyond_range_deg[0]`` past the gaze range, at least ``fixated_near[1]`` away) were fitted: the tapers
     # stay as they are. (The joint PnP's corner information is still taken from the resting eyes.)
     eye_detection: tuple[DetectionModel, ...] | None = None
+    # A camera fixed beside the arm (common.camera.FixedCamera; ``eye`` is then its position): the hand is
+    # reachable where its origin projects into the picture ``fov_margin_px`` from the edges, in place of the
+    # gaze range (the camera does not turn to the hand).
+    camera: FixedCamera | None = None
+    fov_margin_px: float = 10.0
     marker_length: float = 0.03
     intrinsics: tuple[float, float, float, float] = tuple(CameraSpec().intrinsics)
 
@@ -321,6 +326,8 @@ class PredictedMarkerNoise:
             self.detection is None or self.fixated is None or len(self.eye_detection) != len(self.eyes)
         ):
             raise ValueError("per-eye detection tables need the detection model, the fixated eyes and one per eye")
+        if self.camera is not None and (self.detection is not None or self.left_eye is not None):
+            raise ValueError("a fixed camera's prediction takes the geometry gates and one camera")
 
     @property
     def wants_pose_covariance(self) -> bool:
@@ -329,6 +336,8 @@ class PredictedMarkerNoise:
     def in_gaze_range(self, poses: Array) -> Array:
         """How far each hand pose is inside the gaze range: 1 inside, 0 outside (the thesis's geometry), or
         with the detection model the taper of ``beyond_range_deg`` past the edge."""
+        if self.camera is not None:
+            return np.where(self.camera.sees(poses[:, :3, 3], self.fov_margin_px), 1.0, 0.0)
         beyond = self.beyond_gaze_range(poses)
         if self.detection is None:
             return np.where(beyond > 0.0, 0.0, 1.0)

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-from common.camera import check_eyes
+from common.camera import FixedCamera, check_eyes
 from common.detection import stored_detection, stored_eye_detection, stored_eye_gaze_taper
 from common.markers import MarkerLayout, icub_hand_layout
 from common.noise import MarkerNoise, PredictedMarkerNoise
@@ -20,6 +20,31 @@ if TYPE_CHECKING:
     from common.gaze import HeadKinematics
 
 VISIBILITIES = ("detection", "geometry")
+
+
+def fixed_camera_noise(
+    camera: FixedCamera,
+    layout: MarkerLayout,
+    visibility: str = "geometry",
+    *,
+    naive: bool = False,
+    marker_noise: MarkerNoise | None = None,
+) -> PredictedMarkerNoise:
+    """The prediction for an arm seen by a camera fixed beside it (a description's ``camera``): each marker
+    from the camera's position, the hand reachable where it projects into the picture, the thesis's geometry
+    gates (no detection table is fitted for such a camera yet: ``visibility`` must be geometry)."""
+    if visibility != "geometry":
+        raise ValueError("a fixed camera has no fitted detection table yet: its visibility must be geometry")
+    fx, fy, cx, cy = (float(v) for v in camera.spec.intrinsics)
+    return PredictedMarkerNoise(
+        marker_noise or MarkerNoise(),
+        camera.position,
+        tuple(layout.markers.values()),
+        constant=naive,
+        marker_length=layout.length,
+        camera=camera,
+        intrinsics=(fx, fy, cx, cy),
+    )
 
 
 def planner_marker_noise(

@@ -19,6 +19,7 @@ import re
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from functools import cache
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -64,7 +65,7 @@ class View:
     pixels: NDArray[np.uint8]
     t_root_cam: Array
     intrinsics: Array
-    gaze: Gaze
+    gaze: Gaze | None  # None: a camera fixed in the world (no gaze)
     t_root_hand_true: Array
     # Per marker: (pixels shown, pixels its quad would cover if nothing hid it): for the miss causes only.
     marker_pixels: Mapping[int, tuple[int, int]] = field(default_factory=dict)
@@ -79,7 +80,8 @@ class MarkerPixels(Mapping[int, tuple[int, int]]):
     harness and ``visibility-fit`` ask at once): later, it refuses rather than answer from another frame.
     """
 
-    def __init__(self, scene: IcubScene, t_root_cam: Array, intrinsics: Array, eye: str, t_observed: Array) -> None:
+    def __init__(self, scene: Any, t_root_cam: Array, intrinsics: Array, eye: str, t_observed: Array) -> None:
+        # ``scene``: an IcubScene or an ArmScene (components.simulator.arm_scene): its renders and marker_pixels
         self._scene, self._t, self._k, self._eye, self._observed = scene, t_root_cam, intrinsics, eye, t_observed
         self._render = scene.renders[eye]
         self._value: dict[int, tuple[int, int]] | None = None
@@ -124,7 +126,7 @@ class Frame:
         return self.views[0].intrinsics
 
     @property
-    def gaze(self) -> Gaze:
+    def gaze(self) -> Gaze | None:
         return self.views[0].gaze
 
     @property

@@ -19,6 +19,7 @@ import re
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -173,6 +174,69 @@ def shader_dir(renderer: str) -> str:
     raise ValueError(f"renderer must be one of {', '.join(RENDERERS)} or a shader directory, not {renderer[:60]!r}")
 
 
+QUAD_TILE = 240  # marker texture side (px); the quiet zone adds a sixth on each side
+
+
+def marker_quad_half(length: float) -> float:
+    """Half the side of a marker's quad (the marker of side ``length`` and its quiet zone)."""
+    return length / 2 * (QUAD_TILE + 2 * (QUAD_TILE // 6)) / QUAD_TILE
+
+
+def add_marker_quad(scene: Any, marker_id: int, length: float) -> Any:
+    """A textured quad of marker ``marker_id`` (side ``length``, with its quiet zone) added to a SAPIEN scene;
+    its entity, posed by the caller."""
+    import sapien
+
+    tile = marker_texture(marker_id, QUAD_TILE)
+    h = marker_quad_half(length)
+    vertices = np.array([[-h, h, 0], [h, h, 0], [h, -h, 0], [-h, -h, 0]], np.float32)
+    uvs = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], np.float32)
+    normals = np.tile(np.array([[0, 0, 1]], np.float32), (4, 1))
+    triangles = np.array([[0, 3, 2], [0, 2, 1]], np.uint32)
+    material = sapien.render.RenderMaterial(base_color=[1, 1, 1, 1], roughness=0.9, specular=0.1)
+    material.base_color_texture = sapien.render.RenderTexture2D(tile, "R8G8B8A8Unorm", filter_mode="linear")
+    shape = sapien.render.RenderShapeTriangleMesh(vertices, triangles, normals, uvs, material)
+    body = sapien.render.RenderBodyComponent()
+    body.attach(shape)
+    entity = sapien.Entity()
+    entity.add_component(body)
+    entity.name = f"marker_{marker_id}"
+    scene.add_entity(entity)
+    return entity
+
+
+def quad_pixels(
+    seg: Any,
+    markers: dict[int, Any],
+    layout: MarkerLayout,
+    t_observed: Array,
+    t_root_cam: Array,
+    intrinsics: Array,
+    quad_half: float,
+) -> dict[int, tuple[int, int]]:
+    """Per marker: (pixels the segmentation ``seg`` shows of its entity, pixels its quad would cover if
+    nothing hid it), the quad's corners projected from the observed frame ``t_observed``."""
+    import cv2
+
+    h_img, w_img = seg.shape
+    fx, fy, cx, cy = intrinsics
+    cam_from_root = np.linalg.inv(t_root_cam)
+    a = quad_half
+    quad = np.array([[-a, a, 0, 1], [a, a, 0, 1], [a, -a, 0, 1], [-a, -a, 0, 1]], dtype=float).T
+    out = {}
+    for mid, entity in markers.items():
+        shown = int((seg == entity.per_scene_id).sum())
+        corners = cam_from_root @ t_observed @ layout.markers[mid] @ quad
+        if np.any(corners[2] <= 1e-3):
+            out[mid] = (shown, 0)
+            continue
+        uv = np.stack([fx * corners[0] / corners[2] + cx, fy * corners[1] / corners[2] + cy], axis=1)
+        mask = np.zeros((h_img, w_img), np.uint8)
+        cv2.fillConvexPoly(mask, np.round(uv).astype(np.int32), 1)
+        out[mid] = (shown, int(mask.sum()))
+    return out
+
+
 class IcubScene:
     """One SAPIEN scene with the posed iCub, the two hand markers and the right (and left) eye camera."""
 
@@ -212,7 +276,8 @@ class IcubScene:
         links = {link.name: link for link in self.robot.get_links()}
         self.hand_link = links[HAND_LINK]
         self.head_link = links["head"]
-        self.markers = {mid: self._add_marker(mid) for mid in layout.markers}
+        self.markers = {mid: add_marker_quad(self.scene, mid, layout.length) for mid in layout.markers}
+        self.quad_half = marker_quad_half(layout.length)
         self.cameras = {
             eye: self.scene.add_camera(f"{eye}_eye", camera.width, camera.height, 1.0, camera.near, camera.far)
             for eye in ("right", "left")
@@ -221,28 +286,6 @@ class IcubScene:
         for cam in self.cameras.values():
             cam.set_focal_lengths(camera.fx, camera.fy)
             cam.set_principal_point(camera.cx + 0.5, camera.cy + 0.5)
-
-    def _add_marker(self, marker_id: int):
-        import sapien
-
-        side = 240
-        tile = marker_texture(marker_id, side)
-        h = self.layout.length / 2 * tile.shape[0] / side  # the quad holds the marker and its quiet zone
-        self.quad_half = h
-        vertices = np.array([[-h, h, 0], [h, h, 0], [h, -h, 0], [-h, -h, 0]], np.float32)
-        uvs = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], np.float32)
-        normals = np.tile(np.array([[0, 0, 1]], np.float32), (4, 1))
-        triangles = np.array([[0, 3, 2], [0, 2, 1]], np.uint32)
-        material = sapien.render.RenderMaterial(base_color=[1, 1, 1, 1], roughness=0.9, specular=0.1)
-        material.base_color_texture = sapien.render.RenderTexture2D(tile, "R8G8B8A8Unorm", filter_mode="linear")
-        shape = sapien.render.RenderShapeTriangleMesh(vertices, triangles, normals, uvs, material)
-        body = sapien.render.RenderBodyComponent()
-        body.attach(shape)
-        entity = sapien.Entity()
-        entity.add_component(body)
-        entity.name = f"marker_{marker_id}"
-        self.scene.add_entity(entity)
-        return entity
 
     def set_arm(self, q_arm: Array, neck: Array | None = None, mount: Array | None = None) -> None:
         """Pose the right arm (and the neck: pitch, roll, yaw) and move the markers with the hand.
@@ -291,28 +334,9 @@ class IcubScene:
         where the first falls short of the second, the body hides the marker. For evaluation only (truth).
         ``t_observed``: the observed frame as it was rendered (default: as the scene is posed now).
         """
-        import cv2
-
         observed = self.observed_pose() if t_observed is None else t_observed
-
         seg = self.cameras[eye].get_picture("Segmentation")[..., 1]
-        h_img, w_img = seg.shape
-        fx, fy, cx, cy = intrinsics
-        cam_from_root = np.linalg.inv(t_root_cam)
-        a = self.quad_half
-        quad = np.array([[-a, a, 0, 1], [a, a, 0, 1], [a, -a, 0, 1], [-a, -a, 0, 1]], dtype=float).T
-        out = {}
-        for mid, entity in self.markers.items():
-            shown = int((seg == entity.per_scene_id).sum())
-            corners = cam_from_root @ observed @ self.layout.markers[mid] @ quad
-            if np.any(corners[2] <= 1e-3):
-                out[mid] = (shown, 0)
-                continue
-            uv = np.stack([fx * corners[0] / corners[2] + cx, fy * corners[1] / corners[2] + cy], axis=1)
-            mask = np.zeros((h_img, w_img), np.uint8)
-            cv2.fillConvexPoly(mask, np.round(uv).astype(np.int32), 1)
-            out[mid] = (shown, int(mask.sum()))
-        return out
+        return quad_pixels(seg, self.markers, self.layout, observed, t_root_cam, intrinsics, self.quad_half)
 
     def close(self) -> None:
         self._tmp.cleanup()

@@ -1,0 +1,47 @@
+"""Graphical simulator core for an arm with a camera fixed beside it (issue 15): pose, take a picture.
+
+The iCub's eyes fixate where the estimate puts the hand (:mod:`components.simulator.graphical`); a camera
+on a tripod does not move, so the picture shows the true arm wherever it is, in the picture or not. The true
+kinematics are the rendered URDF's (:func:`components.simulator.arm_scene.described_truth`, worn or not).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from common.description import described_model
+from common.truth import Wear
+from components.simulator.arm_scene import ArmScene
+from components.simulator.graphical import Frame, MarkerPixels, RenderedArm, View
+
+Array = NDArray[np.float64]
+EYE = "camera"  # the one view's name in a Frame
+
+
+class FixedCameraSimulator:
+    """The rendered arm of a description and its fixed camera; one per process and arm."""
+
+    def __init__(self, robot: str, wear: Wear | None = None, shader: str = "default") -> None:
+        self.robot = robot
+        self.scene = ArmScene(robot, wear, shader)
+        self.layout = self.scene.layout
+        self.camera = self.scene.camera
+        self.limits = described_model(robot)  # the URDF's joint limits (wear keeps them)
+
+    def capture(self, q: Array, fixation: Array | None = None, arm: RenderedArm | None = None) -> Frame:
+        """Move the arm to ``q`` (clipped into its limits) and take the camera's picture (``fixation`` is
+        ignored: the camera does not turn). ``arm``: only a tool change (its mount) is rendered."""
+        arm = arm or RenderedArm(joint_delta=np.zeros(self.limits.n_joints))
+        if arm.shift is not None or np.any(arm.joint_delta):
+            raise ValueError("a fixed-camera arm renders no joint or link change (only a tool change)")
+        self.scene.set_arm(self.limits.clip(np.asarray(q, dtype=float)), arm.mount)
+        truth = self.scene.observed_pose()
+        t_cam = self.camera.t_base_cam
+        intrinsics = self.camera.spec.intrinsics
+        pixels = self.scene.render(t_cam, EYE)
+        shown = MarkerPixels(self.scene, t_cam, intrinsics, EYE, truth)
+        return Frame((View(EYE, pixels, t_cam, intrinsics, None, truth, shown),))
+
+    def close(self) -> None:
+        self.scene.close()

@@ -1,0 +1,113 @@
+"""Any described arm in the graphical setting: its markers and a camera fixed beside it (issue 15)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from common.camera import CameraSpec, FixedCamera, look_at
+from common.description import load_description
+from tests.graphical import require_sapien
+
+
+def test_look_at_points_the_optical_axis_and_keeps_the_picture_upright() -> None:
+    t = look_at(np.array([2.0, 0.0, 1.0]), np.array([0.0, 0.0, 1.0]), np.array([0.0, 0.0, 1.0]))
+    np.testing.assert_allclose(t[:3, 2], [-1.0, 0.0, 0.0], atol=1e-12)  # z forward, towards the target
+    np.testing.assert_allclose(t[:3, 1], [0.0, 0.0, -1.0], atol=1e-12)  # y down: the world's up is image-up
+    np.testing.assert_allclose(t[:3, :3] @ t[:3, :3].T, np.eye(3), atol=1e-12)
+    assert np.linalg.det(t[:3, :3]) == pytest.approx(1.0)
+    for target, up, says in (([2.0, 0.0, 1.0], [0, 0, 1], "own position"), ([2.0, 0.0, 0.0], [0, 0, 1], "along")):
+        with pytest.raises(ValueError, match=says):
+            look_at(np.array([2.0, 0.0, 1.0]), np.array(target), np.array(up, dtype=float))
+
+
+def test_a_fixed_camera_sees_what_projects_into_its_picture() -> None:
+    camera = FixedCamera(look_at(np.array([2.0, 0.0, 1.0]), np.zeros(3), np.array([0.0, 0.0, 1.0])), CameraSpec())
+    centre, behind = np.zeros(3), np.array([4.0, 0.0, 2.0])
+    aside = np.array([0.0, 5.0, 0.0])  # 68 deg off the axis: outside the 32 deg half field of view
+    assert list(camera.sees(np.stack([centre, behind, aside]))) == [True, False, False]
+    # At the picture's edge: inside with no margin, outside with one.
+    spec = camera.spec
+    ray = np.array([(spec.width - 1 - 1.0 - spec.cx) / spec.fx, 0.0, 1.0])
+    edge = camera.position + camera.t_base_cam[:3, :3] @ (ray * 2.0)
+    assert camera.sees(edge[None])[0] and not camera.sees(edge[None], margin_px=5.0)[0]
+
+
+def test_the_panda_preset_has_markers_and_a_camera_and_bad_sections_are_one_line(tmp_path: Path) -> None:
+    d = load_description("panda")
+    layout, camera = d["markers"], d["camera"]
+    assert layout.length == pytest.approx(0.08) and set(layout.markers) == {0, 1}
+    for t in layout.markers.values():
+        np.testing.assert_allclose(t[:3, :3] @ t[:3, :3].T, np.eye(3), atol=1e-12)
+    np.testing.assert_allclose(layout.markers[0][:3, 2], [1.0, 0.0, 0.0])  # marker 0 faces the hand's +x
+    assert camera.sees(np.array([[0.0, 0.0, 0.4]]))[0]  # the middle of its reach is in the picture
+    base = f"urdf: {d['urdf']}\nbase_link: panda_link0\ntip_link: panda_hand_tcp\n"
+    good_marker = "{position: [0.04, 0, -0.08], normal: [1, 0, 0], up: [0, 0, 1]}"
+    for extra, says in (
+        ("markers: {length: 0.05}\n", "length and poses"),
+        (f"markers: {{length: 2.0, poses: {{0: {good_marker}}}}}\n", "0.005..0.5"),
+        (f"markers: {{length: 0.05, poses: {{60: {good_marker}}}}}\n", "0..49"),
+        ("markers: {length: 0.05, poses: {0: {position: [0, 0], normal: [1, 0, 0], up: [0, 0, 1]}}}\n", "3 finite"),
+        ("markers: {length: 0.05, poses: {0: {position: [0, 0, 0], normal: [1, 0, 0], up: [2, 0, 0]}}}\n", "along"),
+        ("markers: {length: 0.05, poses: {0: {position: [0, 0, 0], normal: [0, 0, 0], up: [0, 0, 1]}}}\n", "zero"),
+        ("camera: {position: [1, 0, 0]}\n", "position and look_at"),
+        ("camera: {position: [1, 0, 0], look_at: [1, 0, 0]}\n", "own position"),
+        ("camera: {position: [1, 0, 0], look_at: [0, 0, 0], fx: -3}\n", "positive"),
+        ("camera: {position: [1, 0, 0], look_at: [0, 0, 0], lens: 3}\n", "position and look_at"),
+    ):
+        bad = tmp_path / "bad.yaml"
+        bad.write_text(base + extra)
+        with pytest.raises(ValueError, match=says) as err:
+            load_description(str(bad))
+        assert "\n" not in str(err.value)
+
+
+def test_the_rendered_worn_panda_is_its_dh_truth_and_its_markers_are_found() -> None:
+    require_sapien()
+    from common.description import described_model
+    from common.truth import Wear
+    from components.simulator.arm_scene import described_truth
+    from components.simulator.fixed_camera import FixedCameraSimulator
+    from components.vision.core import MarkerDetector
+
+    wear = Wear(4)
+    truth, nominal = described_truth("panda", wear), described_model("panda")
+    assert np.abs(truth.x - nominal.x).max() > 1e-3  # the wear moved the table
+    np.testing.assert_array_equal(truth.base, nominal.base)  # on the nominal base and tool
+    np.testing.assert_array_equal(truth.tool, nominal.tool)
+    sim = FixedCameraSimulator("panda", wear)
+    detector = MarkerDetector(sim.layout.length)
+    rng = np.random.default_rng(5)
+    found, errors = 0, []
+    for _ in range(12):
+        q = nominal.random_joints(rng)
+        frame = sim.capture(q)
+        fk = truth.fk(q[None], truth.x)[0]
+        np.testing.assert_allclose(frame.t_root_hand_true, fk, atol=5e-6)  # SAPIEN poses are float32
+        assert frame.pixels.shape == (960, 1280, 3) and frame.gaze is None
+        seen = [m for m in detector.detect(frame.pixels, frame.intrinsics) if m.marker_id in sim.layout.markers]
+        found += bool(seen)
+        for m in seen:  # the camera pose is the description's: the marker is where the truth puts it
+            marker = frame.t_root_cam @ m.t_cam_marker
+            errors.append(np.linalg.norm(marker[:3, 3] - (fk @ sim.layout.markers[m.marker_id])[:3, 3]))
+    # ~2 m away, a 40 px marker's distance is known to a centimetre or two (along the line of sight).
+    assert found >= 3 and np.median(errors) < 0.04
+    sim.close()
+
+
+def test_the_panda_calibrates_in_the_graphical_setting() -> None:
+    require_sapien()
+    from bodyschema.calibration import RunConfig, calibrate
+    from components.planner.core import PlannerConfig
+
+    with pytest.raises(ValueError, match="visibility geometry"):
+        RunConfig(robot="panda", setting="graphical")
+    with pytest.raises(ValueError, match="markers and a camera"):
+        RunConfig(robot="ur5", setting="graphical", visibility="geometry")
+    run = calibrate(RunConfig(robot="panda", setting="graphical", samples=12, seed=9301, visibility="geometry"),
+                    PlannerConfig("al"), 0)  # fmt: skip
+    first, last = run.rows[0], run.rows[-1]
+    assert "worn arm" in run.truth.label
+    assert last["pos_err_mm"] < 0.1 * first["pos_err_mm"] and sum(run.accepted) >= 6
