@@ -21,6 +21,7 @@ from bodyschema.visibility import CAUSES, cause_of, miss_cause
 from common import metrics, robots, run_start
 from common.camera import RENDERERS, check_eyes
 from common.changes import Change, changed_model
+from common.description import has_fixed_camera
 from common.noise import NAIVE_REFERENCE, GeometricNoise, MarkerNoise
 from common.observation import Observation, Sample
 from common.planner_noise import planner_marker_noise
@@ -389,16 +390,6 @@ def _fixed_camera_simulator(robot: str, wear: Wear | None, renderer: str = "defa
     from components.simulator.fixed_camera import FixedCameraSimulator
 
     return FixedCameraSimulator(robot, wear, renderer)
-
-
-def has_fixed_camera(robot: str) -> bool:
-    """Whether ``robot`` is a description with markers and a fixed camera (the graphical setting's other arms)."""
-    if robot in robots.MODELS:
-        return False
-    from common.description import load_description
-
-    d = load_description(robot)
-    return d["markers"] is not None and d["camera"] is not None
 
 
 def calibrate(

@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from common.camera import FIXED
 from common.keys import Keys
 from common.messages import (
     MESSAGE_TYPES,
@@ -252,7 +253,9 @@ def inferred_settings(rec: Recording) -> dict[str, Any]:
             continue
         out.setdefault("run_id", msg.run_id)  # type: ignore[union-attr]
         seqs.append(int(msg.seq))  # type: ignore[union-attr]
-        if isinstance(msg, CameraFrame):
+        if isinstance(msg, CameraFrame) and msg.eye == FIXED:  # which arm it shows is not on the wire
+            out.setdefault("setting", "graphical")
+        elif isinstance(msg, CameraFrame):
             out.setdefault("setting", "graphical")
             out.setdefault("robot", "urdf")
             out.setdefault("eyes", msg.eye)

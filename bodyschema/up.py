@@ -282,9 +282,14 @@ def run_up(
     run_truth = draw_truth(settings["robot"], int(settings["seed"]), 0)
     truth = run_truth.arm
     if settings.get("wear") is not None:  # the errors are against the worn arm that was rendered
-        from components.simulator.graphical import truth_model
+        if settings["robot"] != "urdf":
+            from components.simulator.arm_scene import described_truth
 
-        truth = truth_model(settings["wear"])
+            truth = described_truth(settings["robot"], settings["wear"])
+        else:
+            from components.simulator.graphical import truth_model
+
+            truth = truth_model(settings["wear"])
     change = settings.get("change")
     stack = Stack(services, data_dir / "logs")
     t0 = time.perf_counter()

@@ -10,6 +10,8 @@ from numpy.typing import NDArray
 Array = NDArray[np.float64]
 
 EYES = ("right", "left", "both")  # which eyes take the picture; "both": the right and the left (stereo)
+FIXED = "camera"  # the picture of a camera fixed beside the arm (a description's camera), not an eye's
+VIEWS = (*EYES, FIXED)  # what took a frame
 RENDERERS = ("default", "lit")  # how the frames are drawn: components.simulator.scene.shader_dir
 
 

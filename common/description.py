@@ -169,3 +169,36 @@ def described_model(source: str) -> RobotModel:
     return RobotModel(
         d["name"], form.base, chain.lower, chain.upper, joint_names=chain.joint_names, tool=form.tool, x=form.x
     )
+
+
+def has_fixed_camera(robot: str) -> bool:
+    """Whether ``robot`` is a description with markers and a fixed camera (the graphical setting's arms
+    other than the iCub, whose eyes are in its head); a bad description raises ValueError."""
+    from common.robots import MODELS
+
+    if robot in MODELS:
+        return False
+    d = load_description(robot)
+    return d["markers"] is not None and d["camera"] is not None
+
+
+def described_layout(robot: str) -> MarkerLayout:
+    """The markers the vision looks for on ``robot``: the iCub's hand layout for its models, else its
+    description's (a ValueError where it has none)."""
+    from common.markers import icub_hand_layout
+    from common.robots import MODELS
+
+    if robot in MODELS:
+        return icub_hand_layout()
+    layout = load_description(robot)["markers"]
+    if layout is None:
+        raise ValueError(f"robot {robot!r} has no markers in its description (the graphical setting needs them)")
+    return layout
+
+
+def described_camera(robot: str) -> FixedCamera:
+    """The camera fixed beside ``robot`` (a ValueError where its description has none)."""
+    camera = load_description(robot)["camera"]
+    if camera is None:
+        raise ValueError(f"robot {robot!r} has no camera in its description")
+    return camera

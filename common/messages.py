@@ -22,7 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from common import dh
-from common.camera import EYES
+from common.camera import VIEWS
 from common.observation import STATUSES, Observation
 
 Array = NDArray[np.float64]
@@ -475,7 +475,7 @@ class CameraFrame:
         "height": Spec("int", lo=1, hi=8192),
         "encoding": Spec("str", choices=("rgb8",)),
         "stamp": _STAMP,
-        "eye": Spec("str", choices=EYES),
+        "eye": Spec("str", choices=VIEWS),
         "left_pose": Spec("array", (4, 4), -100.0, 100.0),
     }
 

@@ -123,7 +123,16 @@ def load_settings(
     if WEAR_KEYS & allowed:
         _check_wear(settings, setting)
     if setting == "graphical" and settings.get("robot") != "urdf":
-        raise ConfigError("the graphical setting's arm is the rendered URDF: set robot to urdf")
+        from common.description import has_fixed_camera
+
+        try:
+            fixed = has_fixed_camera(str(settings.get("robot")))
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from None
+        if not fixed:
+            raise ConfigError(
+                "the graphical setting's arm is the rendered URDF (robot urdf) or a description with a camera"
+            )
     try:
         Keys(str(settings.get("prefix", "bodyschema/icub")))
         if "robot" in settings:

@@ -111,3 +111,32 @@ def test_the_panda_calibrates_in_the_graphical_setting() -> None:
     first, last = run.rows[0], run.rows[-1]
     assert "worn arm" in run.truth.label
     assert last["pos_err_mm"] < 0.1 * first["pos_err_mm"] and sum(run.accepted) >= 6
+
+
+def test_up_runs_the_panda_over_zenoh_like_the_harness(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Four processes with the fixed camera: the simulator renders the worn panda, the vision finds the
+    description's markers, the planner predicts from the camera; the result is the harness's."""
+    require_sapien()
+    from bodyschema import cli
+    from bodyschema.calibration import RunConfig, calibrate
+    from components.planner.core import PlannerConfig
+    from tests.zenoh_util import free_port
+
+    compose = Path(__file__).resolve().parent.parent / "compose.yaml"
+    args = ["up", "--compose", str(compose), "--data-dir", str(tmp_path), "--port", str(free_port())]
+    args += ["--setting", "graphical", "--robot", "panda", "--samples", "5", "--method", "al", "--timeout", "300"]
+    args += ["--record", str(tmp_path / "run.mcap")]
+    assert cli.main(args) == 0
+    out = capsys.readouterr().out
+    after = float(out.split("after:  position error ")[1].split()[0])
+    config = RunConfig(robot="panda", setting="graphical", samples=5, visibility="geometry")
+    run = calibrate(config, PlannerConfig(method="al"), 0)
+    assert int(out.split("samples 5, updates ")[1].replace(",", " ").split()[0]) == sum(run.accepted)
+    assert after == pytest.approx(run.rows[-1]["pos_err_mm"], abs=0.006)  # printed with 2 decimals
+    for component in ("vision", "planner", "estimator", "simulator"):
+        assert cli.main(["replay", str(tmp_path / "run.mcap"), "--component", component]) == 0
+        text = capsys.readouterr().out
+        assert "equal to the recording" in text and "missing none" in text, (component, text)
+    # A robot with no camera is refused in one line before anything starts.
+    assert cli.main(["up", "--setting", "graphical", "--robot", "ur5", "--data-dir", str(tmp_path / "x")]) == 2
+    assert "with markers and a camera" in capsys.readouterr().err

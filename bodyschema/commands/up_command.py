@@ -15,6 +15,7 @@ from bodyschema.commands.common import (
 )
 from common import robots
 from common.changes import add_change_arguments, change_from_args, change_settings
+from common.description import has_fixed_camera
 from common.truth import run_wear
 from components.estimator.core import ESTIMATORS
 
@@ -45,14 +46,21 @@ def cmd_up(args: argparse.Namespace) -> int:
     except (compose.ComposeError, StopIteration) as exc:
         raise CliError(str(exc) or "the compose file has no planner service") from None
     if args.robot is not None:
-        if setting == "graphical" and args.robot != "urdf":
-            raise CliError("the graphical setting renders the iCub (robot urdf); other robots run --setting geometric")
         robot = str(Path(args.robot).resolve()) if Path(args.robot).is_file() else args.robot  # the components' cwd
         try:
             robots.get_model(robot)
+            fixed = has_fixed_camera(robot)
         except ValueError as exc:
             raise CliError(str(exc)) from None
+        if setting == "graphical" and robot != "urdf" and not fixed:
+            raise CliError(
+                "the graphical setting renders the iCub (robot urdf) or a description with markers and a camera"
+            )
         overrides["BODYSCHEMA_ROBOT"] = robot
+        if setting == "graphical" and fixed:
+            if args.eyes != "right":
+                raise CliError("a fixed camera is one camera: --eyes is for the iCub only")
+            overrides["BODYSCHEMA_VISIBILITY"] = "geometry"  # no detection table is fitted for such a camera
     if args.eyes != "right":
         if setting != "graphical":
             raise CliError("--eyes needs the graphical setting")
@@ -219,7 +227,7 @@ def register(sub: Any) -> None:
     up.add_argument("--samples", type=int, default=None)
     up.add_argument("--seed", type=int, default=None)
     up.add_argument("--method", choices=METHOD_CHOICES, default=None)
-    up.add_argument("--robot", default=None, help="geometric: a preset (bodyschema robots) or a description YAML")
+    up.add_argument("--robot", default=None, help="a preset or a description YAML (graphical: urdf, or with a camera)")
     up.add_argument(
         "--setting",
         choices=("geometric", "graphical"),

@@ -10,13 +10,14 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
+from common.camera import FIXED
 from common.description import described_model
 from common.truth import Wear
 from components.simulator.arm_scene import ArmScene
 from components.simulator.graphical import Frame, MarkerPixels, RenderedArm, View
 
 Array = NDArray[np.float64]
-EYE = "camera"  # the one view's name in a Frame
+EYE = FIXED  # the one view's name in a Frame
 
 
 class FixedCameraSimulator:

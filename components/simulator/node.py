@@ -22,10 +22,12 @@ import numpy as np
 
 from common import run_start
 from common.changes import add_change_arguments, change_from_settings
+from common.description import has_fixed_camera
 from common.keys import Keys
 from common.messages import CameraFrame, Estimate, HandObservation, JointState, JointTarget
 from common.noise import GeometricNoise
 from common.runtime import (
+    ConfigError,
     Inbox,
     RateLimitedLog,
     Shutdown,
@@ -70,6 +72,12 @@ class SimulatorService:
         if settings["setting"] == "graphical":
             from components.simulator.graphical import GraphicalConfig, GraphicalSimulator, truth_model
 
+            try:
+                fixed = has_fixed_camera(str(settings["robot"]))
+            except ValueError as exc:
+                raise ConfigError(str(exc)) from None
+            if not fixed and settings["robot"] != "urdf":
+                raise ConfigError("the graphical setting renders the iCub ('urdf') or a description with a camera")
             wear = run_wear(
                 "graphical",
                 bool(settings["wear"]),
@@ -80,10 +88,19 @@ class SimulatorService:
                 float(settings["wear_deg"]),
             )
             self.wear = wear
-            if wear is not None:
-                self.truth = truth_model(wear)  # the worn arm (same joint limits)
-            config = GraphicalConfig(eye=settings["eyes"], wear=wear, shader=str(settings["renderer"]))
-            self.graphical = GraphicalSimulator(config)  # warm-up once
+            if fixed:
+                from components.simulator.arm_scene import described_truth
+                from components.simulator.fixed_camera import FixedCameraSimulator
+
+                if self.change is not None or settings["eyes"] != "right":
+                    raise ConfigError("a fixed camera renders one view and no change of the arm")
+                self.truth = described_truth(str(settings["robot"]), wear)
+                self.graphical = FixedCameraSimulator(str(settings["robot"]), wear, str(settings["renderer"]))
+            else:
+                if wear is not None:
+                    self.truth = truth_model(wear)  # the worn arm (same joint limits)
+                config = GraphicalConfig(eye=settings["eyes"], wear=wear, shader=str(settings["renderer"]))
+                self.graphical = GraphicalSimulator(config)  # warm-up once
 
     def resync(self, est: Estimate) -> None:
         """After a restart: the arm is where the last applied sample left it."""
@@ -118,7 +135,8 @@ class SimulatorService:
         if self.graphical is not None:
             from components.simulator.graphical import rendered_arm
 
-            frame = self.graphical.capture(self.q, target.fixation, rendered_arm(self.change, self.seq, self.wear))
+            arm = None if self.change is None else rendered_arm(self.change, self.seq, self.wear)
+            frame = self.graphical.capture(self.q, target.fixation, arm)
             first, *more = frame.views
             message = CameraFrame(
                 self.run_id, self.seq, self.q, first.t_root_cam, frame.intrinsics, first.pixels, time.time(),

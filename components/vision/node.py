@@ -16,11 +16,12 @@ from typing import Any
 
 import numpy as np
 
+from common.description import described_layout
 from common.keys import Keys
-from common.markers import icub_hand_layout
 from common.messages import CameraFrame, HandObservation
 from common.noise import MarkerNoise
 from common.runtime import (
+    ConfigError,
     Inbox,
     RateLimitedLog,
     Shutdown,
@@ -47,7 +48,10 @@ class VisionService:
 
     def __init__(self, settings: dict[str, Any]) -> None:
         self.run_id = str(settings["run_id"])
-        self.layout = icub_hand_layout()
+        try:
+            self.layout = described_layout(str(settings["robot"]))  # the iCub's hand, or the description's markers
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from None
         self.detector = MarkerDetector(self.layout.length)
         self.noise = MarkerNoise()
         self.stereo = StereoNoise()  # the joint PnP's corner noise, for frames of both eyes
