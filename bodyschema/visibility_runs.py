@@ -86,7 +86,7 @@ MIN_BEYOND = 20  # attempts past the gaze range below which the taper is not fit
 
 
 def fit_eye_tables(
-    views: Array, rounds: int = 5
+    views: Array, fit_taper: bool = False, rounds: int = 5
 ) -> tuple[tuple[DetectionModel, ...], tuple[float, float], dict[str, Any]]:
     """One table per eye and the gaze range's taper, fitted to :func:`record_run_views`' rows; and how well
     they predict the hand seen (some marker found by some eye), combined as ``PredictedMarkerNoise`` combines
@@ -96,9 +96,15 @@ def fit_eye_tables(
     Each eye's table is fitted to its views the gates leave whole (at most the taper's first angle past the
     gaze range, at least ``NEAR[1]`` from the fixated eye); the taper (the tables' chance up to ``full`` deg
     past the range, falling linearly to none at ``none``) by maximum likelihood of the hand seen over all
-    attempts, the tables given; the two alternately until the taper stays put. Why the taper is fitted: the
-    one measured on mono attempts (full to 40 deg past, none at 60) promised 0.48 to the stereo Random
-    attempts past 40 deg of which 0.10 were seen (25 worn arms, seed 6000, session 10).
+    attempts, the tables given; the two alternately until the taper stays put (``fit_taper``; else the taper
+    measured on mono attempts, :data:`TAPER_START`, and the tables on the views it leaves whole).
+
+    Measured, not kept as the default (session 11): fitted on the 30 Random runs of seed 7710 the taper is
+    28 to 63 deg (was 40 to 60). The held-out log-likelihood of the hand seen barely moved (seed 6000: -535.7
+    to -533.4; 7700: -218.6 to -218.7), Random's visibility bin 0.2-0.3 came within 0.03 (was -0.11) but
+    0.4-0.5 stayed at -0.155, and AL ended significantly worse in the stereo protocol (25 worn arms, seed
+    6000: 0.074 against 0.056 mm at 50 samples, paired p 0.015; 0.132 against 0.103 at 20, p 0.03) with
+    its 0.9-1.0 bin at -0.11 (was -0.09).
 
     Tried and not kept (session 10): refining the two tables jointly on that hand-level outcome. It raised
     the held-out log-likelihood of the hand seen on the tables alone (seed 6000: -497.5 to -465.0; 7700:
@@ -108,12 +114,13 @@ def fit_eye_tables(
     """
     taper = TAPER_START
     a = _attempts(views, len(EYE_TABLES))  # (A, eyes, markers, columns)
-    for _ in range(rounds):
-        tables = _fit_tables(views, taper[0])
+    tables = _fit_tables(views, taper[0])
+    for _ in range(rounds if fit_taper else 0):
         fitted = fit_gaze_taper(a, tables, taper)
         if fitted == taper:
             break
         taper = fitted
+        tables = _fit_tables(views, taper[0])
     info = _fit_report(views, a, tables, taper)
     return tables, taper, info
 

@@ -110,7 +110,9 @@ def _views(tables: tuple[DetectionModel, ...], n: int, seed: int) -> np.ndarray:
 
 def test_the_fit_recovers_each_eyes_table_and_the_gaze_taper() -> None:
     truth = stored_eye_detection()
-    fitted, taper, info = fit_eye_tables(_views(truth, 3000, 3))
+    views = _views(truth, 3000, 3)
+    assert fit_eye_tables(views)[1] == PredictedMarkerNoise.beyond_range_deg  # kept unless asked to fit
+    fitted, taper, info = fit_eye_tables(views, fit_taper=True)
     assert abs(taper[0] - TAPER[0]) <= 6.0 and abs(taper[1] - TAPER[1]) <= 6.0, taper
     rng = np.random.default_rng(4)
     r, phi, psi = rng.uniform(0.18, 0.4, 500), rng.uniform(0.0, 70.0, 500), rng.uniform(-180.0, 180.0, 500)
@@ -133,14 +135,14 @@ def test_too_few_attempts_past_the_range_keep_the_start_taper() -> None:
     attempts = views.reshape(-1, 4, 9)
     inside = attempts[attempts[:, 0, 8] == 0.0]
     few = np.concatenate([inside, attempts[attempts[:, 0, 8] > 0.0][:5]]).reshape(-1, 9)
-    assert fit_eye_tables(few)[1] == PredictedMarkerNoise.beyond_range_deg
+    assert fit_eye_tables(few, fit_taper=True)[1] == PredictedMarkerNoise.beyond_range_deg
 
 
 def test_visibility_fit_both_eyes_from_a_views_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     views = tmp_path / "views.csv"
     np.savetxt(views, _views(stored_eye_detection(), 400, 5), delimiter=",", header=",".join(COLUMNS), comments="")
     out = tmp_path / "eyes.json"
-    assert main(["visibility-fit", "--eyes", "both", "--views", str(views), "--out", str(out)]) == 0
+    assert main(["visibility-fit", "--eyes", "both", "--views", str(views), "--out", str(out), "--fit-taper"]) == 0
     assert len(stored_eye_detection(out)) == 2
     assert stored_eye_gaze_taper(out)[0] < stored_eye_gaze_taper(out)[1]
     assert "right eye" in capsys.readouterr().out
@@ -159,6 +161,8 @@ def test_visibility_fit_both_eyes_from_a_views_file(tmp_path: Path, capsys: pyte
         assert main(["visibility-fit", "--eyes", "both", "--views", str(views), "--out", str(out)]) == 2, text
         err = capsys.readouterr().err.strip()
         assert says in err and "\n" not in err, err
+    assert main(["visibility-fit", "--fit-taper", "--out", str(out)]) == 2  # the mono table has no taper to fit
+    assert "needs --eyes both" in capsys.readouterr().err
     # Nothing is rendered when the result could not be written.
     nowhere = tmp_path / "missing" / "eyes.json"
     assert main(["visibility-fit", "--eyes", "both", "--runs", "1", "--out", str(nowhere)]) == 2

@@ -21,6 +21,8 @@ def cmd_visibility_fit(args: argparse.Namespace) -> int:
 
     if args.eyes == "both":
         return _fit_eye_tables(args)
+    if args.fit_taper:
+        raise CliError("--fit-taper needs --eyes both")
     if not 10 <= args.frames <= 100_000:
         raise CliError("--frames must be in 10..100000")
     model, info = fit_detection(args.frames, args.seed, args.views)
@@ -60,7 +62,7 @@ def _fit_eye_tables(args: argparse.Namespace) -> int:
             except OSError as exc:
                 raise CliError(f"cannot write {args.views}: {exc}") from None
     try:
-        tables, taper, info = fit_eye_tables(views)
+        tables, taper, info = fit_eye_tables(views, fit_taper=args.fit_taper)
     except ValueError as exc:
         raise CliError(str(exc)) from None
     doc: dict[str, Any] = {name: t.to_json() for name, t in zip(EYE_TABLES, tables, strict=True)}
@@ -155,6 +157,11 @@ def register(sub: Any) -> None:
     vfit.add_argument("--out", type=Path, default=None, help="default: the model committed with the code")
     vfit.add_argument(
         "--views", type=Path, default=None, help="CSV of the rendered views: written, or read if it exists"
+    )
+    vfit.add_argument(
+        "--fit-taper",
+        action="store_true",
+        help="both eyes: fit the gaze range's taper with the tables (measured worse for AL: visibility_runs.py)",
     )
     vis = sub.add_parser("vision-accuracy", help="graphical: vision error vs truth over rendered frames + noise fit")
     vis.add_argument("--frames", type=int, default=500)
