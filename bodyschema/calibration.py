@@ -152,13 +152,9 @@ def draw_run_truth(config: RunConfig, rep: int) -> RunTruth:
     wear = repetition_wear(config, rep)
     if wear is not None:
         label = f"worn arm (wear seed {wear.seed}, {wear.mm:g} mm / {wear.deg:g} deg)"
-        if config.robot != "urdf":
-            from components.simulator.arm_scene import described_truth
+        from components.simulator.arm_scene import rendered_truth
 
-            return draw_truth(config.robot, config.seed, rep, config.n_test, described_truth(config.robot, wear), label)
-        from components.simulator.graphical import truth_model
-
-        return draw_truth(config.robot, config.seed, rep, config.n_test, truth_model(wear), label)
+        return draw_truth(config.robot, config.seed, rep, config.n_test, rendered_truth(config.robot, wear), label)
     label = "nominal = truth (unworn URDF, --no-wear)" if config.setting == "graphical" else ""
     return draw_truth(config.robot, config.seed, rep, config.n_test, label=label)
 

@@ -136,9 +136,9 @@ def run_truth(rec: RunRecord) -> Truth:
     except ValueError as exc:
         raise ValueError(f"the run file's wear: {exc}") from None
     if wear is not None and setting in (None, "graphical"):
-        from components.simulator.graphical import truth_model
+        from components.simulator.arm_scene import rendered_truth
 
-        truth = truth_model(wear)
+        truth = rendered_truth(str(settings.get("robot", "urdf")), wear)
         label = f"worn `{model.name}` arm (wear seed {wear.seed}, {wear.mm:g} mm / {wear.deg:g} deg)"
         if setting is None:
             notes.append("the run file does not record its setting; the wear is taken as the graphical one")

@@ -282,14 +282,9 @@ def run_up(
     run_truth = draw_truth(settings["robot"], int(settings["seed"]), 0)
     truth = run_truth.arm
     if settings.get("wear") is not None:  # the errors are against the worn arm that was rendered
-        if settings["robot"] != "urdf":
-            from components.simulator.arm_scene import described_truth
+        from components.simulator.arm_scene import rendered_truth
 
-            truth = described_truth(settings["robot"], settings["wear"])
-        else:
-            from components.simulator.graphical import truth_model
-
-            truth = truth_model(settings["wear"])
+        truth = rendered_truth(settings["robot"], settings["wear"])
     change = settings.get("change")
     stack = Stack(services, data_dir / "logs")
     t0 = time.perf_counter()

@@ -132,3 +132,23 @@ def test_an_unknown_robot_is_named(tmp_path: Path, capsys: pytest.CaptureFixture
     (root / "robot.txt").write_text("no-such-arm\n")
     assert cli.main(["calibrate", "--dataset", str(root)]) == 2
     assert "no-such-arm" in capsys.readouterr().err
+
+
+def test_the_panda_with_its_fixed_camera_round_trips_through_a_dataset(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    require_sapien()
+    out = tmp_path / "ds"
+    argv = ["dataset-from-run", "--setting", "graphical", "--robot", "panda", "--visibility", "geometry"]
+    assert cli.main([*argv, "--samples", "6", "--method", "al", "--seed", "8201", "--out", str(out)]) == 0
+    ds = read_dataset(out, 7)
+    assert ds.robot == "panda" and ds.camera.width == 1280 and set(ds.layout.markers) == {0, 1}
+    cal = tmp_path / "cal"
+    assert cli.main(["calibrate", "--dataset", str(out), "--out", str(cal)]) == 0
+    mine, run = runfile.load(cal / "run.json"), runfile.load(out / "run" / "run.json")
+    assert [r.startswith("miss") for r in mine.reasons] == [r.startswith("miss") for r in run.reasons]
+    capsys.readouterr()
+    assert cli.main(["report", str(cal), "--truth", str(out / "truth.json")]) == 0
+    assert "worn `panda` arm (wear seed 8201" in capsys.readouterr().out
+    assert cli.main(["export", str(cal)]) == 0
+    assert "panda_calibrated.urdf" in capsys.readouterr().out

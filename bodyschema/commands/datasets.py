@@ -20,7 +20,7 @@ def cmd_dataset_from_run(args: argparse.Namespace) -> int:
     from bodyschema.calibration import calibrate, repetition_wear
     from bodyschema.commands.calibrate import _configs, write_run
     from bodyschema.dataset import Camera, DatasetWriter
-    from common.markers import icub_hand_layout
+    from common.description import described_layout
 
     run, planner = _configs(args, args.method)
     if run.setting != "graphical":
@@ -37,7 +37,7 @@ def cmd_dataset_from_run(args: argparse.Namespace) -> int:
             fx, fy, cx, cy = view0.intrinsics
             h, w = view0.pixels.shape[:2]
             camera = Camera(w, h, np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]]), np.zeros(5))
-            writer = DatasetWriter(args.out, run.robot, camera, icub_hand_layout(), len(q))
+            writer = DatasetWriter(args.out, run.robot, camera, described_layout(run.robot), len(q))
         for view in frame.views:
             writer.add(k, time.perf_counter() - t0, q, view.eye, view.pixels, view.t_root_cam)
 

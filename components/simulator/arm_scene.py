@@ -281,3 +281,13 @@ class ArmScene:
 
     def close(self) -> None:
         self._tmp.cleanup()
+
+
+def rendered_truth(robot: str, wear: Wear | None) -> RobotModel:
+    """The DH model of the arm the graphical setting renders for ``robot``: the iCub's URDF arm (``urdf``,
+    worn or not) or a described arm with a camera beside it."""
+    if robot == "urdf":
+        from components.simulator.graphical import truth_model
+
+        return truth_model(wear)
+    return described_truth(robot, wear)
