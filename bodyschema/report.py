@@ -443,11 +443,25 @@ def _held_out_lines(a: Analysis) -> list[str]:
         f"| in-fit residual, median | {np.median([p for p, _ in fit]):.3f} | {np.median([o for _, o in fit]):.3f} |",
         f"| model error at unseen poses (held-out RMS less the declared noise) | {h.pose_error_mm:.3f} | "
         f"{h.pose_error_deg:.3f} |",
-        f"| ... its 95 % upper bound | {h.pose_error_upper_mm:.3f} | {h.pose_error_upper_deg:.3f} |",
+        f"| ... its 95 % interval | {h.pose_error_lower_mm:.3f}-{h.pose_error_upper_mm:.3f} | "
+        f"{h.pose_error_lower_deg:.3f}-{h.pose_error_upper_deg:.3f} |",
         f"| truth error of the refined estimate (simulation only) | {refined[0]:.3f} | {refined[1]:.3f} |",
         "",
         f"Held-out NIS: mean {np.mean(h.nis):.2f}, median {np.median(h.nis):.2f} (chi-square(6): 6 and 5.35 when "
         "the model and the declared noise are right).",
+        *_resolution_line(h),
+    ]
+
+
+def _resolution_line(h: Any) -> list[str]:
+    """What the interval says: where it reaches 0 the held-out residuals show no model error the noise does
+    not explain, whatever the estimate reads."""
+    unresolved = [name for name, ok in zip(("position", "orientation"), h.resolved, strict=True) if not ok]
+    if not unresolved:
+        return ["The held-out residuals show a model error beyond the declared noise in both."]
+    return [
+        f"In {' and '.join(unresolved)} the interval reaches 0: no model error is resolved beyond the declared "
+        "noise (the estimate is then no measurement of it)."
     ]
 
 

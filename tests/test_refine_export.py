@@ -123,6 +123,7 @@ def test_the_held_out_check_bounds_the_truth_error_and_sees_data_no_arm_explains
     pos, ori = metrics.pose_errors(truth, truth.x, run.estimator.refine().x_refined, run.truth.q_test)
     assert h.folds == 5 and len(h.pos_mm) == len(samples)
     assert h.pose_error_mm <= h.pose_error_upper_mm and pos <= h.pose_error_upper_mm and ori <= h.pose_error_upper_deg
+    assert h.pose_error_lower_mm <= h.pose_error_mm and h.pose_error_lower_deg <= h.pose_error_deg
     assert 3.0 < float(np.mean(h.nis)) < 9.0  # the model and Table 4.3 are right: about 6
     # Half the samples of an arm whose hand moved 15 mm: no one arm explains them, the held-out figure says so.
     shifted = [
@@ -132,6 +133,7 @@ def test_the_held_out_check_bounds_the_truth_error_and_sees_data_no_arm_explains
     ]  # fmt: skip
     bad = held_out(run.estimator.ekf, run.start.x0, run.p0, shifted, folds=5)
     assert bad.pose_error_mm > 3.0 and bad.pose_error_mm > 3 * h.pose_error_mm and float(np.mean(bad.nis)) > 12.0
+    assert bad.resolved[0] and bad.pose_error_lower_mm > 1.0  # resolved: the interval excludes no error
 
 
 @pytest.mark.parametrize("name", ["panda", "ur5", "so-arm", "icub-left"])

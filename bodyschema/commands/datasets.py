@@ -95,7 +95,8 @@ def cmd_calibrate_dataset(args: argparse.Namespace) -> int:
         h = a.held_out
         print(
             f"  held-out check: model error at unseen poses {h.pose_error_mm:.2f} mm / {h.pose_error_deg:.2f} deg "
-            f"(95 % upper bound {h.pose_error_upper_mm:.2f} / {h.pose_error_upper_deg:.2f})"
+            f"(95 % interval {h.pose_error_lower_mm:.2f}-{h.pose_error_upper_mm:.2f} / "
+            f"{h.pose_error_lower_deg:.2f}-{h.pose_error_upper_deg:.2f})"
         )
     print(f"  run written to {out / 'run.json'} (report and export read it), wall {res.wall_s:.1f} s")
     return 0

@@ -159,6 +159,17 @@ class HeldOut:
     # sub-millimetre model error is not resolved by tens of samples, and the bound says how far it may go.
     pose_error_upper_mm: float = float("nan")
     pose_error_upper_deg: float = float("nan")
+    # ... and with 1.96 standard errors taken off (0 where the interval reaches no model error): a few
+    # residuals past their declared noise (a flipped marker pose accepted) carry the mean excess, and the
+    # estimate alone then reads as a model error the interval does not support (a panda 2 m from its camera:
+    # 11.3 mm, interval 0-21.5, against a truth error of 0.25 mm).
+    pose_error_lower_mm: float = float("nan")
+    pose_error_lower_deg: float = float("nan")
+
+    @property
+    def resolved(self) -> tuple[bool, bool]:
+        """Whether the interval excludes no model error (position, orientation)."""
+        return self.pose_error_lower_mm > 0.0, self.pose_error_lower_deg > 0.0
 
 
 def held_out(
@@ -183,7 +194,8 @@ def held_out(
             excess[i] = (r[:3] @ r[:3] - np.trace(cov[:3, :3]), r[3:6] @ r[3:6] - np.trace(cov[3:6, 3:6]))
     mean, se = excess.mean(axis=0), excess.std(axis=0, ddof=1) / np.sqrt(n)
     est, upper = np.sqrt(np.maximum(0.0, mean)), np.sqrt(np.maximum(0.0, mean + 1.96 * se))
+    lower = np.sqrt(np.maximum(0.0, mean - 1.96 * se))
     return HeldOut(
         folds, pos, ori, nis, float(est[0] * 1e3), float(np.degrees(est[1])), float(upper[0] * 1e3),
-        float(np.degrees(upper[1])),
+        float(np.degrees(upper[1])), float(lower[0] * 1e3), float(np.degrees(lower[1])),
     )  # fmt: skip
