@@ -138,7 +138,9 @@ def run_truth(rec: RunRecord) -> Truth:
     if wear is not None and setting in (None, "graphical"):
         from components.simulator.arm_scene import rendered_truth
 
-        truth = rendered_truth(str(settings.get("robot", "urdf")), wear)
+        robot = str(settings.get("robot", "urdf"))
+        # The iCub's models (and run files older than the described arms) render the iCub's URDF arm.
+        truth = rendered_truth("urdf" if robot in robots.MODELS else robot, wear)
         label = f"worn `{model.name}` arm (wear seed {wear.seed}, {wear.mm:g} mm / {wear.deg:g} deg)"
         if setting is None:
             notes.append("the run file does not record its setting; the wear is taken as the graphical one")

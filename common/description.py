@@ -116,7 +116,7 @@ def _markers(data: Any, path: Path) -> MarkerLayout:
         raise ValueError(f"{path}: markers.poses must map marker ids (0..49) to poses")
     markers: dict[int, NDArray[np.float64]] = {}
     for mid, pose in poses.items():
-        if not isinstance(mid, int) or not 0 <= mid < 50:
+        if isinstance(mid, bool) or not isinstance(mid, int) or not 0 <= mid < 50:
             raise ValueError(f"{path}: marker id {str(mid)[:20]!r} is not in 0..49 (DICT_4X4_50)")
         if not isinstance(pose, dict) or set(pose) != {"position", "normal", "up"}:
             raise ValueError(f"{path}: marker {mid} needs position, normal and up")
@@ -151,9 +151,16 @@ def _camera(data: Any, path: Path) -> FixedCamera:
             value = data[key]
             if isinstance(value, bool) or not isinstance(value, int | float) or not np.isfinite(value) or value <= 0:
                 raise ValueError(f"{path}: camera {key} must be a positive number, not {str(value)[:20]!r}")
+            if key in ("width", "height") and (not isinstance(value, int) or not 16 <= value <= 8192):
+                raise ValueError(f"{path}: camera {key} must be a whole number of pixels in 16..8192, not {value}")
             pinhole[key] = int(value) if key in ("width", "height") else float(value)
+    spec = CameraSpec(**pinhole)
+    if not (0 < spec.cx < spec.width and 0 < spec.cy < spec.height):
+        raise ValueError(
+            f"{path}: camera cx, cy ({spec.cx}, {spec.cy}) must lie inside the {spec.width} x {spec.height} picture"
+        )
     try:
-        return FixedCamera(look_at(position, target, up), CameraSpec(**pinhole))
+        return FixedCamera(look_at(position, target, up), spec)
     except ValueError as exc:
         raise ValueError(f"{path}: camera: {exc}") from None
 

@@ -505,7 +505,10 @@ class PredictedMarkerNoise:
 
         n = len(poses)
         corner_px = (self.stereo or StereoNoise()).sigma_px
-        cams = [look_at(e, poses[:, :3, 3]) for e in self.eyes]
+        if self.camera is not None:  # a fixed camera keeps its own orientation; an eye turns to the hand
+            cams = [np.broadcast_to(self.camera.t_base_cam, (n, 4, 4))]
+        else:
+            cams = [look_at(e, poses[:, :3, 3]) for e in self.eyes]
         if per_eye is None:
             per_eye = self._per_eye(poses, pose_cov)
         seen = per_eye

@@ -56,12 +56,37 @@ def test_the_panda_preset_has_markers_and_a_camera_and_bad_sections_are_one_line
         ("camera: {position: [1, 0, 0], look_at: [1, 0, 0]}\n", "own position"),
         ("camera: {position: [1, 0, 0], look_at: [0, 0, 0], fx: -3}\n", "positive"),
         ("camera: {position: [1, 0, 0], look_at: [0, 0, 0], lens: 3}\n", "position and look_at"),
+        ("camera: {position: [1, 0, 0], look_at: [0, 0, 0], width: 640.5}\n", "whole number"),
+        ("camera: {position: [1, 0, 0], look_at: [0, 0, 0], cx: 900}\n", "inside the"),
+        (f"markers: {{length: 0.05, poses: {{true: {good_marker}}}}}\n", "0..49"),
     ):
         bad = tmp_path / "bad.yaml"
         bad.write_text(base + extra)
         with pytest.raises(ValueError, match=says) as err:
             load_description(str(bad))
         assert "\n" not in str(err.value)
+
+
+def test_the_vision_needs_a_descriptions_markers_only_in_the_graphical_setting() -> None:
+    from common.runtime import ConfigError
+    from components.vision.node import VisionService
+
+    VisionService({"run_id": "r", "robot": "icub-left", "setting": "geometric"})  # no frames to look at
+    assert set(VisionService({"run_id": "r", "robot": "panda", "setting": "graphical"}).layout.markers) == {0, 1}
+    with pytest.raises(ConfigError, match="no markers"):
+        VisionService({"run_id": "r", "robot": "icub-left", "setting": "graphical"})
+
+
+def test_a_description_whose_mesh_is_missing_is_one_line(tmp_path: Path) -> None:
+    from common.description import described_model
+    from components.simulator.arm_scene import clean_urdf
+
+    urdf = load_description("panda")["urdf"]
+    broken = tmp_path / "panda.urdf"
+    broken.write_text(urdf.read_text().replace("visual/link3.dae", "visual/no-such-link.dae"))
+    with pytest.raises(ValueError, match="no-such-link") as err:
+        clean_urdf(broken, None, described_model("panda").joint_names[1:])
+    assert "\n" not in str(err.value)
 
 
 def test_the_rendered_worn_panda_is_its_dh_truth_and_its_markers_are_found() -> None:
@@ -105,7 +130,7 @@ def test_the_panda_calibrates_in_the_graphical_setting() -> None:
     with pytest.raises(ValueError, match="visibility geometry"):
         RunConfig(robot="panda", setting="graphical")
     with pytest.raises(ValueError, match="markers and a camera"):
-        RunConfig(robot="ur5", setting="graphical", visibility="geometry")
+        RunConfig(robot="icub-left", setting="graphical", visibility="geometry")
     run = calibrate(RunConfig(robot="panda", setting="graphical", samples=12, seed=9301, visibility="geometry"),
                     PlannerConfig("al"), 0)  # fmt: skip
     first, last = run.rows[0], run.rows[-1]
@@ -138,5 +163,7 @@ def test_up_runs_the_panda_over_zenoh_like_the_harness(tmp_path: Path, capsys: p
         text = capsys.readouterr().out
         assert "equal to the recording" in text and "missing none" in text, (component, text)
     # A robot with no camera is refused in one line before anything starts.
-    assert cli.main(["up", "--setting", "graphical", "--robot", "ur5", "--data-dir", str(tmp_path / "x")]) == 2
+    assert cli.main(["up", "--setting", "graphical", "--robot", "icub-left", "--data-dir", str(tmp_path / "x")]) == 2
     assert "with markers and a camera" in capsys.readouterr().err
+    argv = ["up", "--setting", "graphical", "--robot", "panda", "--change", "offset", "--data-dir", str(tmp_path / "y")]
+    assert cli.main(argv) == 2 and "iCub only" in capsys.readouterr().err

@@ -60,6 +60,8 @@ def cmd_up(args: argparse.Namespace) -> int:
         if setting == "graphical" and fixed:
             if args.eyes != "right":
                 raise CliError("a fixed camera is one camera: --eyes is for the iCub only")
+            if args.change is not None:
+                raise CliError("a change of the arm is rendered for the iCub only (robot urdf)")
             overrides["BODYSCHEMA_VISIBILITY"] = "geometry"  # no detection table is fitted for such a camera
     if args.eyes != "right":
         if setting != "graphical":

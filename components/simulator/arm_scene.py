@@ -46,7 +46,12 @@ def _mesh_path(filename: str, urdf: Path) -> Path:
     if filename.startswith(ERD_PACKAGE):
         from common.urdf_dh import example_robot_data_file
 
-        return example_robot_data_file("cmeel.prefix/share/example-robot-data/robots/" + filename[len(ERD_PACKAGE) :])
+        try:
+            return example_robot_data_file(
+                "cmeel.prefix/share/example-robot-data/robots/" + filename[len(ERD_PACKAGE) :]
+            )
+        except FileNotFoundError as exc:
+            raise ValueError(f"mesh {filename!r}: {exc}") from None
     if filename.startswith("package://"):
         package, _, rest = filename[len("package://") :].partition("/")
         for folder in urdf.resolve().parents:

@@ -94,8 +94,11 @@ class SimulatorService:
 
                 if self.change is not None or settings["eyes"] != "right":
                     raise ConfigError("a fixed camera renders one view and no change of the arm")
-                self.truth = described_truth(str(settings["robot"]), wear)
-                self.graphical = FixedCameraSimulator(str(settings["robot"]), wear, str(settings["renderer"]))
+                try:
+                    self.truth = described_truth(str(settings["robot"]), wear)
+                    self.graphical = FixedCameraSimulator(str(settings["robot"]), wear, str(settings["renderer"]))
+                except ValueError as exc:  # a description whose URDF, meshes or links do not render
+                    raise ConfigError(str(exc)) from None
             else:
                 if wear is not None:
                     self.truth = truth_model(wear)  # the worn arm (same joint limits)

@@ -18,6 +18,7 @@ import numpy as np
 
 from common.description import described_layout
 from common.keys import Keys
+from common.markers import icub_hand_layout
 from common.messages import CameraFrame, HandObservation
 from common.noise import MarkerNoise
 from common.runtime import (
@@ -48,8 +49,10 @@ class VisionService:
 
     def __init__(self, settings: dict[str, Any]) -> None:
         self.run_id = str(settings["run_id"])
+        # The iCub's hand, or a described arm's markers (the geometric setting sends no frames to look at).
+        graphical = settings["setting"] == "graphical"
         try:
-            self.layout = described_layout(str(settings["robot"]))  # the iCub's hand, or the description's markers
+            self.layout = described_layout(str(settings["robot"])) if graphical else icub_hand_layout()
         except ValueError as exc:
             raise ConfigError(str(exc)) from None
         self.detector = MarkerDetector(self.layout.length)
