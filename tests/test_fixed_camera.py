@@ -167,3 +167,36 @@ def test_up_runs_the_panda_over_zenoh_like_the_harness(tmp_path: Path, capsys: p
     assert "with markers and a camera" in capsys.readouterr().err
     argv = ["up", "--setting", "graphical", "--robot", "panda", "--change", "offset", "--data-dir", str(tmp_path / "y")]
     assert cli.main(argv) == 2 and "iCub only" in capsys.readouterr().err
+
+
+def test_a_fixed_camera_plans_with_the_geometry_gates_unless_told_otherwise() -> None:
+    from bodyschema.cli import build_parser
+    from bodyschema.commands.calibrate import _configs
+    from bodyschema.commands.common import CliError
+
+    parser = build_parser()
+    run, _ = _configs(parser.parse_args(["calibrate", "--setting", "graphical", "--robot", "panda"]), "al")
+    assert run.visibility == "geometry"
+    run, _ = _configs(parser.parse_args(["calibrate", "--setting", "graphical"]), "al")
+    assert run.robot == "urdf" and run.visibility == "detection"
+    args = parser.parse_args(["calibrate", "--setting", "graphical", "--robot", "panda", "--visibility", "detection"])
+    with pytest.raises(CliError, match="no fitted detection table"):
+        _configs(args, "al")
+
+
+def test_the_planners_prediction_for_each_setting_is_built_from_the_stored_tables() -> None:
+    from common.detection import stored_detection, stored_eye_detection, stored_eye_gaze_taper
+    from common.planner_noise import fixed_camera_noise, planner_marker_noise
+
+    both = planner_marker_noise("both", "detection")
+    assert both.eye_detection == stored_eye_detection() and both.beyond_range_deg == stored_eye_gaze_taper()
+    assert both.detection is stored_detection() and both.fixated is not None and both.left_eye is not None
+    mono = planner_marker_noise("right", "detection", naive=True)
+    assert mono.eye_detection is None and mono.fixated is None and mono.left_eye is None and mono.constant
+    assert planner_marker_noise("left", "geometry").detection is None
+    with pytest.raises(ValueError, match="visibility"):
+        planner_marker_noise("right", "tables")
+    d = load_description("panda")
+    fixed = fixed_camera_noise(d["camera"], d["markers"])
+    assert fixed.camera is d["camera"] and np.array_equal(fixed.eye, d["camera"].position)
+    assert fixed.intrinsics == tuple(d["camera"].spec.intrinsics) and fixed.marker_length == pytest.approx(0.08)

@@ -21,6 +21,7 @@ from bodyschema.commands.common import (
 )
 from common import robots
 from common.changes import add_change_arguments, change_from_args
+from common.description import has_fixed_camera
 from common.noise import MarkerNoise
 from common.runtime import write_text_atomic
 from components.estimator.core import ESTIMATORS, EKFConfig
@@ -53,9 +54,9 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--visibility",
         choices=("detection", "geometry"),
-        default="detection",
+        default=None,
         help="graphical: the planner's visibility prediction (detection table over the pose's uncertainty, "
-        "or the thesis's hard thresholds)",
+        "or the thesis's hard thresholds); default detection for the iCub, geometry for a fixed camera",
     )
     add_wear_arguments(p)
     p.add_argument(
@@ -116,15 +117,22 @@ def _configs(args: argparse.Namespace, method: str) -> tuple[RunConfig, PlannerC
         planner = replace(planner, gamma=default_gamma(args.setting) if args.gamma is None else args.gamma)
         if args.delta is not None:
             planner = replace(planner, delta=args.delta)
-        run = RunConfig(
-            # a description file by its absolute path: the run file must find it from anywhere
-            robot=str(Path(args.robot).resolve())
+        # a description file by its absolute path: the run file must find it from anywhere
+        robot = (
+            str(Path(args.robot).resolve())
             if args.robot and Path(args.robot).is_file()
-            else args.robot or ("urdf" if args.setting == "graphical" else "thesis"),
+            else args.robot or ("urdf" if args.setting == "graphical" else "thesis")
+        )
+        visibility = args.visibility
+        if visibility is None:  # a fixed camera has no fitted detection table: the thesis's gates
+            fixed = args.setting == "graphical" and has_fixed_camera(robot)
+            visibility = "geometry" if fixed else "detection"
+        run = RunConfig(
+            robot=robot,
             setting=args.setting,
             occlusion=not args.no_occlusion,
             occlusion_length=args.occlusion_length,
-            visibility=args.visibility,
+            visibility=visibility,
             marker_noise=MarkerNoise.named(args.vision_noise),
             wear=not args.no_wear,
             wear_seed=args.wear_seed,
