@@ -44,7 +44,7 @@ def graphical_decision_figures(decisions: int) -> list[Any]:
                 weights,
                 outcomes.planning_noise(noise),
                 x_noise=prediction_state(robot, x, p, q),
-                p_noise=nominal_covariance(robot.n_joints),
+                p_noise=nominal_covariance(robot.n_joints, kinds=robot.kinds),
             )
             t0 = time.perf_counter()
             plan(robot, cost, q, PlannerConfig("al"), np.random.default_rng(i))

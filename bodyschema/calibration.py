@@ -294,7 +294,7 @@ class GraphicalSensor:
         )
         self.eye, self.detection = self.noise.eye, self.noise.detection
         self.predicted: Array | None = None  # the hand pose the planner predicted for the latest chosen pose
-        self.p_nominal = nominal_covariance(robot.n_joints)
+        self.p_nominal = nominal_covariance(robot.n_joints, kinds=robot.kinds)
 
     def planner_noise(self) -> Any:
         return self.noise
@@ -374,7 +374,7 @@ class FixedCameraSensor(GraphicalSensor):
         )
         self.eye, self.detection = self.noise.eye, None
         self.predicted: Array | None = None
-        self.p_nominal = nominal_covariance(robot.n_joints)
+        self.p_nominal = nominal_covariance(robot.n_joints, kinds=robot.kinds)
 
     def rendered_arm(self, k: int) -> Any:
         return None

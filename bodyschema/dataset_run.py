@@ -61,9 +61,9 @@ def calibrate_dataset(
     model = robots.get_model(ds.robot)
     robot = model.describe(model.x)  # what the robot knows: its nominal model
     x0 = model.x.copy()
-    widths = robots.initial_error_widths(model.n_joints)
+    widths = robots.initial_error_widths(model.n_joints, kinds=model.kinds)
     wide = initial_covariance(np.where(widths > 0, widths, 1e-6))
-    p0 = nominal_covariance(model.n_joints) if prior == "nominal" else wide
+    p0 = nominal_covariance(model.n_joints, kinds=model.kinds) if prior == "nominal" else wide
     from components.vision.core import MarkerDetector
 
     est = OnlineEstimator(robot, x0, p0, ekf)

@@ -98,8 +98,8 @@ def calibrated_urdf(
     n = len(arm_joints)
     # The DH models are relative to the base link; the links' poses below are in the URDF's root frame.
     w_base = np.eye(4) if base_link is None else world_old(base_link)
-    f_nom = w_base @ dh.chain_frames(np.zeros((1, n)), nominal.x, nominal.base)[0]
-    f_cal = w_base @ dh.chain_frames(np.zeros((1, n)), x, model.base)[0]
+    f_nom = w_base @ dh.chain_frames(np.zeros((1, n)), nominal.x, nominal.base, nominal.kinds)[0]
+    f_cal = w_base @ dh.chain_frames(np.zeros((1, n)), x, model.base, model.kinds)[0]
     arm = list(arm_joints)
     arm_child = {_link_of(joints[n], "child"): i for i, n in enumerate(arm)}
 
@@ -160,7 +160,7 @@ def check_urdf(
 
     q = model.random_joints(np.random.default_rng(seed), n)
     fk = UrdfChain(urdf_path, *chain).fk(q)
-    pos, rot = urdf_dh.pose_errors(fk, dh.forward_kinematics(q, x, model.base, model.tool))
+    pos, rot = urdf_dh.pose_errors(fk, dh.forward_kinematics(q, x, model.base, model.tool, model.kinds))
     return float(pos.max()), float(rot.max())
 
 

@@ -229,7 +229,7 @@ def _progress_line(
     needed), and the truth error (the simulator's, for the person watching)."""
     from common import dh, metrics
 
-    _, jac = dh.pose_jacobian(est.q[None], est.x, robot.base, robot.tool)
+    _, jac = dh.pose_jacobian(est.q[None], est.x, robot.base, robot.tool, robot.kinds)
     j_pos = jac[0][:3]
     sigma_mm = float(np.sqrt(max(0.0, np.trace(j_pos @ est.P @ j_pos.T)))) * 1e3
     pos, ori = metrics.pose_errors(truth, truth.x, est.x, run_truth.q_test)

@@ -121,7 +121,7 @@ def position_ellipsoid(cov: Array) -> tuple[Array, Array]:
 
 def nis(chain: Chain, est: Estimate, obs: HandObservation) -> float:
     """The observation's normalised innovation against the estimate before it (position, rotation)."""
-    pose, jac = dh.pose_jacobian(obs.q[None], est.x, chain.base, chain.tool)
+    pose, jac = dh.pose_jacobian(obs.q[None], est.x, chain.base, chain.tool, chain.kinds)
     r = np.r_[obs.position - pose[0, :3, 3], so3_log(obs.rotation @ pose[0, :3, :3].T)]
     h = jac[0]
     s = h @ (est.P + np.diag(est.process_noise)) @ h.T + obs.covariance
@@ -260,7 +260,7 @@ class RunView:
     def estimate(self, est: Estimate) -> None:
         rr = self.rr
         self._tick(est.seq)
-        pose, jac = dh.pose_jacobian(est.q[None], est.x, self.chain.base, self.chain.tool)
+        pose, jac = dh.pose_jacobian(est.q[None], est.x, self.chain.base, self.chain.tool, self.chain.kinds)
         p = pose[0, :3, 3]
         self.rec.log(
             "world/hand/estimated", rr.Transform3D(translation=p, mat3x3=pose[0, :3, :3]), rr.TransformAxes3D(0.06)

@@ -174,8 +174,30 @@ def described_model(source: str) -> RobotModel:
     chain = UrdfChain(d["urdf"], d["base_link"], d["tip_link"], d["hold"])
     form = dh_from_chain(chain)
     return RobotModel(
-        d["name"], form.base, chain.lower, chain.upper, joint_names=chain.joint_names, tool=form.tool, x=form.x
+        d["name"],
+        form.base,
+        chain.lower,
+        chain.upper,
+        joint_names=chain.joint_names,
+        tool=form.tool,
+        kinds=parallel_links(form.x),
+        x=form.x,
     )
+
+
+def parallel_links(x: NDArray[np.float64], tolerance: float = 1e-9) -> NDArray[np.int64]:
+    """Each link's form for a nominal DH state: Hayati's where the link's next axis is parallel to its own
+    (``sin(alpha) = 0``; the last link's next frame is the tool's, on its own axis), standard elsewhere. At the
+    nominal the two forms are the same transform (:func:`common.urdf_chain.dh_from_chain` sets such a link's
+    d to 0, and its beta is 0): what changes is what a wear can move."""
+    from common import dh
+
+    table = np.asarray(x, dtype=float).reshape(-1, dh.PARAMS_PER_LINK)
+    kinds = np.where(np.abs(np.sin(table[:, dh.ALPHA])) < tolerance, dh.HAYATI, dh.STANDARD).astype(np.int64)
+    kinds[-1] = dh.STANDARD
+    if np.any(np.abs(table[kinds == dh.HAYATI, dh.D]) > 1e-12):
+        raise ValueError("a link whose next axis is parallel has a d: the chain's DH form puts it at 0")
+    return kinds
 
 
 def has_fixed_camera(robot: str) -> bool:

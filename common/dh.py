@@ -2,7 +2,8 @@
 
 The state ``x`` of the calibration is the flat vector of the chain's DH parameters, link by link:
 ``x.reshape(n_links, 4)`` has columns ``a, d, alpha, offset`` (metres and radians). Each link is
-``T_i = Rz(q_i + offset_i) Tz(d_i) Tx(a_i) Rx(alpha_i)``, the matrix of (3.7). A fixed ``base`` transform
+``T_i = Rz(q_i + offset_i) Tz(d_i) Tx(a_i) Rx(alpha_i)``, the matrix of (3.7), or Hayati's form where a
+link's ``kinds`` entry says so (:data:`HAYATI`). A fixed ``base`` transform
 (root frame to the chain's frame 0) and ``tool`` transform (last DH frame to the observed frame) bracket
 the chain. All functions are vectorised over a batch of joint configurations ``q`` of shape ``(N, n)``.
 """
@@ -17,24 +18,44 @@ Array = NDArray[np.float64]
 PARAMS_PER_LINK = 4
 PARAM_NAMES = ("a", "d", "alpha", "offset")
 A, D, ALPHA, OFFSET = range(PARAMS_PER_LINK)
+BETA = D  # a Hayati link's slot for its rotation about y (it has no d)
+# A link's form: (3.7), or Hayati's ``Rz(q + offset) Tx(a) Rx(alpha) Ry(beta)`` for a link whose next axis
+# is parallel to its own (standard DH has no common normal to follow there when the axis tilts: a tilt of
+# 0.1 deg puts it metres away; Hayati's beta is the tilt itself, and the d it drops was not identifiable).
+STANDARD, HAYATI = 0, 1
+Kinds = NDArray[np.int64]
 
 
-def length_mask(n_links: int) -> NDArray[np.bool_]:
-    """Boolean mask over the flat state that is True for the length parameters (a, d)."""
+def link_kinds(n_links: int, kinds: ArrayLike | None = None) -> Kinds:
+    """Each link's form (:data:`STANDARD` or :data:`HAYATI`) as an int array; None: all standard."""
+    if kinds is None:
+        return np.zeros(n_links, dtype=np.int64)
+    k = np.asarray(kinds, dtype=np.int64).reshape(-1)
+    if k.shape != (n_links,) or not np.all((k == STANDARD) | (k == HAYATI)):
+        raise ValueError(f"link kinds must be {n_links} values of 0 (standard) or 1 (Hayati), not {kinds}")
+    return k
+
+
+def length_mask(n_links: int, kinds: ArrayLike | None = None) -> NDArray[np.bool_]:
+    """Boolean mask over the flat state that is True for the length parameters (a, and d of standard links)."""
     mask = np.zeros((n_links, PARAMS_PER_LINK), dtype=bool)
-    mask[:, [A, D]] = True
+    mask[:, A] = True
+    mask[:, D] = link_kinds(n_links, kinds) == STANDARD
     return mask.ravel()
 
 
-def param_labels(n_links: int) -> list[str]:
-    """Human-readable names of the flat state entries, e.g. ``"d0"`` or ``"offset6"``."""
-    return [f"{name}{i}" for i in range(n_links) for name in PARAM_NAMES]
+def param_labels(n_links: int, kinds: ArrayLike | None = None) -> list[str]:
+    """Human-readable names of the flat state entries, e.g. ``"d0"``, ``"offset6"`` or ``"beta2"``."""
+    k = link_kinds(n_links, kinds)
+    return [f"{'beta' if name == 'd' and k[i] == HAYATI else name}{i}" for i in range(n_links) for name in PARAM_NAMES]
 
 
-def link_transforms(q: ArrayLike, x: ArrayLike) -> Array:
-    """The (3.7) matrices of every link: shape ``(N, n_links, 4, 4)`` for ``q`` of shape ``(N, n_links)``."""
+def link_transforms(q: ArrayLike, x: ArrayLike, kinds: ArrayLike | None = None) -> Array:
+    """The (3.7) matrices of every link (Hayati's where ``kinds`` says): ``(N, n_links, 4, 4)`` for ``q`` of
+    shape ``(N, n_links)``."""
     q = np.atleast_2d(np.asarray(q, dtype=float))
     dh = np.asarray(x, dtype=float).reshape(-1, PARAMS_PER_LINK)
+    hayati = link_kinds(len(dh), kinds) == HAYATI
     theta = q + dh[:, OFFSET]
     ct, st = np.cos(theta), np.sin(theta)
     ca, sa = np.cos(dh[:, ALPHA]), np.sin(dh[:, ALPHA])
@@ -49,14 +70,21 @@ def link_transforms(q: ArrayLike, x: ArrayLike) -> Array:
     out[..., 1, 3] = dh[:, A] * st
     out[..., 2, 1] = sa
     out[..., 2, 2] = ca
-    out[..., 2, 3] = dh[:, D]
+    out[..., 2, 3] = np.where(hayati, 0.0, dh[:, D])
     out[..., 3, 3] = 1.0
+    if hayati.any():  # ... times Ry(beta): x' = cb x - sb z, z' = sb x + cb z
+        cb, sb = np.cos(dh[hayati, BETA]), np.sin(dh[hayati, BETA])
+        rot = out[..., hayati, :3, :3]
+        c0, c2 = rot[..., 0].copy(), rot[..., 2].copy()
+        rot[..., 0] = cb[:, None] * c0 - sb[:, None] * c2
+        rot[..., 2] = sb[:, None] * c0 + cb[:, None] * c2
+        out[..., hayati, :3, :3] = rot
     return out
 
 
-def chain_frames(q: ArrayLike, x: ArrayLike, base: ArrayLike | None = None) -> Array:
+def chain_frames(q: ArrayLike, x: ArrayLike, base: ArrayLike | None = None, kinds: ArrayLike | None = None) -> Array:
     """Frames ``F_0 .. F_n`` in the root frame (``F_0 = base``, ``F_{i+1} = F_i T_i``): ``(N, n+1, 4, 4)``."""
-    links = link_transforms(q, x)
+    links = link_transforms(q, x, kinds)
     n_batch, n_links = links.shape[:2]
     frames = np.empty((n_batch, n_links + 1, 4, 4))
     frames[:, 0] = np.eye(4) if base is None else np.asarray(base, dtype=float)
@@ -66,15 +94,23 @@ def chain_frames(q: ArrayLike, x: ArrayLike, base: ArrayLike | None = None) -> A
 
 
 def forward_kinematics(
-    q: ArrayLike, x: ArrayLike, base: ArrayLike | None = None, tool: ArrayLike | None = None
+    q: ArrayLike,
+    x: ArrayLike,
+    base: ArrayLike | None = None,
+    tool: ArrayLike | None = None,
+    kinds: ArrayLike | None = None,
 ) -> Array:
     """Pose of the observed frame for each configuration (3.6): ``(N, 4, 4)``."""
-    end = chain_frames(q, x, base)[:, -1]
+    end = chain_frames(q, x, base, kinds)[:, -1]
     return end if tool is None else end @ np.asarray(tool, dtype=float)
 
 
 def pose_jacobian(
-    q: ArrayLike, x: ArrayLike, base: ArrayLike | None = None, tool: ArrayLike | None = None
+    q: ArrayLike,
+    x: ArrayLike,
+    base: ArrayLike | None = None,
+    tool: ArrayLike | None = None,
+    kinds: ArrayLike | None = None,
 ) -> tuple[Array, Array]:
     """End pose and its analytic Jacobian with respect to every DH parameter.
 
@@ -86,8 +122,11 @@ def pose_jacobian(
     - ``d_i``: translation along that ``z``;
     - ``a_i``: translation along ``x`` of frame ``F_{i+1}`` (``Rx(alpha)`` leaves that axis alone);
     - ``alpha_i``: rotation about that ``x`` through the origin of ``F_{i+1}``.
+
+    A Hayati link's ``a`` and ``alpha`` take the ``x`` before its ``Ry(beta)``, ``cos(beta) x_{i+1} +
+    sin(beta) z_{i+1}``, and its ``beta`` is a rotation about ``y`` of ``F_{i+1}`` through its origin.
     """
-    frames = chain_frames(q, x, base)
+    frames = chain_frames(q, x, base, kinds)
     n_batch = frames.shape[0]
     n_links = frames.shape[1] - 1
     end = frames[:, -1] if tool is None else frames[:, -1] @ np.asarray(tool, dtype=float)
@@ -102,6 +141,18 @@ def pose_jacobian(
     jac[:, :, ALPHA, 3:] = x_axes
     jac[:, :, OFFSET, :3] = _cross(z_axes, p_end - frames[:, :-1, :3, 3])
     jac[:, :, OFFSET, 3:] = z_axes
+    hayati = link_kinds(n_links, kinds) == HAYATI
+    if hayati.any():
+        beta = np.asarray(x, dtype=float).reshape(-1, PARAMS_PER_LINK)[hayati, BETA]
+        after = frames[:, 1:][:, hayati]  # F_{i+1} of the Hayati links
+        x_int = np.cos(beta)[:, None] * after[..., :3, 0] + np.sin(beta)[:, None] * after[..., :3, 2]
+        lever = p_end - after[..., :3, 3]
+        y_axes = after[..., :3, 1]
+        jac[:, hayati, A, :3] = x_int
+        jac[:, hayati, ALPHA, :3] = _cross(x_int, lever)
+        jac[:, hayati, ALPHA, 3:] = x_int
+        jac[:, hayati, BETA, :3] = _cross(y_axes, lever)
+        jac[:, hayati, BETA, 3:] = y_axes
     return end, jac.reshape(n_batch, n_links * PARAMS_PER_LINK, 6).transpose(0, 2, 1)
 
 
@@ -114,7 +165,7 @@ def _cross(u: Array, v: Array) -> Array:
     return out
 
 
-def joint_jacobian(q: ArrayLike, x: ArrayLike, base: ArrayLike | None = None) -> Array:
+def joint_jacobian(q: ArrayLike, x: ArrayLike, base: ArrayLike | None = None, kinds: ArrayLike | None = None) -> Array:
     """Geometric Jacobian with respect to the joint angles (``(N, 6, n)``, root frame): the offset columns."""
-    _, jac = pose_jacobian(q, x, base)
+    _, jac = pose_jacobian(q, x, base, kinds=kinds)
     return jac[:, :, OFFSET::PARAMS_PER_LINK]

@@ -17,11 +17,13 @@ from numba import njit
 from numpy.typing import NDArray
 
 Array = NDArray[np.float64]
+Kinds = NDArray[np.int64]  # each link's form: 0 standard DH, 1 Hayati (common.dh)
 
 
 @njit(cache=True, fastmath=False)
-def _chain(q: Array, x: Array, base: Array, tool: Array, frames: Array, end: Array) -> None:
-    """Fill ``frames`` (n+1, 4, 4) with F_0..F_n and ``end`` (4, 4) with F_n @ tool."""
+def _chain(q: Array, x: Array, kinds: Kinds, base: Array, tool: Array, frames: Array, end: Array) -> None:
+    """Fill ``frames`` (n+1, 4, 4) with F_0..F_n and ``end`` (4, 4) with F_n @ tool (``kinds``: each link's
+    form, common.dh.STANDARD or HAYATI)."""
     n = q.shape[0]
     for r in range(4):
         for c in range(4):
@@ -34,6 +36,12 @@ def _chain(q: Array, x: Array, base: Array, tool: Array, frames: Array, end: Arr
         m00, m01, m02, m03 = ct, -st * ca, st * sa, a * ct
         m10, m11, m12, m13 = st, ct * ca, -ct * sa, a * st
         m20, m21, m22, m23 = 0.0, sa, ca, d
+        if kinds[i] == 1:  # Hayati: no d, then Ry(beta) with beta in d's slot (x' = cb x - sb z, z' = sb x + cb z)
+            cb, sb = math.cos(d), math.sin(d)
+            m00, m02 = cb * m00 - sb * m02, sb * m00 + cb * m02
+            m10, m12 = cb * m10 - sb * m12, sb * m10 + cb * m12
+            m20, m22 = cb * m20 - sb * m22, sb * m20 + cb * m22
+            m23 = 0.0
         for r in range(3):
             f0, f1, f2, f3 = frames[i, r, 0], frames[i, r, 1], frames[i, r, 2], frames[i, r, 3]
             frames[i + 1, r, 0] = f0 * m00 + f1 * m10 + f2 * m20
@@ -53,7 +61,7 @@ def _chain(q: Array, x: Array, base: Array, tool: Array, frames: Array, end: Arr
 
 
 @njit(cache=True)
-def _jacobian(frames: Array, end: Array, jac: Array) -> None:
+def _jacobian(frames: Array, end: Array, x: Array, kinds: Kinds, jac: Array) -> None:
     """The (6, 4n) parameter Jacobian from the chain frames (see common.dh.pose_jacobian)."""
     n = frames.shape[0] - 1
     px, py, pz = end[0, 3], end[1, 3], end[2, 3]
@@ -63,14 +71,27 @@ def _jacobian(frames: Array, end: Array, jac: Array) -> None:
         xx, xy, xz = frames[i + 1, 0, 0], frames[i + 1, 1, 0], frames[i + 1, 2, 0]
         qx, qy, qz = frames[i + 1, 0, 3], frames[i + 1, 1, 3], frames[i + 1, 2, 3]
         c = 4 * i
+        if kinds[i] == 1:  # Hayati: a and alpha act before Ry(beta), along cb x_{i+1} + sb z_{i+1}
+            cb, sb = math.cos(x[c + 1]), math.sin(x[c + 1])
+            xx = cb * xx + sb * frames[i + 1, 0, 2]
+            xy = cb * xy + sb * frames[i + 1, 1, 2]
+            xz = cb * xz + sb * frames[i + 1, 2, 2]
         # a: translation along x_{i+1}
         jac[0, c], jac[1, c], jac[2, c] = xx, xy, xz
         jac[3, c], jac[4, c], jac[5, c] = 0.0, 0.0, 0.0
-        # d: translation along z_i
-        jac[0, c + 1], jac[1, c + 1], jac[2, c + 1] = zx, zy, zz
-        jac[3, c + 1], jac[4, c + 1], jac[5, c + 1] = 0.0, 0.0, 0.0
-        # alpha: rotation about x_{i+1} through o_{i+1}
         vx, vy, vz = px - qx, py - qy, pz - qz
+        if kinds[i] == 1:
+            # beta: rotation about y_{i+1} through o_{i+1}
+            yx, yy, yz = frames[i + 1, 0, 1], frames[i + 1, 1, 1], frames[i + 1, 2, 1]
+            jac[0, c + 1] = yy * vz - yz * vy
+            jac[1, c + 1] = yz * vx - yx * vz
+            jac[2, c + 1] = yx * vy - yy * vx
+            jac[3, c + 1], jac[4, c + 1], jac[5, c + 1] = yx, yy, yz
+        else:
+            # d: translation along z_i
+            jac[0, c + 1], jac[1, c + 1], jac[2, c + 1] = zx, zy, zz
+            jac[3, c + 1], jac[4, c + 1], jac[5, c + 1] = 0.0, 0.0, 0.0
+        # alpha: rotation about x_{i+1} through o_{i+1}
         jac[0, c + 2] = xy * vz - xz * vy
         jac[1, c + 2] = xz * vx - xx * vz
         jac[2, c + 2] = xx * vy - xy * vx
@@ -84,15 +105,15 @@ def _jacobian(frames: Array, end: Array, jac: Array) -> None:
 
 
 @njit(cache=True)
-def pose_jacobian_batch(q: Array, x: Array, base: Array, tool: Array) -> tuple[Array, Array]:
+def pose_jacobian_batch(q: Array, x: Array, kinds: Kinds, base: Array, tool: Array) -> tuple[Array, Array]:
     """Poses (N, 4, 4) and parameter Jacobians (N, 6, 4n) for joint configurations (N, n)."""
     n_batch, n = q.shape
     poses = np.empty((n_batch, 4, 4))
     jac = np.empty((n_batch, 6, 4 * n))
     frames = np.empty((n + 1, 4, 4))
     for k in range(n_batch):
-        _chain(q[k], x, base, tool, frames, poses[k])
-        _jacobian(frames, poses[k], jac[k])
+        _chain(q[k], x, kinds, base, tool, frames, poses[k])
+        _jacobian(frames, poses[k], x, kinds, jac[k])
     return poses, jac
 
 
@@ -428,7 +449,9 @@ def direct_divide(
 
 
 @njit(cache=True)
-def so3_residual(q: Array, x: Array, base: Array, tool: Array, position: Array, rotation: Array) -> tuple[Array, Array]:
+def so3_residual(
+    q: Array, x: Array, kinds: Kinds, base: Array, tool: Array, position: Array, rotation: Array
+) -> tuple[Array, Array]:
     """The estimator's default residual at one sample: ``[p_meas - p, log(R_meas R^T)]`` and ``H = dh/dx``.
 
     ``H``'s rotation rows are ``J_r^-1(r_rot) J_w`` (see components.estimator.core).
@@ -436,9 +459,9 @@ def so3_residual(q: Array, x: Array, base: Array, tool: Array, position: Array, 
     n = q.shape[0]
     frames = np.empty((n + 1, 4, 4))
     end = np.empty((4, 4))
-    _chain(q, x, base, tool, frames, end)
+    _chain(q, x, kinds, base, tool, frames, end)
     jac = np.empty((6, 4 * n))
-    _jacobian(frames, end, jac)
+    _jacobian(frames, end, x, kinds, jac)
     res = np.empty(6)
     for i in range(3):
         res[i] = position[i] - end[i, 3]
@@ -482,6 +505,7 @@ def iterated_update_so3(
     x_prior: Array,
     p_prior: Array,
     q: Array,
+    kinds: Kinds,
     base: Array,
     tool: Array,
     position: Array,
@@ -522,13 +546,13 @@ def iterated_update_so3(
         dx = x_iter - x_prior
         cost_now = residual @ cov_inv @ residual + dx @ p_inv @ dx
         step = x_next - x_iter
-        r_try, h_try = so3_residual(q, x_iter + step, base, tool, position, rotation)
+        r_try, h_try = so3_residual(q, x_iter + step, kinds, base, tool, position, rotation)
         for _ in range(6):
             dx_try = x_iter + step - x_prior
             if r_try @ cov_inv @ r_try + dx_try @ p_inv @ dx_try <= cost_now:
                 break
             step = 0.5 * step
-            r_try, h_try = so3_residual(q, x_iter + step, base, tool, position, rotation)
+            r_try, h_try = so3_residual(q, x_iter + step, kinds, base, tool, position, rotation)
         x_iter = x_iter + step
         residual, h = r_try, h_try
         if it + 1 == iterations or np.abs(step).max() < 1e-12:
@@ -542,7 +566,7 @@ def iterated_update_so3(
 
 @njit(cache=True)
 def normal_equations_so3(
-    qs: Array, x: Array, base: Array, tool: Array, positions: Array, rotations: Array, cov_invs: Array
+    qs: Array, x: Array, kinds: Kinds, base: Array, tool: Array, positions: Array, rotations: Array, cov_invs: Array
 ) -> tuple[Array, Array, float]:
     """Gauss-Newton normal equations of many samples at ``x`` with the so3 residual ``r = z - h(x)``.
 
@@ -555,7 +579,7 @@ def normal_equations_so3(
     jtr = np.zeros(n)
     cost = 0.0
     for i in range(qs.shape[0]):
-        r, h = so3_residual(qs[i], x, base, tool, positions[i], rotations[i])
+        r, h = so3_residual(qs[i], x, kinds, base, tool, positions[i], rotations[i])
         wh = cov_invs[i] @ h
         wr = cov_invs[i] @ r
         jtj += h.T @ wh
@@ -570,7 +594,8 @@ def warm_up() -> None:
 
     model = robots.thesis_model()
     q = np.zeros((2, 7))
-    poses, jac = pose_jacobian_batch(q, model.x, model.base, model.tool)
+    kinds = model.kinds
+    poses, jac = pose_jacobian_batch(q, model.x, kinds, model.base, model.tool)
     cov = geometric_covariance_batch(poses, 0.002, 0.08, 0.087, 1e-10)
     p = np.eye(28) * 1e-4
     aopt_gain_batch(jac, p, p, cov)
@@ -582,11 +607,11 @@ def warm_up() -> None:
     pair_rect, pair_dim, batch = direct_sample(sel, levels, centres, 2)
     direct_divide(sel, pair_rect, pair_dim, batch, np.zeros(len(batch)), levels, lmin, centres, values, 1)
     rotation_vector(np.ascontiguousarray(poses[0, :3, :3]))
-    r0, h0 = so3_residual(q[0], model.x, model.base, model.tool, poses[0, :3, 3], poses[0, :3, :3])
+    r0, h0 = so3_residual(q[0], model.x, kinds, model.base, model.tool, poses[0, :3, 3], poses[0, :3, :3])
     iterated_update_so3(
-        model.x, p, q[0], model.base, model.tool, poses[0, :3, 3], poses[0, :3, :3], cov[0], 2, 1e9, r0, h0
+        model.x, p, q[0], kinds, model.base, model.tool, poses[0, :3, 3], poses[0, :3, :3], cov[0], 2, 1e9, r0, h0
     )
-    normal_equations_so3(q, model.x, model.base, model.tool, poses[:, :3, 3], poses[:, :3, :3], cov)
+    normal_equations_so3(q, model.x, kinds, model.base, model.tool, poses[:, :3, 3], poses[:, :3, :3], cov)
 
 
 if __name__ == "__main__":

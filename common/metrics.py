@@ -15,8 +15,8 @@ Array = NDArray[np.float64]
 
 def pose_errors(model: Chain, x_true: Array, x_est: Array, q_test: Array) -> tuple[float, float]:
     """Mean position error (mm, 4.5) and mean orientation error (deg, 4.6-4.7) over ``q_test`` (N, n)."""
-    t_true = dh.forward_kinematics(q_test, x_true, model.base, model.tool)
-    t_est = dh.forward_kinematics(q_test, x_est, model.base, model.tool)
+    t_true = dh.forward_kinematics(q_test, x_true, model.base, model.tool, model.kinds)
+    t_est = dh.forward_kinematics(q_test, x_est, model.base, model.tool, model.kinds)
     pos = np.linalg.norm(t_true[:, :3, 3] - t_est[:, :3, 3], axis=-1)
     ori = rotation_angle(t_true[:, :3, :3], t_est[:, :3, :3])
     return float(pos.mean() * 1000.0), float(np.degrees(ori).mean())

@@ -14,13 +14,14 @@ Array = NDArray[np.float64]
 
 def dh_table(model: robots.Chain, x: Array, cov: Array | None) -> dict[str, Any]:
     """The calibrated model as plain data: per link a, d (mm), alpha, offset (deg), with 1-sigma."""
-    table = robots.state_to_table(x)
+    table = robots.state_to_table(x, model.kinds)
     std = np.full(x.size, np.nan) if cov is None else np.sqrt(np.maximum(np.diag(cov), 0.0))
-    std_t = robots.state_to_table(std)
+    std_t = robots.state_to_table(std, model.kinds)
     links = []
     for i, name in enumerate(model.joint_names):
         row: dict[str, Any] = {"joint": name}
         for j, p in enumerate(dh.PARAM_NAMES):
+            p = "beta" if p == "d" and model.kinds[i] == dh.HAYATI else p  # deg, the link's rotation about y
             row[p] = float(table[i, j])
             row[f"{p}_std"] = float(std_t[i, j])
         row["min_deg"] = float(np.degrees(model.lower[i]))
@@ -28,8 +29,9 @@ def dh_table(model: robots.Chain, x: Array, cov: Array | None) -> dict[str, Any]
         links.append(row)
     return {
         "model": model.name,
-        "convention": "standard DH, T = Rz(q + offset) Tz(d) Tx(a) Rx(alpha)",
-        "units": {"a": "mm", "d": "mm", "alpha": "deg", "offset": "deg", "limits": "deg"},
+        "convention": "standard DH, T = Rz(q + offset) Tz(d) Tx(a) Rx(alpha); a link with beta is Hayati's, "
+        "T = Rz(q + offset) Tx(a) Rx(alpha) Ry(beta)",
+        "units": {"a": "mm", "d": "mm", "alpha": "deg", "offset": "deg", "beta": "deg", "limits": "deg"},
         "base": model.base.tolist(),
         "links": links,
     }

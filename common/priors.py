@@ -3,7 +3,7 @@ criterion's per-parameter scale), so it lives here and neither imports the other
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
@@ -27,11 +27,11 @@ def initial_covariance(widths: Array, kind: PriorKind = "diagonal") -> Array:
     raise ValueError(f"prior must be 'diagonal' or 'thesis', not {kind!r}")
 
 
-def nominal_covariance(n_links: int, length_m: float = 0.002, angle_deg: float = 1.0) -> Array:
+def nominal_covariance(n_links: int, length_m: float = 0.002, angle_deg: float = 1.0, kinds: Any = None) -> Array:
     """What the robot believes of its factory model: each DH length within ``length_m`` and each angle within
     ``angle_deg`` (1 sigma), an assembled arm's tolerances. The planner predicts visibility over it while
     its own estimate is still too uncertain to say where the hand will be."""
     from common import dh
 
-    lengths = dh.length_mask(n_links)
+    lengths = dh.length_mask(n_links, kinds)
     return np.diag(np.where(lengths, length_m**2, np.radians(angle_deg) ** 2))

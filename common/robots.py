@@ -15,6 +15,7 @@ import json
 from dataclasses import dataclass, field
 from functools import cache
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -73,12 +74,11 @@ def table_to_state(table_mm_deg: Array) -> Array:
     return table.ravel()
 
 
-def state_to_table(x: Array) -> Array:
-    """Convert the flat SI state to a DH table in mm / degrees."""
+def state_to_table(x: Array, kinds: Any = None) -> Array:
+    """Convert the flat SI state to a DH table in mm / degrees (a Hayati link's beta in degrees)."""
     table = np.asarray(x, dtype=float).reshape(-1, dh.PARAMS_PER_LINK).copy()
-    table[:, [dh.A, dh.D]] *= 1000.0
-    table[:, [dh.ALPHA, dh.OFFSET]] = np.degrees(table[:, [dh.ALPHA, dh.OFFSET]])
-    return table
+    lengths = dh.length_mask(len(table), kinds).reshape(table.shape)
+    return np.where(lengths, table * 1000.0, np.degrees(table))
 
 
 @dataclass(frozen=True)
@@ -96,6 +96,12 @@ class Chain:
     upper: Array
     joint_names: tuple[str, ...] = RIGHT_ARM_JOINTS
     tool: Array = field(default_factory=lambda: np.eye(4))
+    # Each link's form (common.dh.STANDARD or HAYATI; None: all standard, as the thesis's): given as any
+    # sequence, held as an int array (the compiled kernels take it so).
+    kinds: Any = None
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "kinds", dh.link_kinds(len(self.lower), self.kinds))
 
     @property
     def n_joints(self) -> int:
@@ -107,7 +113,7 @@ class Chain:
 
     def fk(self, q: Array, x: Array) -> Array:
         """Pose ``(N, 4, 4)`` of the hand frame for joints ``q`` under the DH state ``x``."""
-        return dh.forward_kinematics(q, x, self.base, self.tool)
+        return dh.forward_kinematics(q, x, self.base, self.tool, self.kinds)
 
     def normalise(self, q: Array) -> Array:
         """Joint angles to the unit hypercube (4.1)."""
@@ -128,7 +134,7 @@ class Chain:
 
     def chain(self) -> Chain:
         """The structure alone (a model or a description without its parameters)."""
-        return Chain(self.name, self.base, self.lower, self.upper, self.joint_names, self.tool)
+        return Chain(self.name, self.base, self.lower, self.upper, self.joint_names, self.tool, self.kinds)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -141,7 +147,7 @@ class RobotModel(Chain):
         """What a robot with this structure knows: the structure and ``nominal`` (default: this ``x``)."""
         x = self.x if nominal is None else np.asarray(nominal, dtype=float)
         return RobotDescription(
-            self.name, self.base, self.lower, self.upper, self.joint_names, self.tool, nominal=x.copy()
+            self.name, self.base, self.lower, self.upper, self.joint_names, self.tool, self.kinds, nominal=x.copy()
         )
 
 
@@ -215,6 +221,9 @@ def model_names() -> list[str]:
     return sorted(MODELS) + preset_names()
 
 
-def initial_error_widths(n_links: int, linear_m: float = 0.046, angular_rad: float = np.radians(54.0)) -> Array:
-    """Per-parameter width of the uniform initial-error distribution of Table 5.2 (46 mm, 54 deg)."""
-    return np.where(dh.length_mask(n_links), linear_m, angular_rad)
+def initial_error_widths(
+    n_links: int, linear_m: float = 0.046, angular_rad: float = np.radians(54.0), kinds: Any = None
+) -> Array:
+    """Per-parameter width of the uniform initial-error distribution of Table 5.2 (46 mm, 54 deg; a Hayati
+    link's beta is an angle)."""
+    return np.where(dh.length_mask(n_links, kinds), linear_m, angular_rad)

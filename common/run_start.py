@@ -55,7 +55,7 @@ def draw_start(
 ) -> RunStart:
     """Initial DH parameters uniform around the published table (widths 46 mm / 54 deg), a random pose."""
     table, u, q0, _ = start_stream(robot, seed, rep)
-    widths = robots.initial_error_widths(table.n_joints, linear_width_m, np.radians(angular_width_deg))
+    widths = robots.initial_error_widths(table.n_joints, linear_width_m, np.radians(angular_width_deg), table.kinds)
     x0 = table.x + u * widths
     nominal = table.x if setting == "graphical" else x0
     return RunStart(table.describe(nominal), x0, np.where(widths > 0, widths, 1e-6), q0)

@@ -3,6 +3,7 @@ what the chain's geometry allows, bad descriptions are refused in one line, and 
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -23,14 +24,31 @@ def test_each_presets_dh_form_is_its_urdf(name: str) -> None:
     model = robots.get_model(name)
     assert model.joint_names == chain.joint_names and model.n_joints == chain.n_joints
     q = model.random_joints(np.random.default_rng(5), 500)  # not the configurations the derivation checked
-    ours, theirs = dh.forward_kinematics(q, model.x, model.base, model.tool), chain.fk(q)
+    ours, theirs = dh.forward_kinematics(q, model.x, model.base, model.tool, model.kinds), chain.fk(q)
     assert np.abs(ours - theirs).max() < 1e-9
+    # The same transform in the standard form: a parallel-axis link's d and beta are both 0 at the nominal.
+    assert np.abs(dh.forward_kinematics(q, model.x, model.base, model.tool) - theirs).max() < 1e-9
 
 
-def test_parallel_axes_leave_their_offsets_unidentifiable() -> None:
+def test_parallel_axes_take_hayatis_form_and_every_parameter_is_identifiable() -> None:
     assert parameter_rank(robots.get_model("panda")).unidentifiable == ()
-    ur5 = parameter_rank(robots.get_model("ur5"))  # shoulder lift, elbow and wrist 1 are parallel
-    assert (ur5.n_params, ur5.rank) == (24, 22) and ur5.unidentifiable == ("d1", "d2")
+    ur5 = robots.get_model("ur5")  # shoulder lift, elbow and wrist 1 are parallel
+    assert list(ur5.kinds) == [dh.STANDARD, dh.HAYATI, dh.HAYATI, dh.STANDARD, dh.STANDARD, dh.STANDARD]
+    rank = parameter_rank(ur5)
+    assert (rank.n_params, rank.rank) == (24, 24) and rank.unidentifiable == ()
+    # In the standard form only the d's sum moves the chain there: two of them are not identifiable.
+    standard = parameter_rank(dataclasses.replace(ur5, kinds=None))
+    assert standard.rank == 22 and standard.unidentifiable == ("d1", "d2")
+
+
+def test_a_worn_parallel_axis_is_a_small_hayati_beta_not_a_far_common_normal() -> None:
+    from common.truth import Wear
+    from components.simulator.arm_scene import described_truth
+
+    for name in ("ur5", "so-arm"):
+        nominal, worn = robots.get_model(name), described_truth(name, Wear(1))
+        assert np.abs(worn.x - nominal.x).max() < 0.05  # the wear is 2 mm / 1 deg a joint origin
+        np.testing.assert_array_equal(worn.kinds, nominal.kinds)
 
 
 def test_a_description_file_is_read_and_bad_ones_refused(tmp_path: Path) -> None:

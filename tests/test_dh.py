@@ -102,3 +102,49 @@ def test_joint_limits_are_the_icub_right_arm(model: robots.RobotModel) -> None:
 def test_unknown_model_is_a_clear_error() -> None:
     with pytest.raises(ValueError, match="unknown robot model"):
         robots.get_model("nao")
+
+
+def test_hayati_links_are_their_product_and_their_jacobian_is_the_numeric_one() -> None:
+    from common import kernels
+    from common.rotations import so3_log
+
+    rng = np.random.default_rng(21)
+    n, kinds = 6, np.array([0, 1, 1, 0, 1, 0])
+    x, q = rng.normal(size=4 * n) * 0.3, rng.normal(size=(5, n))
+
+    def rot(axis: int, t: float) -> np.ndarray:
+        m = np.eye(4)
+        i, j = [(1, 2), (2, 0), (0, 1)][axis]
+        m[i, i], m[i, j], m[j, i], m[j, j] = np.cos(t), -np.sin(t), np.sin(t), np.cos(t)
+        return m
+
+    def shift(v: list[float]) -> np.ndarray:
+        m = np.eye(4)
+        m[:3, 3] = v
+        return m
+
+    links = dh.link_transforms(q, x, kinds)
+    for i in range(n):
+        a, d, alpha, off = x[4 * i : 4 * i + 4]
+        tail = (
+            shift([a, 0, 0]) @ rot(0, alpha) @ rot(1, d)
+            if kinds[i]
+            else shift([0, 0, d]) @ shift([a, 0, 0]) @ rot(0, alpha)
+        )
+        np.testing.assert_allclose(links[0, i], rot(2, q[0, i] + off) @ tail, atol=1e-12)
+    base, tool = np.eye(4), np.eye(4)
+    _, jac = dh.pose_jacobian(q, x, base, tool, kinds)
+    eps, numeric = 1e-6, np.zeros_like(jac)
+    for k in range(4 * n):
+        e = np.zeros(4 * n)
+        e[k] = eps
+        tp, tm = dh.forward_kinematics(q, x + e, kinds=kinds), dh.forward_kinematics(q, x - e, kinds=kinds)
+        numeric[:, :3, k] = (tp[:, :3, 3] - tm[:, :3, 3]) / (2 * eps)
+        numeric[:, 3:, k] = [so3_log(a[:3, :3] @ b[:3, :3].T) / (2 * eps) for a, b in zip(tp, tm, strict=True)]
+    np.testing.assert_allclose(jac, numeric, atol=1e-8)
+    poses, compiled = kernels.pose_jacobian_batch(q, x, kinds.astype(np.int64), base, tool)
+    np.testing.assert_allclose(compiled, jac, atol=1e-12)
+    np.testing.assert_allclose(poses, dh.forward_kinematics(q, x, kinds=kinds), atol=1e-12)
+    assert dh.param_labels(n, kinds)[5] == "beta1" and not dh.length_mask(n, kinds)[5]
+    with pytest.raises(ValueError, match="link kinds"):
+        dh.link_kinds(n, [0, 2, 0, 0, 0, 0])

@@ -165,7 +165,7 @@ def test_compiled_kernels_match_the_numpy_reference(model: robots.RobotModel, tr
     ekf, p0 = trained
     q = model.random_joints(np.random.default_rng(11), 50)
     q[0] = 0.0  # include the zero pose
-    poses, jac = kernels.pose_jacobian_batch(q, ekf.x, model.base, model.tool)
+    poses, jac = kernels.pose_jacobian_batch(q, ekf.x, model.kinds, model.base, model.tool)
     ref_poses, ref_jac = dh.pose_jacobian(q, ekf.x, model.base)
     np.testing.assert_allclose(poses, ref_poses, atol=1e-12)
     np.testing.assert_allclose(jac, ref_jac, atol=1e-12)

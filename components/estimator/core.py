@@ -133,7 +133,7 @@ class UpdateResult:
 
 def predicted_measurement(model: Chain, x: Array, q: Array) -> tuple[Array, Array]:
     """Hand pose ``(4, 4)`` and its DH Jacobian ``(6, n_params)`` at joints ``q``."""
-    pose, jac = dh.pose_jacobian(q[None], x, model.base, model.tool)
+    pose, jac = dh.pose_jacobian(q[None], x, model.base, model.tool, model.kinds)
     return pose[0], jac[0]
 
 
@@ -152,7 +152,7 @@ def at_predicted_angle(model: Chain, x: Array, p: Array, q: Array, obs: Observat
         return obs
     from common.noise import GeometricNoise
 
-    poses, jac = kernels.pose_jacobian_batch(np.asarray(q, dtype=float)[None], x, model.base, model.tool)
+    poses, jac = kernels.pose_jacobian_batch(np.asarray(q, dtype=float)[None], x, model.kinds, model.base, model.tool)
     angle, axis_predicted = angle_axis_from_matrix(poses[0][:3, :3])
     j_rot = jac[0][3:]
     angle_var = float(np.trace(j_rot @ p @ j_rot.T)) / 3.0  # the predicted orientation's variance per axis
@@ -181,7 +181,9 @@ class EKF:
         if self.P.shape != (n, n):
             raise ValueError(f"P0 must be {n}x{n}, got {self.P.shape}")
         angle_var = self.config.process_var if self.config.process_var_angle is None else self.config.process_var_angle
-        self.Q = np.diag(np.where(dh.length_mask(n // dh.PARAMS_PER_LINK), self.config.process_var, angle_var))
+        self.Q = np.diag(
+            np.where(dh.length_mask(n // dh.PARAMS_PER_LINK, self.model.kinds), self.config.process_var, angle_var)
+        )
         self.n_updates = 0
         self.n_rejected = 0
         # scipy's chi2.ppf costs ~0.1 ms: once per filter, not once per sample.
@@ -201,7 +203,9 @@ class EKF:
     def residual_and_jacobian(self, x: Array, q: Array, obs: Observation) -> tuple[Array, Array, Array]:
         """Residual ``z - h(x)``, the measurement Jacobian ``H = dh/dx`` and the measurement covariance."""
         if self.config.residual == "so3" and self.compiled:
-            r, h = kernels.so3_residual(q, x, self.model.base, self.model.tool, obs.position, obs.rotation)
+            r, h = kernels.so3_residual(
+                q, x, self.model.kinds, self.model.base, self.model.tool, obs.position, obs.rotation
+            )
             return r, h, obs.covariance
         pose, jac = predicted_measurement(self.model, x, q)
         r_pos = obs.position - pose[:3, 3]
@@ -299,6 +303,7 @@ class EKF:
             self.x,
             self.P,
             q,
+            self.model.kinds,
             self.model.base,
             self.model.tool,
             obs.position,

@@ -106,7 +106,7 @@ class PlannerConfig:
 def criterion_weights(model: Chain, p0: Array, criterion: Criterion) -> Array:
     """Diagonal of ``W``: ``trace`` in mm^2 + rad^2 (thesis), or ``scaled`` by the prior variances."""
     if criterion == "trace":
-        return np.where(dh.length_mask(model.n_joints), 1e6, 1.0)
+        return np.where(dh.length_mask(model.n_joints, model.kinds), 1e6, 1.0)
     return 1.0 / np.diag(p0)
 
 
@@ -169,9 +169,9 @@ class ACost:
         """The gain, the poses and (``expected`` or ``min_seen``) each candidate's chance of a seen sample."""
         q = np.ascontiguousarray(q)
         if self.compiled:
-            poses, jac = kernels.pose_jacobian_batch(q, self.x, self.model.base, self.model.tool)
+            poses, jac = kernels.pose_jacobian_batch(q, self.x, self.model.kinds, self.model.base, self.model.tool)
         else:
-            poses, jac = dh.pose_jacobian(q, self.x, self.model.base, self.model.tool)
+            poses, jac = dh.pose_jacobian(q, self.x, self.model.base, self.model.tool, self.model.kinds)
         inputs = self._noise_inputs(q, poses, jac)
         seen: Array | None = None
         if self.expected or self.min_seen > 0:
@@ -204,11 +204,13 @@ class ACost:
         if not getattr(self.noise, "wants_pose_covariance", False):
             if self.x_noise is None:
                 return (poses,)
-            return (dh.forward_kinematics(q, self.x_noise, self.model.base, self.model.tool),)
+            return (dh.forward_kinematics(q, self.x_noise, self.model.base, self.model.tool, self.model.kinds),)
         if self.x_noise is None:
             return poses, np.einsum("nij,jk,nlk->nil", jac, self.P, jac, optimize=True)
         q = np.ascontiguousarray(q)
-        poses_n, jac_n = kernels.pose_jacobian_batch(q, self.x_noise, self.model.base, self.model.tool)
+        poses_n, jac_n = kernels.pose_jacobian_batch(
+            q, self.x_noise, self.model.kinds, self.model.base, self.model.tool
+        )
         if self.p_noise is None:
             return (poses_n,)
         return poses_n, np.einsum("nij,jk,nlk->nil", jac_n, self.p_noise, jac_n, optimize=True)
@@ -227,7 +229,9 @@ class ACost:
         predict = getattr(self.noise if noise is None else noise, "seen_probability", None)
         if predict is None:
             return np.ones(len(q))
-        poses, jac = kernels.pose_jacobian_batch(np.ascontiguousarray(q), self.x, self.model.base, self.model.tool)
+        poses, jac = kernels.pose_jacobian_batch(
+            np.ascontiguousarray(q), self.x, self.model.kinds, self.model.base, self.model.tool
+        )
         return np.asarray(predict(*self._noise_inputs(q, poses, jac)), dtype=float)
 
     def __call__(self, q: Array) -> Array:
@@ -330,7 +334,7 @@ def _search(model: Chain, cost: ACost, q_prev: Array, config: PlannerConfig, lo:
 
 def hand_position_std(model: Chain, x: Array, p: Array, q: Array) -> float:
     """The filter's 1-sigma uncertainty (m, per axis) of the hand position it predicts at joints ``q``."""
-    _, jac = dh.pose_jacobian(q[None], x, model.base, model.tool)
+    _, jac = dh.pose_jacobian(q[None], x, model.base, model.tool, model.kinds)
     jp = jac[0, :3]
     return float(np.sqrt(np.trace(jp @ p @ jp.T) / 3.0))
 

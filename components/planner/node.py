@@ -123,7 +123,7 @@ class PlannerService:
             except ValueError as exc:
                 raise ConfigError(str(exc)) from None
             detection = self.noise.detection
-            self.p_nominal = nominal_covariance(self.model.n_joints)
+            self.p_nominal = nominal_covariance(self.model.n_joints, kinds=self.model.kinds)
             self.outcomes = Outcomes(
                 self.model,
                 OcclusionModel(length_scale=length) if use_occlusion else None,
@@ -192,7 +192,9 @@ class PlannerService:
                 self.expected[seq] = float(cost.seen_probability(decision.q[None])[0])
                 self.raw_expected[seq] = float(cost.seen_probability(decision.q[None], self.noise)[0])
         else:
-            poses, _ = kernels.pose_jacobian_batch(decision.q[None], est.x, self.model.base, self.model.tool)
+            poses, _ = kernels.pose_jacobian_batch(
+                decision.q[None], est.x, self.model.kinds, self.model.base, self.model.tool
+            )
             fixation = poses[0, :3, 3]
         return JointTarget(self.run_id, seq, decision.q, fixation, time.time())
 

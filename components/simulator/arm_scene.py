@@ -155,13 +155,13 @@ def worn_truth(nominal: RobotModel, urdf: Path, base_link: str, tip_link: str, h
     target = chain.fk(q_fit)
 
     def residual(x: Array) -> Array:
-        t = dh.forward_kinematics(q_fit, x, nominal.base, nominal.tool)
+        t = dh.forward_kinematics(q_fit, x, nominal.base, nominal.tool, nominal.kinds)
         rot = so3_log(np.swapaxes(target[:, :3, :3], -1, -2) @ t[:, :3, :3])
         return np.concatenate([(t[:, :3, 3] - target[:, :3, 3]).ravel(), rot.ravel()])
 
     sol = least_squares(residual, nominal.x, method="lm", xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=4000)
     q = nominal.random_joints(rng, 500)
-    ours, theirs = dh.forward_kinematics(q, sol.x, nominal.base, nominal.tool), chain.fk(q)
+    ours, theirs = dh.forward_kinematics(q, sol.x, nominal.base, nominal.tool, nominal.kinds), chain.fk(q)
     pos = float(np.abs(ours[:, :3, 3] - theirs[:, :3, 3]).max())
     rot = float(np.abs(ours[:, :3, :3] - theirs[:, :3, :3]).max())
     if pos > 1e-9 or rot > 1e-9:
@@ -173,6 +173,7 @@ def worn_truth(nominal: RobotModel, urdf: Path, base_link: str, tip_link: str, h
         nominal.upper,
         joint_names=nominal.joint_names,
         tool=nominal.tool,
+        kinds=nominal.kinds,
         x=sol.x,
     )
 
@@ -197,6 +198,7 @@ def described_truth(robot: str, wear: Wear | None) -> RobotModel:
         model.upper,
         joint_names=model.joint_names,
         tool=model.tool,
+        kinds=model.kinds,
         x=model.x,
     )
 

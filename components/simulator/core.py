@@ -42,7 +42,7 @@ class GeometricSimulator:
 
         arm = self.arm(seq)
         q = arm.clip(np.asarray(q, dtype=float))[None]
-        poses, _ = kernels.pose_jacobian_batch(q, arm.x, arm.base, arm.tool)
+        poses, _ = kernels.pose_jacobian_batch(q, arm.x, arm.kinds, arm.base, arm.tool)
         return poses[0]
 
     def observe(self, q: Array, rng: np.random.Generator | None = None, seq: int | None = None) -> Observation:
