@@ -105,13 +105,15 @@ def cmd_robots(args: argparse.Namespace) -> int:
         models = [(name, robots.get_model(name)) for name in ([args.robot] if args.robot else robots.model_names())]
     except ValueError as exc:
         raise CliError(str(exc)) from None
-    print("| robot | joints | DH parameters | identifiable | not identifiable (combinations of the others) |")
-    print("|---|---|---|---|---|")
+    from common import dh
+
+    print("| robot | joints | DH parameters | Hayati links | identifiable | not identifiable (combinations) |")
+    print("|---|---|---|---|---|---|")
     for name, model in models:
         rank = parameter_rank(model, args.configurations)
-        print(
-            f"| {name} | {model.n_joints} | {rank.n_params} | {rank.rank} | {', '.join(rank.unidentifiable) or '-'} |"
-        )
+        hayati = ", ".join(str(i) for i in np.flatnonzero(model.kinds == dh.HAYATI)) or "-"
+        unidentifiable = ", ".join(rank.unidentifiable) or "-"
+        print(f"| {name} | {model.n_joints} | {rank.n_params} | {hayati} | {rank.rank} | {unidentifiable} |")
     return 0
 
 
