@@ -92,3 +92,10 @@ def test_the_ur5s_dh_form_has_its_published_lengths() -> None:
     np.testing.assert_allclose(np.abs(table[:, 1]), [0.0, 0.0, 0.0, 109.15, 94.65, 82.3], atol=1e-6)
     np.testing.assert_allclose(np.abs(table[:, 2]), [90.0, 0.0, 0.0, 90.0, 90.0, 0.0], atol=1e-6)
     assert robots.get_model("ur5").base[2, 3] == pytest.approx(0.089159, abs=1e-9)
+
+
+def test_the_robots_command_names_each_presets_hayati_links(capsys: pytest.CaptureFixture[str]) -> None:
+    from bodyschema.cli import main
+
+    assert main(["robots", "--robot", "ur5"]) == 0
+    assert "| ur5 | 6 | 24 | 1, 2 | 24 | - |" in capsys.readouterr().out
