@@ -97,5 +97,5 @@ def test_the_ur5s_dh_form_has_its_published_lengths() -> None:
 def test_the_robots_command_names_each_presets_hayati_links(capsys: pytest.CaptureFixture[str]) -> None:
     from bodyschema.cli import main
 
-    assert main(["robots", "--robot", "ur5"]) == 0
+    assert main(["robots", "ur5"]) == 0
     assert "| ur5 | 6 | 24 | 1, 2 | 24 | - |" in capsys.readouterr().out
