@@ -191,8 +191,10 @@ def export_all(
     the iCub right arm's models (``thesis``, ``urdf``, the default) the iCub URDF."""
     out_dir.mkdir(parents=True, exist_ok=True)
     written = write_dh(dh_table(model, x, cov), out_dir)
-    ikin = out_dir / "ikin.ini"
-    write_text_atomic(ikin, ikin_block(model, x))
+    ikin: Path | None = None  # iKin's links are standard DH: a Hayati link's beta is no D
+    if not np.any(model.kinds == dh.HAYATI):
+        ikin = out_dir / "ikin.ini"
+        write_text_atomic(ikin, ikin_block(model, x))
     if robot is None or robot in robots.MODELS:
         source = urdf_dh.icub_urdf_path()
         text = calibrated_urdf(model, x, source)
@@ -212,7 +214,7 @@ def export_all(
     write_text_atomic(overlay, yaml.safe_dump({"joints": joint_origins(text, changed)}, sort_keys=True))
     pos, rot = check_urdf(urdf, model, x, chain=chain)
     return {
-        "files": [str(p) for p in [*written, ikin, urdf, overlay]],
+        "files": [str(p) for p in [*written, ikin, urdf, overlay] if p is not None],
         "urdf_check": {"max_pos_m": pos, "max_rot_rad": rot},
     }
 

@@ -188,7 +188,7 @@ def detections(rec: RunRecord) -> list[Detection]:
             )
             for c in rec.changes
         ]
-    groups = dict(detector.parameter_groups(rec.model.n_joints))
+    groups = dict(detector.parameter_groups(rec.model.n_joints, rec.model.kinds))
     out = []
     for row in rec.rows:
         if row.get("event") != "change":

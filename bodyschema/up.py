@@ -29,6 +29,7 @@ import numpy as np
 from bodyschema.compose import ComposeError, Service, load_compose, services_from_compose
 from bodyschema.watcher import RunWatcher
 
+CONFIG_EXIT = 2  # common.runtime.component_main's exit status for a ConfigError
 log = logging.getLogger("bodyschema.up")
 
 RESTARTING_POLICIES = ("on-failure", "always", "unless-stopped")
@@ -154,13 +155,22 @@ class Stack:
             if rc is None:
                 continue
             restart = svc.restart in ("always", "unless-stopped") or (svc.restart == "on-failure" and rc != 0)
-            if restart and svc.restarts < self.max_restarts:
+            # A configuration error (exit 2, before anything moved) fails the same way every time.
+            if restart and rc != CONFIG_EXIT and svc.restarts < self.max_restarts:
                 svc.restarts += 1
                 log.warning("%s exited with %d: restarting (%d/%d)", svc.name, rc, svc.restarts, self.max_restarts)
                 self.start(svc.name)
             else:
                 exited[svc.name] = rc
         return exited
+
+    def last_log_line(self, name: str) -> str:
+        """The last non-empty line a service wrote to its log (a configuration error's one line)."""
+        try:
+            lines = [line for line in (self.log_dir / f"{name}.log").read_text(errors="replace").splitlines() if line]
+        except OSError:
+            return "exited with 2 (a configuration error)"
+        return lines[-1][:300] if lines else "exited with 2 (a configuration error)"
 
     def stop_all(self, grace: float = 5.0) -> None:
         for svc in self.services:
@@ -332,10 +342,14 @@ def run_up(
                 progress(_progress_line(est, samples, watcher.misses, nis, start.robot, arm, run_truth))
             exited = stack.supervise()
             if "planner" in exited:
+                if exited["planner"] == CONFIG_EXIT:
+                    raise ComposeError(f"planner: {stack.last_log_line('planner')} (see {stack.log_dir}/planner.log)")
                 if exited["planner"] != 0:
                     raise ComposeError(f"planner exited with {exited['planner']}; see {stack.log_dir}/planner.log")
                 break
             for name, rc in exited.items():
+                if rc == CONFIG_EXIT:
+                    raise ComposeError(f"{name}: {stack.last_log_line(name)} (see {stack.log_dir}/{name}.log)")
                 if rc != 0:
                     raise ComposeError(f"{name} exited with {rc}; see {stack.log_dir}/{name}.log")
             if time.monotonic() > deadline:

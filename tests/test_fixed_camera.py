@@ -200,3 +200,22 @@ def test_the_planners_prediction_for_each_setting_is_built_from_the_stored_table
     fixed = fixed_camera_noise(d["camera"], d["markers"])
     assert fixed.camera is d["camera"] and np.array_equal(fixed.eye, d["camera"].position)
     assert fixed.intrinsics == tuple(d["camera"].spec.intrinsics) and fixed.marker_length == pytest.approx(0.08)
+
+
+def test_up_ends_at_a_components_configuration_error_with_its_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A component that exits 2 (a ConfigError) fails the same way every time: up is not restarting it five
+    times, it stops at once with that component's one line."""
+    from bodyschema import cli
+    from tests.zenoh_util import free_port
+
+    compose = (Path(__file__).resolve().parent.parent / "compose.yaml").read_text()
+    bad = tmp_path / "compose.yaml"
+    vision = 'command: ["python", "-m", "components.vision"'
+    bad.write_text(compose.replace(vision, vision + ', "--log-level", "LOUD"'))
+    assert bad.read_text() != compose
+    args = ["up", "--compose", str(bad), "--data-dir", str(tmp_path / "d"), "--port", str(free_port())]
+    assert cli.main([*args, "--setting", "geometric", "--samples", "3", "--timeout", "120"]) == 2
+    err = capsys.readouterr().err
+    assert "vision:" in err and "LOUD" in err and "restarting" not in err, err

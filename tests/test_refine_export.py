@@ -13,6 +13,7 @@ from bodyschema import cli, export
 from bodyschema.calibration import RunConfig, accepted_samples, calibrate
 from common import metrics, robots, runfile
 from common.observation import Observation, Sample
+from components.estimator import detector
 from components.estimator.core import EKFConfig
 from components.estimator.refine import held_out, identifiability, map_cost, refine
 from components.planner.core import PlannerConfig
@@ -140,13 +141,18 @@ def test_the_held_out_check_bounds_the_truth_error_and_sees_data_no_arm_explains
 def test_any_presets_calibrated_urdf_is_its_calibrated_model(tmp_path: Path, name: str) -> None:
     model = robots.get_model(name)
     x = model.x + (np.random.default_rng(6).random(model.n_params) - 0.5) * robots.initial_error_widths(
-        model.n_joints
+        model.n_joints, kinds=model.kinds
     ) * 0.1  # fmt: skip
     done = export.export_all(model, x, np.eye(model.n_params) * 1e-6, tmp_path, name)
     assert done["urdf_check"]["max_pos_m"] <= 1e-9 and done["urdf_check"]["max_rot_rad"] <= 1e-9
     overlay = yaml.safe_load((tmp_path / "joint_origins.yaml").read_text())["joints"]
     assert set(model.joint_names) <= set(overlay) and all(len(j["xyz"]) == 3 for j in overlay.values())
     assert (tmp_path / f"{name}_calibrated.urdf").exists()
+    # iKin's links are standard DH: a model with Hayati links (a beta where iKin reads a D) writes no ikin.ini.
+    assert (tmp_path / "ikin.ini").exists() == (name in ("panda", "icub-left"))
+    if name == "ur5":
+        labels = [n for n, _ in detector.parameter_groups(model.n_joints, model.kinds)]
+        assert "beta 2" in labels and "d 2" not in labels and "d 1" in labels
 
 
 def test_a_chain_that_starts_below_the_urdfs_root_exports_right(tmp_path: Path) -> None:

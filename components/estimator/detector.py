@@ -24,6 +24,7 @@ many of the estimate's sigmas off it; the batch MAP over the same samples was as
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -53,11 +54,13 @@ def cusum_step(g: float, start: int, nis: float, index: int, slack: float, cap: 
     return value, start
 
 
-def parameter_groups(n_links: int) -> list[tuple[str, list[int]]]:
-    """The candidate changes: each parameter, each link, all offsets."""
+def parameter_groups(n_links: int, kinds: Any = None) -> list[tuple[str, list[int]]]:
+    """The candidate changes: each parameter (a Hayati link's beta by its name), each link, all offsets."""
     groups: list[tuple[str, list[int]]] = []
+    labels = dh.param_labels(n_links, kinds)
     for link in range(n_links):
-        for k, name in enumerate(_PARAM_NAMES):
+        for k, _ in enumerate(_PARAM_NAMES):
+            name = labels[link * dh.PARAMS_PER_LINK + k].removesuffix(str(link))
             groups.append((f"{name} {link + 1}", [link * dh.PARAMS_PER_LINK + k]))
     for link in range(n_links):
         groups.append((f"link {link + 1}", list(range(link * dh.PARAMS_PER_LINK, (link + 1) * dh.PARAMS_PER_LINK))))
