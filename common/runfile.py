@@ -137,12 +137,14 @@ def to_json(rec: RunRecord, compact: bool = False) -> dict[str, Any]:
         "P": encode_array(rec.P, compact),
         "rows": rec.rows,
         "wall_s": rec.wall_s,
+        "link_kinds": [int(k) for k in rec.model.kinds],  # the state's meaning: a Hayati link's d slot is beta
     }
 
 
 def from_json(data: dict[str, Any]) -> RunRecord:
     if data.get("kind") != KIND or data.get("version") != 1:
         raise ValueError("not a bodyschema run file (kind/version)")
+    _check_link_kinds(data)
     samples, accepted, reasons, statuses = [], [], [], []
     for s in data["samples"]:
         obs = Observation(decode_array(s["position"]), decode_array(s["rotation"]), decode_array(s["covariance"]))
@@ -166,6 +168,22 @@ def from_json(data: dict[str, Any]) -> RunRecord:
         statuses,
         [dict(c) for c in data.get("changes", [])],
     )
+
+
+def _check_link_kinds(data: dict[str, Any]) -> None:
+    """A run's state means what its robot's links' forms say (common.dh): one written with other forms (before
+    the UR5's and SO-101's parallel axes took Hayati's, its d1, d2 were lengths) is refused, not misread."""
+    try:
+        model = robots.get_model(str(dict(data["settings"]).get("robot", "thesis")))
+    except (ValueError, KeyError, TypeError):
+        return  # the robot itself is what is wrong: said where it is rebuilt
+    written = data.get("link_kinds", [0] * model.n_joints)
+    kinds = [int(k) for k in model.kinds]
+    if [int(k) for k in written] != kinds:
+        raise ValueError(
+            f"the run's link forms {written} are not robot {model.name!r}'s {kinds} (written by an older "
+            "bodyschema: a Hayati link's beta sits where its d was); run it again"
+        )
 
 
 def read_journal(path: Path, n: int) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:

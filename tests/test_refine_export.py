@@ -165,3 +165,17 @@ def test_a_chain_that_starts_below_the_urdfs_root_exports_right(tmp_path: Path) 
     x = model.x + (np.random.default_rng(7).random(model.n_params) - 0.5) * 0.01
     done = export.export_all(model, x, None, tmp_path / "out", str(desc))
     assert done["urdf_check"]["max_pos_m"] <= 1e-9 and done["urdf_check"]["max_rot_rad"] <= 1e-9
+
+
+def test_a_run_file_of_other_link_forms_is_refused_not_misread() -> None:
+    from common import runfile
+
+    run = calibrate(RunConfig(robot="ur5", samples=3, seed=2), PlannerConfig(method="random"), rep=0)
+    rec = runfile.RunRecord({"robot": "ur5"}, run.start.x0, run.p0, run.start.q0, run.samples, run.accepted,
+                            run.reasons, run.ekf.x, run.ekf.P)  # fmt: skip
+    data = json.loads(json.dumps(runfile.to_json(rec)))
+    assert data["link_kinds"] == [0, 1, 1, 0, 0, 0] and runfile.from_json(data).model.name == "ur5"
+    del data["link_kinds"]  # a UR5 run written before its parallel axes took Hayati's form
+    with pytest.raises(ValueError, match="link forms") as err:
+        runfile.from_json(data)
+    assert "\n" not in str(err.value)
