@@ -101,8 +101,9 @@ class RunConfig:
                 )
             if self.eyes != "right":
                 raise ValueError("a fixed camera is one camera: eyes is for the iCub only")
-            if self.visibility != "geometry":
-                raise ValueError("a fixed camera has no fitted detection table yet: use visibility geometry")
+            from common.planner_noise import camera_detection
+
+            camera_detection(self.robot, self.visibility)  # a table to plan with, or one line now
             if self.change is not None:
                 raise ValueError("a change of the arm is rendered for the iCub only (robot 'urdf')")
         if self.noise_use not in NOISE_USES:
@@ -354,7 +355,7 @@ class FixedCameraSensor(GraphicalSensor):
         change: Change | None = None,
         frame_sink: FrameSink | None = None,
     ) -> None:
-        from common.planner_noise import fixed_camera_noise
+        from common.planner_noise import camera_detection, fixed_camera_noise
         from components.vision.core import MarkerDetector
 
         if change is not None:
@@ -368,11 +369,11 @@ class FixedCameraSensor(GraphicalSensor):
         self.noise = fixed_camera_noise(
             self.sim.camera,
             self.layout,
-            config.visibility,
+            camera_detection(config.robot, config.visibility),
             naive=config.noise_use != "full",
             marker_noise=config.marker_noise,
         )
-        self.eye, self.detection = self.noise.eye, None
+        self.eye, self.detection = self.noise.eye, self.noise.detection
         self.predicted: Array | None = None
         self.p_nominal = nominal_covariance(robot.n_joints, kinds=robot.kinds)
 

@@ -151,6 +151,24 @@ def stored_eye_gaze_taper(path: Path = EYE_DETECTION_FILE) -> tuple[float, float
     return full, none
 
 
+def camera_table_path(robot: str) -> Path:
+    """Where a described robot's fixed-camera detection table is committed (``visibility-fit --robot``)."""
+    from common.description import load_description
+
+    return DETECTION_FILE.with_name(f"marker_detection_{load_description(robot)['name']}.json")
+
+
+def stored_camera_detection(robot: str) -> DetectionModel | None:
+    """The committed detection table of ``robot``'s fixed camera, or None where none was fitted."""
+    path = camera_table_path(robot)
+    if not path.is_file():
+        return None
+    try:
+        return DetectionModel.from_json(json.loads(path.read_text()))
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise ValueError(f"cannot read the fixed camera's detection table {path}: {exc}") from None
+
+
 LOGIT_EPS = 1e-4  # probabilities are clipped to [eps, 1 - eps] before the logit
 
 

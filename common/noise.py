@@ -326,8 +326,8 @@ class PredictedMarkerNoise:
             self.detection is None or self.fixated is None or len(self.eye_detection) != len(self.eyes)
         ):
             raise ValueError("per-eye detection tables need the detection model, the fixated eyes and one per eye")
-        if self.camera is not None and (self.detection is not None or self.left_eye is not None):
-            raise ValueError("a fixed camera's prediction takes the geometry gates and one camera")
+        if self.camera is not None and (self.left_eye is not None or self.eye_detection is not None):
+            raise ValueError("a fixed camera is one camera: no left eye, no per-eye tables")
 
     @property
     def wants_pose_covariance(self) -> bool:

@@ -11,7 +11,13 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 from common.camera import FixedCamera, check_eyes
-from common.detection import stored_detection, stored_eye_detection, stored_eye_gaze_taper
+from common.detection import (
+    DetectionModel,
+    stored_camera_detection,
+    stored_detection,
+    stored_eye_detection,
+    stored_eye_gaze_taper,
+)
 from common.markers import MarkerLayout, icub_hand_layout
 from common.noise import MarkerNoise, PredictedMarkerNoise
 from common.stereo import StereoNoise
@@ -25,22 +31,22 @@ VISIBILITIES = ("detection", "geometry")
 def fixed_camera_noise(
     camera: FixedCamera,
     layout: MarkerLayout,
-    visibility: str = "geometry",
+    detection: DetectionModel | None = None,
     *,
     naive: bool = False,
     marker_noise: MarkerNoise | None = None,
 ) -> PredictedMarkerNoise:
     """The prediction for an arm seen by a camera fixed beside it (a description's ``camera``): each marker
-    from the camera's position, the hand reachable where it projects into the picture, the thesis's geometry
-    gates (no detection table is fitted for such a camera yet: ``visibility`` must be geometry)."""
-    if visibility != "geometry":
-        raise ValueError("a fixed camera has no fitted detection table yet: its visibility must be geometry")
+    from the camera's position, the hand reachable where it projects into the picture, and whether a marker
+    is found by the camera's ``detection`` table (``visibility-fit --robot``) over the hand pose's
+    uncertainty, or by the thesis's geometry gates (None)."""
     fx, fy, cx, cy = (float(v) for v in camera.spec.intrinsics)
     return PredictedMarkerNoise(
         marker_noise or MarkerNoise(),
         camera.position,
         tuple(layout.markers.values()),
         constant=naive,
+        detection=detection,
         marker_length=layout.length,
         camera=camera,
         intrinsics=(fx, fy, cx, cy),
@@ -87,3 +93,18 @@ def planner_marker_noise(
         eye_detection=stored_eye_detection() if both else None,
         beyond_range_deg=stored_eye_gaze_taper() if both else PredictedMarkerNoise.beyond_range_deg,
     )
+
+
+def camera_detection(robot: str, visibility: str) -> DetectionModel | None:
+    """The table a fixed camera's ``visibility`` setting plans with: ``detection``, the robot's committed table
+    (a ValueError where none was fitted); ``geometry``, none (the thesis's gates)."""
+    if visibility not in VISIBILITIES:
+        raise ValueError(f"visibility must be detection or geometry, not {str(visibility)[:40]!r}")
+    if visibility == "geometry":
+        return None
+    table = stored_camera_detection(robot)
+    if table is None:
+        raise ValueError(
+            f"robot {robot!r}'s camera has no fitted detection table (visibility-fit --robot): use geometry"
+        )
+    return table

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -127,8 +128,8 @@ def test_the_panda_calibrates_in_the_graphical_setting() -> None:
     from bodyschema.calibration import RunConfig, calibrate
     from components.planner.core import PlannerConfig
 
-    with pytest.raises(ValueError, match="visibility geometry"):
-        RunConfig(robot="panda", setting="graphical")
+    with pytest.raises(ValueError, match="no fitted detection table"):
+        RunConfig(robot="ur5", setting="graphical")  # its camera's table is not fitted
     with pytest.raises(ValueError, match="markers and a camera"):
         RunConfig(robot="icub-left", setting="graphical", visibility="geometry")
     run = calibrate(RunConfig(robot="panda", setting="graphical", samples=12, seed=9301, visibility="geometry"),
@@ -154,7 +155,7 @@ def test_up_runs_the_panda_over_zenoh_like_the_harness(tmp_path: Path, capsys: p
     assert cli.main(args) == 0
     out = capsys.readouterr().out
     after = float(out.split("after:  position error ")[1].split()[0])
-    config = RunConfig(robot="panda", setting="graphical", samples=5, visibility="geometry")
+    config = RunConfig(robot="panda", setting="graphical", samples=5)  # its camera's detection table
     run = calibrate(config, PlannerConfig(method="al"), 0)
     assert int(out.split("samples 5, updates ")[1].replace(",", " ").split()[0]) == sum(run.accepted)
     assert after == pytest.approx(run.rows[-1]["pos_err_mm"], abs=0.006)  # printed with 2 decimals
@@ -169,17 +170,19 @@ def test_up_runs_the_panda_over_zenoh_like_the_harness(tmp_path: Path, capsys: p
     assert cli.main(argv) == 2 and "iCub only" in capsys.readouterr().err
 
 
-def test_a_fixed_camera_plans_with_the_geometry_gates_unless_told_otherwise() -> None:
+def test_a_fixed_camera_plans_with_its_table_or_else_the_geometry_gates() -> None:
     from bodyschema.cli import build_parser
     from bodyschema.commands.calibrate import _configs
     from bodyschema.commands.common import CliError
 
     parser = build_parser()
+    run, _ = _configs(parser.parse_args(["calibrate", "--setting", "graphical", "--robot", "ur5"]), "al")
+    assert run.visibility == "geometry"  # no table fitted for the UR5's camera
     run, _ = _configs(parser.parse_args(["calibrate", "--setting", "graphical", "--robot", "panda"]), "al")
-    assert run.visibility == "geometry"
+    assert run.visibility == "detection"  # the panda's camera has its table (common/data)
     run, _ = _configs(parser.parse_args(["calibrate", "--setting", "graphical"]), "al")
     assert run.robot == "urdf" and run.visibility == "detection"
-    args = parser.parse_args(["calibrate", "--setting", "graphical", "--robot", "panda", "--visibility", "detection"])
+    args = parser.parse_args(["calibrate", "--setting", "graphical", "--robot", "ur5", "--visibility", "detection"])
     with pytest.raises(CliError, match="no fitted detection table"):
         _configs(args, "al")
 
@@ -219,3 +222,40 @@ def test_up_ends_at_a_components_configuration_error_with_its_line(
     assert cli.main([*args, "--setting", "geometric", "--samples", "3", "--timeout", "120"]) == 2
     err = capsys.readouterr().err
     assert "vision:" in err and "LOUD" in err and "restarting" not in err, err
+
+
+def test_a_fixed_cameras_table_is_fitted_from_a_views_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from bodyschema.cli import main
+    from common.detection import DetectionModel, stored_camera_detection
+
+    truth = stored_camera_detection("panda")
+    assert truth is not None and truth.views > 500
+    rng = np.random.default_rng(8)
+    r, phi, psi, m = (
+        rng.uniform(1.2, 2.8, 3000),
+        rng.uniform(0, 89, 3000),
+        rng.uniform(-180, 180, 3000),
+        rng.integers(0, 2, 3000),
+    )
+    found = rng.random(3000) < truth.probability(r, phi, psi, m)
+    views = tmp_path / "views.csv"
+    np.savetxt(
+        views, np.column_stack([r, phi, psi, m, found]), delimiter=",", header="r,phi,psi,marker,found", comments=""
+    )
+    out = tmp_path / "panda.json"
+    assert main(["visibility-fit", "--robot", "panda", "--views", str(views), "--out", str(out)]) == 0
+    fitted = DetectionModel.from_json(json.loads(out.read_text()))
+    grid = rng.uniform(1.3, 2.6, 400), rng.uniform(0, 80, 400), rng.uniform(-180, 180, 400)
+    assert np.abs(fitted.probability(*grid, 1) - truth.probability(*grid, 1)).mean() < 0.05
+    capsys.readouterr()
+    for argv, says in (
+        (["--robot", "icub-left"], "no markers and camera"),
+        (["--robot", "panda", "--eyes", "both"], "the iCub's"),
+        (["--robot", "no-such-arm"], "unknown robot"),
+    ):
+        assert main(["visibility-fit", *argv, "--out", str(out)]) == 2
+        err = capsys.readouterr().err
+        assert says in err and err.count("\n") == 1, err
+    views.write_text("r,phi,psi,marker,found\n1.5,10,0,0,0.5\n")
+    assert main(["visibility-fit", "--robot", "panda", "--views", str(views), "--out", str(out)]) == 2
+    assert "bad value" in capsys.readouterr().err

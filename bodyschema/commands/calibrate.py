@@ -22,6 +22,7 @@ from bodyschema.commands.common import (
 from common import robots
 from common.changes import add_change_arguments, change_from_args
 from common.description import has_fixed_camera
+from common.detection import stored_camera_detection
 from common.noise import MarkerNoise
 from common.runtime import write_text_atomic
 from components.estimator.core import ESTIMATORS, EKFConfig
@@ -124,9 +125,9 @@ def _configs(args: argparse.Namespace, method: str) -> tuple[RunConfig, PlannerC
             else args.robot or ("urdf" if args.setting == "graphical" else "thesis")
         )
         visibility = args.visibility
-        if visibility is None:  # a fixed camera has no fitted detection table: the thesis's gates
+        if visibility is None:  # a fixed camera without a fitted detection table: the thesis's gates
             fixed = args.setting == "graphical" and has_fixed_camera(robot)
-            visibility = "geometry" if fixed else "detection"
+            visibility = "geometry" if fixed and stored_camera_detection(robot) is None else "detection"
         run = RunConfig(
             robot=robot,
             setting=args.setting,

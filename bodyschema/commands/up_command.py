@@ -16,6 +16,7 @@ from bodyschema.commands.common import (
 from common import robots
 from common.changes import add_change_arguments, change_from_args, change_settings
 from common.description import has_fixed_camera
+from common.detection import stored_camera_detection
 from common.truth import run_wear
 from components.estimator.core import ESTIMATORS
 
@@ -62,7 +63,8 @@ def cmd_up(args: argparse.Namespace) -> int:
                 raise CliError("a fixed camera is one camera: --eyes is for the iCub only")
             if args.change is not None:
                 raise CliError("a change of the arm is rendered for the iCub only (robot urdf)")
-            overrides["BODYSCHEMA_VISIBILITY"] = "geometry"  # no detection table is fitted for such a camera
+            if stored_camera_detection(robot) is None:  # no detection table fitted for that camera: the gates
+                overrides["BODYSCHEMA_VISIBILITY"] = "geometry"
     if args.eyes != "right":
         if setting != "graphical":
             raise CliError("--eyes needs the graphical setting")

@@ -19,6 +19,8 @@ def cmd_visibility_fit(args: argparse.Namespace) -> int:
     from bodyschema.visibility import fit_detection
     from common.detection import DETECTION_FILE
 
+    if args.robot is not None:
+        return _fit_camera_table(args)
     if args.eyes == "both":
         return _fit_eye_tables(args)
     if args.fit_taper:
@@ -34,6 +36,67 @@ def cmd_visibility_fit(args: argparse.Namespace) -> int:
         span = f"{b['lo']:.1f}-{b['hi']:.1f}"
         print(f"  predicted {span}: {b['n']:5d} views, predicted {b['predicted']:.2f}, found {b['observed']:.2f}")
     return 0
+
+
+def _fit_camera_table(args: argparse.Namespace) -> int:
+    """A described arm's fixed camera: render random configurations of its nominal arm and fit its table."""
+    import numpy as np
+
+    from bodyschema.visibility_fixed import COLUMNS, fit_table, record_views
+    from common.description import has_fixed_camera
+    from common.detection import camera_table_path
+
+    if args.eyes != "right" or args.fit_taper:
+        raise CliError("--robot fits one fixed camera's table: --eyes and --fit-taper are the iCub's")
+    try:
+        if not has_fixed_camera(args.robot):
+            raise CliError(f"robot {args.robot!r} has no markers and camera in its description")
+        out = args.out or camera_table_path(args.robot)
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+    if not 10 <= args.frames <= 100_000:
+        raise CliError("--frames must be in 10..100000")
+    if args.views is not None and args.views.exists():
+        views = _read_camera_views(args.views, COLUMNS)
+        source: dict[str, Any] = {"views_file": str(args.views)}
+    else:
+        for path in [out] + ([] if args.views is None else [args.views]):
+            if not path.parent.is_dir() or not os.access(path.parent, os.W_OK):
+                raise CliError(f"cannot write {path}: its folder does not exist or is not writable")
+        views = record_views(args.robot, args.frames, args.seed)
+        source = {"robot": args.robot, "frames": args.frames, "seed": args.seed}
+        if args.views is not None:
+            np.savetxt(args.views, views, delimiter=",", header=",".join(COLUMNS), comments="", fmt="%.6g")
+    try:
+        model, info = fit_table(views)
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+    write_text_atomic(out, json.dumps({**model.to_json(), "fit": {**source, **info}}, indent=1) + "\n")
+    print(f"bodyschema visibility-fit --robot {args.robot}: {info['facing']} views facing the camera -> {out}")
+    for b in info["calibration"]:
+        span = f"{b['lo']:.1f}-{b['hi']:.1f}"
+        print(f"  predicted {span}: {b['n']:5d} views, predicted {b['predicted']:.2f}, found {b['observed']:.2f}")
+    return 0
+
+
+def _read_camera_views(path: Path, columns: tuple[str, ...]) -> Any:
+    """The views CSV of an earlier ``visibility-fit --robot``, checked."""
+    import warnings
+
+    import numpy as np
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            views = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+    except (OSError, ValueError) as exc:
+        raise CliError(f"cannot read the views file {path}: {str(exc).splitlines()[0] if str(exc) else exc}") from None
+    if views.size == 0 or views.shape[1] != len(columns):
+        raise CliError(f"{path}: expected rows of {len(columns)} columns ({','.join(columns)})")
+    ok = np.isfinite(views).all(axis=1) & np.isin(views[:, 4], (0, 1)) & (views[:, 0] > 0)
+    if not ok.all():
+        raise CliError(f"{path}: row {int(np.argmin(ok)) + 2}: bad value(s)")
+    return views
 
 
 def _fit_eye_tables(args: argparse.Namespace) -> int:
@@ -157,6 +220,11 @@ def register(sub: Any) -> None:
     vfit.add_argument("--out", type=Path, default=None, help="default: the model committed with the code")
     vfit.add_argument(
         "--views", type=Path, default=None, help="CSV of the rendered views: written, or read if it exists"
+    )
+    vfit.add_argument(
+        "--robot",
+        default=None,
+        help="a described arm's fixed camera: its own table (common/data/marker_detection_NAME.json)",
     )
     vfit.add_argument(
         "--fit-taper",

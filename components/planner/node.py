@@ -107,7 +107,7 @@ class PlannerService:
                 raise ConfigError(f"occlusion_length must be in (0, 10], not {length}")
             # Imported here: the geometric setting needs neither Pinocchio's head nor OpenCV (~100 MiB).
             from common.description import described_camera, described_layout, has_fixed_camera
-            from common.planner_noise import fixed_camera_noise, planner_marker_noise
+            from common.planner_noise import camera_detection, fixed_camera_noise, planner_marker_noise
 
             self.visibility = str(settings["visibility"])
             naive = settings["noise_use"] == "naive-al"
@@ -117,7 +117,8 @@ class PlannerService:
                         raise ValueError("a fixed camera is one camera: eyes is for the iCub only")
                     robot = str(settings["robot"])
                     layout, camera = described_layout(robot), described_camera(robot)
-                    self.noise = fixed_camera_noise(camera, layout, self.visibility, naive=naive)
+                    table = camera_detection(robot, self.visibility)
+                    self.noise = fixed_camera_noise(camera, layout, table, naive=naive)
                 else:
                     self.noise = planner_marker_noise(str(settings["eyes"]), self.visibility, naive=naive)
             except ValueError as exc:
