@@ -282,20 +282,27 @@ class GraphicalSensor:
         self.config, self.robot, self.change = config, robot, change
         self.frame_sink = frame_sink  # every rendered frame (dataset-from-run, visibility-fit --eyes both)
         self.wear = wear
-        self.sim = _graphical_simulator(wear, config.eyes, config.renderer)
+        self.sim = self._simulator()
         self.layout = self.sim.layout
         self.detector = MarkerDetector(self.layout.length)
-        self.noise = planner_marker_noise(
-            config.eyes,
-            config.visibility,
+        self.noise = self._prediction()
+        self.eye, self.detection = self.noise.eye, self.noise.detection
+        self.predicted: Array | None = None  # the hand pose the planner predicted for the latest chosen pose
+        self.p_nominal = nominal_covariance(robot.n_joints, kinds=robot.kinds)
+
+    def _simulator(self) -> Any:
+        return _graphical_simulator(self.wear, self.config.eyes, self.config.renderer)
+
+    def _prediction(self) -> Any:
+        """What the planner predicts the eyes will see (:func:`common.planner_noise.planner_marker_noise`)."""
+        return planner_marker_noise(
+            self.config.eyes,
+            self.config.visibility,
             naive=self.config.noise_use != "full",
             marker_noise=self.config.marker_noise,
             head=self.sim.gaze.head,
             layout=self.layout,
         )
-        self.eye, self.detection = self.noise.eye, self.noise.detection
-        self.predicted: Array | None = None  # the hand pose the planner predicted for the latest chosen pose
-        self.p_nominal = nominal_covariance(robot.n_joints, kinds=robot.kinds)
 
     def planner_noise(self) -> Any:
         return self.noise
@@ -345,7 +352,8 @@ class GraphicalSensor:
 class FixedCameraSensor(GraphicalSensor):
     """The graphical setting for an arm with a camera fixed beside it (a description's ``markers`` and
     ``camera``, issue 15): the camera's picture of the true arm, wherever the estimate puts the hand; the
-    planner predicts from the camera's position and field of view with the thesis's geometry gates."""
+    planner predicts from the camera's position and field of view, with the camera's detection table where
+    one is fitted, else the thesis's geometry gates."""
 
     def __init__(
         self,
@@ -355,27 +363,23 @@ class FixedCameraSensor(GraphicalSensor):
         change: Change | None = None,
         frame_sink: FrameSink | None = None,
     ) -> None:
-        from common.planner_noise import camera_detection, fixed_camera_noise
-        from components.vision.core import MarkerDetector
-
         if change is not None:
             raise ValueError("a change of the arm is rendered for the iCub only (robot 'urdf')")
-        self.config, self.robot, self.change = config, robot, change
-        self.frame_sink = frame_sink
-        self.wear = wear
-        self.sim = _fixed_camera_simulator(config.robot, wear, config.renderer)
-        self.layout = self.sim.layout
-        self.detector = MarkerDetector(self.layout.length)
-        self.noise = fixed_camera_noise(
+        super().__init__(config, robot, wear, change, frame_sink)
+
+    def _simulator(self) -> Any:
+        return _fixed_camera_simulator(self.config.robot, self.wear, self.config.renderer)
+
+    def _prediction(self) -> Any:
+        from common.planner_noise import camera_detection, fixed_camera_noise
+
+        return fixed_camera_noise(
             self.sim.camera,
             self.layout,
-            camera_detection(config.robot, config.visibility),
-            naive=config.noise_use != "full",
-            marker_noise=config.marker_noise,
+            camera_detection(self.config.robot, self.config.visibility),
+            naive=self.config.noise_use != "full",
+            marker_noise=self.config.marker_noise,
         )
-        self.eye, self.detection = self.noise.eye, self.noise.detection
-        self.predicted: Array | None = None
-        self.p_nominal = nominal_covariance(robot.n_joints, kinds=robot.kinds)
 
     def rendered_arm(self, k: int) -> Any:
         return None

@@ -12,6 +12,7 @@ base and tool (:func:`worn_truth` fits and checks that table).
 
 from __future__ import annotations
 
+import dataclasses
 import tempfile
 import xml.etree.ElementTree as ET
 from functools import cache
@@ -31,8 +32,8 @@ from components.simulator.scene import (
     _pose_from_sapien,
     _pose_to_sapien,
     add_marker_quad,
+    lit_scene,
     marker_quad_half,
-    shader_dir,
 )
 
 Array = NDArray[np.float64]
@@ -191,23 +192,13 @@ def described_truth(robot: str, wear: Wear | None) -> RobotModel:
         path = Path(tmp) / "worn.urdf"
         path.write_text(clean_urdf(d["urdf"], wear, nominal.joint_names[1:]))
         model = worn_truth(nominal, path, d["base_link"], d["tip_link"], d["hold"])
-    return RobotModel(
-        f"{nominal.name}-worn-{wear.seed}",
-        model.base,
-        model.lower,
-        model.upper,
-        joint_names=model.joint_names,
-        tool=model.tool,
-        kinds=model.kinds,
-        x=model.x,
-    )
+    return dataclasses.replace(model, name=f"{nominal.name}-worn-{wear.seed}")
 
 
 class ArmScene:
     """One SAPIEN scene with a described arm, its markers on the tip link and one fixed camera."""
 
     def __init__(self, robot: str, wear: Wear | None = None, shader: str = "default") -> None:
-        import sapien
 
         from common.description import described_model, load_description
 
@@ -219,16 +210,7 @@ class ArmScene:
         self._tmp = tempfile.TemporaryDirectory(prefix="bodyschema-arm-")
         self.urdf = Path(self._tmp.name) / f"{d['name']}_render.urdf"
         self.urdf.write_text(clean_urdf(d["urdf"], wear, nominal.joint_names[1:]))
-        sapien.render.set_log_level("error")
-        sapien.render.set_camera_shader_dir(shader_dir(shader))
-        self.scene = sapien.Scene()
-        self.scene.set_ambient_light([0.45, 0.45, 0.45])
-        self.scene.add_directional_light([0.6, 0.3, -1.0], [0.9, 0.9, 0.9])
-        self.scene.add_directional_light([-0.4, -0.5, -0.3], [0.35, 0.35, 0.35])
-        loader = self.scene.create_urdf_loader()
-        loader.fix_root_link = True
-        self.robot = loader.load(str(self.urdf))
-        self.robot.set_root_pose(sapien.Pose())
+        self.scene, self.robot = lit_scene(self.urdf, shader)
         names = [j.name for j in self.robot.get_active_joints()]
         missing = [n for n in nominal.joint_names if n not in names]
         if missing:

@@ -174,6 +174,25 @@ def shader_dir(renderer: str) -> str:
     raise ValueError(f"renderer must be one of {', '.join(RENDERERS)} or a shader directory, not {renderer[:60]!r}")
 
 
+def lit_scene(urdf: Path, shader: str) -> tuple[Any, Any]:
+    """A SAPIEN scene with the lights every rendered setting uses and the (cleaned) URDF loaded, its root
+    fixed at the origin: ``(scene, articulation)``."""
+    import sapien
+
+    sapien.render.set_log_level("error")
+    # Set every time: the shader directory is SAPIEN's global, and the cameras added later take it.
+    sapien.render.set_camera_shader_dir(shader_dir(shader))
+    scene = sapien.Scene()
+    scene.set_ambient_light([0.45, 0.45, 0.45])
+    scene.add_directional_light([0.6, 0.3, -1.0], [0.9, 0.9, 0.9])
+    scene.add_directional_light([-0.4, -0.5, -0.3], [0.35, 0.35, 0.35])
+    loader = scene.create_urdf_loader()
+    loader.fix_root_link = True
+    robot = loader.load(str(urdf))
+    robot.set_root_pose(sapien.Pose())
+    return scene, robot
+
+
 QUAD_TILE = 240  # marker texture side (px); the quiet zone adds a sixth on each side
 
 
@@ -249,7 +268,6 @@ class IcubScene:
         work_dir: Path | None = None,
         shift: JointShift | None = None,
     ) -> None:
-        import sapien
 
         camera = camera or CameraSpec()
         self.camera_spec = camera
@@ -258,17 +276,7 @@ class IcubScene:
         self._tmp = tempfile.TemporaryDirectory(prefix="bodyschema-scene-")
         self.urdf = render_urdf(Path(work_dir or self._tmp.name), wear, shift)
         self.t_hand_link_dh = hand_frame_offset(self.urdf.read_text())
-        sapien.render.set_log_level("error")
-        # Set every time: the shader directory is SAPIEN's global, and the cameras added below take it.
-        sapien.render.set_camera_shader_dir(shader_dir(shader))
-        self.scene = sapien.Scene()
-        self.scene.set_ambient_light([0.45, 0.45, 0.45])
-        self.scene.add_directional_light([0.6, 0.3, -1.0], [0.9, 0.9, 0.9])
-        self.scene.add_directional_light([-0.4, -0.5, -0.3], [0.35, 0.35, 0.35])
-        loader = self.scene.create_urdf_loader()
-        loader.fix_root_link = True
-        self.robot = loader.load(str(self.urdf))
-        self.robot.set_root_pose(sapien.Pose())
+        self.scene, self.robot = lit_scene(self.urdf, shader)
         names = [j.name for j in self.robot.get_active_joints()]
         self.arm_index = np.array([names.index(n) for n in RIGHT_ARM_JOINTS])
         self.neck_index = np.array([names.index(n) for n in ("neck_pitch", "neck_roll", "neck_yaw")])
