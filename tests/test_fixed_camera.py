@@ -123,13 +123,24 @@ def test_the_rendered_worn_panda_is_its_dh_truth_and_its_markers_are_found() -> 
     sim.close()
 
 
-def test_the_panda_calibrates_in_the_graphical_setting() -> None:
+def _untabled(tmp_path: Path) -> str:
+    """A copy of the panda's description under another name: a fixed camera with no fitted table."""
+    text = (Path(__file__).resolve().parent.parent / "common" / "data" / "robots" / "panda.yaml").read_text()
+    urdf = load_description("panda")["urdf"]
+    copy = tmp_path / "untabled.yaml"
+    copy.write_text(text.replace("name: panda", "name: untabled").replace(
+        "urdf: example-robot-data:panda_description/urdf/panda.urdf", f"urdf: {urdf}"))  # fmt: skip
+    assert load_description(str(copy))["name"] == "untabled"
+    return str(copy)
+
+
+def test_the_panda_calibrates_in_the_graphical_setting(tmp_path: Path) -> None:
     require_sapien()
     from bodyschema.calibration import RunConfig, calibrate
     from components.planner.core import PlannerConfig
 
     with pytest.raises(ValueError, match="no fitted detection table"):
-        RunConfig(robot="ur5", setting="graphical")  # its camera's table is not fitted
+        RunConfig(robot=_untabled(tmp_path), setting="graphical")  # its camera's table is not fitted
     with pytest.raises(ValueError, match="markers and a camera"):
         RunConfig(robot="icub-left", setting="graphical", visibility="geometry")
     run = calibrate(RunConfig(robot="panda", setting="graphical", samples=12, seed=9301, visibility="geometry"),
@@ -170,19 +181,20 @@ def test_up_runs_the_panda_over_zenoh_like_the_harness(tmp_path: Path, capsys: p
     assert cli.main(argv) == 2 and "iCub only" in capsys.readouterr().err
 
 
-def test_a_fixed_camera_plans_with_its_table_or_else_the_geometry_gates() -> None:
+def test_a_fixed_camera_plans_with_its_table_or_else_the_geometry_gates(tmp_path: Path) -> None:
     from bodyschema.cli import build_parser
     from bodyschema.commands.calibrate import _configs
     from bodyschema.commands.common import CliError
 
     parser = build_parser()
-    run, _ = _configs(parser.parse_args(["calibrate", "--setting", "graphical", "--robot", "ur5"]), "al")
-    assert run.visibility == "geometry"  # no table fitted for the UR5's camera
+    untabled = _untabled(tmp_path)
+    run, _ = _configs(parser.parse_args(["calibrate", "--setting", "graphical", "--robot", untabled]), "al")
+    assert run.visibility == "geometry"  # no table fitted for that camera
     run, _ = _configs(parser.parse_args(["calibrate", "--setting", "graphical", "--robot", "panda"]), "al")
     assert run.visibility == "detection"  # the panda's camera has its table (common/data)
     run, _ = _configs(parser.parse_args(["calibrate", "--setting", "graphical"]), "al")
     assert run.robot == "urdf" and run.visibility == "detection"
-    args = parser.parse_args(["calibrate", "--setting", "graphical", "--robot", "ur5", "--visibility", "detection"])
+    args = parser.parse_args(["calibrate", "--setting", "graphical", "--robot", untabled, "--visibility", "detection"])
     with pytest.raises(CliError, match="no fitted detection table"):
         _configs(args, "al")
 
