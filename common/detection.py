@@ -30,12 +30,15 @@ DETECTION_FILE = Path(__file__).with_name("data") / "marker_detection.json"
 # (``bodyschema visibility-fit --eyes both``; common.noise.PredictedMarkerNoise.eye_detection).
 EYE_DETECTION_FILE = Path(__file__).with_name("data") / "marker_detection_eyes.json"
 EYE_TABLES = ("right", "left")
-N_FEATURES = 11
+BASE_FEATURES = 9  # everything but the markers' own columns
+N_FEATURES = 11  # two markers' table
 
 
-def features(r: Array, phi_deg: Array, psi_deg: Array, marker: Array) -> Array:
-    """``(N, N_FEATURES)``: view angle (to its square), the view direction around the normal (first and
-    second harmonics), the distance (to its square), the marker (and its own slope in the view angle).
+def features(r: Array, phi_deg: Array, psi_deg: Array, marker: Array, n_markers: int = 2) -> Array:
+    """``(N, n_features(n_markers))``: view angle (to its square), the view direction around the normal (first
+    and second harmonics), the distance (to its square), and per marker after the first its own shift and
+    slope in the view angle (an indicator each: with two markers, as the iCub's and the panda's, the marker's
+    index and its slope, the columns every stored two-marker table was fitted with).
 
     The direction only shifts the logit (no interaction with the view angle): where the fit has few views
     from a direction it cannot invent a slope that makes an oblique marker likely to be found."""
@@ -53,10 +56,16 @@ def features(r: Array, phi_deg: Array, psi_deg: Array, marker: Array) -> Array:
         np.sin(2 * s),
         rr,
         rr * rr,
-        m,
-        m * p,
     ]
+    for j in range(1, n_markers):
+        own = (m == j).astype(float)
+        cols += [own, own * p]
     return np.stack(np.broadcast_arrays(*cols), axis=-1)
+
+
+def n_features(n_markers: int) -> int:
+    """How many weights a table of ``n_markers`` markers has (:func:`features`)."""
+    return BASE_FEATURES + 2 * (n_markers - 1)
 
 
 def view_direction(t_root_eye_position: Array, t_root_marker: Array) -> tuple[Array, Array, Array]:
@@ -78,12 +87,17 @@ class DetectionModel:
     views: int = 0
 
     def __post_init__(self) -> None:
-        if self.weights.shape != (N_FEATURES,) or not np.all(np.isfinite(self.weights)):
-            raise ValueError(f"detection weights must be {N_FEATURES} finite numbers")
+        n = self.weights.shape[0] if self.weights.ndim == 1 else 0
+        if n < N_FEATURES or (n - BASE_FEATURES) % 2 or not np.all(np.isfinite(self.weights)):
+            raise ValueError(f"detection weights must be {BASE_FEATURES} + 2 per marker after the first finite numbers")
+
+    @property
+    def n_markers(self) -> int:
+        return (len(self.weights) - BASE_FEATURES) // 2 + 1
 
     def probability(self, r: Array, phi_deg: Array, psi_deg: Array, marker: Array | int = 0) -> Array:
         """The probability that marker ``marker`` (its index in the layout) seen so is found."""
-        z = features(r, phi_deg, psi_deg, np.asarray(marker)) @ self.weights
+        z = features(r, phi_deg, psi_deg, np.asarray(marker), self.n_markers) @ self.weights
         p = 1.0 / (1.0 + np.exp(-np.clip(z, -30.0, 30.0)))
         return np.where(np.asarray(phi_deg) < 90.0, p, 0.0)
 
@@ -91,17 +105,21 @@ class DetectionModel:
     def fit(
         cls, r: Array, phi_deg: Array, psi_deg: Array, marker: Array, found: Array, ridge: float = 1e-2
     ) -> DetectionModel:
-        """Maximum-likelihood (ridge-penalised) logistic fit to per-marker outcomes facing the eye."""
+        """Maximum-likelihood (ridge-penalised) logistic fit to per-marker outcomes facing the eye (as many
+        markers as the largest index says, two at least)."""
         facing = np.asarray(phi_deg) < 90.0
-        x = features(r, phi_deg, psi_deg, marker)[facing]
+        markers = np.asarray(marker)
+        n_markers = max(2, int(markers.max()) + 1) if markers.size else 2
+        x = features(r, phi_deg, psi_deg, markers, n_markers)[facing]
         y = np.asarray(found, dtype=float)[facing]
-        if len(y) < N_FEATURES:
-            raise ValueError(f"{len(y)} views facing the eye are too few to fit {N_FEATURES} weights")
-        w = np.zeros(N_FEATURES)
+        k = n_features(n_markers)
+        if len(y) < k:
+            raise ValueError(f"{len(y)} views facing the eye are too few to fit {k} weights")
+        w = np.zeros(k)
         for _ in range(50):
             p = 1.0 / (1.0 + np.exp(-np.clip(x @ w, -30.0, 30.0)))
             grad = x.T @ (y - p) - ridge * w
-            hess = (x * (p * (1 - p))[:, None]).T @ x + ridge * np.eye(N_FEATURES)
+            hess = (x * (p * (1 - p))[:, None]).T @ x + ridge * np.eye(k)
             step = np.linalg.solve(hess, grad)
             w = w + step
             if np.abs(step).max() < 1e-9:
