@@ -55,3 +55,29 @@ def test_the_naive_constant_noise_predicts_nothing_about_visibility() -> None:
     away = np.eye(4)
     away[:3, 3] = [0.3, 0.0, 0.0]  # the marker's normal points away from the eye
     assert noise.seen_probability(away[None])[0] == 1.0
+
+
+def test_a_table_of_four_markers_tells_each_apart_and_two_marker_tables_keep_their_columns() -> None:
+    from common.detection import features, n_features
+
+    rng = np.random.default_rng(31)
+    n = 6000
+    r, phi, psi, marker = (
+        rng.uniform(0.8, 1.6, n),
+        rng.uniform(0, 85, n),
+        rng.uniform(-180, 180, n),
+        rng.integers(0, 4, n),
+    )
+    hidden = np.array([0.0, -2.5, 1.0, -0.5])  # marker 1 is mostly hidden, marker 2 seldom
+    z = 2.0 - 3.0 * (phi / 90.0) ** 2 + hidden[marker]
+    found = rng.random(n) < 1.0 / (1.0 + np.exp(-z))
+    model = DetectionModel.fit(r, phi, psi, marker, found)
+    assert model.n_markers == 4 and model.weights.shape == (n_features(4),)
+    for m in range(4):
+        truth = 1.0 / (1.0 + np.exp(-(2.0 - 3.0 * (30.0 / 90.0) ** 2 + hidden[m])))
+        assert model.probability(1.2, 30.0, 0.0, m) == pytest.approx(truth, abs=0.05), m
+    # Two markers: the indicator of marker 1 and its slope are the index and the index times the view angle.
+    cols = features(np.array([1.0, 1.0]), np.array([45.0, 45.0]), np.zeros(2), np.array([0, 1]))
+    assert cols.shape == (2, 11) and list(cols[:, -2]) == [0.0, 1.0] and list(cols[:, -1]) == [0.0, 0.5]
+    with pytest.raises(ValueError, match="finite numbers"):
+        DetectionModel(np.zeros(12))
