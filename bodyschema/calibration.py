@@ -355,19 +355,9 @@ class FixedCameraSensor(GraphicalSensor):
     planner predicts from the camera's position and field of view, with the camera's detection table where
     one is fitted, else the thesis's geometry gates."""
 
-    def __init__(
-        self,
-        config: RunConfig,
-        robot: robots.RobotDescription,
-        wear: Wear | None,
-        change: Change | None = None,
-        frame_sink: FrameSink | None = None,
-    ) -> None:
-        if change is not None:
-            raise ValueError("a change of the arm is rendered for the iCub only (robot 'urdf')")
-        super().__init__(config, robot, wear, change, frame_sink)
-
     def _simulator(self) -> Any:
+        if self.change is not None:
+            raise ValueError("a change of the arm is rendered for the iCub only (robot 'urdf')")
         return _fixed_camera_simulator(self.config.robot, self.wear, self.config.renderer)
 
     def _prediction(self) -> Any:

@@ -79,18 +79,25 @@ def _fit_camera_table(args: argparse.Namespace) -> int:
     return 0
 
 
-def _read_camera_views(path: Path, columns: tuple[str, ...]) -> Any:
-    """The views CSV of an earlier ``visibility-fit --robot``, checked."""
+def _load_views(path: Path) -> Any:
+    """A views CSV (a header line, then numbers) as an array, or a one-line CliError."""
     import warnings
 
     import numpy as np
 
     try:
         with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            views = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+            warnings.simplefilter("ignore")  # an empty file: numpy warns, the caller's check says it in one line
+            return np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
     except (OSError, ValueError) as exc:
         raise CliError(f"cannot read the views file {path}: {str(exc).splitlines()[0] if str(exc) else exc}") from None
+
+
+def _read_camera_views(path: Path, columns: tuple[str, ...]) -> Any:
+    """The views CSV of an earlier ``visibility-fit --robot``, checked."""
+    import numpy as np
+
+    views = _load_views(path)
     if views.size == 0 or views.shape[1] != len(columns):
         raise CliError(f"{path}: expected rows of {len(columns)} columns ({','.join(columns)})")
     ok = np.isfinite(views).all(axis=1) & np.isin(views[:, 4], (0, 1)) & (views[:, 0] > 0)
@@ -154,16 +161,9 @@ def _fit_eye_tables(args: argparse.Namespace) -> int:
 
 def _read_views(path: Path, columns: tuple[str, ...]) -> Any:
     """The views CSV of an earlier ``visibility-fit --eyes both``, checked column by column."""
-    import warnings
-
     import numpy as np
 
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # an empty file: numpy warns, the check below says it in one line
-            views = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
-    except (OSError, ValueError) as exc:
-        raise CliError(f"cannot read the views file {path}: {str(exc).splitlines()[0] if str(exc) else exc}") from None
+    views = _load_views(path)
     if views.size == 0:
         raise CliError(f"{path}: no views (only a header, or empty)")
     if views.shape[1] != len(columns):
