@@ -99,11 +99,9 @@ class RunConfig:
                 raise ValueError(
                     "the graphical setting renders the iCub ('urdf') or a description with markers and a camera"
                 )
-            if self.eyes != "right":
-                raise ValueError("a fixed camera is one camera: eyes is for the iCub only")
-            from common.planner_noise import camera_detection
+            from common.planner_noise import robot_marker_noise
 
-            camera_detection(self.robot, self.visibility)  # a table to plan with, or one line now
+            robot_marker_noise(self.robot, self.eyes, self.visibility)  # one camera and its table, or one line now
             if self.change is not None:
                 raise ValueError("a change of the arm is rendered for the iCub only (robot 'urdf')")
         if self.noise_use not in NOISE_USES:
@@ -361,14 +359,11 @@ class FixedCameraSensor(GraphicalSensor):
         return _fixed_camera_simulator(self.config.robot, self.wear, self.config.renderer)
 
     def _prediction(self) -> Any:
-        from common.planner_noise import camera_detection, fixed_camera_noise
+        from common.planner_noise import robot_marker_noise
 
-        return fixed_camera_noise(
-            self.sim.camera,
-            self.layout,
-            camera_detection(self.config.robot, self.config.visibility),
-            naive=self.config.noise_use != "full",
-            marker_noise=self.config.marker_noise,
+        c = self.config
+        return robot_marker_noise(
+            c.robot, c.eyes, c.visibility, naive=c.noise_use != "full", marker_noise=c.marker_noise
         )
 
     def rendered_arm(self, k: int) -> Any:

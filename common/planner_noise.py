@@ -1,9 +1,11 @@
 """The planner's prediction of the marker noise and visibility for a setting, built in one place.
 
-The harness's graphical sensor, the planner's shell, the planning bench and ``visibility-fit`` all need the
-same :class:`common.noise.PredictedMarkerNoise` for an eyes / visibility / noise setting: the eyes at rest,
-the hand's markers, the detection table (mono) or each eye's table with its own gaze-range taper (both
-eyes), the fixating head and the stereo noise. Built here so the four cannot drift apart.
+The harness's graphical sensor, the planner's shell and the planning bench all need the same
+:class:`common.noise.PredictedMarkerNoise` for a robot / eyes / visibility / noise setting: for the iCub
+the eyes at rest, the hand's markers, the detection table (mono) or each eye's table with its own gaze-range
+taper (both eyes), the fixating head and the stereo noise; for a described arm its camera, markers and the
+camera's table. Built here so the three cannot drift apart. (``visibility-fit --eyes both`` builds only
+the planner's gates, at their defaults, to mark which views they leave whole.)
 """
 
 from __future__ import annotations
@@ -26,6 +28,11 @@ if TYPE_CHECKING:
     from common.gaze import HeadKinematics
 
 VISIBILITIES = ("detection", "geometry")
+
+
+def _check_visibility(visibility: str) -> None:
+    if visibility not in VISIBILITIES:
+        raise ValueError(f"visibility must be detection or geometry, not {str(visibility)[:40]!r}")
 
 
 def fixed_camera_noise(
@@ -70,8 +77,7 @@ def planner_marker_noise(
     ValueError (one line) for an unknown setting or an unreadable stored table.
     """
     check_eyes(eyes)
-    if visibility not in VISIBILITIES:
-        raise ValueError(f"visibility must be detection or geometry, not {str(visibility)[:40]!r}")
+    _check_visibility(visibility)
     # Imported here: Pinocchio's head is only needed once a graphical prediction is built.
     from common.gaze import HeadKinematics, planner_fixated_eyes, rest_eyes
 
@@ -98,8 +104,7 @@ def planner_marker_noise(
 def camera_detection(robot: str, visibility: str) -> DetectionModel | None:
     """The table a fixed camera's ``visibility`` setting plans with: ``detection``, the robot's committed table
     (a ValueError where none was fitted); ``geometry``, none (the thesis's gates)."""
-    if visibility not in VISIBILITIES:
-        raise ValueError(f"visibility must be detection or geometry, not {str(visibility)[:40]!r}")
+    _check_visibility(visibility)
     if visibility == "geometry":
         return None
     table = stored_camera_detection(robot)
@@ -108,3 +113,26 @@ def camera_detection(robot: str, visibility: str) -> DetectionModel | None:
             f"robot {robot!r}'s camera has no fitted detection table (visibility-fit --robot): use geometry"
         )
     return table
+
+
+def robot_marker_noise(
+    robot: str,
+    eyes: str,
+    visibility: str,
+    *,
+    naive: bool = False,
+    marker_noise: MarkerNoise | None = None,
+    head: HeadKinematics | None = None,
+) -> PredictedMarkerNoise:
+    """The prediction ``robot`` plans with: its fixed camera's (:func:`fixed_camera_noise` with the camera's
+    table, or the gates) where its description has one, else the iCub's eyes' (:func:`planner_marker_noise`;
+    ``head``: the iCub's, loaded already). A ValueError (one line) for a setting the robot cannot take."""
+    from common.description import described_camera, described_layout, has_fixed_camera
+
+    if not has_fixed_camera(robot):
+        return planner_marker_noise(eyes, visibility, naive=naive, marker_noise=marker_noise, head=head)
+    if eyes != "right":
+        raise ValueError("a fixed camera is one camera: eyes is for the iCub only")
+    table = camera_detection(robot, visibility)
+    layout = described_layout(robot)
+    return fixed_camera_noise(described_camera(robot), layout, table, naive=naive, marker_noise=marker_noise)

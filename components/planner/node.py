@@ -106,21 +106,15 @@ class PlannerService:
             if not 0.0 < length <= 10.0:
                 raise ConfigError(f"occlusion_length must be in (0, 10], not {length}")
             # Imported here: the geometric setting needs neither Pinocchio's head nor OpenCV (~100 MiB).
-            from common.description import described_camera, described_layout, has_fixed_camera
-            from common.planner_noise import camera_detection, fixed_camera_noise, planner_marker_noise
+            from common.planner_noise import robot_marker_noise
 
             self.visibility = str(settings["visibility"])
             naive = settings["noise_use"] == "naive-al"
             try:
-                if has_fixed_camera(str(settings["robot"])):  # a camera beside the arm, not the iCub's eyes
-                    if settings["eyes"] != "right":
-                        raise ValueError("a fixed camera is one camera: eyes is for the iCub only")
-                    robot = str(settings["robot"])
-                    layout, camera = described_layout(robot), described_camera(robot)
-                    table = camera_detection(robot, self.visibility)
-                    self.noise = fixed_camera_noise(camera, layout, table, naive=naive)
-                else:
-                    self.noise = planner_marker_noise(str(settings["eyes"]), self.visibility, naive=naive)
+                # A camera beside the arm where the robot's description has one, else the iCub's eyes.
+                self.noise = robot_marker_noise(
+                    str(settings["robot"]), str(settings["eyes"]), self.visibility, naive=naive
+                )
             except ValueError as exc:
                 raise ConfigError(str(exc)) from None
             detection = self.noise.detection

@@ -34,6 +34,7 @@ from components.simulator.scene import (
     add_marker_quad,
     lit_scene,
     marker_quad_half,
+    quad_pixels,
 )
 
 Array = NDArray[np.float64]
@@ -167,16 +168,7 @@ def worn_truth(nominal: RobotModel, urdf: Path, base_link: str, tip_link: str, h
     rot = float(np.abs(ours[:, :3, :3] - theirs[:, :3, :3]).max())
     if pos > 1e-9 or rot > 1e-9:
         raise ValueError(f"the worn {nominal.name} is not a DH arm on its nominal base and tool ({pos:.2g} m off)")
-    return RobotModel(
-        f"{nominal.name}-worn",
-        nominal.base,
-        nominal.lower,
-        nominal.upper,
-        joint_names=nominal.joint_names,
-        tool=nominal.tool,
-        kinds=nominal.kinds,
-        x=sol.x,
-    )
+    return dataclasses.replace(nominal, name=f"{nominal.name}-worn", x=sol.x)
 
 
 @cache
@@ -199,13 +191,12 @@ class ArmScene:
     """One SAPIEN scene with a described arm, its markers on the tip link and one fixed camera."""
 
     def __init__(self, robot: str, wear: Wear | None = None, shader: str = "default") -> None:
-
         from common.description import described_model, load_description
 
         d = load_description(robot)
         if d["markers"] is None or d["camera"] is None:
             raise ValueError(f"robot {robot!r}: the graphical setting needs its description's markers and camera")
-        self.description, self.layout, self.camera = d, d["markers"], d["camera"]
+        self.layout, self.camera = d["markers"], d["camera"]
         nominal = described_model(robot)
         self._tmp = tempfile.TemporaryDirectory(prefix="bodyschema-arm-")
         self.urdf = Path(self._tmp.name) / f"{d['name']}_render.urdf"
@@ -236,9 +227,9 @@ class ArmScene:
         self.qpos[self.arm_index] = q_arm
         self.mount = np.eye(4) if mount is None else np.asarray(mount, dtype=float)
         self.robot.set_qpos(self.qpos.astype(np.float32))
-        t_observed = self.observed_pose()
+        t_world_observed = self.t_world_base() @ self.observed_pose()
         for mid, entity in self.markers.items():
-            entity.set_pose(_pose_to_sapien(self.t_world_base() @ t_observed @ self.layout.markers[mid]))
+            entity.set_pose(_pose_to_sapien(t_world_observed @ self.layout.markers[mid]))
 
     def t_world_base(self) -> Array:
         return _pose_from_sapien(self.base_link.entity_pose)
@@ -262,8 +253,6 @@ class ArmScene:
         self, t_base_cam: Array, intrinsics: Array, eye: str = "camera", t_observed: Array | None = None
     ) -> dict[int, tuple[int, int]]:
         """Per marker of the last render: (pixels it shows, pixels its quad would cover unhidden)."""
-        from components.simulator.scene import quad_pixels
-
         observed = self.observed_pose() if t_observed is None else t_observed
         seg = self.cam.get_picture("Segmentation")[..., 1]
         return quad_pixels(seg, self.markers, self.layout, observed, t_base_cam, intrinsics, self.quad_half)
