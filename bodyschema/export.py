@@ -22,8 +22,9 @@ from numpy.typing import NDArray
 
 from common import dh, robots, urdf_dh
 from common.model_io import dh_table, ikin_block
-from common.rotations import matrix_from_rpy, rpy_from_matrix
+from common.rotations import rpy_from_matrix
 from common.runtime import write_text_atomic
+from common.urdf_chain import origin_matrix, set_origin
 
 Array = NDArray[np.float64]
 
@@ -34,26 +35,6 @@ def write_dh(table: dict[str, Any], out_dir: Path) -> list[Path]:
     write_text_atomic(yml, yaml.safe_dump(table, sort_keys=False))
     write_text_atomic(js, json.dumps(table, indent=2) + "\n")
     return [yml, js]
-
-
-def _origin_matrix(el: ET.Element | None) -> Array:
-    t = np.eye(4)
-    if el is None:
-        return t
-    xyz = [float(v) for v in el.get("xyz", "0 0 0").split()]
-    rpy = [float(v) for v in el.get("rpy", "0 0 0").split()]
-    t[:3, :3] = matrix_from_rpy(rpy)
-    t[:3, 3] = xyz
-    return t
-
-
-def _set_origin(parent: ET.Element, t: Array) -> None:
-    el = parent.find("origin")
-    if el is None:
-        el = ET.SubElement(parent, "origin")
-    rpy = rpy_from_matrix(t[:3, :3])
-    el.set("xyz", " ".join(repr(float(v)) for v in t[:3, 3]))
-    el.set("rpy", " ".join(repr(float(v)) for v in rpy))
 
 
 def _link_of(joint: ET.Element, tag: str) -> str:
@@ -123,7 +104,7 @@ def calibrated_urdf(
     for link, shift in elements_shift.items():
         for tag in ("inertial", "visual", "collision"):
             for el in links[link].findall(tag):
-                _set_origin(el, shift @ _origin_matrix(el.find("origin")))
+                set_origin(el, shift @ origin_matrix(el.find("origin")))
     for name, j in joints.items():
         parent = _link_of(j, "parent")
         child = _link_of(j, "child")
@@ -132,7 +113,7 @@ def calibrated_urdf(
         w_parent = w_new.get(parent)
         if w_parent is None:
             w_parent = world_old(parent)
-        _set_origin(j, np.linalg.inv(w_parent) @ w_new[child])
+        set_origin(j, np.linalg.inv(w_parent) @ w_new[child])
         if name in arm:
             axis = j.find("axis")
             if axis is None:
@@ -173,7 +154,7 @@ def joint_origins(urdf_text: str, names: set[str] | None = None) -> dict[str, di
         name = str(j.get("name"))
         if names is not None and name not in names:
             continue
-        t = _origin_matrix(j.find("origin"))
+        t = origin_matrix(j.find("origin"))
         entry = {"xyz": [float(v) for v in t[:3, 3]], "rpy": [float(v) for v in rpy_from_matrix(t[:3, :3])]}
         axis = j.find("axis")
         if axis is not None:

@@ -14,6 +14,7 @@ Pinocchio at random configurations); which of its parameters the data can tell a
 
 from __future__ import annotations
 
+import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -21,10 +22,30 @@ import numpy as np
 from numpy.typing import NDArray
 
 from common import dh
+from common.rotations import matrix_from_rpy, rpy_from_matrix
 
 Array = NDArray[np.float64]
 PARALLEL = 1e-9  # |z_i x z_j| below this: parallel axes
 ON_AXIS = 1e-12  # a distance (m) below this: a point on the axis
+
+
+def origin_matrix(el: ET.Element | None) -> Array:
+    """A URDF ``<origin xyz rpy>`` element as a 4x4 transform (the identity where there is none)."""
+    t = np.eye(4)
+    if el is None:
+        return t
+    t[:3, :3] = matrix_from_rpy([float(v) for v in el.get("rpy", "0 0 0").split()])
+    t[:3, 3] = [float(v) for v in el.get("xyz", "0 0 0").split()]
+    return t
+
+
+def set_origin(parent: ET.Element, t: Array) -> None:
+    """Write ``t`` as ``parent``'s ``<origin>`` (made where missing), exactly: each number's shortest repr."""
+    el = parent.find("origin")
+    if el is None:
+        el = ET.SubElement(parent, "origin")
+    el.set("xyz", " ".join(repr(float(v)) for v in t[:3, 3]))
+    el.set("rpy", " ".join(repr(float(v)) for v in rpy_from_matrix(t[:3, :3])))
 
 
 class UrdfChain:

@@ -26,6 +26,7 @@ from common.camera import CameraSpec
 from common.robots import RobotModel
 from common.rotations import matrix_from_rpy, rpy_from_matrix, so3_exp, so3_log
 from common.truth import Wear
+from common.urdf_chain import origin_matrix, set_origin
 from components.simulator.scene import (
     MESH_COLOUR,
     SAPIEN_FROM_OPENCV,
@@ -71,22 +72,6 @@ def _y_up(mesh: Path) -> bool:
     return "<up_axis>Y_UP</up_axis>" in head
 
 
-def _origin(el: ET.Element | None) -> Array:
-    t = np.eye(4)
-    if el is not None:
-        t[:3, :3] = matrix_from_rpy([float(v) for v in el.get("rpy", "0 0 0").split()])
-        t[:3, 3] = [float(v) for v in el.get("xyz", "0 0 0").split()]
-    return t
-
-
-def _set_origin(parent: ET.Element, t: Array) -> None:
-    el = parent.find("origin")
-    if el is None:
-        el = ET.SubElement(parent, "origin")
-    el.set("xyz", " ".join(f"{v:.17g}" for v in t[:3, 3]))
-    el.set("rpy", " ".join(f"{v:.17g}" for v in rpy_from_matrix(t[:3, :3])))
-
-
 def clean_urdf(urdf: Path, wear: Wear | None = None, worn_joints: tuple[str, ...] = ()) -> str:
     """The URDF as SAPIEN loads it: no collision shapes (nothing is simulated), mesh paths resolved, a
     light grey for black or missing colours, Y-up meshes turned, no zero masses or inertias (PhysX refuses
@@ -103,7 +88,7 @@ def clean_urdf(urdf: Path, wear: Wear | None = None, worn_joints: tuple[str, ...
                     raise ValueError(f"mesh {mesh.get('filename')!r} of link {link.get('name')!r} not found ({path})")
                 mesh.set("filename", str(path))
                 if _y_up(path):
-                    _set_origin(visual, _origin(visual.find("origin")) @ _turn_x(np.pi / 2))
+                    set_origin(visual, origin_matrix(visual.find("origin")) @ _turn_x(np.pi / 2))
             material = visual.find("material")
             if material is not None:
                 for tex in material.findall("texture"):
@@ -130,11 +115,11 @@ def clean_urdf(urdf: Path, wear: Wear | None = None, worn_joints: tuple[str, ...
             joint = joints.get(name)
             if joint is None:
                 raise ValueError(f"joint {name!r} not in {urdf.name}")
-            t = _origin(joint.find("origin"))
+            t = origin_matrix(joint.find("origin"))
             t[:3, 3] += rng.uniform(-1, 1, 3) * wear.mm * 1e-3
             rpy = rpy_from_matrix(t[:3, :3]) + np.radians(rng.uniform(-1, 1, 3) * wear.deg)
             t[:3, :3] = matrix_from_rpy(rpy)
-            _set_origin(joint, t)
+            set_origin(joint, t)
     return ET.tostring(root, encoding="unicode")
 
 
