@@ -25,11 +25,11 @@ from common.description import has_fixed_camera
 from common.noise import NAIVE_REFERENCE, GeometricNoise, MarkerNoise
 from common.observation import Observation, Sample
 from common.planner_noise import planner_marker_noise
-from common.priors import PriorKind, initial_covariance, nominal_covariance
+from common.priors import PriorKind, nominal_covariance
 from common.rotations import so3_exp
 from common.run_start import RunStart
 from common.stereo import StereoNoise
-from common.truth import RunTruth, Wear, draw_truth, run_wear
+from common.truth import CAMERA_DEG, CAMERA_MM, RunTruth, Wear, draw_truth, run_wear
 from components.estimator.core import EKF, EKFConfig
 from components.estimator.online import OnlineEstimator
 from components.estimator.refine import identifiability
@@ -86,6 +86,12 @@ class RunConfig:
     renderer: str = "default"  # graphical: SAPIEN's default pipeline or "lit" (components.simulator.scene)
     wear_mm: float = 2.0
     wear_deg: float = 1.0
+    # An arm with a camera beside it (graphical): the rendered camera is off its described pose by up to
+    # camera_mm / camera_deg per axis (part of the wear, so only where the arm is worn), and the robot
+    # estimates that error with its links unless camera_estimate is off (common.dh, issue 15).
+    camera_mm: float = CAMERA_MM
+    camera_deg: float = CAMERA_DEG
+    camera_estimate: bool = True
     # The true arm changes from sample ``change.at`` on (common.changes); repetition ``rep`` of an experiment
     # uses seed ``change.seed + rep``. The errors are measured against the arm as it is at each sample.
     change: Change | None = None
@@ -134,16 +140,28 @@ def run_change(config: RunConfig, rep: int) -> Change | None:
     return None if config.change is None else config.change.for_repetition(rep)
 
 
+def estimates_camera(config: RunConfig) -> bool:
+    """Whether the robot's state holds its fixed camera's pose error (a graphical arm with a camera beside it)."""
+    return config.camera_estimate and config.setting == "graphical" and has_fixed_camera(config.robot)
+
+
 def draw_start(config: RunConfig, rep: int) -> RunStart:
     """What the robot knows at the start of repetition ``rep`` (see :mod:`common.run_start`)."""
     return run_start.draw_start(
-        config.robot, config.seed, rep, config.linear_width_m, config.angular_width_deg, config.setting
+        config.robot,
+        config.seed,
+        rep,
+        config.linear_width_m,
+        config.angular_width_deg,
+        config.setting,
+        estimates_camera(config),
     )
 
 
 def repetition_wear(config: RunConfig, rep: int) -> Wear | None:
     """The wear of the arm rendered in repetition ``rep`` (None: the unworn URDF, or the geometric setting)."""
-    return run_wear(config.setting, config.wear, config.wear_seed, config.seed, rep, config.wear_mm, config.wear_deg)
+    c = config
+    return run_wear(c.setting, c.wear, c.wear_seed, c.seed, rep, c.wear_mm, c.wear_deg, c.camera_mm, c.camera_deg)
 
 
 def draw_run_truth(config: RunConfig, rep: int) -> RunTruth:
@@ -151,6 +169,9 @@ def draw_run_truth(config: RunConfig, rep: int) -> RunTruth:
     wear = repetition_wear(config, rep)
     if wear is not None:
         label = f"worn arm (wear seed {wear.seed}, {wear.mm:g} mm / {wear.deg:g} deg)"
+        if has_fixed_camera(config.robot):
+            known = "estimated" if estimates_camera(config) else "not estimated"
+            label += f", its camera up to {wear.camera_mm:g} mm / {wear.camera_deg:g} deg off ({known})"
         from components.simulator.arm_scene import rendered_truth
 
         return draw_truth(config.robot, config.seed, rep, config.n_test, rendered_truth(config.robot, wear), label)
@@ -286,10 +307,13 @@ class GraphicalSensor:
         self.noise = self._prediction()
         self.eye, self.detection = self.noise.eye, self.noise.detection
         self.predicted: Array | None = None  # the hand pose the planner predicted for the latest chosen pose
-        self.p_nominal = nominal_covariance(robot.n_joints, kinds=robot.kinds)
+        self.p_nominal = nominal_covariance(robot.n_joints, kinds=robot.kinds, camera=self._camera_prior())
 
     def _simulator(self) -> Any:
         return _graphical_simulator(self.wear, self.config.eyes, self.config.renderer)
+
+    def _camera_prior(self) -> Array | None:
+        return None  # the iCub's eyes are in its head: no camera error in its state
 
     def _prediction(self) -> Any:
         """What the planner predicts the eyes will see (:func:`common.planner_noise.planner_marker_noise`)."""
@@ -358,6 +382,12 @@ class FixedCameraSensor(GraphicalSensor):
             raise ValueError("a change of the arm is rendered for the iCub only (robot 'urdf')")
         return _fixed_camera_simulator(self.config.robot, self.wear, self.config.renderer)
 
+    def _camera_prior(self) -> Array | None:
+        from common.description import described_camera
+        from common.priors import camera_prior
+
+        return camera_prior(described_camera(self.config.robot).t_base_cam) if self.robot.camera else None
+
     def _prediction(self) -> Any:
         from common.planner_noise import robot_marker_noise
 
@@ -387,7 +417,7 @@ def calibrate(
     robot = start.robot  # what the planner and the estimator know
     run_truth = draw_run_truth(config, rep)
     truth = run_truth.arm  # what the simulator renders and the metrics measure against
-    p0 = initial_covariance(start.widths, config.prior)
+    p0 = start.covariance(config.prior)
     estimator = OnlineEstimator(robot, start.x0, p0, config.ekf)
     ekf = estimator.ekf
     change = run_change(config, rep)

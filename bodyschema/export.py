@@ -169,9 +169,14 @@ def export_all(
     """Write dh.yaml, dh.json, ikin.ini, the calibrated URDF and the joint-origin overlay; check the URDF.
 
     ``robot`` is the run's robot setting: a description (a preset or a YAML file) exports that URDF's chain;
-    the iCub right arm's models (``thesis``, ``urdf``, the default) the iCub URDF."""
+    the iCub right arm's models (``thesis``, ``urdf``, the default) the iCub URDF. A state with a fixed
+    camera's error (common.dh) exports the links as the arm and the camera's calibrated pose on its own
+    (camera.yaml): the error is the camera's, not the arm's."""
     out_dir.mkdir(parents=True, exist_ok=True)
     written = write_dh(dh_table(model, x, cov), out_dir)
+    x, camera = dh.split_state(x, model.n_joints)
+    if camera is not None:
+        written.append(write_camera(camera, robot, out_dir))
     ikin: Path | None = None  # iKin's links are standard DH: a Hayati link's beta is no D
     if not np.any(model.kinds == dh.HAYATI):
         ikin = out_dir / "ikin.ini"
@@ -198,6 +203,30 @@ def export_all(
         "files": [str(p) for p in [*written, ikin, urdf, overlay] if p is not None],
         "urdf_check": {"max_pos_m": pos, "max_rot_rad": rot},
     }
+
+
+def write_camera(camera: Array, robot: str | None, out_dir: Path) -> Path:
+    """camera.yaml: where the calibration puts the fixed camera (camera -> base, OpenCV axes), from its
+    estimated error ``E`` and the described pose ``T``: ``T_calibrated = E^-1 T`` (common.dh)."""
+    from common.description import described_camera
+    from common.rotations import rpy_from_matrix
+
+    if robot is None or robot in robots.MODELS:
+        raise ValueError("a camera's error in the state needs a robot description with a camera")
+    described = described_camera(robot).t_base_cam
+    calibrated = np.linalg.inv(dh.camera_transform(camera)) @ described
+    data = {
+        "frame": "camera -> base (OpenCV axes: x right, y down, z forward)",
+        "described": {"xyz": described[:3, 3].tolist(), "rpy": rpy_from_matrix(described[:3, :3]).tolist()},
+        "calibrated": {"xyz": calibrated[:3, 3].tolist(), "rpy": rpy_from_matrix(calibrated[:3, :3]).tolist()},
+        "matrix": calibrated.tolist(),
+        "note": "a turn about link 0's axis and a shift along it cannot be told from link 0's offset and d with "
+        "one fixed camera: the calibration splits them by their priors, and the arm and the camera together "
+        "are what it measured",
+    }
+    path = out_dir / "camera.yaml"
+    write_text_atomic(path, yaml.safe_dump(data, sort_keys=False))
+    return path
 
 
 def _rewritten(new_text: str, old_text: str) -> set[str]:

@@ -529,10 +529,10 @@ def markdown(rec: RunRecord, a: Analysis) -> str:
     changed = not np.array_equal(truth.start.x, truth.end.x)
     head = "| parameter | nominal | online | refined | std | truth |" + (" truth at sample 0 |" if changed else "")
     lines += [head, "|---|---|---|---|---|---|" + ("---|" if changed else "")]
-    labels = dh.param_labels(rec.model.n_joints, rec.model.kinds)
+    labels = rec.model.labels()
     values = [rec.x0, r.x_online, r.x_refined, truth.end.x, truth.start.x]
-    tables = [robots.state_to_table(v, rec.model.kinds).ravel() for v in values]
-    std = robots.state_to_table(np.sqrt(np.maximum(np.diag(r.covariance), 0)), rec.model.kinds).ravel()
+    tables = [rec.model.display(v) for v in values]
+    std = rec.model.display(np.sqrt(np.maximum(np.diag(r.covariance), 0)))
     for i, name in enumerate(labels):
         lines.append(
             f"| {name} | {tables[0][i]:.3f} | {tables[1][i]:.3f} | {tables[2][i]:.3f} | {std[i]:.3f} | "

@@ -192,7 +192,7 @@ def parallel_links(x: NDArray[np.float64], tolerance: float = 1e-9) -> NDArray[n
     d to 0, and its beta is 0): what changes is what a wear can move."""
     from common import dh
 
-    table = np.asarray(x, dtype=float).reshape(-1, dh.PARAMS_PER_LINK)
+    table = np.asarray(x, dtype=float).reshape(-1, dh.PARAMS_PER_LINK)  # a preset's nominal: links only
     kinds = np.where(np.abs(np.sin(table[:, dh.ALPHA])) < tolerance, dh.HAYATI, dh.STANDARD).astype(np.int64)
     kinds[-1] = dh.STANDARD
     if np.any(np.abs(table[kinds == dh.HAYATI, dh.D]) > 1e-12):

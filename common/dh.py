@@ -6,6 +6,13 @@ The state ``x`` of the calibration is the flat vector of the chain's DH paramete
 link's ``kinds`` entry says so (:data:`HAYATI`). A fixed ``base`` transform
 (root frame to the chain's frame 0) and ``tool`` transform (last DH frame to the observed frame) bracket
 the chain. All functions are vectorised over a batch of joint configurations ``q`` of shape ``(N, n)``.
+
+A state may end in a fixed camera's error (:data:`CAMERA_PARAMS` values after the links, issue 15): a camera
+beside the arm that is not where the robot's description puts it makes every hand pose it reports off by
+one rigid transform ``E = [exp(phi) | t]`` of the root frame (``E = T_nom D^-1 T_nom^-1`` for a camera at
+``T_nom D``), which the state's last six values ``t, phi`` (metres, rotation vector in radians) are: the
+chain is then seen through it, ``F_0 = E base``. Two of its six directions (a rotation about link 0's axis
+and a shift along it) fold into link 0's offset and d: with a fixed camera nothing else tells them apart.
 """
 
 from __future__ import annotations
@@ -24,6 +31,46 @@ BETA = D  # a Hayati link's slot for its rotation about y (it has no d)
 # 0.1 deg puts it metres away; Hayati's beta is the tilt itself, and the d it drops was not identifiable).
 STANDARD, HAYATI = 0, 1
 Kinds = NDArray[np.int64]
+CAMERA_PARAMS = 6
+CAMERA_NAMES = ("cam_tx", "cam_ty", "cam_tz", "cam_rx", "cam_ry", "cam_rz")
+
+
+def state_size(n_links: int, camera: bool = False) -> int:
+    """How many values a state of ``n_links`` links has (with a camera's error: six more)."""
+    return PARAMS_PER_LINK * n_links + (CAMERA_PARAMS if camera else 0)
+
+
+def split_state(x: ArrayLike, n_links: int) -> tuple[Array, Array | None]:
+    """The links' parameters and the camera's error (None where the state has none); a ValueError for a state
+    of another size."""
+    flat = np.asarray(x, dtype=float).reshape(-1)
+    n = PARAMS_PER_LINK * n_links
+    if flat.size == n:
+        return flat, None
+    if flat.size == n + CAMERA_PARAMS:
+        return flat[:n], flat[n:]
+    raise ValueError(
+        f"a state of {flat.size} values does not fit {n_links} links ({n}, or {n + CAMERA_PARAMS} with a camera)"
+    )
+
+
+def camera_transform(camera: ArrayLike) -> Array:
+    """``E = [exp(phi) | t]`` of a camera error ``(t, phi)``: what the robot sees of its root frame."""
+    from common.rotations import so3_exp
+
+    c = np.asarray(camera, dtype=float)
+    e = np.eye(4)
+    e[:3, :3] = so3_exp(c[3:6])
+    e[:3, 3] = c[:3]
+    return e
+
+
+def camera_error(e: ArrayLike) -> Array:
+    """The six values ``(t, phi)`` of a transform ``E`` (the inverse of :func:`camera_transform`)."""
+    from common.rotations import so3_log
+
+    m = np.asarray(e, dtype=float)
+    return np.concatenate([m[:3, 3], so3_log(m[:3, :3])])
 
 
 def link_kinds(n_links: int, kinds: ArrayLike | None = None) -> Kinds:
@@ -36,25 +83,29 @@ def link_kinds(n_links: int, kinds: ArrayLike | None = None) -> Kinds:
     return k
 
 
-def length_mask(n_links: int, kinds: ArrayLike | None = None) -> NDArray[np.bool_]:
-    """Boolean mask over the flat state that is True for the length parameters (a, and d of standard links)."""
+def length_mask(n_links: int, kinds: ArrayLike | None = None, camera: bool = False) -> NDArray[np.bool_]:
+    """Boolean mask over the flat state that is True for the length parameters (a, and d of standard links;
+    the camera error's shift)."""
     mask = np.zeros((n_links, PARAMS_PER_LINK), dtype=bool)
     mask[:, A] = True
     mask[:, D] = link_kinds(n_links, kinds) == STANDARD
-    return mask.ravel()
+    tail = [True, True, True, False, False, False] if camera else []
+    return np.concatenate([mask.ravel(), np.array(tail, dtype=bool)])
 
 
-def param_labels(n_links: int, kinds: ArrayLike | None = None) -> list[str]:
-    """Human-readable names of the flat state entries, e.g. ``"d0"``, ``"offset6"`` or ``"beta2"``."""
+def param_labels(n_links: int, kinds: ArrayLike | None = None, camera: bool = False) -> list[str]:
+    """Human-readable names of the flat state entries, e.g. ``"d0"``, ``"offset6"``, ``"beta2"`` or
+    ``"cam_tx"``."""
     k = link_kinds(n_links, kinds)
-    return [f"{'beta' if name == 'd' and k[i] == HAYATI else name}{i}" for i in range(n_links) for name in PARAM_NAMES]
+    links = [f"{'beta' if name == 'd' and k[i] == HAYATI else name}{i}" for i in range(n_links) for name in PARAM_NAMES]
+    return links + (list(CAMERA_NAMES) if camera else [])
 
 
 def link_transforms(q: ArrayLike, x: ArrayLike, kinds: ArrayLike | None = None) -> Array:
     """The (3.7) matrices of every link (Hayati's where ``kinds`` says): ``(N, n_links, 4, 4)`` for ``q`` of
     shape ``(N, n_links)``."""
     q = np.atleast_2d(np.asarray(q, dtype=float))
-    dh = np.asarray(x, dtype=float).reshape(-1, PARAMS_PER_LINK)
+    dh = split_state(x, q.shape[-1])[0].reshape(-1, PARAMS_PER_LINK)
     hayati = link_kinds(len(dh), kinds) == HAYATI
     theta = q + dh[:, OFFSET]
     ct, st = np.cos(theta), np.sin(theta)
@@ -83,11 +134,15 @@ def link_transforms(q: ArrayLike, x: ArrayLike, kinds: ArrayLike | None = None) 
 
 
 def chain_frames(q: ArrayLike, x: ArrayLike, base: ArrayLike | None = None, kinds: ArrayLike | None = None) -> Array:
-    """Frames ``F_0 .. F_n`` in the root frame (``F_0 = base``, ``F_{i+1} = F_i T_i``): ``(N, n+1, 4, 4)``."""
+    """Frames ``F_0 .. F_n`` in the root frame (``F_0 = base``, ``F_{i+1} = F_i T_i``): ``(N, n+1, 4, 4)``;
+    with a camera's error in ``x``, the root frame as that camera sees it (``F_0 = E base``)."""
     links = link_transforms(q, x, kinds)
     n_batch, n_links = links.shape[:2]
     frames = np.empty((n_batch, n_links + 1, 4, 4))
     frames[:, 0] = np.eye(4) if base is None else np.asarray(base, dtype=float)
+    camera = split_state(x, n_links)[1]
+    if camera is not None:
+        frames[:, 0] = camera_transform(camera) @ frames[:, 0]
     for i in range(n_links):
         frames[:, i + 1] = frames[:, i] @ links[:, i]
     return frames
@@ -114,7 +169,7 @@ def pose_jacobian(
 ) -> tuple[Array, Array]:
     """End pose and its analytic Jacobian with respect to every DH parameter.
 
-    Returns ``(T, J)`` with ``T`` of shape ``(N, 4, 4)`` and ``J`` of shape ``(N, 6, 4 n)``. Rows 0-2 are
+    Returns ``(T, J)`` with ``T`` of shape ``(N, 4, 4)`` and ``J`` of shape ``(N, 6, x.size)``. Rows 0-2 are
     the derivative of the position; rows 3-5 the angular velocity ``w`` (root frame) such that
     ``R(x + dx) ~= exp([J_w dx]x) R(x)``. Each parameter moves the end as a rigid screw:
 
@@ -125,6 +180,10 @@ def pose_jacobian(
 
     A Hayati link's ``a`` and ``alpha`` take the ``x`` before its ``Ry(beta)``, ``cos(beta) x_{i+1} +
     sin(beta) z_{i+1}``, and its ``beta`` is a rotation about ``y`` of ``F_{i+1}`` through its origin.
+
+    A camera's error (``t, phi`` after the links): ``t`` shifts the end along the root's axes; ``phi`` turns
+    it about the root's origin by ``w = J_l(phi) dphi``, so its columns are ``J_l``'s, crossed with the end
+    less ``t`` for the position.
     """
     frames = chain_frames(q, x, base, kinds)
     n_batch = frames.shape[0]
@@ -143,7 +202,7 @@ def pose_jacobian(
     jac[:, :, OFFSET, 3:] = z_axes
     hayati = link_kinds(n_links, kinds) == HAYATI
     if hayati.any():
-        beta = np.asarray(x, dtype=float).reshape(-1, PARAMS_PER_LINK)[hayati, BETA]
+        beta = split_state(x, n_links)[0].reshape(-1, PARAMS_PER_LINK)[hayati, BETA]
         after = frames[:, 1:][:, hayati]  # F_{i+1} of the Hayati links
         x_int = np.cos(beta)[:, None] * after[..., :3, 0] + np.sin(beta)[:, None] * after[..., :3, 2]
         lever = p_end - after[..., :3, 3]
@@ -153,7 +212,19 @@ def pose_jacobian(
         jac[:, hayati, ALPHA, 3:] = x_int
         jac[:, hayati, BETA, :3] = _cross(y_axes, lever)
         jac[:, hayati, BETA, 3:] = y_axes
-    return end, jac.reshape(n_batch, n_links * PARAMS_PER_LINK, 6).transpose(0, 2, 1)
+    links = jac.reshape(n_batch, n_links * PARAMS_PER_LINK, 6).transpose(0, 2, 1)
+    camera = split_state(x, n_links)[1]
+    if camera is None:
+        return end, links
+    from common.rotations import left_jacobian
+
+    w = left_jacobian(camera[3:6])  # (3, 3): column k is the turn of dphi_k
+    cam = np.zeros((n_batch, 6, CAMERA_PARAMS))
+    cam[:, :3, :3] = np.eye(3)
+    lever = end[:, :3, 3] - camera[:3]
+    cam[:, :3, 3:] = _cross(w.T[None, :, :], lever[:, None, :]).transpose(0, 2, 1)
+    cam[:, 3:, 3:] = w
+    return end, np.concatenate([links, cam], axis=2)
 
 
 def _cross(u: Array, v: Array) -> Array:
@@ -168,4 +239,5 @@ def _cross(u: Array, v: Array) -> Array:
 def joint_jacobian(q: ArrayLike, x: ArrayLike, base: ArrayLike | None = None, kinds: ArrayLike | None = None) -> Array:
     """Geometric Jacobian with respect to the joint angles (``(N, 6, n)``, root frame): the offset columns."""
     _, jac = pose_jacobian(q, x, base, kinds=kinds)
-    return jac[:, :, OFFSET::PARAMS_PER_LINK]
+    n = np.atleast_2d(np.asarray(q)).shape[-1]
+    return jac[:, :, OFFSET : PARAMS_PER_LINK * n : PARAMS_PER_LINK]

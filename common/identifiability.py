@@ -34,12 +34,13 @@ class ParameterRank:
 
 
 def parameter_rank(model: RobotModel, configurations: int = 200, seed: int = 0, rtol: float = 1e-9) -> ParameterRank:
-    """The identifiable count of ``model``'s DH parameters (the base and tool transforms fixed)."""
+    """The identifiable count of ``model``'s DH parameters (the base and tool transforms fixed; with a fixed
+    camera's error in its state, that too: two of its six fold into link 0's offset and d)."""
     q = model.random_joints(np.random.default_rng(seed), configurations)
     _, jac = dh.pose_jacobian(q, model.x, model.base, model.tool, model.kinds)
     regressor = jac.reshape(-1, model.n_params)
     norms = np.linalg.norm(regressor, axis=0)
-    names = dh.param_labels(model.n_joints, model.kinds)
+    names = model.labels()
     dead = norms <= rtol * max(float(norms.max()), 1e-300)
     scaled = regressor[:, ~dead] / norms[~dead]  # lengths and angles made comparable
     _, r, pivots = scipy.linalg.qr(scaled, mode="economic", pivoting=True)

@@ -28,6 +28,16 @@ def _chain(q: Array, x: Array, kinds: Kinds, base: Array, tool: Array, frames: A
     for r in range(4):
         for c in range(4):
             frames[0, r, c] = base[r, c]
+    if x.shape[0] > 4 * n:  # a fixed camera's error (t, phi) after the links: F_0 = E base (common.dh)
+        e = np.eye(4)
+        _exp_so3(x[4 * n + 3 : 4 * n + 6], e)
+        e[0, 3], e[1, 3], e[2, 3] = x[4 * n], x[4 * n + 1], x[4 * n + 2]
+        for r in range(4):
+            for c in range(4):
+                s = 0.0
+                for k in range(4):
+                    s += e[r, k] * base[k, c]
+                frames[0, r, c] = s
     for i in range(n):
         a, d, al, off = x[4 * i], x[4 * i + 1], x[4 * i + 2], x[4 * i + 3]
         ct, st = math.cos(q[i] + off), math.sin(q[i] + off)
@@ -102,14 +112,47 @@ def _jacobian(frames: Array, end: Array, x: Array, kinds: Kinds, jac: Array) -> 
         jac[1, c + 3] = zz * vx - zx * vz
         jac[2, c + 3] = zx * vy - zy * vx
         jac[3, c + 3], jac[4, c + 3], jac[5, c + 3] = zx, zy, zz
+    if x.shape[0] > 4 * n:  # the camera's error: t along the root's axes, phi turns about its origin
+        c = 4 * n
+        w = np.empty((3, 3))
+        _left_jacobian(x[c + 3 : c + 6], w)
+        lx, ly, lz = px - x[c], py - x[c + 1], pz - x[c + 2]
+        for k in range(3):
+            for r in range(6):
+                jac[r, c + k] = 0.0
+            jac[k, c + k] = 1.0
+            wx, wy, wz = w[0, k], w[1, k], w[2, k]
+            jac[0, c + 3 + k] = wy * lz - wz * ly
+            jac[1, c + 3 + k] = wz * lx - wx * lz
+            jac[2, c + 3 + k] = wx * ly - wy * lx
+            jac[3, c + 3 + k], jac[4, c + 3 + k], jac[5, c + 3 + k] = wx, wy, wz
+
+
+@njit(cache=True)
+def _exp_so3(phi: Array, out: Array) -> None:
+    """Fill the top-left 3x3 of ``out`` with ``exp([phi]x)`` (Rodrigues)."""
+    b2 = phi[0] ** 2 + phi[1] ** 2 + phi[2] ** 2
+    b = math.sqrt(b2)
+    if b < 1e-8:
+        a, c = 1.0, 0.5
+    else:
+        a, c = math.sin(b) / b, (1.0 - math.cos(b)) / b2
+    k = np.zeros((3, 3))
+    k[0, 1], k[0, 2], k[1, 0], k[1, 2], k[2, 0], k[2, 1] = -phi[2], phi[1], phi[2], -phi[0], -phi[1], phi[0]
+    for r in range(3):
+        for col in range(3):
+            kk = 0.0
+            for m in range(3):
+                kk += k[r, m] * k[m, col]
+            out[r, col] = (1.0 if r == col else 0.0) + a * k[r, col] + c * kk
 
 
 @njit(cache=True)
 def pose_jacobian_batch(q: Array, x: Array, kinds: Kinds, base: Array, tool: Array) -> tuple[Array, Array]:
-    """Poses (N, 4, 4) and parameter Jacobians (N, 6, 4n) for joint configurations (N, n)."""
+    """Poses (N, 4, 4) and parameter Jacobians (N, 6, x.size) for joint configurations (N, n)."""
     n_batch, n = q.shape
     poses = np.empty((n_batch, 4, 4))
-    jac = np.empty((n_batch, 6, 4 * n))
+    jac = np.empty((n_batch, 6, x.shape[0]))
     frames = np.empty((n + 1, 4, 4))
     for k in range(n_batch):
         _chain(q[k], x, kinds, base, tool, frames, poses[k])
@@ -460,7 +503,8 @@ def so3_residual(
     frames = np.empty((n + 1, 4, 4))
     end = np.empty((4, 4))
     _chain(q, x, kinds, base, tool, frames, end)
-    jac = np.empty((6, 4 * n))
+    n_x = x.shape[0]
+    jac = np.empty((6, n_x))
     _jacobian(frames, end, x, kinds, jac)
     res = np.empty(6)
     for i in range(3):
@@ -491,8 +535,8 @@ def so3_residual(
             for m in range(3):
                 kk += kx[r, m] * kx[m, c]
             jri[r, c] = (1.0 if r == c else 0.0) + 0.5 * kx[r, c] + coef * kk
-    h = np.empty((6, 4 * n))
-    for c in range(4 * n):
+    h = np.empty((6, n_x))
+    for c in range(n_x):
         for r in range(3):
             h[r, c] = jac[r, c]
         for r in range(3):

@@ -369,10 +369,12 @@ class Estimate(Message):
 
     def validate(self) -> None:
         n = self.x.size
-        if n != dh.PARAMS_PER_LINK * self.q.size or self.P.shape != (n, n) or self.process_noise.shape != (n,):
+        sizes = (dh.state_size(self.q.size), dh.state_size(self.q.size, camera=True))
+        if n not in sizes or self.P.shape != (n, n) or self.process_noise.shape != (n,):
             raise MessageError(
                 f"Estimate: {self.q.size} joints, {n} parameters, P {self.P.shape} and process noise "
-                f"{self.process_noise.shape} do not fit together ({dh.PARAMS_PER_LINK} DH parameters per joint)"
+                f"{self.process_noise.shape} do not fit together ({dh.PARAMS_PER_LINK} DH parameters per joint, "
+                f"{dh.CAMERA_PARAMS} more for a camera's pose)"
             )
         if np.abs(self.P - self.P.T).max() > 1e-9 * max(1.0, np.abs(self.P).max()):
             raise MessageError("Estimate: P is not symmetric")

@@ -27,7 +27,7 @@ def dh_table(model: robots.Chain, x: Array, cov: Array | None) -> dict[str, Any]
         row["min_deg"] = float(np.degrees(model.lower[i]))
         row["max_deg"] = float(np.degrees(model.upper[i]))
         links.append(row)
-    return {
+    out: dict[str, Any] = {
         "model": model.name,
         "convention": "standard DH, T = Rz(q + offset) Tz(d) Tx(a) Rx(alpha); a link with beta is Hayati's, "
         "T = Rz(q + offset) Tx(a) Rx(alpha) Ry(beta)",
@@ -35,12 +35,24 @@ def dh_table(model: robots.Chain, x: Array, cov: Array | None) -> dict[str, Any]
         "base": model.base.tolist(),
         "links": links,
     }
+    camera = dh.split_state(x, model.n_joints)[1]
+    if camera is not None:
+        # The fixed camera's error as the robot estimated it (common.dh: E, what it sees of its root frame).
+        cam_std = dh.split_state(std, model.n_joints)[1]
+        assert cam_std is not None
+        values, sigmas = robots.camera_to_mm_deg(camera), robots.camera_to_mm_deg(cam_std)
+        out["camera_error"] = {
+            "convention": "E = [exp(r) | t] of the root frame: the root as the camera shows it (t in mm, r in deg)",
+            **{name: float(v) for name, v in zip(dh.CAMERA_NAMES, values, strict=True)},
+            **{f"{name}_std": float(v) for name, v in zip(dh.CAMERA_NAMES, sigmas, strict=True)},
+        }
+    return out
 
 
 def ikin_block(model: robots.RobotModel, x: Array) -> str:
     """iKin's configuration-file block: H0, then per link A, D (m), alpha, offset, min, max (deg)."""
     lines = [f"numLinks {model.n_joints}", "H0 (" + " ".join(f"{v:.9g}" for v in model.base.ravel()) + ")"]
-    table = x.reshape(-1, 4)
+    table = dh.split_state(x, model.n_joints)[0].reshape(-1, dh.PARAMS_PER_LINK)
     for i in range(model.n_joints):
         a, d, alpha, off = table[i]
         lines.append(

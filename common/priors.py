@@ -27,11 +27,46 @@ def initial_covariance(widths: Array, kind: PriorKind = "diagonal") -> Array:
     raise ValueError(f"prior must be 'diagonal' or 'thesis', not {kind!r}")
 
 
-def nominal_covariance(n_links: int, length_m: float = 0.002, angle_deg: float = 1.0, kinds: Any = None) -> Array:
+def nominal_covariance(
+    n_links: int, length_m: float = 0.002, angle_deg: float = 1.0, kinds: Any = None, camera: Array | None = None
+) -> Array:
     """What the robot believes of its factory model: each DH length within ``length_m`` and each angle within
-    ``angle_deg`` (1 sigma), an assembled arm's tolerances. The planner predicts visibility over it while
-    its own estimate is still too uncertain to say where the hand will be."""
+    ``angle_deg`` (1 sigma), an assembled arm's tolerances; ``camera``: a fixed camera's prior (6x6) where the
+    state holds its error. The planner predicts visibility over it while its own estimate is still too
+    uncertain to say where the hand will be."""
     from common import dh
 
     lengths = dh.length_mask(n_links, kinds)
-    return np.diag(np.where(lengths, length_m**2, np.radians(angle_deg) ** 2))
+    p = np.diag(np.where(lengths, length_m**2, np.radians(angle_deg) ** 2))
+    if camera is None:
+        return p
+    n = p.shape[0]
+    out = np.zeros((n + 6, n + 6))
+    out[:n, :n], out[n:, n:] = p, camera
+    return out
+
+
+# What a robot believes of a camera fixed beside it (1 sigma per axis of the camera's frame): a pose taken
+# with a tape and a level. (The simulator's camera errors are common.truth's, drawn on their own.)
+CAMERA_PRIOR_MM, CAMERA_PRIOR_DEG = 5.0, 1.0
+
+
+def camera_prior(
+    t_base_cam: Array, sigma_m: float = CAMERA_PRIOR_MM / 1000.0, sigma_deg: float = CAMERA_PRIOR_DEG
+) -> Array:
+    """The 6x6 prior of a fixed camera's error in the state's form (``t, phi`` of ``E``, common.dh) for a camera
+    believed at ``t_base_cam`` within ``sigma_m`` and ``sigma_deg`` per axis of its own frame.
+
+    ``E = T D^-1 T^-1`` for a camera at ``T D``; to first order ``phi_E = -R phi_D`` and ``t_E = -R d - [c]x R
+    phi_D`` (``T = [R | c]``): a turn of the camera moves the root it shows by its lever ``c``, so the shift
+    and the turn are correlated (a camera 2 m away that turns 1 deg shows the root 35 mm off)."""
+    from common.rotations import skew
+
+    t = np.asarray(t_base_cam, dtype=float)
+    r, c = t[:3, :3], t[:3, 3]
+    jac = np.zeros((6, 6))
+    jac[:3, :3] = -r
+    jac[:3, 3:] = -skew(c) @ r
+    jac[3:, 3:] = -r
+    sigma = np.diag(np.concatenate([np.full(3, sigma_m**2), np.full(3, np.radians(sigma_deg) ** 2)]))
+    return jac @ sigma @ jac.T

@@ -75,10 +75,19 @@ def table_to_state(table_mm_deg: Array) -> Array:
 
 
 def state_to_table(x: Array, kinds: Any = None) -> Array:
-    """Convert the flat SI state to a DH table in mm / degrees (a Hayati link's beta in degrees)."""
-    table = np.asarray(x, dtype=float).reshape(-1, dh.PARAMS_PER_LINK).copy()
+    """Convert the flat SI state's links to a DH table in mm / degrees (a Hayati link's beta in degrees; a
+    camera's error after them is not a link: see :func:`camera_to_mm_deg`)."""
+    flat = np.asarray(x, dtype=float).reshape(-1)
+    n_links = flat.size // dh.PARAMS_PER_LINK if kinds is None else len(np.asarray(kinds).reshape(-1))
+    table = dh.split_state(flat, n_links)[0].reshape(-1, dh.PARAMS_PER_LINK).copy()
     lengths = dh.length_mask(len(table), kinds).reshape(table.shape)
     return np.where(lengths, table * 1000.0, np.degrees(table))
+
+
+def camera_to_mm_deg(camera: Array) -> Array:
+    """A camera's error ``(t, phi)`` in mm and degrees."""
+    c = np.asarray(camera, dtype=float)
+    return np.concatenate([c[:3] * 1000.0, np.degrees(c[3:6])])
 
 
 @dataclass(frozen=True)
@@ -99,6 +108,9 @@ class Chain:
     # Each link's form (common.dh.STANDARD or HAYATI; None: all standard, as the thesis's): given as any
     # sequence, held as an int array (the compiled kernels take it so).
     kinds: Any = None
+    # Whether the state ends in a fixed camera's error (common.dh.CAMERA_PARAMS values): the robot estimates
+    # where its camera beside the arm is (issue 15).
+    camera: bool = False
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "kinds", dh.link_kinds(len(self.lower), self.kinds))
@@ -109,7 +121,21 @@ class Chain:
 
     @property
     def n_params(self) -> int:
-        return self.n_joints * dh.PARAMS_PER_LINK
+        return dh.state_size(self.n_joints, self.camera)
+
+    def length_mask(self) -> NDArray[np.bool_]:
+        """True for the state's lengths (see :func:`common.dh.length_mask`)."""
+        return dh.length_mask(self.n_joints, self.kinds, self.camera)
+
+    def labels(self) -> list[str]:
+        """The state's entries' names (see :func:`common.dh.param_labels`)."""
+        return dh.param_labels(self.n_joints, self.kinds, self.camera)
+
+    def display(self, x: Array) -> Array:
+        """A state of this chain in mm and degrees, flat (the links, then a camera's error where it has one)."""
+        links, camera = dh.split_state(x, self.n_joints)
+        shown = state_to_table(links, self.kinds).ravel()
+        return shown if camera is None else np.concatenate([shown, camera_to_mm_deg(camera)])
 
     def fk(self, q: Array, x: Array) -> Array:
         """Pose ``(N, 4, 4)`` of the hand frame for joints ``q`` under the DH state ``x``."""
@@ -134,7 +160,7 @@ class Chain:
 
     def chain(self) -> Chain:
         """The structure alone (a model or a description without its parameters)."""
-        return Chain(self.name, self.base, self.lower, self.upper, self.joint_names, self.tool, self.kinds)
+        return Chain(self.name, self.base, self.lower, self.upper, self.joint_names, self.tool, self.kinds, self.camera)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -144,10 +170,20 @@ class RobotModel(Chain):
     x: Array  # flat DH state (n_links * 4), SI units
 
     def describe(self, nominal: Array | None = None) -> RobotDescription:
-        """What a robot with this structure knows: the structure and ``nominal`` (default: this ``x``)."""
+        """What a robot with this structure knows: the structure and ``nominal`` (default: this ``x``); a
+        ``nominal`` with a camera's error (six more values) describes a robot that estimates its camera."""
         x = self.x if nominal is None else np.asarray(nominal, dtype=float)
+        camera = dh.split_state(x, self.n_joints)[1] is not None
         return RobotDescription(
-            self.name, self.base, self.lower, self.upper, self.joint_names, self.tool, self.kinds, nominal=x.copy()
+            self.name,
+            self.base,
+            self.lower,
+            self.upper,
+            self.joint_names,
+            self.tool,
+            self.kinds,
+            camera,
+            nominal=x.copy(),
         )
 
 

@@ -13,12 +13,15 @@ table is the truth itself, so the robot's only belief is its initial estimate, a
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from common import robots
+from common.priors import PriorKind, camera_prior, initial_covariance
 
 Array = NDArray[np.float64]
 
@@ -29,8 +32,19 @@ class RunStart:
 
     robot: robots.RobotDescription
     x0: Array
-    widths: Array
+    widths: Array  # the links' (Table 5.2)
     q0: Array
+    camera_prior: Array | None = None  # 6x6: where the robot estimates its fixed camera's pose
+
+    def covariance(self, kind: PriorKind = "diagonal") -> Array:
+        """P0: the links' prior of their widths (:func:`common.priors.initial_covariance`), and the camera's."""
+        p = initial_covariance(self.widths, kind)
+        if self.camera_prior is None:
+            return p
+        n = p.shape[0]
+        out = np.zeros((n + 6, n + 6))
+        out[:n, :n], out[n:, n:] = p, self.camera_prior
+        return out
 
 
 def start_stream(robot: str, seed: int, rep: int) -> tuple[robots.RobotModel, Array, Array, np.random.Generator]:
@@ -52,13 +66,37 @@ def draw_start(
     linear_width_m: float = 0.046,
     angular_width_deg: float = 54.0,
     setting: str = "geometric",
+    camera: bool = False,
 ) -> RunStart:
-    """Initial DH parameters uniform around the published table (widths 46 mm / 54 deg), a random pose."""
+    """Initial DH parameters uniform around the published table (widths 46 mm / 54 deg), a random pose;
+    ``camera``: the state ends in the fixed camera's error, starting at none (the camera where described)."""
     table, u, q0, _ = start_stream(robot, seed, rep)
     widths = robots.initial_error_widths(table.n_joints, linear_width_m, np.radians(angular_width_deg), table.kinds)
     x0 = table.x + u * widths
     nominal = table.x if setting == "graphical" else x0
-    return RunStart(table.describe(nominal), x0, np.where(widths > 0, widths, 1e-6), q0)
+    prior = None
+    if camera:
+        from common.description import described_camera
+
+        prior = camera_prior(described_camera(robot).t_base_cam)
+        x0, nominal = np.concatenate([x0, np.zeros(6)]), np.concatenate([nominal, np.zeros(6)])
+    return RunStart(table.describe(nominal), x0, np.where(widths > 0, widths, 1e-6), q0, prior)
+
+
+def start_from_settings(settings: Mapping[str, Any]) -> RunStart:
+    """What a component's settings say the robot knows (robot, seed, setting, and whether its state holds a
+    fixed camera's pose: ``camera_estimate``, on by default, where a graphical arm has a camera beside it);
+    a bad flag raises ValueError."""
+    from common.description import has_fixed_camera
+
+    robot, setting = str(settings["robot"]), str(settings.get("setting", "geometric"))
+    flag = settings.get("camera_estimate", True)
+    if isinstance(flag, str):
+        if flag.strip().lower() not in ("true", "false", "1", "0"):
+            raise ValueError(f"camera_estimate must be true or false, not {flag[:40]!r}")
+        flag = flag.strip().lower() in ("true", "1")
+    camera = bool(flag) and setting == "graphical" and robot != "urdf" and has_fixed_camera(robot)
+    return draw_start(robot, int(settings["seed"]), 0, setting=setting, camera=camera)
 
 
 def noise_rng(seed: int, rep: int, seq: int) -> np.random.Generator:

@@ -41,7 +41,7 @@ class ConfigError(Exception):
 # A change of the true arm (common.changes) and the wear of the rendered arm (common.truth.run_wear) are the
 # simulator's business alone: their keys are in its settings schema only (common.settings).
 CHANGE_KEYS = {"change", "change_at", "change_seed", "change_magnitude"}
-WEAR_KEYS = {"wear", "wear_seed", "wear_mm", "wear_deg"}
+WEAR_KEYS = {"wear", "wear_seed", "wear_mm", "wear_deg", "camera_mm", "camera_deg"}
 
 
 def add_common_arguments(parser: argparse.ArgumentParser) -> None:
@@ -162,7 +162,13 @@ def _check_wear(settings: dict[str, Any], setting: str) -> None:
 
     try:
         settings["wear"] = parse_flag(settings.get("wear", True))
-        Wear(0, float(settings.get("wear_mm", 2.0)), float(settings.get("wear_deg", 1.0)))
+        Wear(
+            0,
+            float(settings.get("wear_mm", 2.0)),
+            float(settings.get("wear_deg", 1.0)),
+            float(settings.get("camera_mm", 5.0)),
+            float(settings.get("camera_deg", 1.0)),
+        )
     except (TypeError, ValueError) as exc:
         raise ConfigError(f"wear settings: {exc}") from None
     if settings.get("wear_seed") is not None and setting != "graphical":

@@ -35,6 +35,8 @@ class CommonSettings(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     user: str | None = None
     password_file: str | None = None
     eyes: Literal["right", "left", "both"] = "right"  # graphical: which eyes take the picture
+    # graphical, an arm with a camera beside it: the state holds the camera's pose error (common.dh)
+    camera_estimate: bool = True
 
 
 class EstimatorSettings(CommonSettings, kw_only=True):
@@ -83,6 +85,9 @@ class SimulatorSettings(CommonSettings, kw_only=True):
     wear_seed: Annotated[int, msgspec.Meta(ge=0)] | None = None
     wear_mm: NonNegative = 2.0
     wear_deg: NonNegative = 1.0
+    # ... and where a camera beside the arm really is against its description (common.truth.Wear)
+    camera_mm: NonNegative = 5.0
+    camera_deg: NonNegative = 1.0
 
 
 class VisionSettings(CommonSettings, kw_only=True):

@@ -23,6 +23,9 @@ Array = NDArray[np.float64]
 
 WEAR_MM, WEAR_DEG = 2.0, 1.0  # an assembled robot's joint-origin errors (the default wear, per axis)
 MAX_WEAR_MM, MAX_WEAR_DEG = 20.0, 10.0
+# Where a camera on a tripod beside the arm really is, against where its description puts it (per axis of the
+# camera's frame): a pose measured with a tape and a level, not by a hand-eye calibration.
+CAMERA_MM, CAMERA_DEG = 5.0, 1.0
 
 
 @dataclass(frozen=True)
@@ -32,16 +35,36 @@ class Wear:
     seed: int = 0
     mm: float = WEAR_MM
     deg: float = WEAR_DEG
+    # A fixed camera's pose error (an arm with a camera beside it; the iCub's eyes are in its head).
+    camera_mm: float = CAMERA_MM
+    camera_deg: float = CAMERA_DEG
 
     def __post_init__(self) -> None:
-        if not (0.0 <= self.mm <= MAX_WEAR_MM and 0.0 <= self.deg <= MAX_WEAR_DEG):
-            raise ValueError(
-                f"wear must be within 0..{MAX_WEAR_MM:g} mm and 0..{MAX_WEAR_DEG:g} deg, "
-                f"not {self.mm} mm / {self.deg} deg"
-            )
+        for what, mm, deg in (("wear", self.mm, self.deg), ("camera error", self.camera_mm, self.camera_deg)):
+            if not (0.0 <= mm <= MAX_WEAR_MM and 0.0 <= deg <= MAX_WEAR_DEG):
+                raise ValueError(
+                    f"{what} must be within 0..{MAX_WEAR_MM:g} mm and 0..{MAX_WEAR_DEG:g} deg, not {mm} mm / {deg} deg"
+                )
 
     def describe(self) -> dict[str, Any]:
-        return {"seed": self.seed, "mm": self.mm, "deg": self.deg}
+        return {
+            "seed": self.seed,
+            "mm": self.mm,
+            "deg": self.deg,
+            "camera_mm": self.camera_mm,
+            "camera_deg": self.camera_deg,
+        }
+
+    def camera_offset(self) -> Array:
+        """``D``: where the fixed camera really is in its described frame (``T_true = T_described D``), uniform
+        in +-``camera_mm`` and, as a rotation vector, +-``camera_deg`` per axis; seeded by the wear's seed."""
+        from common.rotations import so3_exp
+
+        rng = np.random.default_rng([self.seed, 7])
+        d = np.eye(4)
+        d[:3, 3] = (rng.random(3) * 2.0 - 1.0) * self.camera_mm / 1000.0
+        d[:3, :3] = so3_exp((rng.random(3) * 2.0 - 1.0) * np.radians(self.camera_deg))
+        return d
 
     @classmethod
     def from_description(cls, data: Any) -> Wear | None:
@@ -51,7 +74,14 @@ class Wear:
         if not isinstance(data, dict):
             raise ValueError(f"a wear is a mapping of seed, mm and deg, not {str(data)[:40]!r}")
         try:
-            return cls(int(data["seed"]), float(data.get("mm", WEAR_MM)), float(data.get("deg", WEAR_DEG)))
+            # A run file from before cameras had an error has none (its camera was where described).
+            return cls(
+                int(data["seed"]),
+                float(data.get("mm", WEAR_MM)),
+                float(data.get("deg", WEAR_DEG)),
+                float(data.get("camera_mm", 0.0)),
+                float(data.get("camera_deg", 0.0)),
+            )
         except (KeyError, TypeError, ValueError) as exc:
             raise ValueError(f"bad wear description {str(data)[:60]!r}: {exc}") from None
 
@@ -64,6 +94,8 @@ def run_wear(
     rep: int,
     mm: float = WEAR_MM,
     deg: float = WEAR_DEG,
+    camera_mm: float = CAMERA_MM,
+    camera_deg: float = CAMERA_DEG,
 ) -> Wear | None:
     """The wear of repetition ``rep``: the graphical arm is worn unless ``worn`` is False (the thesis's case).
 
@@ -72,7 +104,7 @@ def run_wear(
     """
     if setting != "graphical" or not worn:
         return None
-    return Wear((seed if wear_seed is None else wear_seed) + rep, mm, deg)
+    return Wear((seed if wear_seed is None else wear_seed) + rep, mm, deg, camera_mm, camera_deg)
 
 
 @dataclass(frozen=True)

@@ -47,7 +47,8 @@ def test_a_worn_parallel_axis_is_a_small_hayati_beta_not_a_far_common_normal() -
 
     for name in ("ur5", "so-arm"):
         nominal, worn = robots.get_model(name), described_truth(name, Wear(1))
-        assert np.abs(worn.x - nominal.x).max() < 0.05  # the wear is 2 mm / 1 deg a joint origin
+        assert worn.camera and worn.x.size == nominal.n_params + 6  # seen through the camera: its error last
+        assert np.abs(worn.x[: nominal.n_params] - nominal.x).max() < 0.05  # the wear is 2 mm / 1 deg an origin
         np.testing.assert_array_equal(worn.kinds, nominal.kinds)
 
 

@@ -148,3 +148,61 @@ def test_hayati_links_are_their_product_and_their_jacobian_is_the_numeric_one() 
     assert dh.param_labels(n, kinds)[5] == "beta1" and not dh.length_mask(n, kinds)[5]
     with pytest.raises(ValueError, match="link kinds"):
         dh.link_kinds(n, [0, 2, 0, 0, 0, 0])
+
+
+def test_a_cameras_error_is_seen_through_and_its_jacobian_is_the_numeric_one() -> None:
+    from common import kernels
+    from common.rotations import so3_log
+
+    model = robots.get_model("ur5")
+    rng = np.random.default_rng(23)
+    camera = np.array([0.004, -0.003, 0.002, 0.01, -0.02, 0.015])
+    x, q = np.concatenate([model.x, camera]), model.random_joints(rng, 4)
+    end, jac = dh.pose_jacobian(q, x, model.base, model.tool, model.kinds)
+    e = dh.camera_transform(camera)
+    np.testing.assert_allclose(end, e @ model.fk(q, model.x), atol=1e-12)  # the root as the camera shows it
+    np.testing.assert_allclose(dh.camera_error(e), camera, atol=1e-12)
+    eps, numeric = 1e-6, np.zeros_like(jac)
+    for k in range(x.size):
+        step = np.zeros(x.size)
+        step[k] = eps
+        tp, tm = model.fk(q, x + step), model.fk(q, x - step)
+        numeric[:, :3, k] = (tp[:, :3, 3] - tm[:, :3, 3]) / (2 * eps)
+        numeric[:, 3:, k] = [so3_log(a[:3, :3] @ b[:3, :3].T) / (2 * eps) for a, b in zip(tp, tm, strict=True)]
+    np.testing.assert_allclose(jac, numeric, atol=1e-8)
+    poses, compiled = kernels.pose_jacobian_batch(q, x, model.kinds, model.base, model.tool)
+    np.testing.assert_allclose(compiled, jac, atol=1e-12)
+    np.testing.assert_allclose(poses, end, atol=1e-12)
+    r, h = kernels.so3_residual(q[0], x, model.kinds, model.base, model.tool, end[0, :3, 3], end[0, :3, :3])
+    assert h.shape == (6, x.size) and np.abs(r).max() < 1e-12
+    labels = dh.param_labels(model.n_joints, model.kinds, camera=True)
+    assert labels[-6:] == list(dh.CAMERA_NAMES) and dh.length_mask(model.n_joints, model.kinds, True)[-6:].tolist() == [
+        True, True, True, False, False, False
+    ]  # fmt: skip
+    seen = dh.joint_jacobian(q, x, model.base, model.kinds)
+    plain = dh.joint_jacobian(q, model.x, model.base, model.kinds)
+    assert seen.shape == plain.shape == (4, 6, model.n_joints)  # the joints' columns only
+    np.testing.assert_allclose(seen[:, :3], e[:3, :3] @ plain[:, :3], atol=1e-12)  # turned by the camera's error
+    np.testing.assert_allclose(seen[:, 3:], e[:3, :3] @ plain[:, 3:], atol=1e-12)
+    with pytest.raises(ValueError, match="does not fit 6 links"):
+        dh.split_state(np.zeros(27), 6)
+
+
+def test_a_cameras_prior_is_its_error_drawn_in_its_own_frame() -> None:
+    from common.priors import camera_prior
+    from common.rotations import so3_exp
+
+    camera = robots.get_model("panda")  # any pose 2 m off will do: the panda's described camera
+    from common.description import described_camera
+
+    t = described_camera("panda").t_base_cam
+    rng = np.random.default_rng(3)
+    draws = []
+    for _ in range(4000):
+        d = np.eye(4)
+        d[:3, 3], d[:3, :3] = rng.normal(size=3) * 0.005, so3_exp(rng.normal(size=3) * np.radians(1.0))
+        draws.append(dh.camera_error(t @ np.linalg.inv(d) @ np.linalg.inv(t)))
+    empirical, predicted = np.cov(np.array(draws).T), camera_prior(t)
+    scale = np.sqrt(np.outer(np.diag(predicted), np.diag(predicted)))
+    np.testing.assert_allclose(empirical / scale, predicted / scale, atol=0.08)  # first order, 4000 draws
+    assert np.sqrt(predicted[0, 0]) > 0.02 and camera.n_joints == 7  # a 1 deg turn 2 m away: centimetres

@@ -100,7 +100,7 @@ def test_the_rendered_worn_panda_is_its_dh_truth_and_its_markers_are_found() -> 
 
     wear = Wear(4)
     truth, nominal = described_truth("panda", wear), described_model("panda")
-    assert np.abs(truth.x - nominal.x).max() > 1e-3  # the wear moved the table
+    assert np.abs(truth.x[: nominal.n_params] - nominal.x).max() > 1e-3  # the wear moved the table
     np.testing.assert_array_equal(truth.base, nominal.base)  # on the nominal base and tool
     np.testing.assert_array_equal(truth.tool, nominal.tool)
     sim = FixedCameraSimulator("panda", wear)

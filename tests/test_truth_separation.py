@@ -42,8 +42,9 @@ def test_no_component_imports_another_and_only_the_simulator_the_truth(component
 
 def test_what_the_robot_starts_with_holds_no_truth() -> None:
     start = run_start.draw_start("thesis", 3, 1)
-    assert {f.name for f in dataclasses.fields(start)} == {"robot", "x0", "widths", "q0"}
+    assert {f.name for f in dataclasses.fields(start)} == {"robot", "x0", "widths", "q0", "camera_prior"}
     assert not hasattr(start.robot, "x")  # a description: structure and a nominal belief
+    assert start.camera_prior is None and not start.robot.camera
     truth = draw_truth("thesis", 3, 1).arm
     # Geometric (the thesis's protocol, where the published table is the truth): the robot's only belief
     # is its initial estimate, 46 mm / 54 deg wide around the table.
@@ -112,3 +113,21 @@ def test_the_wear_is_the_simulators_alone_and_bad_wear_is_one_line(tmp_path: Pat
         with pytest.raises(ConfigError, match=match) as err:
             load_settings(argparse.Namespace(config=config), simulator.SimulatorSettings)
         assert "\n" not in str(err.value)
+
+
+def test_a_robot_that_estimates_its_camera_starts_from_its_description_not_the_true_camera() -> None:
+    from common.truth import Wear
+    from components.simulator.arm_scene import camera_truth
+
+    start = run_start.start_from_settings({"robot": "panda", "seed": 4, "setting": "graphical"})
+    n = start.robot.n_joints * 4
+    assert start.robot.camera and start.x0.size == n + 6 and not start.x0[n:].any()  # where described
+    assert start.camera_prior is not None and start.covariance().shape == (n + 6, n + 6)
+    assert not run_start.start_from_settings({"robot": "panda", "seed": 4, "setting": "graphical",
+                                               "camera_estimate": "false"}).robot.camera  # fmt: skip
+    assert not run_start.start_from_settings({"robot": "panda", "seed": 4}).robot.camera  # geometric: no camera
+    with pytest.raises(ValueError, match="camera_estimate must be true or false"):
+        run_start.start_from_settings({"robot": "panda", "seed": 4, "setting": "graphical", "camera_estimate": "x"})
+    true, _ = camera_truth("panda", Wear(4))
+    assert np.abs(true[:3, 3] - camera_truth("panda", None)[0][:3, 3]).max() > 1e-4  # the camera is off
+    assert camera_truth("panda", Wear(4, camera_mm=0.0, camera_deg=0.0))[1] == pytest.approx(np.eye(4))

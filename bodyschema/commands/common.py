@@ -9,7 +9,7 @@ from typing import Any
 
 from common.camera import EYES, RENDERERS
 from common.changes import Change
-from common.truth import MAX_WEAR_DEG, MAX_WEAR_MM
+from common.truth import CAMERA_DEG, CAMERA_MM, MAX_WEAR_DEG, MAX_WEAR_MM
 
 METHOD_CHOICES = ("random", "al", "ucsal", "ccsal")
 
@@ -44,6 +44,19 @@ def add_wear_arguments(p: argparse.ArgumentParser) -> None:
         "--wear-mm", type=float, default=2.0, help=f"joint-origin error per axis, up to +-mm (<= {MAX_WEAR_MM:g})"
     )
     p.add_argument("--wear-deg", type=float, default=1.0, help=f"... and +-deg (<= {MAX_WEAR_DEG:g})")
+    p.add_argument(
+        "--camera-error-mm",
+        type=float,
+        default=CAMERA_MM,
+        help="an arm with a camera beside it: the rendered camera off its described pose by up to +-mm per axis "
+        "(part of the wear; 0: where described)",
+    )
+    p.add_argument("--camera-error-deg", type=float, default=CAMERA_DEG, help="... and +-deg per axis")
+    p.add_argument(
+        "--no-camera-estimate",
+        action="store_true",
+        help="an arm with a camera beside it: do not estimate the camera's pose (trust its description)",
+    )
     p.add_argument(
         "--eyes",
         choices=EYES,

@@ -84,7 +84,11 @@ def cmd_up(args: argparse.Namespace) -> int:
         BODYSCHEMA_WEAR=str(not args.no_wear).lower(),
         BODYSCHEMA_WEAR_MM=str(args.wear_mm),
         BODYSCHEMA_WEAR_DEG=str(args.wear_deg),
+        BODYSCHEMA_CAMERA_MM=str(args.camera_error_mm),
+        BODYSCHEMA_CAMERA_DEG=str(args.camera_error_deg),
     )
+    if args.no_camera_estimate:
+        overrides["BODYSCHEMA_CAMERA_ESTIMATE"] = "false"  # what the robot knows: every component's
     if args.wear_seed is not None:
         sim_env["BODYSCHEMA_WEAR_SEED"] = str(args.wear_seed)
     if args.renderer != "default":
@@ -108,6 +112,8 @@ def cmd_up(args: argparse.Namespace) -> int:
                 0,
                 args.wear_mm,
                 args.wear_deg,
+                args.camera_error_mm,
+                args.camera_error_deg,
             ),
             "change": change,
         }

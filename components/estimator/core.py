@@ -182,7 +182,11 @@ class EKF:
             raise ValueError(f"P0 must be {n}x{n}, got {self.P.shape}")
         angle_var = self.config.process_var if self.config.process_var_angle is None else self.config.process_var_angle
         self.Q = np.diag(
-            np.where(dh.length_mask(n // dh.PARAMS_PER_LINK, self.model.kinds), self.config.process_var, angle_var)
+            np.where(
+                dh.length_mask(model.n_joints, model.kinds, n > dh.PARAMS_PER_LINK * model.n_joints),
+                self.config.process_var,
+                angle_var,
+            )
         )
         self.n_updates = 0
         self.n_rejected = 0

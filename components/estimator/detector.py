@@ -54,8 +54,9 @@ def cusum_step(g: float, start: int, nis: float, index: int, slack: float, cap: 
     return value, start
 
 
-def parameter_groups(n_links: int, kinds: Any = None) -> list[tuple[str, list[int]]]:
-    """The candidate changes: each parameter (a Hayati link's beta by its name), each link, all offsets."""
+def parameter_groups(n_links: int, kinds: Any = None, camera: bool = False) -> list[tuple[str, list[int]]]:
+    """The candidate changes: each parameter (a Hayati link's beta by its name), each link, all offsets, and
+    a fixed camera's pose where the state has one (a camera knocked on its mount)."""
     groups: list[tuple[str, list[int]]] = []
     labels = dh.param_labels(n_links, kinds)
     for link in range(n_links):
@@ -65,6 +66,9 @@ def parameter_groups(n_links: int, kinds: Any = None) -> list[tuple[str, list[in
     for link in range(n_links):
         groups.append((f"link {link + 1}", list(range(link * dh.PARAMS_PER_LINK, (link + 1) * dh.PARAMS_PER_LINK))))
     groups.append(("offsets", [link * dh.PARAMS_PER_LINK + dh.OFFSET for link in range(n_links)]))
+    if camera:
+        start = dh.PARAMS_PER_LINK * n_links
+        groups.append(("camera", list(range(start, start + dh.CAMERA_PARAMS))))
     # Not "every parameter": re-opening all of them is a restart from the prior, which a handful of samples
     # (or a few gross outliers) would then have to carry; a drift that moves everything is the bank's.
     return groups

@@ -66,7 +66,7 @@ class RampEKF(EKF):
     ) -> None:
         super().__init__(model, x0, p0, config, compiled)
         n = self.x.size
-        self.offsets = np.arange(dh.OFFSET, n, dh.PARAMS_PER_LINK)
+        self.offsets = np.arange(dh.OFFSET, dh.PARAMS_PER_LINK * model.n_joints, dh.PARAMS_PER_LINK)
         m = self.offsets.size
         self.v = np.zeros(m)
         self.Z = np.zeros((n + m, n + m))  # the joint covariance of (parameters, rates)
@@ -148,7 +148,7 @@ class DriftBank:
         self.rates = rates
         self.members: list[EKF] = []
         offsets = np.zeros(x.size, dtype=bool)
-        offsets[dh.OFFSET :: dh.PARAMS_PER_LINK] = True
+        offsets[dh.OFFSET : dh.PARAMS_PER_LINK * model.n_joints : dh.PARAMS_PER_LINK] = True
         for which, q in self.rates:
             if which == "ramp":
                 self.members.append(RampEKF(model, x.copy(), p.copy(), p0, q, config, compiled))

@@ -23,7 +23,6 @@ from common.keys import Keys
 from common.messages import Estimate, HandObservation, History
 from common.model_io import dh_table
 from common.observation import Observation, Sample, Status
-from common.priors import initial_covariance
 from common.runtime import (
     ConfigError,
     Inbox,
@@ -55,7 +54,10 @@ class EstimatorService:
     def __init__(self, settings: dict[str, Any], state_path: Path | None, disk: Disk | None = None) -> None:
         self.disk = disk or Disk()  # the order of its writes and fsyncs is what survives a power loss
         self.run_id = str(settings["run_id"])
-        start = run_start.draw_start(str(settings["robot"]), int(settings["seed"]), 0, setting=str(settings["setting"]))
+        try:
+            start = run_start.start_from_settings(settings)
+        except ValueError as exc:
+            raise ConfigError(f"estimator settings: {exc}") from None
         try:
             if settings["estimator"] not in ESTIMATORS:
                 raise ValueError(f"estimator must be one of {ESTIMATORS}, not {str(settings['estimator'])[:40]!r}")
@@ -69,7 +71,7 @@ class EstimatorService:
             )
         except (TypeError, ValueError) as exc:
             raise ConfigError(f"estimator settings: {exc}") from None
-        self.p0 = initial_covariance(start.widths, settings["prior"])
+        self.p0 = start.covariance(settings["prior"])
         self.online = OnlineEstimator(start.robot, start.x0, self.p0, config)
         self.ekf = self.online.ekf
         self.x0, self.q0 = start.x0, start.q0

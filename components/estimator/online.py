@@ -71,7 +71,10 @@ class OnlineEstimator:
         if self.smoother:
             self.ekf.Q = np.zeros_like(self.ekf.P)  # stationary until a drift is detected
         self.window = Window(self.x0.copy(), np.linalg.inv(self.p0))
-        self.groups = detector.parameter_groups(self.x0.size // dh.PARAMS_PER_LINK, self.ekf.model.kinds)
+        model = self.ekf.model
+        self.groups = detector.parameter_groups(
+            model.n_joints, model.kinds, self.x0.size > dh.PARAMS_PER_LINK * model.n_joints
+        )
         self.cusum, self.cusum_start = 0.0, 0  # the detector's statistic and where its excursion began
         self.bank: DriftBank | None = None  # while a drift is followed
         self._deferred = False  # the last localisation waits for more samples after its likeliest onset

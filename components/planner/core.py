@@ -106,7 +106,7 @@ class PlannerConfig:
 def criterion_weights(model: Chain, p0: Array, criterion: Criterion) -> Array:
     """Diagonal of ``W``: ``trace`` in mm^2 + rad^2 (thesis), or ``scaled`` by the prior variances."""
     if criterion == "trace":
-        return np.where(dh.length_mask(model.n_joints, model.kinds), 1e6, 1.0)
+        return np.where(model.length_mask(), 1e6, 1.0)
     return 1.0 / np.diag(p0)
 
 

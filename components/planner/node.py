@@ -21,7 +21,7 @@ from common import kernels, run_start
 from common.keys import Keys
 from common.messages import Estimate, History, JointTarget, MessageError
 from common.noise import GeometricNoise
-from common.priors import initial_covariance, nominal_covariance
+from common.priors import nominal_covariance
 from common.runtime import (
     ConfigError,
     Inbox,
@@ -65,7 +65,10 @@ class PlannerService:
         self.samples = int(settings["samples"])
         if self.samples < 1:
             raise ConfigError("samples must be >= 1")
-        start = run_start.draw_start(str(settings["robot"]), self.seed, 0, setting=str(settings["setting"]))
+        try:
+            start = run_start.start_from_settings(settings)
+        except ValueError as exc:
+            raise ConfigError(f"planner settings: {exc}") from None
         self.model = start.robot
         try:
             cfg = PlannerConfig(
@@ -84,7 +87,7 @@ class PlannerService:
         except (TypeError, ValueError) as exc:
             raise ConfigError(f"planner settings: {exc}") from None
         self.config = cfg
-        self.weights = criterion_weights(self.model, initial_covariance(start.widths, settings["prior"]), cfg.criterion)
+        self.weights = criterion_weights(self.model, start.covariance(settings["prior"]), cfg.criterion)
         self.graphical = settings["setting"] == "graphical"
         self.noise: Any = GeometricNoise().pose_covariance
         self.outcomes = Outcomes(self.model)
@@ -118,7 +121,7 @@ class PlannerService:
             except ValueError as exc:
                 raise ConfigError(str(exc)) from None
             detection = self.noise.detection
-            self.p_nominal = nominal_covariance(self.model.n_joints, kinds=self.model.kinds)
+            self.p_nominal = nominal_covariance(self.model.n_joints, kinds=self.model.kinds, camera=start.camera_prior)
             self.outcomes = Outcomes(
                 self.model,
                 OcclusionModel(length_scale=length) if use_occlusion else None,

@@ -156,20 +156,36 @@ def worn_truth(nominal: RobotModel, urdf: Path, base_link: str, tip_link: str, h
     return dataclasses.replace(nominal, name=f"{nominal.name}-worn", x=sol.x)
 
 
+def camera_truth(robot: str, wear: Wear | None) -> tuple[Array, Array]:
+    """Where the scene's camera really is (camera -> base) and ``E``, the root frame as that camera shows it
+    to a robot that believes its description (``E = T_described T_true^-1``, common.dh)."""
+    from common.description import described_camera
+
+    described = described_camera(robot).t_base_cam
+    true = described if wear is None else described @ wear.camera_offset()
+    return true, described @ np.linalg.inv(true)
+
+
 @cache
 def described_truth(robot: str, wear: Wear | None) -> RobotModel:
-    """The DH model of the arm the scene renders for description ``robot`` (its nominal model unworn)."""
+    """The DH model of the arm the scene renders for description ``robot`` (its nominal model unworn),
+    seen through its camera: its state ends in the camera's error (zero where the camera is where described),
+    which is what the metrics compare an estimate against (a hand pose as the camera reports it)."""
+    from common import dh
     from common.description import described_model, load_description
 
     nominal = described_model(robot)
+    camera = dh.camera_error(camera_truth(robot, wear)[1])
     if wear is None:
-        return nominal
+        return dataclasses.replace(nominal, camera=True, x=np.concatenate([nominal.x, camera]))
     d = load_description(robot)
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "worn.urdf"
         path.write_text(clean_urdf(d["urdf"], wear, nominal.joint_names[1:]))
         model = worn_truth(nominal, path, d["base_link"], d["tip_link"], d["hold"])
-    return dataclasses.replace(model, name=f"{nominal.name}-worn-{wear.seed}")
+    return dataclasses.replace(
+        model, name=f"{nominal.name}-worn-{wear.seed}", camera=True, x=np.concatenate([model.x, camera])
+    )
 
 
 class ArmScene:

@@ -13,7 +13,7 @@ from numpy.typing import NDArray
 from common.camera import FIXED
 from common.description import described_model
 from common.truth import Wear
-from components.simulator.arm_scene import ArmScene
+from components.simulator.arm_scene import ArmScene, camera_truth
 from components.simulator.graphical import Frame, MarkerPixels, RenderedArm, View
 
 Array = NDArray[np.float64]
@@ -27,7 +27,9 @@ class FixedCameraSimulator:
         self.robot = robot
         self.scene = ArmScene(robot, wear, shader)
         self.layout = self.scene.layout
-        self.camera = self.scene.camera
+        self.camera = self.scene.camera  # where the description puts it: what the robot knows
+        # Where it really is, and the root frame as it shows it (camera_truth): the simulator's alone.
+        self.t_cam_true, self._seen_root = camera_truth(robot, wear)
         self.limits = described_model(robot)  # the URDF's joint limits (wear keeps them)
 
     def capture(self, q: Array, fixation: Array | None = None, arm: RenderedArm | None = None) -> Frame:
@@ -38,11 +40,13 @@ class FixedCameraSimulator:
             raise ValueError("a fixed-camera arm renders no joint or link change (only a tool change)")
         self.scene.set_arm(self.limits.clip(np.asarray(q, dtype=float)), arm.mount)
         truth = self.scene.observed_pose()
-        t_cam = self.camera.t_base_cam
         intrinsics = self.camera.spec.intrinsics
-        pixels = self.scene.render(t_cam, EYE)
-        shown = MarkerPixels(self.scene, t_cam, intrinsics, EYE, truth)
-        return Frame((View(EYE, pixels, t_cam, intrinsics, None, truth, shown),))
+        pixels = self.scene.render(self.t_cam_true, EYE)
+        shown = MarkerPixels(self.scene, self.t_cam_true, intrinsics, EYE, truth)
+        # The view carries the camera pose the robot knows (the vision puts the hand into the root frame with
+        # it) and, for the evaluation, the true hand as that camera shows it (the same picture either way).
+        seen = self._seen_root @ truth
+        return Frame((View(EYE, pixels, self.camera.t_base_cam, intrinsics, None, seen, shown),))
 
     def close(self) -> None:
         self.scene.close()

@@ -57,7 +57,10 @@ class SimulatorService:
     def __init__(self, settings: dict[str, Any]) -> None:
         self.run_id = str(settings["run_id"])
         self.seed = int(settings["seed"])
-        start = run_start.draw_start(str(settings["robot"]), self.seed, 0, setting=str(settings["setting"]))
+        try:
+            start = run_start.start_from_settings(settings)
+        except ValueError as exc:
+            raise ConfigError(f"simulator settings: {exc}") from None
         self.truth = draw_truth(str(settings["robot"]), self.seed, 0).arm
         # Typed by load_settings, or text from a recording's settings (replay): parsed the same either way.
         self.change = change_from_settings(settings)
@@ -86,6 +89,8 @@ class SimulatorService:
                 0,
                 float(settings["wear_mm"]),
                 float(settings["wear_deg"]),
+                float(settings["camera_mm"]),
+                float(settings["camera_deg"]),
             )
             self.wear = wear
             if fixed:
