@@ -17,12 +17,13 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.linalg import block_diag
 
 from bodyschema.dataset import Dataset
-from common import robots
+from common import dh, robots
 from common.noise import MarkerNoise
 from common.observation import Observation, Sample
-from common.priors import initial_covariance, nominal_covariance
+from common.priors import camera_prior, initial_covariance, nominal_covariance
 from common.runfile import RunRecord
 from components.estimator.core import EKFConfig
 from components.estimator.online import OnlineEstimator
@@ -49,10 +50,25 @@ def observe(ds: Dataset, views: list[Any], noise: MarkerNoise, detector: Any) ->
     return est if isinstance(est, str) else est.observation()
 
 
+def fixed_camera_pose(ds: Dataset) -> Array | None:
+    """The one pose of a camera fixed beside the arm (one view a sample, the same pose on every line), else
+    None (the eyes of a head, or a camera that moved)."""
+    poses = np.array([v.t_root_cam for v in ds.views])
+    if len(poses) != len(ds.samples()) or not np.allclose(poses, poses[0], atol=1e-9):
+        return None
+    return np.asarray(poses[0], dtype=float)
+
+
 def calibrate_dataset(
-    ds: Dataset, ekf: EKFConfig | None = None, prior: str = "nominal", noise: MarkerNoise | None = None
+    ds: Dataset,
+    ekf: EKFConfig | None = None,
+    prior: str = "nominal",
+    noise: MarkerNoise | None = None,
+    camera: bool = True,
 ) -> DatasetResult:
-    """The online estimate over the dataset's samples in order, recorded as a run file."""
+    """The online estimate over the dataset's samples in order, recorded as a run file. ``camera``: where the
+    images come from one camera fixed beside the arm, its pose error is estimated with the links (common.dh;
+    the pose the dataset gives is where the robot believes it, within common.priors.camera_prior)."""
     ekf = ekf or EKFConfig()
     noise = noise or MarkerNoise()
     if prior not in PRIORS:
@@ -64,6 +80,11 @@ def calibrate_dataset(
     widths = robots.initial_error_widths(model.n_joints, kinds=model.kinds)
     wide = initial_covariance(np.where(widths > 0, widths, 1e-6))
     p0 = nominal_covariance(model.n_joints, kinds=model.kinds) if prior == "nominal" else wide
+    fixed = fixed_camera_pose(ds) if camera else None
+    if fixed is not None:
+        x0 = np.concatenate([x0, np.zeros(dh.CAMERA_PARAMS)])
+        robot = model.describe(x0)
+        p0 = block_diag(p0, camera_prior(fixed))
     from components.vision.core import MarkerDetector
 
     est = OnlineEstimator(robot, x0, p0, ekf)
@@ -91,6 +112,7 @@ def calibrate_dataset(
         "residual": ekf.residual,
         "gate_probability": ekf.gate_probability,
         "estimator": ekf.estimator,
+        "camera_estimate": fixed is not None,
     }
     record = RunRecord(
         settings,

@@ -142,6 +142,8 @@ def run_truth(rec: RunRecord) -> Truth:
         # The iCub's models (and run files older than the described arms) render the iCub's URDF arm.
         truth = rendered_truth("urdf" if robot in robots.MODELS else robot, wear)
         label = f"worn `{model.name}` arm (wear seed {wear.seed}, {wear.mm:g} mm / {wear.deg:g} deg)"
+        if truth.camera:  # an arm with a camera beside it: the errors are of the hand as that camera shows it
+            label += f", its camera up to {wear.camera_mm:g} mm / {wear.camera_deg:g} deg off its description"
         if setting is None:
             notes.append("the run file does not record its setting; the wear is taken as the graphical one")
     elif wear is not None:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import base64
 import binascii
+import dataclasses
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -17,7 +18,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from common import robots
+from common import dh, robots
 from common.observation import Observation, Sample, Status
 
 Array = NDArray[np.float64]
@@ -46,7 +47,12 @@ class RunRecord:
 
     @property
     def model(self) -> robots.RobotModel:
-        return robots.get_model(str(self.settings.get("robot", "thesis")))
+        """The run's robot; one whose state ends in its fixed camera's error (common.dh) says so, its
+        nominal camera where described."""
+        model = robots.get_model(str(self.settings.get("robot", "thesis")))
+        if self.x0.size == dh.state_size(model.n_joints, camera=True):
+            return dataclasses.replace(model, camera=True, x=np.concatenate([model.x, np.zeros(dh.CAMERA_PARAMS)]))
+        return model
 
     def accepted_samples(self) -> list[Sample]:
         return [s for s, ok in zip(self.samples, self.accepted, strict=True) if ok]

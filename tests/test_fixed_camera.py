@@ -150,6 +150,33 @@ def test_the_panda_calibrates_in_the_graphical_setting(tmp_path: Path) -> None:
     assert last["pos_err_mm"] < 0.1 * first["pos_err_mm"] and sum(run.accepted) >= 6
 
 
+def test_a_camera_off_its_description_is_estimated_or_it_biases_the_arm(tmp_path: Path) -> None:
+    """The rendered camera is off where the description puts it (the wear's camera error): with the camera's
+    error in the state the run reaches what the images allow; trusting the description it cannot."""
+    require_sapien()
+    from bodyschema.calibration import RunConfig, calibrate
+    from bodyschema.export import export_all
+    from common import dh
+    from components.planner.core import PlannerConfig
+
+    ends = {}
+    for estimate in (True, False):
+        config = RunConfig(robot="panda", setting="graphical", samples=15, seed=9302, camera_estimate=estimate)
+        run = calibrate(config, PlannerConfig("al"), 0)
+        assert ("(estimated)" if estimate else "(not estimated)") in run.truth.label
+        assert run.ekf.x.size == run.start.robot.n_params == 28 + (6 if estimate else 0)
+        ends[estimate] = run.rows[-1]["pos_err_mm"]
+        if estimate:
+            true_camera = run.truth.arm.x[28:]
+            estimated = run.ekf.x[28:]
+            assert np.linalg.norm(true_camera[:3]) > 0.005  # the camera really is off
+            files = export_all(run.start.robot.chain(), run.ekf.x, run.ekf.P, tmp_path, "panda")
+            assert str(tmp_path / "camera.yaml") in files["files"] and files["urdf_check"]["max_pos_m"] < 1e-9
+            seen = dh.camera_transform(estimated) @ np.linalg.inv(dh.camera_transform(true_camera))
+            assert np.degrees(np.linalg.norm(dh.camera_error(seen)[3:])) < 1.0  # turned within a degree
+    assert ends[False] > 5.0 and ends[True] < 0.3 * ends[False], ends  # 15 samples: 2.5 mm against 13.7
+
+
 def test_up_runs_the_panda_over_zenoh_like_the_harness(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """Four processes with the fixed camera: the simulator renders the worn panda, the vision finds the
     description's markers, the planner predicts from the camera; the result is the harness's."""

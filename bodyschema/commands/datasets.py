@@ -81,7 +81,9 @@ def cmd_calibrate_dataset(args: argparse.Namespace) -> int:
     except (DatasetError, KeyError, ValueError) as exc:
         raise CliError(str(exc).strip("'\"")) from None
     ekf = EKFConfig(estimator=args.estimator)
-    res = calibrate_dataset(ds, ekf, args.dataset_prior, MarkerNoise.named(args.vision_noise))
+    res = calibrate_dataset(
+        ds, ekf, args.dataset_prior, MarkerNoise.named(args.vision_noise), camera=not args.no_camera_estimate
+    )
     rec = res.record
     out = args.out or (args.dataset / "calibration")
     out.mkdir(parents=True, exist_ok=True)
