@@ -99,4 +99,7 @@ def test_the_robots_command_names_each_presets_hayati_links(capsys: pytest.Captu
     from bodyschema.cli import main
 
     assert main(["robots", "ur5"]) == 0
-    assert "| ur5 | 6 | 24 | 1, 2 | 24 | - |" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "| ur5 | 6 | 24 | 1, 2 | 24 | - |" in out
+    # With its camera's pose: two of its six fold into link 0 (a turn about its axis, a shift along it).
+    assert "| ur5 + camera | 6 | 30 | 1, 2 | 28 |" in out

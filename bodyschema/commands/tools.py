@@ -105,15 +105,23 @@ def cmd_robots(args: argparse.Namespace) -> int:
         models = [(name, robots.get_model(name)) for name in ([args.robot] if args.robot else robots.model_names())]
     except ValueError as exc:
         raise CliError(str(exc)) from None
+    import dataclasses
+
     from common import dh
+    from common.description import has_fixed_camera
 
     print("| robot | joints | DH parameters | Hayati links | identifiable | not identifiable (combinations) |")
     print("|---|---|---|---|---|---|")
     for name, model in models:
-        rank = parameter_rank(model, args.configurations)
-        hayati = ", ".join(str(i) for i in np.flatnonzero(model.kinds == dh.HAYATI)) or "-"
-        unidentifiable = ", ".join(rank.unidentifiable) or "-"
-        print(f"| {name} | {model.n_joints} | {rank.n_params} | {hayati} | {rank.rank} | {unidentifiable} |")
+        rows = [(name, model)]
+        if name not in robots.MODELS and has_fixed_camera(name):  # graphical: its camera's pose estimated too
+            with_camera = np.concatenate([model.x, np.zeros(dh.CAMERA_PARAMS)])
+            rows.append((f"{name} + camera", dataclasses.replace(model, camera=True, x=with_camera)))
+        for label, m in rows:
+            rank = parameter_rank(m, args.configurations)
+            hayati = ", ".join(str(i) for i in np.flatnonzero(m.kinds == dh.HAYATI)) or "-"
+            unidentifiable = ", ".join(rank.unidentifiable) or "-"
+            print(f"| {label} | {m.n_joints} | {rank.n_params} | {hayati} | {rank.rank} | {unidentifiable} |")
     return 0
 
 
