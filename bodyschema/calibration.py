@@ -110,6 +110,7 @@ class RunConfig:
             robot_marker_noise(self.robot, self.eyes, self.visibility)  # one camera and its table, or one line now
             if self.change is not None:
                 raise ValueError("a change of the arm is rendered for the iCub only (robot 'urdf')")
+        Wear(0, self.wear_mm, self.wear_deg, self.camera_mm, self.camera_deg)  # out of range: one line, now
         if self.noise_use not in NOISE_USES:
             raise ValueError(f"noise_use must be one of {NOISE_USES}, not {self.noise_use!r}")
         check_eyes(self.eyes)
@@ -294,6 +295,7 @@ class GraphicalSensor:
         wear: Wear | None,
         change: Change | None = None,
         frame_sink: FrameSink | None = None,
+        camera_prior: Array | None = None,
     ) -> None:
         from components.vision.core import MarkerDetector
 
@@ -307,13 +309,11 @@ class GraphicalSensor:
         self.noise = self._prediction()
         self.eye, self.detection = self.noise.eye, self.noise.detection
         self.predicted: Array | None = None  # the hand pose the planner predicted for the latest chosen pose
-        self.p_nominal = nominal_covariance(robot.n_joints, kinds=robot.kinds, camera=self._camera_prior())
+        # the factory model's tolerances, and a fixed camera's where the state holds its pose (RunStart's)
+        self.p_nominal = nominal_covariance(robot.n_joints, kinds=robot.kinds, camera=camera_prior)
 
     def _simulator(self) -> Any:
         return _graphical_simulator(self.wear, self.config.eyes, self.config.renderer)
-
-    def _camera_prior(self) -> Array | None:
-        return None  # the iCub's eyes are in its head: no camera error in its state
 
     def _prediction(self) -> Any:
         """What the planner predicts the eyes will see (:func:`common.planner_noise.planner_marker_noise`)."""
@@ -382,12 +382,6 @@ class FixedCameraSensor(GraphicalSensor):
             raise ValueError("a change of the arm is rendered for the iCub only (robot 'urdf')")
         return _fixed_camera_simulator(self.config.robot, self.wear, self.config.renderer)
 
-    def _camera_prior(self) -> Array | None:
-        from common.description import described_camera
-        from common.priors import camera_prior
-
-        return camera_prior(described_camera(self.config.robot).t_base_cam) if self.robot.camera else None
-
     def _prediction(self) -> Any:
         from common.planner_noise import robot_marker_noise
 
@@ -423,7 +417,8 @@ def calibrate(
     change = run_change(config, rep)
     sensor: GeometricSensor | GraphicalSensor
     if config.setting == "graphical" and has_fixed_camera(config.robot):
-        sensor = FixedCameraSensor(config, robot, repetition_wear(config, rep), change, frame_sink)
+        wear = repetition_wear(config, rep)
+        sensor = FixedCameraSensor(config, robot, wear, change, frame_sink, start.camera_prior)
     elif config.setting == "graphical":
         sensor = GraphicalSensor(config, robot, repetition_wear(config, rep), change, frame_sink)
     else:

@@ -113,6 +113,7 @@ def calibrate_dataset(
         "gate_probability": ekf.gate_probability,
         "estimator": ekf.estimator,
         "camera_estimate": fixed is not None,
+        "camera_pose": None if fixed is None else fixed.tolist(),  # what the camera error is relative to
     }
     record = RunRecord(
         settings,

@@ -164,19 +164,25 @@ def joint_origins(urdf_text: str, names: set[str] | None = None) -> dict[str, di
 
 
 def export_all(
-    model: robots.RobotModel, x: Array, cov: Array | None, out_dir: Path, robot: str | None = None
+    model: robots.RobotModel,
+    x: Array,
+    cov: Array | None,
+    out_dir: Path,
+    robot: str | None = None,
+    camera_pose: Array | None = None,
 ) -> dict[str, Any]:
     """Write dh.yaml, dh.json, ikin.ini, the calibrated URDF and the joint-origin overlay; check the URDF.
 
     ``robot`` is the run's robot setting: a description (a preset or a YAML file) exports that URDF's chain;
     the iCub right arm's models (``thesis``, ``urdf``, the default) the iCub URDF. A state with a fixed
     camera's error (common.dh) exports the links as the arm and the camera's calibrated pose on its own
-    (camera.yaml): the error is the camera's, not the arm's."""
+    (camera.yaml): the error is the camera's, not the arm's; ``camera_pose`` is the pose that error is
+    relative to (a dataset's; default the robot description's camera)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     written = write_dh(dh_table(model, x, cov), out_dir)
     x, camera = dh.split_state(x, model.n_joints)
     if camera is not None:
-        written.append(write_camera(camera, robot, out_dir))
+        written.append(write_camera(camera, _camera_reference(robot, camera_pose), out_dir))
     ikin: Path | None = None  # iKin's links are standard DH: a Hayati link's beta is no D
     if not np.any(model.kinds == dh.HAYATI):
         ikin = out_dir / "ikin.ini"
@@ -205,25 +211,50 @@ def export_all(
     }
 
 
-def write_camera(camera: Array, robot: str | None, out_dir: Path) -> Path:
-    """camera.yaml: where the calibration puts the fixed camera (camera -> base, OpenCV axes), from its
-    estimated error ``E`` and the described pose ``T``: ``T_calibrated = E^-1 T`` (common.dh)."""
+def _camera_reference(robot: str | None, camera_pose: Array | None) -> Array | None:
+    """The camera pose a state's camera error is relative to: the run's own (a dataset's), else the robot
+    description's camera, else None (unknown: the error alone is written)."""
+    if camera_pose is not None:
+        return np.asarray(camera_pose, dtype=float).reshape(4, 4)
+    from common.description import has_fixed_camera
+
+    if robot is None or robot in robots.MODELS or not has_fixed_camera(robot):
+        return None
     from common.description import described_camera
+
+    return described_camera(robot).t_base_cam
+
+
+def write_camera(camera: Array, reference: Array | None, out_dir: Path) -> Path:
+    """camera.yaml: where the calibration puts the fixed camera (camera -> base, OpenCV axes), from its
+    estimated error ``E`` and the pose ``T`` the robot believed (``reference``): ``T_calibrated = E^-1 T``
+    (common.dh); without a reference, the error alone."""
     from common.rotations import rpy_from_matrix
 
-    if robot is None or robot in robots.MODELS:
-        raise ValueError("a camera's error in the state needs a robot description with a camera")
-    described = described_camera(robot).t_base_cam
-    calibrated = np.linalg.inv(dh.camera_transform(camera)) @ described
-    data = {
+    e = dh.camera_transform(camera)
+    data: dict[str, Any] = {
         "frame": "camera -> base (OpenCV axes: x right, y down, z forward)",
-        "described": {"xyz": described[:3, 3].tolist(), "rpy": rpy_from_matrix(described[:3, :3]).tolist()},
-        "calibrated": {"xyz": calibrated[:3, 3].tolist(), "rpy": rpy_from_matrix(calibrated[:3, :3]).tolist()},
-        "matrix": calibrated.tolist(),
-        "note": "a turn about link 0's axis and a shift along it cannot be told from link 0's offset and d with "
-        "one fixed camera: the calibration splits them by their priors, and the arm and the camera together "
-        "are what it measured",
+        "error": {
+            "convention": "E = [exp(r) | t]: the root frame as the camera showed it; calibrated = E^-1 believed",
+            "t_m": camera[:3].tolist(),
+            "r_rad": camera[3:6].tolist(),
+        },
     }
+    if reference is not None:
+        calibrated = np.linalg.inv(e) @ reference
+        data["believed"] = {"xyz": reference[:3, 3].tolist(), "rpy": rpy_from_matrix(reference[:3, :3]).tolist()}
+        data["calibrated"] = {
+            "xyz": calibrated[:3, 3].tolist(),
+            "rpy": rpy_from_matrix(calibrated[:3, :3]).tolist(),
+            "matrix": calibrated.tolist(),
+        }
+    data.update(
+        {
+            "note": "a turn about link 0's axis and a shift along it cannot be told from link 0's offset and d with "
+            "one fixed camera: the calibration splits them by their priors, and the arm and the camera together "
+            "are what it measured",
+        }
+    )
     path = out_dir / "camera.yaml"
     write_text_atomic(path, yaml.safe_dump(data, sort_keys=False))
     return path

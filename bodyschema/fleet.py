@@ -97,8 +97,11 @@ def run_fleet(
     method: str | None = None,
     service_env: dict[str, dict[str, str]] | None = None,
     progress: Any = None,
+    rendered: Any = None,
 ) -> FleetResult:
-    """Run ``n_robots`` calibrations through one router until every planner is done; each robot's result."""
+    """Run ``n_robots`` calibrations through one router until every planner is done; each robot's result.
+    ``rendered``: the arm a robot's simulator renders, from its seed (a worn arm, its camera off; the
+    metrics measure against it), where it is not the published table."""
     import numpy as np
 
     from common import access, metrics
@@ -141,7 +144,7 @@ def run_fleet(
             final = watchers[robot].final_estimate()
             if final is None:
                 raise ComposeError(f"the estimator of {robot} did not answer with the final estimate")
-            truth = draw_truth(robot_model, seed + i, 0)
+            truth = draw_truth(robot_model, seed + i, 0, arm=None if rendered is None else rendered(seed + i))
             pos, ori = metrics.pose_errors(truth.arm, truth.arm.x, final.x, truth.q_test)
             runs.append(
                 RobotRun(

@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from common import dh, metrics, robots
+from common import metrics, robots
 from common.changes import Change, change_from_description, changed_model
 from common.observation import Status
 from common.runfile import RunRecord
@@ -190,7 +190,7 @@ def detections(rec: RunRecord) -> list[Detection]:
             )
             for c in rec.changes
         ]
-    groups = dict(detector.parameter_groups(rec.model.n_joints, rec.model.kinds))
+    groups = dict(detector.parameter_groups(rec.model.n_joints, rec.model.kinds, rec.model.camera))
     out = []
     for row in rec.rows:
         if row.get("event") != "change":
@@ -315,10 +315,9 @@ def analyse(rec: RunRecord) -> Analysis:
     )
 
 
-def _param_names(params: tuple[int, ...] | None, n_links: int) -> str:
+def _param_names(params: tuple[int, ...] | None, labels: list[str]) -> str:
     if params is None:
         return "?"
-    labels = dh.param_labels(n_links)
     if len(params) == len(labels):
         return "every parameter"
     return ", ".join(labels[p] for p in params)
@@ -330,7 +329,7 @@ def _status_text(status: Status, reason: str) -> str:
     return reason if reason.startswith(status.value) else f"{status.value}: {reason}"
 
 
-def _detection_lines(found: list[Detection], change: Change | None, n_links: int) -> list[str]:
+def _detection_lines(found: list[Detection], change: Change | None, labels: list[str]) -> list[str]:
     lines: list[str] = []
     header = "| detected at sample | onset sample | re-opened | parameters | drift |"
     rule = "|---|---|---|---|---|"
@@ -338,11 +337,11 @@ def _detection_lines(found: list[Detection], change: Change | None, n_links: int
         header += " delay [samples] | moved parameter re-opened |"
         rule += "---|---|"
     lines += [header, rule]
-    moved = None if change is None or change.parameter is None else dh.param_labels(n_links)[change.parameter]
+    moved = None if change is None or change.parameter is None else labels[change.parameter]
     for det in found:
         drift = "?" if det.drift is None else ("yes" if det.drift else "no")
         onset = "?" if det.onset is None else str(det.onset)
-        line = f"| {det.detected} | {onset} | {det.group} | {_param_names(det.params, n_links)} | {drift} |"
+        line = f"| {det.detected} | {onset} | {det.group} | {_param_names(det.params, labels)} | {drift} |"
         if change is not None:
             delay = det.delay(change)
             assert delay is not None
@@ -386,7 +385,7 @@ def _detection_lines(found: list[Detection], change: Change | None, n_links: int
 def _change_lines(rec: RunRecord, a: Analysis) -> list[str]:
     truth = a.truth
     change = None if truth is None else truth.change
-    n_links = rec.model.n_joints
+    labels = rec.model.labels()  # a Hayati link's beta by its name, a camera's error after the links
     lines = ["", "## Changes", ""]
     if change is not None:
         d = change.describe()
@@ -397,7 +396,7 @@ def _change_lines(rec: RunRecord, a: Analysis) -> list[str]:
         lines.append("")
     found = a.detections
     if found:
-        lines += _detection_lines(found, change, n_links)
+        lines += _detection_lines(found, change, labels)
     else:
         if rec.rows and not rec.changes and not any("event" in row for row in rec.rows):
             lines.append("The run file records no detected changes (its rows have no event column).")

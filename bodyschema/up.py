@@ -314,7 +314,11 @@ def run_up(
         recorded.pop("connect", None)
         if "simulator" in stack.by_name:  # the simulator's own settings (change, renderer), for its replay
             for k, v in stack.by_name["simulator"].environment.items():
-                if k.startswith("BODYSCHEMA_CHANGE") or k == "BODYSCHEMA_RENDERER":
+                # The wear and the camera's error too: the simulator's secrets, which its replay renders again.
+                if (
+                    k.startswith(("BODYSCHEMA_CHANGE", "BODYSCHEMA_WEAR", "BODYSCHEMA_CAMERA_"))
+                    or k == "BODYSCHEMA_RENDERER"
+                ):
                     recorded[k.removeprefix("BODYSCHEMA_").lower()] = v
         recorder = LiveRecorder(watcher.session, settings["prefix"], record, recorded)
     live_view = None

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 
 from common.camera import CameraSpec, FixedCamera, look_at
 from common.description import load_description
@@ -154,10 +155,11 @@ def test_a_camera_off_its_description_is_estimated_or_it_biases_the_arm(tmp_path
     """The rendered camera is off where the description puts it (the wear's camera error): with the camera's
     error in the state the run reaches what the images allow; trusting the description it cannot."""
     require_sapien()
-    from bodyschema.calibration import RunConfig, calibrate
+    from bodyschema.calibration import RunConfig, calibrate, repetition_wear
     from bodyschema.export import export_all
     from common import dh
     from components.planner.core import PlannerConfig
+    from components.simulator.arm_scene import camera_truth
 
     ends = {}
     for estimate in (True, False):
@@ -172,6 +174,9 @@ def test_a_camera_off_its_description_is_estimated_or_it_biases_the_arm(tmp_path
             assert np.linalg.norm(true_camera[:3]) > 0.005  # the camera really is off
             files = export_all(run.start.robot.chain(), run.ekf.x, run.ekf.P, tmp_path, "panda")
             assert str(tmp_path / "camera.yaml") in files["files"] and files["urdf_check"]["max_pos_m"] < 1e-9
+            written = yaml.safe_load((tmp_path / "camera.yaml").read_text())
+            true_pose = camera_truth("panda", repetition_wear(config, 0))[0]
+            assert np.abs(np.array(written["calibrated"]["matrix"]) - true_pose).max() < 0.05
             seen = dh.camera_transform(estimated) @ np.linalg.inv(dh.camera_transform(true_camera))
             assert np.degrees(np.linalg.norm(dh.camera_error(seen)[3:])) < 1.0  # turned within a degree
     assert ends[False] > 5.0 and ends[True] < 0.3 * ends[False], ends  # 15 samples: 2.5 mm against 13.7
@@ -224,6 +229,9 @@ def test_a_fixed_camera_plans_with_its_table_or_else_the_geometry_gates(tmp_path
     args = parser.parse_args(["calibrate", "--setting", "graphical", "--robot", untabled, "--visibility", "detection"])
     with pytest.raises(CliError, match="no fitted detection table"):
         _configs(args, "al")
+    args = parser.parse_args(["calibrate", "--setting", "graphical", "--robot", "panda", "--camera-error-mm", "100"])
+    with pytest.raises(CliError, match="camera error must be within"):
+        _configs(args, "al")  # one line before anything renders
 
 
 def test_the_planners_prediction_for_each_setting_is_built_from_the_stored_tables() -> None:

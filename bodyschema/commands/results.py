@@ -79,6 +79,8 @@ def cmd_report(args: argparse.Namespace) -> int:
 
 
 def cmd_export(args: argparse.Namespace) -> int:
+    import numpy as np
+
     from bodyschema.export import export_all
     from bodyschema.report import analyse
     from common.runfile import RunRecord
@@ -91,7 +93,12 @@ def cmd_export(args: argparse.Namespace) -> int:
     else:
         refined = analyse(rec).refined
         x, cov = refined.x_refined, refined.covariance
-    done = export_all(rec.model, x, cov, out, str(rec.settings.get("robot", "thesis")))
+    pose = rec.settings.get("camera_pose")  # a dataset's camera, where its error was estimated
+    try:
+        camera_pose = None if pose is None else np.asarray(pose, dtype=float).reshape(4, 4)
+    except (TypeError, ValueError):
+        raise CliError(f"the run's camera_pose is not a 4x4 matrix: {str(pose)[:60]!r}") from None
+    done = export_all(rec.model, x, cov, out, str(rec.settings.get("robot", "thesis")), camera_pose)
     for f in done["files"]:
         print(f"wrote {f}")
     check = done["urdf_check"]

@@ -189,6 +189,7 @@ def _up_fleet(args: argparse.Namespace, overrides: dict[str, str], settings: dic
         args.method,
         {"simulator": sim_env} if sim_env else None,
         progress=lambda line: print(line, flush=True),
+        rendered=None if settings.get("wear") is None else _rendered_arm(args, str(settings["robot"])),
     )
     print("| robot | seed | samples | updates | refused | position mm | orientation deg | loop ms (median) |")
     print("|---|---|---|---|---|---|---|---|")
@@ -206,6 +207,21 @@ def _up_fleet(args: argparse.Namespace, overrides: dict[str, str], settings: dic
         f"components CPU {result.components_cpu_s:.1f} s = {result.components_cpu_s / n:.1f} s per robot"
     )
     return 0
+
+
+def _rendered_arm(args: argparse.Namespace, robot: str) -> Any:
+    """The arm each fleet robot's simulator renders, from its seed (as the simulator wears it)."""
+    from common.truth import run_wear
+    from components.simulator.arm_scene import rendered_truth
+
+    def arm(seed: int) -> Any:
+        wear = run_wear(
+            "graphical", True, args.wear_seed, seed, 0, args.wear_mm, args.wear_deg, args.camera_error_mm,
+            args.camera_error_deg,
+        )  # fmt: skip
+        return rendered_truth(robot, wear)
+
+    return arm
 
 
 def _check_alone(result: Any, settings: dict[str, Any], method: str) -> None:
