@@ -137,6 +137,13 @@ def _exp_so3(phi: Array, out: Array) -> None:
         a, c = 1.0, 0.5
     else:
         a, c = math.sin(b) / b, (1.0 - math.cos(b)) / b2
+    _identity_plus_skew(phi, a, c, out)
+
+
+@njit(cache=True)
+def _identity_plus_skew(phi: Array, a: float, c: float, out: Array) -> None:
+    """Fill the top-left 3x3 of ``out`` with ``I + a K + c K^2``, ``K = [phi]x``: the closed form that
+    exp(K) and the left Jacobian share (each with its own coefficients)."""
     k = np.zeros((3, 3))
     k[0, 1], k[0, 2], k[1, 0], k[1, 2], k[2, 0], k[2, 1] = -phi[2], phi[1], phi[2], -phi[0], -phi[1], phi[0]
     for r in range(3):
@@ -217,14 +224,7 @@ def _left_jacobian(phi: Array, out: Array) -> None:
     else:
         ca = (1.0 - math.cos(b)) / b2
         cb = (b - math.sin(b)) / (b2 * b)
-    k = np.zeros((3, 3))
-    k[0, 1], k[0, 2], k[1, 0], k[1, 2], k[2, 0], k[2, 1] = -phi[2], phi[1], phi[2], -phi[0], -phi[1], phi[0]
-    for r in range(3):
-        for c in range(3):
-            kk = 0.0
-            for m in range(3):
-                kk += k[r, m] * k[m, c]
-            out[r, c] = (1.0 if r == c else 0.0) + ca * k[r, c] + cb * kk
+    _identity_plus_skew(phi, ca, cb, out)
 
 
 @njit(cache=True)
