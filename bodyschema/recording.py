@@ -316,6 +316,12 @@ def replay(rec: Recording, component: str, settings: dict[str, Any], publish: An
                 if publish:
                     publish(keys.estimate, out)
         recorded = first_by_seq(_by_key(rec, keys.estimate), Estimate)
+        sizes = {r.x.size for r in recorded.values()} - {est_svc.ekf.x.size}
+        if sizes:
+            raise ValueError(
+                f"the recording's estimates hold {sorted(sizes)[0]} parameters, this estimator {est_svc.ekf.x.size}: "
+                "replay it with the run's settings (camera_estimate: a fixed camera's pose is six more)"
+            )
         diff = [
             max(np.abs(produced[s].x - r.x).max(), np.abs(produced[s].P - r.P).max())
             for s, r in recorded.items()

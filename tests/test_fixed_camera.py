@@ -206,6 +206,9 @@ def test_up_runs_the_panda_over_zenoh_like_the_harness(tmp_path: Path, capsys: p
         assert cli.main(["replay", str(tmp_path / "run.mcap"), "--component", component]) == 0
         text = capsys.readouterr().out
         assert "equal to the recording" in text and "missing none" in text, (component, text)
+    # Replayed with another camera_estimate than the run's, the estimator says why in one line.
+    argv = ["replay", str(tmp_path / "run.mcap"), "--component", "estimator", "--set", "camera_estimate=false"]
+    assert cli.main(argv) == 2 and "camera_estimate" in capsys.readouterr().err
     # A robot with no camera is refused in one line before anything starts.
     assert cli.main(["up", "--setting", "graphical", "--robot", "icub-left", "--data-dir", str(tmp_path / "x")]) == 2
     assert "with markers and a camera" in capsys.readouterr().err

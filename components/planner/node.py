@@ -275,7 +275,12 @@ def serve(settings: dict[str, Any], shutdown: Shutdown) -> int:
                     rejected.warning(f"estimate of unknown run {est.run_id!r}")
                     continue
                 if est.x.size != service.model.n_params:
-                    rejected.warning(f"estimate of {est.x.size} parameters; this robot has {service.model.n_params}")
+                    # Most likely the estimator and this planner disagree on camera_estimate (a fixed camera's
+                    # pose in the state: six values more); `up` sets it for every component.
+                    rejected.warning(
+                        f"estimate of {est.x.size} parameters; this robot has {service.model.n_params} "
+                        "(is camera_estimate the same for the estimator and the planner?)"
+                    )
                     continue
                 if target is not None and est.seq < target.seq:
                     continue  # the estimate the target in flight was planned from, or older
