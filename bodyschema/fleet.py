@@ -117,6 +117,9 @@ def run_fleet(
     )
     if not all(f"{c}@{r}" in {s.name for s in services} for r in robots for c in ("planner", "estimator")):
         raise ComposeError("the compose file needs planner and estimator services")
+    # What the metrics measure against, before anything starts (a description that does not render fails here).
+    truths = {i: draw_truth(robot_model, seed + i, 0, arm=None if rendered is None else rendered(seed + i))
+              for i in range(len(robots))}  # fmt: skip
     stack = Stack(services, data_dir / "logs")
     children0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     cpu0, t0 = time.process_time(), time.perf_counter()
@@ -144,7 +147,7 @@ def run_fleet(
             final = watchers[robot].final_estimate()
             if final is None:
                 raise ComposeError(f"the estimator of {robot} did not answer with the final estimate")
-            truth = draw_truth(robot_model, seed + i, 0, arm=None if rendered is None else rendered(seed + i))
+            truth = truths[i]
             pos, ori = metrics.pose_errors(truth.arm, truth.arm.x, final.x, truth.q_test)
             runs.append(
                 RobotRun(

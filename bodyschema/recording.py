@@ -331,7 +331,14 @@ def replay(rec: Recording, component: str, settings: dict[str, Any], publish: An
         from components.planner.node import PlannerService
 
         plan_svc = PlannerService(settings)
-        for est in first_by_seq(_by_key(rec, keys.estimate), Estimate).values():
+        estimates = first_by_seq(_by_key(rec, keys.estimate), Estimate)
+        sizes = {e.x.size for e in estimates.values()} - {plan_svc.model.n_params}
+        if sizes:
+            raise ValueError(
+                f"the recording's estimates hold {sorted(sizes)[0]} parameters, this planner's robot "
+                f"{plan_svc.model.n_params}: replay it with the run's settings (camera_estimate: six more)"
+            )
+        for est in estimates.values():
             n_in += 1
             plan_svc.learn(est)  # the occlusion model (graphical setting) learns from every estimate in turn
             target = plan_svc.decide(est)

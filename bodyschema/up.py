@@ -315,10 +315,8 @@ def run_up(
         if "simulator" in stack.by_name:  # the simulator's own settings (change, renderer), for its replay
             for k, v in stack.by_name["simulator"].environment.items():
                 # The wear and the camera's error too: the simulator's secrets, which its replay renders again.
-                if (
-                    k.startswith(("BODYSCHEMA_CHANGE", "BODYSCHEMA_WEAR", "BODYSCHEMA_CAMERA_"))
-                    or k == "BODYSCHEMA_RENDERER"
-                ):
+                secret = k.startswith(("BODYSCHEMA_CHANGE", "BODYSCHEMA_WEAR"))
+                if secret or k in ("BODYSCHEMA_CAMERA_MM", "BODYSCHEMA_CAMERA_DEG", "BODYSCHEMA_RENDERER"):
                     recorded[k.removeprefix("BODYSCHEMA_").lower()] = v
         recorder = LiveRecorder(watcher.session, settings["prefix"], record, recorded)
     live_view = None

@@ -158,6 +158,7 @@ def test_a_camera_off_its_description_is_estimated_or_it_biases_the_arm(tmp_path
     from bodyschema.calibration import RunConfig, calibrate, repetition_wear
     from bodyschema.export import export_all
     from common import dh
+    from common.description import described_camera
     from components.planner.core import PlannerConfig
     from components.simulator.arm_scene import camera_truth
 
@@ -174,9 +175,11 @@ def test_a_camera_off_its_description_is_estimated_or_it_biases_the_arm(tmp_path
             assert np.linalg.norm(true_camera[:3]) > 0.005  # the camera really is off
             files = export_all(run.start.robot.chain(), run.ekf.x, run.ekf.P, tmp_path, "panda")
             assert str(tmp_path / "camera.yaml") in files["files"] and files["urdf_check"]["max_pos_m"] < 1e-9
-            written = yaml.safe_load((tmp_path / "camera.yaml").read_text())
+            written = np.array(yaml.safe_load((tmp_path / "camera.yaml").read_text())["calibrated"]["matrix"])
+            described = described_camera("panda").t_base_cam
+            np.testing.assert_allclose(written, np.linalg.inv(dh.camera_transform(estimated)) @ described, atol=1e-9)
             true_pose = camera_truth("panda", repetition_wear(config, 0))[0]
-            assert np.abs(np.array(written["calibrated"]["matrix"]) - true_pose).max() < 0.05
+            assert np.abs(written - true_pose).max() < np.abs(described - true_pose).max()  # nearer than believed
             seen = dh.camera_transform(estimated) @ np.linalg.inv(dh.camera_transform(true_camera))
             assert np.degrees(np.linalg.norm(dh.camera_error(seen)[3:])) < 1.0  # turned within a degree
     assert ends[False] > 5.0 and ends[True] < 0.3 * ends[False], ends  # 15 samples: 2.5 mm against 13.7
@@ -207,8 +210,9 @@ def test_up_runs_the_panda_over_zenoh_like_the_harness(tmp_path: Path, capsys: p
         text = capsys.readouterr().out
         assert "equal to the recording" in text and "missing none" in text, (component, text)
     # Replayed with another camera_estimate than the run's, the estimator says why in one line.
-    argv = ["replay", str(tmp_path / "run.mcap"), "--component", "estimator", "--set", "camera_estimate=false"]
-    assert cli.main(argv) == 2 and "camera_estimate" in capsys.readouterr().err
+    for component in ("estimator", "planner"):
+        argv = ["replay", str(tmp_path / "run.mcap"), "--component", component, "--set", "camera_estimate=false"]
+        assert cli.main(argv) == 2 and "camera_estimate" in capsys.readouterr().err
     # A robot with no camera is refused in one line before anything starts.
     assert cli.main(["up", "--setting", "graphical", "--robot", "icub-left", "--data-dir", str(tmp_path / "x")]) == 2
     assert "with markers and a camera" in capsys.readouterr().err
@@ -309,3 +313,18 @@ def test_a_fixed_cameras_table_is_fitted_from_a_views_file(tmp_path: Path, capsy
     views.write_text("r,phi,psi,marker,found\n1.5,10,0,0,0.5\n")
     assert main(["visibility-fit", "--robot", "panda", "--views", str(views), "--out", str(out)]) == 2
     assert "bad value" in capsys.readouterr().err
+
+
+def test_camera_yaml_of_the_true_error_is_the_true_camera_pose(tmp_path: Path) -> None:
+    from bodyschema.export import write_camera
+    from common import dh
+    from common.description import described_camera
+    from common.truth import Wear
+    from components.simulator.arm_scene import camera_truth
+
+    true_pose, seen = camera_truth("so-arm", Wear(12))
+    write_camera(dh.camera_error(seen), described_camera("so-arm").t_base_cam, tmp_path)
+    written = yaml.safe_load((tmp_path / "camera.yaml").read_text())
+    np.testing.assert_allclose(np.array(written["calibrated"]["matrix"]), true_pose, atol=1e-9)
+    write_camera(dh.camera_error(seen), None, tmp_path)  # no pose to be relative to: the error alone
+    assert "calibrated" not in yaml.safe_load((tmp_path / "camera.yaml").read_text())
