@@ -7,6 +7,7 @@ from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.linalg import block_diag
 
 Array = NDArray[np.float64]
 PriorKind = Literal["diagonal", "thesis"]
@@ -38,12 +39,7 @@ def nominal_covariance(
 
     lengths = dh.length_mask(n_links, kinds)
     p = np.diag(np.where(lengths, length_m**2, np.radians(angle_deg) ** 2))
-    if camera is None:
-        return p
-    n = p.shape[0]
-    out = np.zeros((n + 6, n + 6))
-    out[:n, :n], out[n:, n:] = p, camera
-    return out
+    return p if camera is None else np.asarray(block_diag(p, camera), dtype=float)
 
 
 # What a robot believes of a camera fixed beside it (1 sigma per axis of the camera's frame): a pose taken

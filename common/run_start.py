@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.linalg import block_diag
 
 from common import robots
 from common.priors import PriorKind, camera_prior, initial_covariance
@@ -39,12 +40,7 @@ class RunStart:
     def covariance(self, kind: PriorKind = "diagonal") -> Array:
         """P0: the links' prior of their widths (:func:`common.priors.initial_covariance`), and the camera's."""
         p = initial_covariance(self.widths, kind)
-        if self.camera_prior is None:
-            return p
-        n = p.shape[0]
-        out = np.zeros((n + 6, n + 6))
-        out[:n, :n], out[n:, n:] = p, self.camera_prior
-        return out
+        return p if self.camera_prior is None else np.asarray(block_diag(p, self.camera_prior), dtype=float)
 
 
 def start_stream(robot: str, seed: int, rep: int) -> tuple[robots.RobotModel, Array, Array, np.random.Generator]:
