@@ -60,9 +60,7 @@ def _fit_camera_table(args: argparse.Namespace) -> int:
         views = _read_camera_views(args.views, COLUMNS)
         source: dict[str, Any] = {"views_file": str(args.views)}
     else:
-        for path in [out] + ([] if args.views is None else [args.views]):
-            if not path.parent.is_dir() or not os.access(path.parent, os.W_OK):
-                raise CliError(f"cannot write {path}: its folder does not exist or is not writable")
+        _check_writable([out] + ([] if args.views is None else [args.views]))
         views = record_views(args.robot, args.frames, args.seed)
         source = {"robot": args.robot, "frames": args.frames, "seed": args.seed}
         if args.views is not None:
@@ -121,9 +119,7 @@ def _fit_eye_tables(args: argparse.Namespace) -> int:
         source: dict[str, Any] = {"views_file": str(args.views)}
     else:
         # Where the results go must be writable before the runs are rendered (minutes), not after.
-        for path in [out] + ([] if args.views is None else [args.views]):
-            if not path.parent.is_dir() or not os.access(path.parent, os.W_OK):
-                raise CliError(f"cannot write {path}: its folder does not exist or is not writable")
+        _check_writable([out] + ([] if args.views is None else [args.views]))
         views = record_run_views(args.runs, args.seed, renderer=args.renderer)
         source = {"runs": args.runs, "seed": args.seed, "method": "random", "renderer": args.renderer}
         if args.views is not None:
@@ -242,3 +238,11 @@ def register(sub: Any) -> None:
     vis.add_argument("--renderer", choices=RENDERERS, default="default", help="how the frames are drawn")
     vfit.set_defaults(handler=cmd_visibility_fit)
     vis.set_defaults(handler=cmd_vision_accuracy)
+
+
+def _check_writable(paths: list[Path]) -> None:
+    """A one-line CliError where a result could not be written: checked before the views are rendered
+    (minutes), not after."""
+    for path in paths:
+        if not path.parent.is_dir() or not os.access(path.parent, os.W_OK):
+            raise CliError(f"cannot write {path}: its folder does not exist or is not writable")
