@@ -11,6 +11,7 @@ Two iCub right-arm models are selectable by name:
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from dataclasses import dataclass, field
 from functools import cache
@@ -168,6 +169,12 @@ class RobotModel(Chain):
     """An arm with its DH parameters ``x``: the simulator's truth, a preset's table, a derived model."""
 
     x: Array  # flat DH state (n_links * 4), SI units
+
+    def with_camera(self, error: Array | None = None) -> RobotModel:
+        """This arm seen through a fixed camera: its state followed by the camera's error (common.dh; None:
+        the camera where described)."""
+        tail = np.zeros(dh.CAMERA_PARAMS) if error is None else np.asarray(error, dtype=float)
+        return dataclasses.replace(self, camera=True, x=np.concatenate([self.x, tail]))
 
     def describe(self, nominal: Array | None = None) -> RobotDescription:
         """What a robot with this structure knows: the structure and ``nominal`` (default: this ``x``); a

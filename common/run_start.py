@@ -21,7 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.linalg import block_diag
 
-from common import robots
+from common import dh, robots
 from common.priors import PriorKind, camera_prior, initial_covariance
 
 Array = NDArray[np.float64]
@@ -75,7 +75,8 @@ def draw_start(
         from common.description import described_camera
 
         prior = camera_prior(described_camera(robot).t_base_cam)
-        x0, nominal = np.concatenate([x0, np.zeros(6)]), np.concatenate([nominal, np.zeros(6)])
+        no_error = np.zeros(dh.CAMERA_PARAMS)  # the camera where described
+        x0, nominal = np.concatenate([x0, no_error]), np.concatenate([nominal, no_error])
     return RunStart(table.describe(nominal), x0, np.where(widths > 0, widths, 1e-6), q0, prior)
 
 
@@ -84,14 +85,14 @@ def start_from_settings(settings: Mapping[str, Any]) -> RunStart:
     fixed camera's pose: ``camera_estimate``, on by default, where a graphical arm has a camera beside it);
     a bad flag raises ValueError."""
     from common.description import has_fixed_camera
+    from common.runtime import parse_flag
 
     robot, setting = str(settings["robot"]), str(settings.get("setting", "geometric"))
-    flag = settings.get("camera_estimate", True)
-    if isinstance(flag, str):
-        if flag.strip().lower() not in ("true", "false", "1", "0"):
-            raise ValueError(f"camera_estimate must be true or false, not {flag[:40]!r}")
-        flag = flag.strip().lower() in ("true", "1")
-    camera = bool(flag) and setting == "graphical" and robot != "urdf" and has_fixed_camera(robot)
+    try:
+        flag = parse_flag(settings.get("camera_estimate", True))
+    except ValueError as exc:
+        raise ValueError(f"camera_estimate must be true or false: {exc}") from None
+    camera = flag and setting == "graphical" and robot != "urdf" and has_fixed_camera(robot)
     return draw_start(robot, int(settings["seed"]), 0, setting=setting, camera=camera)
 
 

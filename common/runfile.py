@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import base64
 import binascii
-import dataclasses
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -51,7 +50,7 @@ class RunRecord:
         nominal camera where described."""
         model = robots.get_model(str(self.settings.get("robot", "thesis")))
         if self.x0.size == dh.state_size(model.n_joints, camera=True):
-            return dataclasses.replace(model, camera=True, x=np.concatenate([model.x, np.zeros(dh.CAMERA_PARAMS)]))
+            return model.with_camera()
         return model
 
     def accepted_samples(self) -> list[Sample]:

@@ -105,8 +105,6 @@ def cmd_robots(args: argparse.Namespace) -> int:
         models = [(name, robots.get_model(name)) for name in ([args.robot] if args.robot else robots.model_names())]
     except ValueError as exc:
         raise CliError(str(exc)) from None
-    import dataclasses
-
     from common import dh
     from common.description import has_fixed_camera
 
@@ -115,8 +113,7 @@ def cmd_robots(args: argparse.Namespace) -> int:
     for name, model in models:
         rows = [(name, model)]
         if name not in robots.MODELS and has_fixed_camera(name):  # graphical: its camera's pose estimated too
-            with_camera = np.concatenate([model.x, np.zeros(dh.CAMERA_PARAMS)])
-            rows.append((f"{name} + camera", dataclasses.replace(model, camera=True, x=with_camera)))
+            rows.append((f"{name} + camera", model.with_camera()))
         for label, m in rows:
             rank = parameter_rank(m, args.configurations)
             hayati = ", ".join(str(i) for i in np.flatnonzero(m.kinds == dh.HAYATI)) or "-"

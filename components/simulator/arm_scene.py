@@ -177,15 +177,13 @@ def described_truth(robot: str, wear: Wear | None) -> RobotModel:
     nominal = described_model(robot)
     camera = dh.camera_error(camera_truth(robot, wear)[1])
     if wear is None:
-        return dataclasses.replace(nominal, camera=True, x=np.concatenate([nominal.x, camera]))
+        return nominal.with_camera(camera)
     d = load_description(robot)
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "worn.urdf"
         path.write_text(clean_urdf(d["urdf"], wear, nominal.joint_names[1:]))
         model = worn_truth(nominal, path, d["base_link"], d["tip_link"], d["hold"])
-    return dataclasses.replace(
-        model, name=f"{nominal.name}-worn-{wear.seed}", camera=True, x=np.concatenate([model.x, camera])
-    )
+    return dataclasses.replace(model, name=f"{nominal.name}-worn-{wear.seed}").with_camera(camera)
 
 
 class ArmScene:
