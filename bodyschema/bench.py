@@ -334,7 +334,7 @@ def render_figures(frames: int) -> list[Figure]:
         note = "SAPIEN not installed (scripts/setup-graphical.sh)"
         return [Figure("graphical: render + detect per sample", float("nan"), "ms", "<= 100", None, note)]
     out = []
-    base_total, base_render, warm, base_found = _render_timing("default", frames)
+    base_total, base_render, warm, base_found = _render_timing("sapien", frames)
     note = f"640x480, CPU (lavapipe), {frames} frames; render alone {base_render:.1f} ms; found {base_found:.0%}"
     out.append(Figure("graphical: render + detect per sample (median)", base_total, "ms", "<= 100", None, note))
     out.append(

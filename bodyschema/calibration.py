@@ -19,7 +19,7 @@ from numpy.typing import NDArray
 
 from bodyschema.visibility import CAUSES, cause_of, miss_cause
 from common import metrics, robots, run_start
-from common.camera import RENDERERS, check_eyes
+from common.camera import DEFAULT_RENDERER, RENDERERS, check_eyes
 from common.changes import Change, changed_model
 from common.description import has_fixed_camera
 from common.noise import NAIVE_REFERENCE, GeometricNoise, MarkerNoise
@@ -83,7 +83,7 @@ class RunConfig:
     wear: bool = True
     wear_seed: int | None = None
     eyes: str = "right"  # graphical: right, left (mono, the thesis's) or both (stereo: the joint PnP)
-    renderer: str = "default"  # graphical: SAPIEN's default pipeline or "lit" (components.simulator.scene)
+    renderer: str = DEFAULT_RENDERER  # graphical: the lit shader or SAPIEN's pipeline (components.simulator.scene)
     wear_mm: float = 2.0
     wear_deg: float = 1.0
     # An arm with a camera beside it (graphical): the rendered camera is off its described pose by up to
@@ -116,8 +116,8 @@ class RunConfig:
         check_eyes(self.eyes)
         if self.renderer not in RENDERERS:
             raise ValueError(f"renderer must be one of {', '.join(RENDERERS)}, not {self.renderer[:40]!r}")
-        if self.renderer != "default" and self.setting != "graphical":
-            raise ValueError("a renderer other than the default needs the graphical setting")
+        if self.renderer != DEFAULT_RENDERER and self.setting != "graphical":
+            raise ValueError(f"a renderer other than the default ({DEFAULT_RENDERER}) needs the graphical setting")
         if self.eyes != "right" and self.setting != "graphical":
             raise ValueError("eyes other than the right one need the graphical setting")
         if self.visibility not in ("detection", "geometry"):
@@ -273,7 +273,7 @@ FrameSink = Callable[[int, Array, Any, Array | None], None]
 
 
 @lru_cache(maxsize=2)
-def _graphical_simulator(wear: Wear | None, eyes: str = "right", renderer: str = "default") -> Any:
+def _graphical_simulator(wear: Wear | None, eyes: str = "right", renderer: str = DEFAULT_RENDERER) -> Any:
     """One scene per process, wear and eyes (SAPIEN's warm-up, ~5-10 s, is paid once a process; a scene for
     another wear ~0.1 s, so each repetition's arm gets its own)."""
     from components.simulator.graphical import GraphicalConfig, GraphicalSimulator
@@ -395,7 +395,7 @@ class FixedCameraSensor(GraphicalSensor):
 
 
 @lru_cache(maxsize=2)
-def _fixed_camera_simulator(robot: str, wear: Wear | None, renderer: str = "default") -> Any:
+def _fixed_camera_simulator(robot: str, wear: Wear | None, renderer: str = DEFAULT_RENDERER) -> Any:
     """One scene per process, arm and wear (as :func:`_graphical_simulator`)."""
     from components.simulator.fixed_camera import FixedCameraSimulator
 

@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from common import robots
+from common.camera import DEFAULT_RENDERER
 from common.noise import MarkerNoise
 from common.rotations import rotation_angle, so3_log
 from common.runtime import write_text_atomic
@@ -37,7 +38,7 @@ def _errors(t: Any, hand: Any, cov: Any) -> dict[str, float]:
     }
 
 
-def measure(frames: int, seed: int, stereo: StereoNoise, renderer: str = "default") -> list[dict[str, Any]]:
+def measure(frames: int, seed: int, stereo: StereoNoise, renderer: str = DEFAULT_RENDERER) -> list[dict[str, Any]]:
     """One record per stereo frame: the mono and the stereo measurement (absent where none was made)."""
     from components.simulator.graphical import GraphicalConfig, GraphicalSimulator
     from components.vision.core import MarkerDetector, estimate_hand_views
@@ -122,7 +123,7 @@ def format_summary(s: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def run(frames: int, out: Path, seed: int = 0, renderer: str = "default") -> dict[str, Any]:
+def run(frames: int, out: Path, seed: int = 0, renderer: str = DEFAULT_RENDERER) -> dict[str, Any]:
     t0 = time.perf_counter()
     stereo = StereoNoise()
     records = measure(frames, seed, stereo, renderer)

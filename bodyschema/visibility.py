@@ -24,6 +24,8 @@ from typing import Any
 
 import numpy as np
 
+from common.camera import DEFAULT_RENDERER
+
 CAUSES = (
     "not detected",
     "hidden by the body",
@@ -175,7 +177,9 @@ def format_tables(
     return "\n".join(lines) + "\n"
 
 
-def fit_detection(frames: int, seed: int = 9100, views_file: Any = None) -> tuple[Any, dict[str, Any]]:
+def fit_detection(
+    frames: int, seed: int = 9100, views_file: Any = None, renderer: str = DEFAULT_RENDERER
+) -> tuple[Any, dict[str, Any]]:
     """Render ``frames`` random configurations of the nominal arm (the eye fixating the hand), record per
     marker whether it was found against how the eye at rest sees it, and fit the detection model. With
     ``views_file`` the views are also written there (CSV), or read from it when it exists (no rendering)."""
@@ -187,7 +191,7 @@ def fit_detection(frames: int, seed: int = 9100, views_file: Any = None) -> tupl
         v = np.loadtxt(views_file, delimiter=",", skiprows=1, ndmin=2)
         model = DetectionModel.fit(v[:, 0], v[:, 1], v[:, 2], v[:, 3], v[:, 4])
         return model, _fit_info(model, v, {"views_file": str(views_file)})
-    v, info = _render_views(frames, seed)
+    v, info = _render_views(frames, seed, renderer)
     if views_file is not None:
         np.savetxt(views_file, v, delimiter=",", header="r,phi,psi,marker,found", comments="", fmt="%.6g")
     model = DetectionModel.fit(v[:, 0], v[:, 1], v[:, 2], v[:, 3], v[:, 4])
@@ -203,14 +207,14 @@ def _fit_info(model: Any, v: Any, info: dict[str, Any]) -> dict[str, Any]:
     return info
 
 
-def _render_views(frames: int, seed: int) -> tuple[Any, dict[str, Any]]:
+def _render_views(frames: int, seed: int, renderer: str) -> tuple[Any, dict[str, Any]]:
     from common import robots
     from common.detection import view_direction
     from common.gaze import neutral_eye_position
-    from components.simulator.graphical import GraphicalSimulator
+    from components.simulator.graphical import GraphicalConfig, GraphicalSimulator
     from components.vision.core import MarkerDetector
 
-    sim = GraphicalSimulator()
+    sim = GraphicalSimulator(GraphicalConfig(shader=renderer))
     arm = robots.get_model("urdf")
     detector = MarkerDetector(sim.layout.length)
     eye = neutral_eye_position(sim.config.eye, sim.gaze.head)
@@ -228,5 +232,5 @@ def _render_views(frames: int, seed: int) -> tuple[Any, dict[str, Any]]:
                 causes[marker_cause(frame, t, sim.layout.length, frame.marker_pixels.get(mid))] += 1
         if (i + 1) % 200 == 0:
             print(f"  {i + 1}/{frames} frames", flush=True)
-    info = {"frames": frames, "seed": seed, "unfound_facing": dict(causes)}
+    info = {"frames": frames, "seed": seed, "renderer": renderer, "unfound_facing": dict(causes)}
     return np.array(views, dtype=float), info

@@ -18,13 +18,14 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from common.camera import DEFAULT_RENDERER
 from common.detection import DetectionModel, view_direction
 
 Array = NDArray[np.float64]
 COLUMNS = ("r", "phi", "psi", "marker", "found")
 
 
-def record_views(robot: str, frames: int, seed: int) -> Array:
+def record_views(robot: str, frames: int, seed: int, renderer: str = DEFAULT_RENDERER) -> Array:
     """``(M, 5)`` rows of :data:`COLUMNS`: each marker of ``frames`` random configurations of the nominal arm
     whose hand the camera's field-of-view gate lets through, and whether the detector found it."""
     from common.description import described_model
@@ -32,7 +33,7 @@ def record_views(robot: str, frames: int, seed: int) -> Array:
     from components.simulator.fixed_camera import FixedCameraSimulator
     from components.vision.core import MarkerDetector
 
-    sim = FixedCameraSimulator(robot)
+    sim = FixedCameraSimulator(robot, shader=renderer)
     arm = described_model(robot)
     detector = MarkerDetector(sim.layout.length)
     margin = PredictedMarkerNoise.fov_margin_px

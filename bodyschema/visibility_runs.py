@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from common.camera import DEFAULT_RENDERER
 from common.detection import EYE_TABLES, DetectionModel, view_direction
 from common.noise import PredictedMarkerNoise
 
@@ -26,7 +27,7 @@ Array = NDArray[np.float64]
 COLUMNS = ("attempt", "eye", "marker", "r", "phi", "psi", "whole", "found", "beyond")
 
 
-def record_run_views(runs: int, seed: int, samples: int = 50, renderer: str = "default") -> Array:
+def record_run_views(runs: int, seed: int, samples: int = 50, renderer: str = DEFAULT_RENDERER) -> Array:
     """``(M, 9)`` rows of :data:`COLUMNS`, one per eye and marker of every attempt of ``runs`` Random stereo
     calibrations (graphical, worn arms, seed ``seed``, repetitions 0..runs-1)."""
     from bodyschema.calibration import RunConfig, calibrate

@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from common import robots
+from common.camera import DEFAULT_RENDERER
 from common.noise import MarkerNoise, view_geometry
 from common.rotations import rotation_angle, so3_log
 from common.runtime import write_text_atomic
@@ -35,7 +36,7 @@ def _nis(t: Any, hand: Any, cov: Any) -> float:
     return float(err @ np.linalg.solve(cov, err))
 
 
-def measure(frames: int, seed: int = 0, renderer: str = "default") -> dict[str, Any]:
+def measure(frames: int, seed: int = 0, renderer: str = DEFAULT_RENDERER) -> dict[str, Any]:
     """Render ``frames`` random configurations and collect per-frame and per-marker records."""
     from components.simulator.graphical import GraphicalConfig, GraphicalSimulator
     from components.vision.core import MarkerDetector, estimate_hand, estimate_hand_views
@@ -191,7 +192,7 @@ def summarise(data: dict[str, Any]) -> dict[str, Any]:
     good = [f for f in fused if f["rot_err_deg"] <= GROSS_DEG]
     out: dict[str, Any] = {
         "frames": len(frames),
-        "renderer": data.get("renderer", "default"),
+        "renderer": data.get("renderer", "sapien"),  # files written before the lit default
         "warm_up_s": data["warm_up_s"],
         "render_ms_median": _pct([f["render_ms"] for f in frames], 50),
         "detect_ms_median": _pct([f["detect_ms"] for f in frames], 50),
@@ -324,7 +325,7 @@ def plot(data: dict[str, Any], fitted: dict[str, Any], out: Path) -> None:
 
 
 def run(
-    frames: int, out: Path, seed: int = 0, picture: Path | None = None, renderer: str = "default"
+    frames: int, out: Path, seed: int = 0, picture: Path | None = None, renderer: str = DEFAULT_RENDERER
 ) -> dict[str, Any]:
     data = measure(frames, seed, renderer)
     summary = summarise(data)

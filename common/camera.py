@@ -12,7 +12,10 @@ Array = NDArray[np.float64]
 EYES = ("right", "left", "both")  # which eyes take the picture; "both": the right and the left (stereo)
 FIXED = "camera"  # the picture of a camera fixed beside the arm (a description's camera), not an eye's
 VIEWS = (*EYES, FIXED)  # what took a frame
-RENDERERS = ("default", "lit")  # how the frames are drawn: components.simulator.scene.shader_dir
+RENDERERS = ("lit", "sapien")  # how the frames are drawn: components.simulator.scene.shader_dir
+# The one-pass lit shader: SAPIEN's own deferred pipeline ("sapien") finds the same markers as well, in 2-3x
+# the time (docs/graphical/renderer.md).
+DEFAULT_RENDERER = "lit"
 
 
 def check_eyes(eyes: object) -> str:

@@ -71,7 +71,7 @@ class PlannerSettings(CommonSettings, kw_only=True):
 
 
 class SimulatorSettings(CommonSettings, kw_only=True):
-    renderer: Literal["default", "lit"] = "default"  # graphical: components.simulator.scene.shader_dir
+    renderer: Literal["lit", "sapien"] = "lit"  # graphical: components.simulator.scene.shader_dir
     # The largest joint move the simulator takes in one sample; unset, any target inside the joint limits
     # (set it to refuse larger jumps).
     max_step_deg: Positive | None = None

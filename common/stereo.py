@@ -70,10 +70,15 @@ def corner_information(
     t_root_hand: Array, t_hand_marker: Array, length: float, t_root_cam: Array, intrinsics: Array
 ) -> Array:
     """``J^T J`` ``(N, 6, 6)`` of one marker's four corners in one view, per unit pixel variance (zero
-    where a corner lies behind the camera)."""
-    _, jac, front = corner_jacobians(t_root_hand, t_hand_marker, length, t_root_cam, intrinsics)
-    info = np.einsum("nki,nkj->nij", jac, jac)
-    return np.where(front[:, None, None], info, 0.0)
+    where a corner lies behind the camera): :func:`corner_jacobians`' ``J`` (the reference), computed by the
+    compiled loop of :mod:`common.view_kernels` (the planner's hot path; a test holds the two equal)."""
+    from common.view_kernels import corner_information_batch
+
+    poses = np.ascontiguousarray(np.asarray(t_root_hand, dtype=float).reshape(-1, 4, 4))
+    cams = np.ascontiguousarray(np.broadcast_to(np.asarray(t_root_cam, dtype=float), poses.shape))
+    local = t_hand_marker[:3, :3] @ marker_corners(length).T + t_hand_marker[:3, 3:4]  # (3, 4) in the hand
+    k = np.asarray([float(v) for v in intrinsics])
+    return np.asarray(corner_information_batch(poses, np.ascontiguousarray(local), cams, k))
 
 
 def look_at(eye: Array, targets: Array) -> Array:

@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from common.camera import RENDERERS
+from common.camera import DEFAULT_RENDERER, RENDERERS
 
 
 def main() -> int:
@@ -27,7 +27,7 @@ def main() -> int:
     parser.add_argument("--reps", type=int, default=4)
     parser.add_argument("--samples", type=int, default=15)
     parser.add_argument("--setting", choices=("geometric", "graphical"), default="graphical")
-    parser.add_argument("--renderer", choices=RENDERERS, default="default")
+    parser.add_argument("--renderer", choices=RENDERERS, default=DEFAULT_RENDERER)
     parser.add_argument("--seed", type=int, default=9700)
     args = parser.parse_args()
 
@@ -39,7 +39,7 @@ def main() -> int:
     from components.planner.core import PlannerConfig
 
     robot = "urdf" if args.setting == "graphical" else "thesis"
-    renderer = args.renderer if args.setting == "graphical" else "default"
+    renderer = args.renderer if args.setting == "graphical" else DEFAULT_RENDERER
     config = RunConfig(robot=robot, setting=args.setting, samples=args.samples, seed=args.seed, renderer=renderer)
     variants = make_variants(["random", "al"], PlannerConfig("al"))
     tasks = [(config, v, rep, False) for rep in range(args.reps) for v in variants]

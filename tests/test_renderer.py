@@ -1,4 +1,4 @@
-"""The renderers: SAPIEN's default pipeline and the one-pass lit shader draw markers the vision recovers."""
+"""The renderers: the one-pass lit shader (the default) and SAPIEN's deferred pipeline find the same markers."""
 
 from __future__ import annotations
 
@@ -17,7 +17,9 @@ def test_a_renderer_is_named_or_a_shader_directory(tmp_path) -> None:  # type: i
     from components.simulator.graphical import GraphicalConfig
     from components.simulator.scene import LIT_SHADER, shader_dir
 
-    assert shader_dir("default") == "default"
+    assert shader_dir("sapien") == "default"  # SAPIEN's own name for its pipeline
+    with pytest.raises(ValueError, match="renderer must be one of lit, sapien"):
+        shader_dir("default")  # the name before the lit default: SAPIEN's own is "sapien" now
     assert shader_dir("lit") == str(LIT_SHADER) and (LIT_SHADER / "gbuffer.frag").is_file()
     assert shader_dir(str(tmp_path)) == str(tmp_path)
     with pytest.raises(ValueError, match="renderer must be one of"):
@@ -25,16 +27,16 @@ def test_a_renderer_is_named_or_a_shader_directory(tmp_path) -> None:  # type: i
     with pytest.raises(ValueError, match="renderer must be"):
         RunConfig(setting="graphical", robot="urdf", renderer="fast")
     with pytest.raises(ValueError, match="needs the graphical setting"):
-        RunConfig(setting="geometric", renderer="lit")
+        RunConfig(setting="geometric", renderer="sapien")
 
 
-def test_the_lit_renderer_draws_markers_the_vision_recovers_where_the_default_does() -> None:
+def test_the_lit_renderer_draws_markers_the_vision_recovers_where_sapiens_does() -> None:
     require_sapien()
     from components.simulator.graphical import GraphicalConfig, GraphicalSimulator
     from components.vision.core import MarkerDetector, estimate_hand
 
     truth = robots.get_model("urdf")
-    sims = {name: GraphicalSimulator(GraphicalConfig(shader=name)) for name in ("default", "lit")}
+    sims = {name: GraphicalSimulator(GraphicalConfig(shader=name)) for name in ("sapien", "lit")}
     detector = MarkerDetector(sims["lit"].layout.length)
     rng = np.random.default_rng(3)
     checked = 0
@@ -42,9 +44,9 @@ def test_the_lit_renderer_draws_markers_the_vision_recovers_where_the_default_do
         q = truth.random_joints(rng)
         frames = {n: s.capture(q, truth.fk(q[None], truth.x)[0, :3, 3]) for n, s in sims.items()}
         lit = frames["lit"]
-        assert np.abs(lit.t_root_hand_true - frames["default"].t_root_hand_true).max() < 1e-9  # the same scene
+        assert np.abs(lit.t_root_hand_true - frames["sapien"].t_root_hand_true).max() < 1e-9  # the same scene
         # Each scene keeps its own shader (SAPIEN's shader directory is global): lit's background is black.
-        assert np.median(lit.pixels) < np.median(frames["default"].pixels)
+        assert np.median(lit.pixels) < np.median(frames["sapien"].pixels)
         phi = view_geometry(lit.t_root_cam, lit.t_root_hand_true @ sims["lit"].layout.markers[PALM_ID])[1]
         if not (20.0 < phi < 60.0 and lit.gaze.on_target):
             continue
@@ -81,3 +83,49 @@ def test_the_miss_causes_segmentation_is_read_when_asked_and_never_from_a_later_
     with pytest.raises(RuntimeError, match="segmentation is gone"):
         second.marker_pixels.get(0)
     assert dict(later.marker_pixels) == eager  # the same pose again gives the same segmentation
+
+
+def test_the_lit_shader_holds_the_scenes_lights() -> None:
+    """The lit shader's constant lights are the scene's (it does not read SAPIEN's scene buffer)."""
+    import re
+
+    from components.simulator.scene import AMBIENT_LIGHT, DIRECTIONAL_LIGHTS, LIT_SHADER
+
+    text = (LIT_SHADER / "gbuffer.frag").read_text()
+    body = text[text.index("void main()") :]
+    assert "sceneBuffer" not in body
+
+    def vectors(name: str) -> list[tuple[float, ...]]:
+        decl = re.search(rf"const vec3 {name}(\[\d+\])? = (.*);", text)
+        assert decl is not None, name
+        out = []
+        for args in re.findall(r"vec3\(([^()]*)\)", decl.group(2)):
+            v = tuple(float(a) for a in args.split(","))
+            out.append(v * 3 if len(v) == 1 else v)
+        return out
+
+    assert vectors("AMBIENT") == [AMBIENT_LIGHT]
+    assert vectors("LIGHT_DIRECTIONS") == [d for d, _ in DIRECTIONAL_LIGHTS]
+    assert vectors("LIGHT_COLOURS") == [c for _, c in DIRECTIONAL_LIGHTS]
+
+
+def test_the_lit_renderer_draws_every_scene_of_a_process() -> None:
+    """Scenes made one after another, each freed before the next (a process's repetitions): no eye's colour
+    picture is black while its segmentation shows the arm (SAPIEN's stale scene buffer, before the lights
+    were the shader's own: one camera in three from the fifth scene on)."""
+    require_sapien()
+    import gc
+
+    from common.truth import Wear
+    from components.simulator.graphical import GraphicalConfig, GraphicalSimulator
+
+    truth = robots.get_model("urdf")
+    q = truth.random_joints(np.random.default_rng(5))
+    for k in range(9):
+        sim = GraphicalSimulator(GraphicalConfig(eye="both", wear=Wear(7710 + k), shader="lit"))
+        frame = sim.capture(q, truth.fk(q[None], truth.x)[0, :3, 3])
+        for view in frame.views:
+            seg = sim.scene.cameras[view.eye].get_picture("Segmentation")[..., 1]
+            assert (seg > 0).sum() > 1000 and view.pixels.mean() > 5.0, (k, view.eye, view.pixels.mean())
+        del sim, frame
+        gc.collect()

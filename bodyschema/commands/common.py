@@ -7,7 +7,7 @@ import os
 from pathlib import Path
 from typing import Any
 
-from common.camera import EYES, RENDERERS
+from common.camera import DEFAULT_RENDERER, EYES, RENDERERS
 from common.changes import Change
 from common.truth import CAMERA_DEG, CAMERA_MM, MAX_WEAR_DEG, MAX_WEAR_MM
 
@@ -66,8 +66,8 @@ def add_wear_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--renderer",
         choices=RENDERERS,
-        default="default",
-        help="graphical: SAPIEN's default pipeline, or lit (one forward pass: faster, the same detection)",
+        default=DEFAULT_RENDERER,
+        help="graphical: lit (one forward pass) or sapien (its deferred pipeline: 2-3x slower, the same detection)",
     )
 
 

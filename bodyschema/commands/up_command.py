@@ -14,6 +14,7 @@ from bodyschema.commands.common import (
     change_line,
 )
 from common import robots
+from common.camera import DEFAULT_RENDERER
 from common.changes import add_change_arguments, change_from_args, change_settings
 from common.description import has_fixed_camera
 from common.detection import stored_camera_detection
@@ -69,7 +70,7 @@ def cmd_up(args: argparse.Namespace) -> int:
         if setting != "graphical":
             raise CliError("--eyes needs the graphical setting")
         overrides["BODYSCHEMA_EYES"] = args.eyes  # the simulator renders them, the vision fuses, the planner predicts
-    if args.renderer != "default" and setting != "graphical":
+    if args.renderer != DEFAULT_RENDERER and setting != "graphical":
         raise CliError("--renderer needs the graphical setting")
     try:
         change = change_from_args(args)
@@ -91,7 +92,7 @@ def cmd_up(args: argparse.Namespace) -> int:
         overrides["BODYSCHEMA_CAMERA_ESTIMATE"] = "false"  # what the robot knows: every component's
     if args.wear_seed is not None:
         sim_env["BODYSCHEMA_WEAR_SEED"] = str(args.wear_seed)
-    if args.renderer != "default":
+    if args.renderer != DEFAULT_RENDERER:
         sim_env["BODYSCHEMA_RENDERER"] = args.renderer  # how the frames are drawn: the simulator's business
     try:
         data = compose.load_compose(args.compose)

@@ -11,7 +11,7 @@ from typing import Any
 from bodyschema.commands.common import (
     CliError,
 )
-from common.camera import RENDERERS
+from common.camera import DEFAULT_RENDERER, RENDERERS
 from common.runtime import write_text_atomic
 
 
@@ -27,7 +27,7 @@ def cmd_visibility_fit(args: argparse.Namespace) -> int:
         raise CliError("--fit-taper needs --eyes both")
     if not 10 <= args.frames <= 100_000:
         raise CliError("--frames must be in 10..100000")
-    model, info = fit_detection(args.frames, args.seed, args.views)
+    model, info = fit_detection(args.frames, args.seed, args.views, args.renderer)
     out = args.out or DETECTION_FILE
     write_text_atomic(out, json.dumps({**model.to_json(), "fit": info}, indent=1) + "\n")
     print(f"bodyschema visibility-fit: {info['markers']} marker views in {args.frames} frames -> {out}")
@@ -61,8 +61,8 @@ def _fit_camera_table(args: argparse.Namespace) -> int:
         source: dict[str, Any] = {"views_file": str(args.views)}
     else:
         _check_writable([out] + ([] if args.views is None else [args.views]))
-        views = record_views(args.robot, args.frames, args.seed)
-        source = {"robot": args.robot, "frames": args.frames, "seed": args.seed}
+        views = record_views(args.robot, args.frames, args.seed, args.renderer)
+        source = {"robot": args.robot, "frames": args.frames, "seed": args.seed, "renderer": args.renderer}
         if args.views is not None:
             np.savetxt(args.views, views, delimiter=",", header=",".join(COLUMNS), comments="", fmt="%.6g")
     try:
@@ -211,7 +211,7 @@ def register(sub: Any) -> None:
         help="both: a table per eye from the views of Random calibration runs (common/data/marker_detection_eyes.json)",
     )
     vfit.add_argument("--runs", type=int, default=20, help="both eyes: Random calibration runs (50 samples each)")
-    vfit.add_argument("--renderer", choices=RENDERERS, default="default", help="both eyes: how the runs are drawn")
+    vfit.add_argument("--renderer", choices=RENDERERS, default=DEFAULT_RENDERER, help="how the frames are drawn")
     vfit.add_argument("--seed", type=int, default=9100, help="default 9100: not a seed of the tests")
     vfit.add_argument("--out", type=Path, default=None, help="default: the model committed with the code")
     vfit.add_argument(
@@ -235,7 +235,7 @@ def register(sub: Any) -> None:
     vis.add_argument(
         "--eyes", choices=("right", "both"), default="right", help="both: stereo against mono on the same frames"
     )
-    vis.add_argument("--renderer", choices=RENDERERS, default="default", help="how the frames are drawn")
+    vis.add_argument("--renderer", choices=RENDERERS, default=DEFAULT_RENDERER, help="how the frames are drawn")
     vfit.set_defaults(handler=cmd_visibility_fit)
     vis.set_defaults(handler=cmd_vision_accuracy)
 

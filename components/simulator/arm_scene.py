@@ -22,7 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from common import dh
-from common.camera import CameraSpec
+from common.camera import DEFAULT_RENDERER, CameraSpec
 from common.robots import RobotModel
 from common.rotations import matrix_from_rpy, rpy_from_matrix, so3_exp, so3_log
 from common.truth import Wear
@@ -189,7 +189,7 @@ def described_truth(robot: str, wear: Wear | None) -> RobotModel:
 class ArmScene:
     """One SAPIEN scene with a described arm, its markers on the tip link and one fixed camera."""
 
-    def __init__(self, robot: str, wear: Wear | None = None, shader: str = "default") -> None:
+    def __init__(self, robot: str, wear: Wear | None = None, shader: str = DEFAULT_RENDERER) -> None:
         from common.description import described_model, load_description
 
         d = load_description(robot)

@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from common.camera import FIXED
+from common.camera import DEFAULT_RENDERER, FIXED
 from common.description import described_model
 from common.truth import Wear
 from components.simulator.arm_scene import ArmScene, camera_truth
@@ -23,7 +23,7 @@ EYE = FIXED  # the one view's name in a Frame
 class FixedCameraSimulator:
     """The rendered arm of a description and its fixed camera; one per process and arm."""
 
-    def __init__(self, robot: str, wear: Wear | None = None, shader: str = "default") -> None:
+    def __init__(self, robot: str, wear: Wear | None = None, shader: str = DEFAULT_RENDERER) -> None:
         self.robot = robot
         self.scene = ArmScene(robot, wear, shader)
         self.layout = self.scene.layout

@@ -25,7 +25,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from common import dh, robots
-from common.camera import check_eyes
+from common.camera import DEFAULT_RENDERER, check_eyes
 from common.changes import Change, changed_model
 from common.gaze import Gaze, GazeController
 from common.markers import MarkerLayout, icub_hand_layout
@@ -48,7 +48,7 @@ class GraphicalConfig:
     camera: CameraSpec = field(default_factory=CameraSpec)
     eye: str = "right"  # right, left or both
     wear: Wear | None = None
-    shader: str = "default"  # a renderer name (components.simulator.scene.RENDERERS) or a shader directory
+    shader: str = DEFAULT_RENDERER  # a renderer name (components.simulator.scene.RENDERERS) or a shader directory
 
     def __post_init__(self) -> None:
         eyes_of(self.eye)

@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from common.camera import RENDERERS, CameraSpec
+from common.camera import DEFAULT_RENDERER, RENDERERS, CameraSpec
 from common.markers import DICTIONARY, MarkerLayout
 from common.robots import RIGHT_ARM_JOINTS
 from common.rotations import matrix_from_rpy, rpy_from_matrix, so3_exp
@@ -163,8 +163,8 @@ def shader_dir(renderer: str) -> str:
     as often and measured as well (``bodyschema vision-accuracy --renderer``, docs/graphical/renderer.md).
     Another value is a shader directory.
     """
-    if renderer == "default":
-        return "default"
+    if renderer == "sapien":
+        return "default"  # SAPIEN's own name for its deferred pipeline
     if renderer == "lit":
         if not (LIT_SHADER / "gbuffer.frag").is_file():
             raise ValueError(f"the lit renderer's shaders are missing from {LIT_SHADER} (a broken install)")
@@ -172,6 +172,11 @@ def shader_dir(renderer: str) -> str:
     if Path(renderer).is_dir():
         return renderer
     raise ValueError(f"renderer must be one of {', '.join(RENDERERS)} or a shader directory, not {renderer[:60]!r}")
+
+
+# The lights of every rendered scene; the lit shader (shaders/lit/gbuffer.frag) holds the same as constants.
+AMBIENT_LIGHT = (0.45, 0.45, 0.45)
+DIRECTIONAL_LIGHTS = (((0.6, 0.3, -1.0), (0.9, 0.9, 0.9)), ((-0.4, -0.5, -0.3), (0.35, 0.35, 0.35)))
 
 
 def lit_scene(urdf: Path, shader: str) -> tuple[Any, Any]:
@@ -183,9 +188,9 @@ def lit_scene(urdf: Path, shader: str) -> tuple[Any, Any]:
     # Set every time: the shader directory is SAPIEN's global, and the cameras added later take it.
     sapien.render.set_camera_shader_dir(shader_dir(shader))
     scene = sapien.Scene()
-    scene.set_ambient_light([0.45, 0.45, 0.45])
-    scene.add_directional_light([0.6, 0.3, -1.0], [0.9, 0.9, 0.9])
-    scene.add_directional_light([-0.4, -0.5, -0.3], [0.35, 0.35, 0.35])
+    scene.set_ambient_light(list(AMBIENT_LIGHT))
+    for direction, colour in DIRECTIONAL_LIGHTS:
+        scene.add_directional_light(list(direction), list(colour))
     loader = scene.create_urdf_loader()
     loader.fix_root_link = True
     robot = loader.load(str(urdf))
@@ -264,7 +269,7 @@ class IcubScene:
         layout: MarkerLayout,
         camera: CameraSpec | None = None,
         wear: Wear | None = None,
-        shader: str = "default",
+        shader: str = DEFAULT_RENDERER,
         work_dir: Path | None = None,
         shift: JointShift | None = None,
     ) -> None:

@@ -67,6 +67,15 @@ layout(set = 3, binding = 0) uniform SceneBuffer {
   SpotLight texturedLights[1];
 } sceneBuffer;
 
+// The scene's lights (components/simulator/scene.py AMBIENT_LIGHT, DIRECTIONAL_LIGHTS; a test holds them
+// equal), here and not read from SAPIEN's scene buffer: SAPIEN 3.0.3 hands a camera of a scene made after
+// another was freed a stale scene buffer now and then (its colour picture black, about one camera in three
+// from the fifth scene of a process on), so the sceneBuffer below is declared (SAPIEN expects the set) but
+// not read.
+const vec3 AMBIENT = vec3(0.45);
+const vec3 LIGHT_DIRECTIONS[2] = vec3[2](vec3(0.6, 0.3, -1.0), vec3(-0.4, -0.5, -0.3));
+const vec3 LIGHT_COLOURS[2] = vec3[2](vec3(0.9), vec3(0.35));
+
 layout(location = 0) in vec4 inPosition;
 layout(location = 1) in vec2 inUV;
 layout(location = 2) in flat uvec4 inSeg;
@@ -89,11 +98,11 @@ void main() {
   if (!gl_FrontFacing) {
     n = -n;
   }
-  vec3 color = sceneBuffer.ambientLight.rgb * albedo.rgb;
-  for (int i = 0; i < 3; ++i) {
-    vec3 toLight = -normalize(mat3(cameraBuffer.viewMatrix) * sceneBuffer.directionalLights[i].direction.xyz + 1e-12);
+  vec3 color = AMBIENT * albedo.rgb;
+  for (int i = 0; i < 2; ++i) {
+    vec3 toLight = -normalize(mat3(cameraBuffer.viewMatrix) * normalize(LIGHT_DIRECTIONS[i]) + 1e-12);
     float NoL = clamp(dot(n, toLight), 0, 1);
-    color += albedo.rgb * sceneBuffer.directionalLights[i].emission.rgb * NoL / 3.141592653589793;
+    color += albedo.rgb * LIGHT_COLOURS[i] * NoL / 3.141592653589793;
   }
   outColor = vec4(clamp(pow(color, vec3(1 / 2.2)), vec3(0), vec3(1)), albedo.a);
 }
