@@ -46,6 +46,15 @@ def run_task(task: Task) -> Result:
     return variant, rep, run_calibration(config, variant.planner, rep, refine_at_end=refine)
 
 
+def longest_first(tasks: Sequence[Task]) -> list[Task]:
+    """The tasks whose planner searches with the full prediction first (AL, UCSAL, CCSAL: 3-6x a Random or
+    a naive variant's run in the graphical setting, where the visibility and noise prediction is most of a
+    decision), then the rest, each group in its given order. Longest-processing-time-first: the last tasks
+    to finish are short ones, so no worker idles long at the end while another finishes a long run."""
+    searched = [t for t in tasks if t[1].planner.method != "random" and t[1].noise_use == "full"]
+    return searched + [t for t in tasks if not (t[1].planner.method != "random" and t[1].noise_use == "full")]
+
+
 def local_results(tasks: Sequence[Task], workers: int | None) -> Iterator[Result]:
     """The tasks on this machine: in this process (one worker) or a pool of ``workers`` processes."""
     n = max(1, min(workers or os.cpu_count() or 1, len(tasks)))

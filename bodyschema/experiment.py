@@ -148,7 +148,7 @@ def run_experiment(
     CSV rows, sorted (so the same whichever executor ran them and in whichever order they completed)."""
     from bodyschema import executors
 
-    tasks = [(config, v, rep, refine) for rep in range(repetitions) for v in variants]
+    tasks = executors.longest_first([(config, v, rep, refine) for rep in range(repetitions) for v in variants])
     bar = Progress(len(tasks), progress)
     rows: list[dict[str, Any]] = []
     for variant, rep, run_rows in executors.results(executor, tasks, workers, address):

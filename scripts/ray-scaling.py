@@ -1,10 +1,11 @@
 #!/usr/bin/env python3
-# Usage: .venv/bin/python scripts/ray-scaling.py [--reps 4] [--samples 15] [--setting graphical] [--renderer default]
+# Usage: .venv/bin/python scripts/ray-scaling.py [--reps 4] [--samples 15] [--methods random,al] [--renderer lit]
 """Wall time of one experiment on a local Ray cluster with 1 and with 2 workers, and a cluster projection.
 
 Starts a private Ray cluster on this machine (loopback, as many CPUs as it has), runs the same experiment
-(Random and AL, ``--reps`` repetitions of ``--samples`` samples) with one actor and then with two, checks that
-the two gave the same rows (timings aside), and prints the wall times, their ratio and each task's time. The
+(``--methods``, default Random and AL, ``--reps`` repetitions of ``--samples`` samples) with one actor and
+then with two, checks that the two gave the same rows (timings aside), and prints the wall times, their
+ratio and each task's time. The
 projection for a cluster of ``W`` workers is ``ceil(300 / W)`` tasks of 50 samples each (the thesis's graphical
 protocol is 300 such tasks), from the mean per-sample time measured here, plus the overhead one worker had.
 """
@@ -29,6 +30,7 @@ def main() -> int:
     parser.add_argument("--setting", choices=("geometric", "graphical"), default="graphical")
     parser.add_argument("--renderer", choices=RENDERERS, default=DEFAULT_RENDERER)
     parser.add_argument("--seed", type=int, default=9700)
+    parser.add_argument("--methods", default="random,al", help="comma-separated, as experiment's")
     args = parser.parse_args()
 
     import ray
@@ -41,8 +43,8 @@ def main() -> int:
     robot = "urdf" if args.setting == "graphical" else "thesis"
     renderer = args.renderer if args.setting == "graphical" else DEFAULT_RENDERER
     config = RunConfig(robot=robot, setting=args.setting, samples=args.samples, seed=args.seed, renderer=renderer)
-    variants = make_variants(["random", "al"], PlannerConfig("al"))
-    tasks = [(config, v, rep, False) for rep in range(args.reps) for v in variants]
+    variants = make_variants(args.methods.split(","), PlannerConfig("al"))
+    tasks = executors.longest_first([(config, v, rep, False) for rep in range(args.reps) for v in variants])
     ray.init(num_cpus=os.cpu_count(), include_dashboard=False, log_to_driver=False, configure_logging=False)
     walls: dict[int, float] = {}
     rows: dict[int, Any] = {}
