@@ -327,7 +327,8 @@ def _render_timing(renderer: str, frames: int) -> tuple[float, float, float, flo
 
 def render_figures(frames: int) -> list[Figure]:
     """Render + detect per sample in the graphical setting, after the renderer's one-time warm-up: SAPIEN's
-    default pipeline and the lit one (components.simulator.scene), on the same frames in this run."""
+    deferred pipeline (``--renderer sapien``) and the lit one (the default; components.simulator.scene), on the
+    same frames in this run."""
     import importlib.util
 
     if importlib.util.find_spec("sapien") is None:
@@ -336,7 +337,9 @@ def render_figures(frames: int) -> list[Figure]:
     out = []
     base_total, base_render, warm, base_found = _render_timing("sapien", frames)
     note = f"640x480, CPU (lavapipe), {frames} frames; render alone {base_render:.1f} ms; found {base_found:.0%}"
-    out.append(Figure("graphical: render + detect per sample (median)", base_total, "ms", "<= 100", None, note))
+    out.append(
+        Figure("graphical, --renderer sapien: render + detect per sample", base_total, "ms", "<= 100", None, note)
+    )
     out.append(
         Figure("graphical: renderer warm-up, once per process", warm, "s", "paid once", None, "first frame included")
     )
@@ -344,7 +347,12 @@ def render_figures(frames: int) -> list[Figure]:
     note = f"the same frames; render alone {render:.1f} ms; found {found:.0%}"
     out.append(
         Figure(
-            "graphical, --renderer lit: render + detect per sample", total, "ms", ">= 2x (issue 16)", base_total, note
+            "graphical, --renderer lit (default): render + detect per sample",
+            total,
+            "ms",
+            ">= 2x (issue 16)",
+            base_total,
+            note,
         )
     )
     return out

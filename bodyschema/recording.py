@@ -264,6 +264,18 @@ def inferred_settings(rec: Recording) -> dict[str, Any]:
     return out
 
 
+def replay_settings(rec: Recording, overrides: dict[str, Any]) -> dict[str, Any]:
+    """The settings a replay runs with: what the messages tell (:func:`inferred_settings`), the recorded
+    settings over them, the user's ``overrides`` over all. A graphical recording of ``up`` without a
+    renderer was drawn by SAPIEN's pipeline: before the lit default (session 13) ``up`` recorded the
+    renderer only when it was not the default, which was SAPIEN's; it records it always now."""
+    inferred = inferred_settings(rec)
+    legacy: dict[str, Any] = {}
+    if rec.settings and "renderer" not in rec.settings and {**inferred, **rec.settings}.get("setting") == "graphical":
+        legacy["renderer"] = "sapien"
+    return {**inferred, **legacy, **rec.settings, **overrides}
+
+
 def _by_key(rec: Recording, key: str) -> Iterator[bytes]:
     return (payload for k, payload in rec.messages if k == key)
 

@@ -246,7 +246,7 @@ def _bin(label: str, sel: list[dict[str, Any]], det: list[dict[str, Any]]) -> di
 def format_summary(s: dict[str, Any]) -> str:
     f = s["fit"]
     lines = [
-        f"frames {s['frames']} (renderer {s.get('renderer', 'default')}), detection rate {s['detection_rate']:.1%}, "
+        f"frames {s['frames']} (renderer {s.get('renderer', 'sapien')}), detection rate {s['detection_rate']:.1%}, "
         f"gross flips {s['gross_rate']:.1%} of detections ({s['gross_rate_best_of_alternatives']:.1%} when the "
         f"better of a pose and its IPPE alternative is kept; {s['ambiguous_rate']:.0%} of detections carry one)",
         f"position error median {s['pos_err_mm']['median']:.2f} mm, p95 {s['pos_err_mm']['p95']:.2f} mm "

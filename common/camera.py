@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Final
 
 import numpy as np
 from numpy.typing import NDArray
@@ -15,7 +16,7 @@ VIEWS = (*EYES, FIXED)  # what took a frame
 RENDERERS = ("lit", "sapien")  # how the frames are drawn: components.simulator.scene.shader_dir
 # The one-pass lit shader: SAPIEN's own deferred pipeline ("sapien") finds the same markers as well, in 2-3x
 # the time (docs/graphical/renderer.md).
-DEFAULT_RENDERER = "lit"
+DEFAULT_RENDERER: Final = "lit"
 
 
 def check_eyes(eyes: object) -> str:

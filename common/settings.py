@@ -14,6 +14,8 @@ from typing import Annotated, Any, Literal
 
 import msgspec
 
+from common.camera import DEFAULT_RENDERER
+
 Positive = Annotated[float, msgspec.Meta(gt=0)]
 NonNegative = Annotated[float, msgspec.Meta(ge=0)]
 Count = Annotated[int, msgspec.Meta(ge=1)]
@@ -71,7 +73,7 @@ class PlannerSettings(CommonSettings, kw_only=True):
 
 
 class SimulatorSettings(CommonSettings, kw_only=True):
-    renderer: Literal["lit", "sapien"] = "lit"  # graphical: components.simulator.scene.shader_dir
+    renderer: Literal["lit", "sapien"] = DEFAULT_RENDERER  # graphical: common.camera.RENDERERS (a test holds them)
     # The largest joint move the simulator takes in one sample; unset, any target inside the joint limits
     # (set it to refuse larger jumps).
     max_step_deg: Positive | None = None

@@ -74,11 +74,12 @@ def corner_information(
     compiled loop of :mod:`common.view_kernels` (the planner's hot path; a test holds the two equal)."""
     from common.view_kernels import corner_information_batch
 
-    poses = np.ascontiguousarray(np.asarray(t_root_hand, dtype=float).reshape(-1, 4, 4))
-    cams = np.ascontiguousarray(np.broadcast_to(np.asarray(t_root_cam, dtype=float), poses.shape))
+    # C-contiguous and writeable, as the one compiled signature (a broadcast camera is read-only).
+    poses = np.require(np.asarray(t_root_hand, dtype=float).reshape(-1, 4, 4), np.float64, ["C", "W"])
+    cams = np.require(np.broadcast_to(np.asarray(t_root_cam, dtype=float), poses.shape), np.float64, ["C", "W"])
     local = t_hand_marker[:3, :3] @ marker_corners(length).T + t_hand_marker[:3, 3:4]  # (3, 4) in the hand
     k = np.asarray([float(v) for v in intrinsics])
-    return np.asarray(corner_information_batch(poses, np.ascontiguousarray(local), cams, k))
+    return np.asarray(corner_information_batch(poses, np.require(local, np.float64, ["C", "W"]), cams, k))
 
 
 def look_at(eye: Array, targets: Array) -> Array:

@@ -41,7 +41,7 @@ def corner_information_batch(poses: Array, local: Array, cams: Array, intrinsics
             x = cams[i, 0, 0] * d0 + cams[i, 1, 0] * d1 + cams[i, 2, 0] * d2
             y = cams[i, 0, 1] * d0 + cams[i, 1, 1] * d1 + cams[i, 2, 1] * d2
             z = cams[i, 0, 2] * d0 + cams[i, 1, 2] * d1 + cams[i, 2, 2] * d2
-            if z <= 1e-3:
+            if not z > 1e-3:  # behind the camera, or not a number: nothing (as the reference)
                 front = False
                 break
             # d(uv)/d(xc) Rc^T: rows g_u = (fx/z) (r0 - x/z r2), g_v = (fy/z) (r1 - y/z r2), r_k = Rc[:, k]
@@ -64,8 +64,12 @@ def corner_information_batch(poses: Array, local: Array, cams: Array, intrinsics
 
 
 def warm_up() -> None:
-    """Compile the kernels once (``python -m common.kernels`` calls this too)."""
+    """Compile the kernels once (``python -m common.kernels`` calls this too), through the callers' own
+    paths: one camera for every pose and a camera per pose."""
+    from common.stereo import corner_information
+
     poses = np.tile(np.eye(4), (2, 1, 1))
     cams = np.tile(np.eye(4), (2, 1, 1))
     cams[:, 2, 3] = -0.5
-    corner_information_batch(poses, np.zeros((3, 4)), cams, np.array([500.0, 500.0, 320.0, 240.0]))
+    for c in (cams, cams[0]):
+        corner_information(poses, np.eye(4), 0.04, c, np.array([500.0, 500.0, 320.0, 240.0]))

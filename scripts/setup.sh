@@ -25,7 +25,11 @@ if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
   .venv/bin/pip install --quiet --upgrade pip 2>&1 | grep -v "is ignored: it is neither" || true
   .venv/bin/pip install --quiet -e ".[dev]" 2>&1 | grep -v "is ignored: it is neither" || true
   .venv/bin/python -c "import zenoh, pinocchio, nlopt, cv2, mcap, rerun" || { echo "setup: install failed" >&2; exit 1; }
-  echo "setup: compiling the numba kernels (once per machine)" >&2
-  .venv/bin/python -m common.kernels
   touch "$stamp"
+fi
+kernels=.venv/.bodyschema-kernels
+if [ ! -f "$kernels" ] || [ common/kernels.py -nt "$kernels" ] || [ common/view_kernels.py -nt "$kernels" ]; then
+  echo "setup: compiling the numba kernels (once per machine, again when they change)" >&2
+  .venv/bin/python -m common.kernels
+  touch "$kernels"
 fi

@@ -111,8 +111,8 @@ def test_the_lit_shader_holds_the_scenes_lights() -> None:
 
 def test_the_lit_renderer_draws_every_scene_of_a_process() -> None:
     """Scenes made one after another, each freed before the next (a process's repetitions): no eye's colour
-    picture is black while its segmentation shows the arm (SAPIEN's stale scene buffer, before the lights
-    were the shader's own: one camera in three from the fifth scene on)."""
+    picture is black while its segmentation shows the arm (the shader that read SAPIEN's scene buffer drew
+    one camera in three black from the fifth scene on, at scenes 4, 5, 7, 8, 10, 11; the cause not known)."""
     require_sapien()
     import gc
 
@@ -121,7 +121,7 @@ def test_the_lit_renderer_draws_every_scene_of_a_process() -> None:
 
     truth = robots.get_model("urdf")
     q = truth.random_joints(np.random.default_rng(5))
-    for k in range(9):
+    for k in range(12):
         sim = GraphicalSimulator(GraphicalConfig(eye="both", wear=Wear(7710 + k), shader="lit"))
         frame = sim.capture(q, truth.fk(q[None], truth.x)[0, :3, 3])
         for view in frame.views:
@@ -129,3 +129,25 @@ def test_the_lit_renderer_draws_every_scene_of_a_process() -> None:
             assert (seg > 0).sum() > 1000 and view.pixels.mean() > 5.0, (k, view.eye, view.pixels.mean())
         del sim, frame
         gc.collect()
+
+
+def test_the_renderer_setting_names_the_renderers_and_old_recordings_replay_with_sapiens() -> None:
+    """The simulator's setting takes exactly the renderers' names, the default's by default; a graphical
+    recording of ``up`` without a renderer (made before the lit default, which recorded only a renderer
+    other than the default: SAPIEN's) replays with SAPIEN's pipeline, a recorded one or ``--set`` wins."""
+    import typing
+
+    from bodyschema.recording import Recording, replay_settings
+    from common.camera import DEFAULT_RENDERER, RENDERERS
+    from common.settings import SimulatorSettings
+
+    hints = typing.get_type_hints(SimulatorSettings)
+    assert set(typing.get_args(hints["renderer"])) == set(RENDERERS)
+    assert SimulatorSettings().renderer == DEFAULT_RENDERER
+    old = Recording([], {"setting": "graphical", "seed": 3})
+    assert replay_settings(old, {})["renderer"] == "sapien"
+    assert replay_settings(old, {"renderer": "lit"})["renderer"] == "lit"
+    new = Recording([], {"setting": "graphical", "renderer": "lit"})
+    assert replay_settings(new, {})["renderer"] == "lit"
+    assert "renderer" not in replay_settings(Recording([], {"setting": "geometric"}), {})
+    assert "renderer" not in replay_settings(Recording([], {}), {})  # `record`'s: no settings, nothing guessed

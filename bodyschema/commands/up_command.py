@@ -92,8 +92,8 @@ def cmd_up(args: argparse.Namespace) -> int:
         overrides["BODYSCHEMA_CAMERA_ESTIMATE"] = "false"  # what the robot knows: every component's
     if args.wear_seed is not None:
         sim_env["BODYSCHEMA_WEAR_SEED"] = str(args.wear_seed)
-    if args.renderer != DEFAULT_RENDERER:
-        sim_env["BODYSCHEMA_RENDERER"] = args.renderer  # how the frames are drawn: the simulator's business
+    if setting == "graphical":  # how the frames are drawn: the simulator's business, recorded for its replay
+        sim_env["BODYSCHEMA_RENDERER"] = args.renderer
     try:
         data = compose.load_compose(args.compose)
         services = compose.services_from_compose(data, "tcp/127.0.0.1:0", args.data_dir, overrides)

@@ -60,7 +60,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
     unknown = sorted(set(overrides) - set(base))
     if unknown:
         raise CliError(f"--set: the {args.component} has no settings {unknown}")
-    given = {**recording.inferred_settings(rec), **rec.settings, **overrides}
+    given = recording.replay_settings(rec, overrides)
     try:
         settings = typed({**base, **{k: v for k, v in given.items() if k in base}}, schema)
     except ValueError as exc:

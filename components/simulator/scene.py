@@ -155,11 +155,11 @@ LIT_SHADER = Path(__file__).with_name("shaders") / "lit"
 def shader_dir(renderer: str) -> str:
     """SAPIEN's camera shader directory for a renderer name.
 
-    ``default``: SAPIEN's deferred pipeline (image-based light, shadow-capable, three passes). ``lit``: ours
-    (``shaders/lit``), one forward pass of the scene's ambient and directional lights on Lambertian surfaces
-    (no shadows are cast here and the markers are matte; what it leaves out is the default's image-based
-    light and specular term, so its frames are darker, the background black instead of grey); on lavapipe
-    the colour picture costs a third to a half of the default's (``bodyschema bench``), with the markers found
+    ``sapien``: SAPIEN's deferred pipeline (image-based light, shadow-capable, three passes). ``lit`` (the
+    default): ours (``shaders/lit``), one forward pass of the scene's ambient and directional lights on
+    Lambertian surfaces (no shadows are cast here and the markers are matte; what it leaves out is SAPIEN's
+    image-based light and specular term, so its frames are darker, the background black instead of grey);
+    on lavapipe the colour picture costs a third to a half of SAPIEN's (``bodyschema bench``), with the markers found
     as often and measured as well (``bodyschema vision-accuracy --renderer``, docs/graphical/renderer.md).
     Another value is a shader directory.
     """

@@ -68,10 +68,11 @@ layout(set = 3, binding = 0) uniform SceneBuffer {
 } sceneBuffer;
 
 // The scene's lights (components/simulator/scene.py AMBIENT_LIGHT, DIRECTIONAL_LIGHTS; a test holds them
-// equal), here and not read from SAPIEN's scene buffer: SAPIEN 3.0.3 hands a camera of a scene made after
-// another was freed a stale scene buffer now and then (its colour picture black, about one camera in three
-// from the fifth scene of a process on), so the sceneBuffer below is declared (SAPIEN expects the set) but
-// not read.
+// equal), here and not read from SAPIEN's scene buffer (declared above: SAPIEN expects the set). The shader
+// that read them drew a black colour picture (depth and segmentation right) for one camera in three of the
+// scenes a process made after freeing others, from the fifth on (SAPIEN 3.0.3, lavapipe). The cause is not
+// known: the buffer itself read right in every scene, and small edits of that shader (its loop over three
+// lights cut to two) also made it go away; tests/test_renderer.py renders twelve scenes in turn to catch it.
 const vec3 AMBIENT = vec3(0.45);
 const vec3 LIGHT_DIRECTIONS[2] = vec3[2](vec3(0.6, 0.3, -1.0), vec3(-0.4, -0.5, -0.3));
 const vec3 LIGHT_COLOURS[2] = vec3[2](vec3(0.9), vec3(0.35));
