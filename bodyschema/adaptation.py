@@ -81,7 +81,7 @@ def _run(args: tuple[Settings, Task]) -> dict[str, Any]:
         ekf=ESTIMATOR_VARIANTS[task.estimator],
         change=change,
     )
-    planner = PlannerConfig(method=task.method, gamma=default_gamma(s.setting))  # type: ignore[arg-type]
+    planner = PlannerConfig(method=task.method, gamma=default_gamma(s.setting))  # type: ignore[arg-type]  # mono
     run = calibrate(config, planner, task.rep)
     out: dict[str, Any] = {
         "task": task.__dict__,

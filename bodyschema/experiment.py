@@ -390,7 +390,7 @@ def save_results(
     if plots:
         from bodyschema import plots as plotting
 
-        plotting.plot_all(rows, out_dir, config.setting)
+        plotting.plot_all(rows, out_dir, config.setting, config.eyes)
         if config.setting == "graphical":
             plotting.plot_visibility(summary["visibility"]["calibration"], out_dir / "visibility.png")
     return summary

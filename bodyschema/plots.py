@@ -44,15 +44,20 @@ def plot_group(
     plt.close(fig)
 
 
-def plot_all(rows: Sequence[dict[str, Any]], out_dir: Path, setting: str = "geometric") -> list[Path]:
-    """The comparison (Figs. 5.1-5.2) and sweep (5.3-5.6) figures that the rows allow (``setting``: whose
-    default gamma is UCSAL's in the methods figure)."""
+def plot_all(
+    rows: Sequence[dict[str, Any]], out_dir: Path, setting: str = "geometric", eyes: str = "right"
+) -> list[Path]:
+    """The comparison (Figs. 5.1-5.2) and sweep (5.3-5.6) figures that the rows allow (``setting``, ``eyes``:
+    whose default gamma is UCSAL's in the methods figure)."""
     from components.planner.core import PlannerConfig, default_gamma
 
     data = curves(rows)
     labels = list(data)
     main = [lab for lab in labels if lab in ("random", "al")]
-    defaults = {"ucsal": f"ucsal gamma={default_gamma(setting):g}", "ccsal": f"ccsal delta={PlannerConfig().delta:g}"}
+    defaults = {
+        "ucsal": f"ucsal gamma={default_gamma(setting, eyes):g}",
+        "ccsal": f"ccsal delta={PlannerConfig().delta:g}",
+    }
     for prefix, default in defaults.items():
         first = default if default in labels else next((lab for lab in labels if lab.startswith(prefix)), None)
         if first:

@@ -114,3 +114,5 @@ def test_the_calibrate_commands_defaults_are_the_planner_cores() -> None:
         args = build_parser().parse_args(["calibrate", "--setting", setting])
         _, planner = _configs(args, "al")
         assert planner == PlannerConfig(method="al", gamma=default_gamma(setting))
+    args = build_parser().parse_args(["calibrate", "--setting", "graphical", "--eyes", "both"])
+    assert _configs(args, "al")[1].gamma == default_gamma("graphical", "both")

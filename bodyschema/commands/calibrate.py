@@ -115,7 +115,8 @@ def _configs(args: argparse.Namespace, method: str) -> tuple[RunConfig, PlannerC
             penalty_a=args.penalty_a,
             penalty_b=args.penalty_b,
         )
-        planner = replace(planner, gamma=default_gamma(args.setting) if args.gamma is None else args.gamma)
+        gamma = default_gamma(args.setting, args.eyes) if args.gamma is None else args.gamma
+        planner = replace(planner, gamma=gamma)
         if args.delta is not None:
             planner = replace(planner, delta=args.delta)
         # a description file by its absolute path: the run file must find it from anywhere

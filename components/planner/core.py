@@ -43,10 +43,18 @@ METHODS: tuple[str, ...] = ("random", "al", "ucsal", "ccsal")
 # Random's 0.20); 1e-8, chosen on the same development seeds (0.18 against 0.21 mm at 50 for 14 % more
 # movement), is measured on the protocol's in docs/graphical/ucsal-gamma.md.
 DEFAULT_GAMMA = {"geometric": 3e-7, "graphical": 1e-8}
+# With both eyes a sample tells more (the joint PnP's depth), so the posterior is tighter and each later
+# sample's A-optimality gain smaller against the same movement: at 1e-8 UCSAL all but stopped moving after
+# 20 samples (50 worn arms, seed 13300: 3342 deg by 20, 3655 by 50; 0.121 mm at 50 against Random's 0.131,
+# n.s.). 3e-9, chosen on the development seeds (7600, docs/graphical/ucsal-gamma.md): on those 50 arms 0.086 mm
+# at 50 (p 1e-5 against Random), on 30 fresh ones (13500) 0.097 against 0.141 (docs/graphical/stereo-50/).
+GAMMA_BOTH_EYES = 3e-9
 
 
-def default_gamma(setting: str) -> float:
-    """UCSAL's gamma for ``setting`` when none is given."""
+def default_gamma(setting: str, eyes: str = "right") -> float:
+    """UCSAL's gamma for ``setting`` (and, graphical, ``eyes``) when none is given."""
+    if setting == "graphical" and eyes == "both":
+        return GAMMA_BOTH_EYES
     return DEFAULT_GAMMA.get(setting, DEFAULT_GAMMA["geometric"])
 
 

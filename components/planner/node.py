@@ -81,7 +81,9 @@ class PlannerService:
                 min_seen=float(settings["min_seen"]),
             )
             gamma = settings["gamma"]
-            cfg = replace(cfg, gamma=default_gamma(str(settings["setting"])) if gamma is None else float(gamma))
+            if gamma is None:
+                gamma = default_gamma(str(settings["setting"]), str(settings["eyes"]))
+            cfg = replace(cfg, gamma=float(gamma))
             if settings["delta"] is not None:
                 cfg = replace(cfg, delta=float(settings["delta"]))
         except (TypeError, ValueError) as exc:
