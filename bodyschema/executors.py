@@ -51,8 +51,11 @@ def longest_first(tasks: Sequence[Task]) -> list[Task]:
     a naive variant's run in the graphical setting, where the visibility and noise prediction is most of a
     decision), then the rest, each group in its given order. Longest-processing-time-first: the last tasks
     to finish are short ones, so no worker idles long at the end while another finishes a long run."""
-    searched = [t for t in tasks if t[1].planner.method != "random" and t[1].noise_use == "full"]
-    return searched + [t for t in tasks if not (t[1].planner.method != "random" and t[1].noise_use == "full")]
+
+    def short(task: Task) -> bool:
+        return task[1].planner.method == "random" or task[1].noise_use != "full"
+
+    return sorted(tasks, key=short)  # stable: each group keeps its order
 
 
 def local_results(tasks: Sequence[Task], workers: int | None) -> Iterator[Result]:
