@@ -29,7 +29,7 @@ def record_views(robot: str, frames: int, seed: int, renderer: str = DEFAULT_REN
     """``(M, 5)`` rows of :data:`COLUMNS`: each marker of ``frames`` random configurations of the nominal arm
     whose hand the camera's field-of-view gate lets through, and whether the detector found it."""
     from common.description import described_model
-    from common.noise import PredictedMarkerNoise
+    from common.marker_prediction import PredictedMarkerNoise
     from components.simulator.fixed_camera import FixedCameraSimulator
     from components.vision.core import MarkerDetector
 

@@ -9,7 +9,7 @@ stereo tables are fitted to what the planner will have in a run: Random calibrat
 :class:`common.gaze.FixatedEyes` puts each eye for the hand pose the planner predicted, and whether that
 eye's detector found each marker in the rendered frame. Only views the planner's gates leave whole (at most
 ``beyond_range_deg[0]`` past the gaze range, the marker at least ``fixated_near[1]`` from the fixated eye) are
-fitted; the gates' tapers were measured on their own (common.noise.PredictedMarkerNoise).
+fitted; the gates' tapers were measured on their own (common.marker_prediction.PredictedMarkerNoise).
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ from numpy.typing import NDArray
 
 from common.camera import DEFAULT_RENDERER
 from common.detection import EYE_TABLES, DetectionModel, view_direction
-from common.noise import PredictedMarkerNoise
+from common.marker_prediction import PredictedMarkerNoise
 
 Array = NDArray[np.float64]
 COLUMNS = ("attempt", "eye", "marker", "r", "phi", "psi", "whole", "found", "beyond")
@@ -33,8 +33,9 @@ def record_run_views(runs: int, seed: int, samples: int = 50, renderer: str = DE
     from bodyschema.calibration import RunConfig, calibrate
     from common.detection import stored_detection
     from common.gaze import FixatedEyes, HeadKinematics, rest_eyes
+    from common.marker_prediction import PredictedMarkerNoise
     from common.markers import icub_hand_layout
-    from common.noise import MarkerNoise, PredictedMarkerNoise
+    from common.noise import MarkerNoise
     from components.planner.core import PlannerConfig
     from components.vision.core import MarkerDetector
 

@@ -27,7 +27,7 @@ from scipy.special import expit
 Array = NDArray[np.float64]
 DETECTION_FILE = Path(__file__).with_name("data") / "marker_detection.json"
 # Both eyes: a table per eye, fitted to the views of calibration runs from the fixated eyes
-# (``bodyschema visibility-fit --eyes both``; common.noise.PredictedMarkerNoise.eye_detection).
+# (``bodyschema visibility-fit --eyes both``; common.marker_prediction.PredictedMarkerNoise.eye_detection).
 EYE_DETECTION_FILE = Path(__file__).with_name("data") / "marker_detection_eyes.json"
 EYE_TABLES = ("right", "left")
 BASE_FEATURES = 9  # everything but the markers' own columns

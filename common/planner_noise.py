@@ -1,7 +1,7 @@
 """The planner's prediction of the marker noise and visibility for a setting, built in one place.
 
 The harness's graphical sensor, the planner's shell and the planning bench all need the same
-:class:`common.noise.PredictedMarkerNoise` for a robot / eyes / visibility / noise setting: for the iCub
+:class:`common.marker_prediction.PredictedMarkerNoise` for a robot / eyes / visibility / noise setting: for the iCub
 the eyes at rest, the hand's markers, the detection table (mono) or each eye's table with its own gaze-range
 taper (both eyes), the fixating head and the stereo noise; for a described arm its camera, markers and the
 camera's table. Built here so the three cannot drift apart. (``visibility-fit --eyes both`` builds only
@@ -20,8 +20,9 @@ from common.detection import (
     stored_eye_detection,
     stored_eye_gaze_taper,
 )
+from common.marker_prediction import PredictedMarkerNoise
 from common.markers import MarkerLayout, icub_hand_layout
-from common.noise import MarkerNoise, PredictedMarkerNoise
+from common.noise import MarkerNoise
 from common.stereo import StereoNoise
 
 if TYPE_CHECKING:

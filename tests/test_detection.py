@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from common.detection import DetectionModel, stored_detection
-from common.noise import MarkerNoise, PredictedMarkerNoise
+from common.marker_prediction import PredictedMarkerNoise
+from common.noise import MarkerNoise
 
 
 def test_the_fit_recovers_how_often_markers_are_found() -> None:

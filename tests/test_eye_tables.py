@@ -19,7 +19,8 @@ from common.detection import (
     stored_eye_gaze_taper,
     view_direction,
 )
-from common.noise import MarkerNoise, PredictedMarkerNoise
+from common.marker_prediction import PredictedMarkerNoise
+from common.noise import MarkerNoise
 from tests.graphical import require_sapien
 
 

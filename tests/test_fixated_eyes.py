@@ -8,7 +8,8 @@ import pytest
 from common import robots
 from common.detection import stored_detection
 from common.gaze import FixatedEyes, GazeController, planner_fixated_eyes, rest_eyes
-from common.noise import MarkerNoise, PredictedMarkerNoise
+from common.marker_prediction import PredictedMarkerNoise
+from common.noise import MarkerNoise
 
 
 @pytest.fixture(scope="module")

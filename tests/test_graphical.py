@@ -9,8 +9,9 @@ import pytest
 
 from common import robots
 from common.gaze import GazeController, neutral_eye_position
+from common.marker_prediction import PredictedMarkerNoise
 from common.markers import PALM_ID, icub_hand_layout
-from common.noise import MarkerNoise, PredictedMarkerNoise, view_geometry
+from common.noise import MarkerNoise, view_geometry
 from common.rotations import rotation_angle
 from components.simulator.scene import _clean_urdf_text
 from tests.graphical import require_sapien

@@ -11,8 +11,9 @@ from typing import Any
 import numpy as np
 
 from common.camera import CameraSpec
+from common.marker_prediction import PredictedMarkerNoise
 from common.markers import BACK_ID, icub_hand_layout
-from common.noise import MarkerNoise, PredictedMarkerNoise
+from common.noise import MarkerNoise
 from common.rotations import rotation_angle, so3_exp, so3_log
 from common.stereo import StereoNoise, corner_jacobians, look_at
 from components.vision.core import MarkerDetector, MarkerPose, estimate_hand_views

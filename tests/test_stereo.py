@@ -7,8 +7,9 @@ import pytest
 
 from common.camera import CameraSpec
 from common.gaze import rest_eyes
+from common.marker_prediction import PredictedMarkerNoise
 from common.messages import CameraFrame, MessageError
-from common.noise import MarkerNoise, PredictedMarkerNoise
+from common.noise import MarkerNoise
 from common.rotations import so3_exp
 from common.stereo import StereoNoise, corner_information, corner_jacobians, joint_pnp, look_at
 
