@@ -10,6 +10,13 @@ stereo tables are fitted to what the planner will have in a run: Random calibrat
 eye's detector found each marker in the rendered frame. Only views the planner's gates leave whole (at most
 ``beyond_range_deg[0]`` past the gaze range, the marker at least ``fixated_near[1]`` from the fixated eye) are
 fitted; the gates' tapers were measured on their own (common.marker_prediction.PredictedMarkerNoise).
+
+Each view also records the share of the marker the robot's forearm hides from that eye at the predicted
+pose (common.body_occlusion, the nominal URDF's mesh), which the tables weigh (their ``hidden`` weights):
+without it the forearm's occlusion of the palm was averaged into the tables' view-angle and direction
+terms and Random's middle visibility bins were 0.1-0.15 off (session 14: refitted on the 30 Random runs
+of seed 7710, lit frames; on 1500 held-out attempts, seeds 14000 and 14100, the log-likelihood of the hand
+seen per attempt went from -0.467 to -0.275 and every bin came within 0.07).
 """
 
 from __future__ import annotations
@@ -24,13 +31,14 @@ from common.detection import EYE_TABLES, DetectionModel, view_direction
 from common.marker_prediction import PredictedMarkerNoise
 
 Array = NDArray[np.float64]
-COLUMNS = ("attempt", "eye", "marker", "r", "phi", "psi", "whole", "found", "beyond")
+COLUMNS = ("attempt", "eye", "marker", "r", "phi", "psi", "whole", "found", "beyond", "hidden")
 
 
 def record_run_views(runs: int, seed: int, samples: int = 50, renderer: str = DEFAULT_RENDERER) -> Array:
-    """``(M, 9)`` rows of :data:`COLUMNS`, one per eye and marker of every attempt of ``runs`` Random stereo
+    """``(M, 10)`` rows of :data:`COLUMNS`, one per eye and marker of every attempt of ``runs`` Random stereo
     calibrations (graphical, worn arms, seed ``seed``, repetitions 0..runs-1)."""
     from bodyschema.calibration import RunConfig, calibrate
+    from common.body_occlusion import hidden_fraction, icub_forearm
     from common.detection import stored_detection
     from common.gaze import FixatedEyes, HeadKinematics, rest_eyes
     from common.marker_prediction import PredictedMarkerNoise
@@ -59,6 +67,7 @@ def record_run_views(runs: int, seed: int, samples: int = 50, renderer: str = DE
     )
     fixated = FixatedEyes("both", head)
     detector = MarkerDetector(layout.length)
+    forearm = icub_forearm()
     rows: list[tuple[float, ...]] = []
 
     def sink(k: int, q: Array, frame: Any, predicted: Array | None) -> None:
@@ -74,7 +83,12 @@ def record_run_views(runs: int, seed: int, samples: int = 50, renderer: str = DE
                 t_root_marker = predicted @ t_hand_marker
                 r, phi, psi = (float(v) for v in view_direction(moved[e], t_root_marker))
                 whole = reach >= 1.0 and r >= gates.fixated_near[1]
-                rows.append((attempt, e, index, r, phi, psi, float(whole), float(mid in found), beyond))
+                # the share the forearm hides, from the eye's fixated place, at the pose the planner predicted
+                eye = moved[e][None, None, :]
+                hidden = float(
+                    hidden_fraction(forearm, predicted[None], q[None], eye, t_hand_marker[None], layout.length)[0, 0, 0]
+                )
+                rows.append((attempt, e, index, r, phi, psi, float(whole), float(mid in found), beyond, hidden))
 
     for rep in range(runs):
         calibrate(config, PlannerConfig("random"), rep, frame_sink=sink)
@@ -90,7 +104,8 @@ MIN_BEYOND = 20  # attempts past the gaze range below which the taper is not fit
 def fit_eye_tables(
     views: Array, fit_taper: bool = False, rounds: int = 5
 ) -> tuple[tuple[DetectionModel, ...], tuple[float, float], dict[str, Any]]:
-    """One table per eye and the gaze range's taper, fitted to :func:`record_run_views`' rows; and how well
+    """One table per eye (with the body's occlusion, the ``hidden`` column) and the gaze range's taper,
+    fitted to :func:`record_run_views`' rows; and how well
     they predict the hand seen (some marker found by some eye), combined as ``PredictedMarkerNoise`` combines
     them (a marker's chance the likelier eye's, times the near gate's and the gaze range's tapers, markers
     independent).
@@ -132,7 +147,7 @@ def _fit_tables(views: Array, full: float) -> tuple[DetectionModel, ...]:
     tables = []
     for e in range(len(EYE_TABLES)):
         v = views[(views[:, 1] == e) & (views[:, 8] <= full) & (views[:, 3] >= NEAR[1])]
-        tables.append(DetectionModel.fit(v[:, 3], v[:, 4], v[:, 5], v[:, 2], v[:, 7]))
+        tables.append(DetectionModel.fit(v[:, 3], v[:, 4], v[:, 5], v[:, 2], v[:, 7], hidden=v[:, 9]))
     return tuple(tables)
 
 
@@ -141,7 +156,10 @@ def marker_chances(attempts: Array, tables: tuple[DetectionModel, ...]) -> Array
     likelier eye's table times the near gate's taper (before the gaze range's)."""
     a = attempts
     near = np.clip((a[..., 3] - NEAR[0]) / (NEAR[1] - NEAR[0]), 0.0, 1.0)
-    per_eye = [t.probability(a[:, e, :, 3], a[:, e, :, 4], a[:, e, :, 5], a[:, e, :, 2]) for e, t in enumerate(tables)]
+    per_eye = [
+        t.probability(a[:, e, :, 3], a[:, e, :, 4], a[:, e, :, 5], a[:, e, :, 2], a[:, e, :, 9])
+        for e, t in enumerate(tables)
+    ]
     return np.asarray((near * np.stack(per_eye, axis=1)).max(axis=1))
 
 
@@ -191,7 +209,7 @@ def _fit_report(
     info: dict[str, Any] = {}
     for e, name in enumerate(EYE_TABLES):
         v = views[(views[:, 1] == e) & (views[:, 8] <= taper[0]) & (views[:, 3] >= NEAR[1]) & (views[:, 4] < 90.0)]
-        p = tables[e].probability(v[:, 3], v[:, 4], v[:, 5], v[:, 2])
+        p = tables[e].probability(v[:, 3], v[:, 4], v[:, 5], v[:, 2], v[:, 9])
         info[name] = {"whole views": len(v), "calibration": calibration(p.tolist(), (v[:, 7] > 0.5).tolist())}
     hand, seen = hand_chance(attempts, tables, taper), attempts[..., 7].max(axis=(1, 2)) > 0.5
     past = attempts[:, 0, 0, 8] > 0.0 if len(attempts) else np.zeros(0, dtype=bool)

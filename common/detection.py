@@ -63,6 +63,16 @@ def features(r: Array, phi_deg: Array, psi_deg: Array, marker: Array, n_markers:
     return np.stack(np.broadcast_arrays(*cols), axis=-1)
 
 
+HIDDEN_FEATURES = 2
+
+
+def hidden_features(hidden: Array) -> Array:
+    """``(..., 2)``: the share ``h`` of a marker the body hides, and whether any of it is hidden (ArUco
+    loses a marker with a corner or an edge covered: the found rate falls from the first covered point)."""
+    h = np.asarray(hidden, dtype=float)
+    return np.stack([h, (h > 0.0).astype(float)], axis=-1)
+
+
 def n_features(n_markers: int) -> int:
     """How many weights a table of ``n_markers`` markers has (:func:`features`)."""
     return BASE_FEATURES + 2 * (n_markers - 1)
@@ -85,34 +95,56 @@ class DetectionModel:
 
     weights: Array
     views: int = 0
+    # Weights of the body's occlusion (:func:`hidden_features` of the share of the marker the robot's own
+    # mesh hides, common.body_occlusion), or None for a table fitted without it.
+    hidden: Array | None = None
 
     def __post_init__(self) -> None:
         n = self.weights.shape[0] if self.weights.ndim == 1 else 0
         if n < N_FEATURES or (n - BASE_FEATURES) % 2 or not np.all(np.isfinite(self.weights)):
             raise ValueError(f"detection weights must be {BASE_FEATURES} + 2 per marker after the first finite numbers")
+        hidden = self.hidden
+        if hidden is not None and (hidden.shape != (HIDDEN_FEATURES,) or not np.all(np.isfinite(hidden))):
+            raise ValueError(f"the occlusion weights must be {HIDDEN_FEATURES} finite numbers")
 
     @property
     def n_markers(self) -> int:
         return (len(self.weights) - BASE_FEATURES) // 2 + 1
 
-    def probability(self, r: Array, phi_deg: Array, psi_deg: Array, marker: Array | int = 0) -> Array:
-        """The probability that marker ``marker`` (its index in the layout) seen so is found."""
+    def probability(
+        self, r: Array, phi_deg: Array, psi_deg: Array, marker: Array | int = 0, hidden: Array | None = None
+    ) -> Array:
+        """The probability that marker ``marker`` (its index in the layout) seen so is found; ``hidden``: the
+        share of it the body hides (taken as none where not given; ignored by a table without its weights)."""
         z = features(r, phi_deg, psi_deg, np.asarray(marker), self.n_markers) @ self.weights
+        if self.hidden is not None and hidden is not None:
+            z = z + hidden_features(hidden) @ self.hidden
         p = 1.0 / (1.0 + np.exp(-np.clip(z, -30.0, 30.0)))
         return np.where(np.asarray(phi_deg) < 90.0, p, 0.0)
 
     @classmethod
     def fit(
-        cls, r: Array, phi_deg: Array, psi_deg: Array, marker: Array, found: Array, ridge: float = 1e-2
+        cls,
+        r: Array,
+        phi_deg: Array,
+        psi_deg: Array,
+        marker: Array,
+        found: Array,
+        ridge: float = 1e-2,
+        hidden: Array | None = None,
     ) -> DetectionModel:
         """Maximum-likelihood (ridge-penalised) logistic fit to per-marker outcomes facing the eye (as many
-        markers as the largest index says, two at least)."""
+        markers as the largest index says, two at least); with ``hidden`` (each view's share of the marker
+        the body hides) the occlusion weights too."""
         facing = np.asarray(phi_deg) < 90.0
         markers = np.asarray(marker)
         n_markers = max(2, int(markers.max()) + 1) if markers.size else 2
-        x = features(r, phi_deg, psi_deg, markers, n_markers)[facing]
+        x = features(r, phi_deg, psi_deg, markers, n_markers)
+        if hidden is not None:
+            x = np.concatenate([x, hidden_features(hidden)], axis=1)
+        x = x[facing]
         y = np.asarray(found, dtype=float)[facing]
-        k = n_features(n_markers)
+        k = x.shape[1]
         if len(y) < k:
             raise ValueError(f"{len(y)} views facing the eye are too few to fit {k} weights")
         w = np.zeros(k)
@@ -124,15 +156,21 @@ class DetectionModel:
             w = w + step
             if np.abs(step).max() < 1e-9:
                 break
+        if hidden is not None:
+            return cls(w[:-HIDDEN_FEATURES], len(y), w[-HIDDEN_FEATURES:])
         return cls(w, len(y))
 
     def to_json(self) -> dict[str, Any]:
-        return {"weights": self.weights.tolist(), "views": self.views}
+        out: dict[str, Any] = {"weights": self.weights.tolist(), "views": self.views}
+        if self.hidden is not None:
+            out["hidden"] = self.hidden.tolist()
+        return out
 
     @classmethod
     def from_json(cls, data: dict[str, Any]) -> DetectionModel:
         try:
-            return cls(np.asarray(data["weights"], dtype=float), int(data.get("views", 0)))
+            hidden = None if data.get("hidden") is None else np.asarray(data["hidden"], dtype=float)
+            return cls(np.asarray(data["weights"], dtype=float), int(data.get("views", 0)), hidden)
         except (KeyError, TypeError, ValueError) as exc:
             raise ValueError(f"not a marker detection model: {exc}") from None
 

@@ -657,9 +657,10 @@ def warm_up() -> None:
     )
     normal_equations_so3(q, model.x, kinds, model.base, model.tool, poses[:, :3, 3], poses[:, :3, :3], cov)
 
-    from common import view_kernels
+    from common import body_occlusion, view_kernels
 
     view_kernels.warm_up()
+    body_occlusion.warm_up()
 
 
 if __name__ == "__main__":

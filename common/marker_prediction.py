@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from common.body_occlusion import Occluder, hidden_fraction
 from common.camera import CameraSpec, FixedCamera
 from common.detection import DetectionModel, recalibrate, view_direction
 from common.noise import NAIVE_REFERENCE, MarkerNoise, pose_covariance_diagonal, view_geometry
@@ -112,6 +113,11 @@ class PredictedMarkerNoise:
     # ``beyond_range_deg[0]`` past the gaze range, at least ``fixated_near[1]`` away) were fitted: the tapers
     # stay as they are. (The joint PnP's corner information is still taken from the resting eyes.)
     eye_detection: tuple[DetectionModel, ...] | None = None
+    # The robot's own body, where it can hide the markers (common.body_occlusion: on the iCub its forearm,
+    # which hid the palm in most views of the tables' middle range): the share of each marker it hides from
+    # each fixated eye at the predicted pose goes into the per-eye tables fitted with it (their ``hidden``
+    # weights). The share follows from the hand pose and the last joints, so the caller passes the joints.
+    occluder: Occluder | None = None
     # A camera fixed beside the arm (common.camera.FixedCamera; ``eye`` is then its position): the hand is
     # reachable where its origin projects into the picture ``fov_margin_px`` from the edges, in place of the
     # gaze range (the camera does not turn to the hand).
@@ -127,6 +133,15 @@ class PredictedMarkerNoise:
             raise ValueError("per-eye detection tables need the detection model, the fixated eyes and one per eye")
         if self.camera is not None and (self.left_eye is not None or self.eye_detection is not None):
             raise ValueError("a fixed camera is one camera: no left eye, no per-eye tables")
+
+    @property
+    def wants_joints(self) -> bool:
+        """Whether the prediction needs the candidates' joints (``joints=``): the body's occlusion is used."""
+        return (
+            self.occluder is not None
+            and self.eye_detection is not None
+            and any(t.hidden is not None for t in self.eye_detection)
+        )
 
     @property
     def wants_pose_covariance(self) -> bool:
@@ -174,6 +189,7 @@ class PredictedMarkerNoise:
         sampled: tuple[Array, Array] | None = None,
         moved: Array | None = None,
         table: DetectionModel | None = None,
+        hidden: Array | None = None,
     ) -> list[tuple[Array, Array, Array]]:
         """Per marker: (probability it is found, r, phi at the pose itself) at the hand poses ``(N, 4, 4)``.
 
@@ -182,7 +198,8 @@ class PredictedMarkerNoise:
         root-frame rotation vector) is given (not with ``eye_detection``): what the planner's uncertainty
         about where the hand will be does to whether it will be seen. ``moved`` ``(N, 3)``: where this eye
         will be at each pose (the near gate's distance is measured from there; see ``fixated``). ``table``:
-        this eye's own detection table, seen from ``moved`` (see ``eye_detection``).
+        this eye's own detection table, seen from ``moved`` (see ``eye_detection``); ``hidden`` ``(N, markers)``:
+        the share of each marker the body hides from this eye (see ``occluder``), for ``table``.
         """
         at = self.eye if eye_position is None else eye_position
         eye = np.eye(4)
@@ -204,7 +221,8 @@ class PredictedMarkerNoise:
             else:
                 rk, phik, psik = view_direction(seen_from, t_root_marker)
                 # The model, tapered past the gaze range and closer than min_distance (see the fields).
-                found = recalibrate(model.probability(rk, phik, psik, index), self.recalibration)
+                share = None if hidden is None or model is not table else np.tile(hidden[:, index], n_points)
+                found = recalibrate(model.probability(rk, phik, psik, index, share), self.recalibration)
                 if moved is None:
                     rn, (none, full) = rk, (self.closest, self.min_distance)
                 else:
@@ -217,25 +235,39 @@ class PredictedMarkerNoise:
             out.append((p / n_points, r, phi))
         return out
 
-    def seen_probability(self, poses: Array, pose_cov: Array | None = None) -> Array:
+    def seen_probability(self, poses: Array, pose_cov: Array | None = None, joints: Array | None = None) -> Array:
         """The predicted probability that some marker is found at each hand pose (markers independent).
 
         The constant variant (Naive AL) predicts nothing about visibility: 1 everywhere, so the occlusion
         model learns every miss as the thesis's does."""
         if self.constant:
             return np.ones(len(poses))
-        return self._seen_from(self._per_eye(poses, pose_cov), len(poses))
+        return self._seen_from(self._per_eye(poses, pose_cov, joints=joints), len(poses))
 
     def _per_eye(
-        self, poses: Array, pose_cov: Array | None, first_only: bool = False
+        self, poses: Array, pose_cov: Array | None, first_only: bool = False, joints: Array | None = None
     ) -> list[list[tuple[Array, Array, Array]]]:
         """:meth:`_markers_seen` for each eye (or the first alone), the sigma points and the fixated eyes
         computed once."""
         sampled = self._sampled(poses, pose_cov)
         moved = None if self.fixated is None or self.detection is None else self.fixated(poses[:, :3, 3])
         tables = self.eye_detection or (None,) * len(self.eyes)
+        hidden = None  # (N, eyes, markers): the share of each marker the body hides from each fixated eye
+        if self.wants_joints and self.occluder is not None and moved is not None:
+            if joints is None or len(joints) != len(poses):
+                raise ValueError("the body's occlusion needs the joints of every pose (joints=)")
+            markers = np.array(self.markers)
+            hidden = hidden_fraction(self.occluder, poses, joints, moved, markers, self.marker_length)
         return [
-            self._markers_seen(poses, pose_cov, eye, sampled, None if moved is None else moved[:, e], tables[e])
+            self._markers_seen(
+                poses,
+                pose_cov,
+                eye,
+                sampled,
+                None if moved is None else moved[:, e],
+                tables[e],
+                None if hidden is None else hidden[:, e],
+            )
             for e, eye in enumerate(self.eyes[:1] if first_only else self.eyes)
         ]
 
@@ -250,29 +282,31 @@ class PredictedMarkerNoise:
             unseen *= 1.0 - p
         return 1.0 - unseen
 
-    def covariance_and_seen(self, poses: Array, pose_cov: Array | None = None) -> tuple[Array, Array]:
+    def covariance_and_seen(
+        self, poses: Array, pose_cov: Array | None = None, joints: Array | None = None
+    ) -> tuple[Array, Array]:
         """``(self(poses, pose_cov), self.seen_probability(poses, pose_cov))`` with each marker's chance
         computed once (the sigma points' detection model is most of either's cost)."""
         if not self.constant and self._uses_corners:
-            per_eye = self._per_eye(poses, pose_cov)
+            per_eye = self._per_eye(poses, pose_cov, joints=joints)
             return self._corners(poses, pose_cov, per_eye), self._seen_from(per_eye, len(poses))
-        return self(poses, pose_cov), self.seen_probability(poses, pose_cov)
+        return self(poses, pose_cov, joints), self.seen_probability(poses, pose_cov, joints)
 
     @property
     def _uses_corners(self) -> bool:
         return self.model.corners or (self.left_eye is not None and self.stereo is not None)
 
-    def __call__(self, poses: Array, pose_cov: Array | None = None) -> Array:
+    def __call__(self, poses: Array, pose_cov: Array | None = None, joints: Array | None = None) -> Array:
         """The predicted covariance of the observation at each pose: each marker's information (the corners'
         or (4.4)'s) weighted by the probability that it is found (no information where none will be)."""
         n = len(poses)
         if not self.constant and self._uses_corners:
-            return self._corners(poses, pose_cov)
+            return self._corners(poses, pose_cov, joints=joints)
         if not self.constant and not self.model.isotropic:
             # Each marker's full hand covariance from the eye at rest (its depth error along the line of
             # sight, the lever arm), fused by information weighted with its probability of being found.
             info = np.zeros((n, 6, 6))
-            seen = self._per_eye(poses, pose_cov, first_only=True)[0]
+            seen = self._per_eye(poses, pose_cov, first_only=True, joints=joints)[0]
             for t_hand_marker, (p, _, _) in zip(self.markers, seen, strict=True):
                 cov = self.model.hand_covariance(self.eye, poses @ t_hand_marker, t_hand_marker)
                 info += p[:, None, None] * np.linalg.inv(cov)
@@ -285,7 +319,7 @@ class PredictedMarkerNoise:
             var_p, var_r = self.model.variances(np.full(n, self.reference[0]), np.full(n, self.reference[1]))
         else:
             info_p, info_r = np.zeros(n), np.zeros(n)
-            for p, r, phi in self._per_eye(poses, pose_cov, first_only=True)[0]:
+            for p, r, phi in self._per_eye(poses, pose_cov, first_only=True, joints=joints)[0]:
                 vp, vr = self.model.variances(r, phi)
                 info_p += p / vp
                 info_r += p / vr
@@ -294,7 +328,11 @@ class PredictedMarkerNoise:
         return pose_covariance_diagonal(var_p, var_r)
 
     def _corners(
-        self, poses: Array, pose_cov: Array | None, per_eye: list[list[tuple[Array, Array, Array]]] | None = None
+        self,
+        poses: Array,
+        pose_cov: Array | None,
+        per_eye: list[list[tuple[Array, Array, Array]]] | None = None,
+        joints: Array | None = None,
     ) -> Array:
         """The joint PnP's information (the corner noise through ``J^T J``, each eye looking at the hand):
         per marker, both eyes' where both find it, the finding eye's alone where one does (its (4.4)
@@ -309,7 +347,7 @@ class PredictedMarkerNoise:
         else:
             cams = [look_at(e, poses[:, :3, 3]) for e in self.eyes]
         if per_eye is None:
-            per_eye = self._per_eye(poses, pose_cov)
+            per_eye = self._per_eye(poses, pose_cov, joints=joints)
         seen = per_eye
         k = np.array(self.intrinsics)
         info = np.zeros((n, 6, 6))

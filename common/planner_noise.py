@@ -80,6 +80,7 @@ def planner_marker_noise(
     check_eyes(eyes)
     _check_visibility(visibility)
     # Imported here: Pinocchio's head is only needed once a graphical prediction is built.
+    from common.body_occlusion import icub_forearm
     from common.gaze import HeadKinematics, planner_fixated_eyes, rest_eyes
 
     head = head or HeadKinematics()
@@ -87,6 +88,9 @@ def planner_marker_noise(
     eye, left_eye = rest_eyes(eyes, head)
     detection = stored_detection() if visibility == "detection" else None
     both = left_eye is not None and detection is not None
+    tables = stored_eye_detection() if both else None
+    # The forearm's mesh, where the tables were fitted with the share of each marker it hides.
+    occluder = icub_forearm() if tables is not None and any(t.hidden is not None for t in tables) else None
     return PredictedMarkerNoise(
         marker_noise or MarkerNoise(),
         eye,
@@ -97,7 +101,8 @@ def planner_marker_noise(
         stereo=StereoNoise() if left_eye is not None else None,
         marker_length=layout.length,
         fixated=planner_fixated_eyes(eyes, head) if detection is not None else None,
-        eye_detection=stored_eye_detection() if both else None,
+        eye_detection=tables,
+        occluder=occluder,
         beyond_range_deg=stored_eye_gaze_taper() if both else PredictedMarkerNoise.beyond_range_deg,
     )
 

@@ -103,9 +103,11 @@ def _views(tables: tuple[DetectionModel, ...], n: int, seed: int) -> np.ndarray:
         u = rng.random(2)
         for e, table in enumerate(tables):
             r, phi, psi = rng.uniform(0.16, 0.45, 2), rng.uniform(0.0, 85.0, 2), rng.uniform(-180.0, 180.0, 2)
-            p = reach * table.probability(r, phi, psi, np.arange(2))
+            # a third of the markers partly behind the body
+            hidden = np.where(rng.random(2) < 1 / 3, rng.integers(1, 10, 2) / 9.0, 0.0)
+            p = reach * table.probability(r, phi, psi, np.arange(2), hidden)
             for m in range(2):
-                rows.append((attempt, e, m, r[m], phi[m], psi[m], beyond <= 40.0, u[m] < p[m], beyond))
+                rows.append((attempt, e, m, r[m], phi[m], psi[m], beyond <= 40.0, u[m] < p[m], beyond, hidden[m]))
     return np.array(rows, dtype=float)
 
 
@@ -120,6 +122,12 @@ def test_the_fit_recovers_each_eyes_table_and_the_gaze_taper() -> None:
     for e, name in enumerate(EYE_TABLES):
         gap = np.abs(fitted[e].probability(r, phi, psi, 1) - truth[e].probability(r, phi, psi, 1))
         assert gap.mean() < 0.03, name  # the views past the taper's start (rarely found) did not drag it down
+        # and the body's occlusion: a marker partly hidden is found as seldom as the truth says
+        assert truth[e].hidden is not None and fitted[e].hidden is not None
+        for share in (1 / 9, 4 / 9):
+            h = np.full(500, share)
+            gap = np.abs(fitted[e].probability(r, phi, psi, 0, h) - truth[e].probability(r, phi, psi, 0, h))
+            assert gap.mean() < 0.05, (name, share)  # (blind to it: 0.3-0.8 off)
         assert info[name]["whole views"] == pytest.approx((0.8 + 0.2 * taper[0] / 80.0) * 3000 * 2, rel=0.05)
     # The hand seen, over every attempt: the eyes here are fully dependent, as the prediction takes them.
     assert info["attempts"] == 3000
@@ -133,9 +141,9 @@ def test_the_fit_recovers_each_eyes_table_and_the_gaze_taper() -> None:
 
 def test_too_few_attempts_past_the_range_keep_the_start_taper() -> None:
     views = _views(stored_eye_detection(), 400, 6)
-    attempts = views.reshape(-1, 4, 9)
+    attempts = views.reshape(-1, 4, len(COLUMNS))
     inside = attempts[attempts[:, 0, 8] == 0.0]
-    few = np.concatenate([inside, attempts[attempts[:, 0, 8] > 0.0][:5]]).reshape(-1, 9)
+    few = np.concatenate([inside, attempts[attempts[:, 0, 8] > 0.0][:5]]).reshape(-1, len(COLUMNS))
     assert fit_eye_tables(few, fit_taper=True)[1] == PredictedMarkerNoise.beyond_range_deg
 
 
@@ -151,12 +159,14 @@ def test_visibility_fit_both_eyes_from_a_views_file(tmp_path: Path, capsys: pyte
     for text, says in (
         ("r,phi,psi\n0.2,10,0\n", "columns"),
         (header + "\n", "no views"),
-        (header + "\n0,0,0,0.2,10,0,1,1,0\n0,2,0,0.2,10,0,1,1,0\n", "row 3: bad eye"),
-        (header + "\n0,0,0,0.2,10,0,1,0.5,0\n", "bad found"),
-        (header + "\n0.5,0,0,0.2,10,0,1,1,0\n", "bad attempt"),
-        (header + "\n0,0,0,0.2,10,0,1,1,-3\n", "bad beyond"),
+        (header + "\n0,0,0,0.2,10,0,1,1,0,0\n0,2,0,0.2,10,0,1,1,0,0\n", "row 3: bad eye"),
+        (header + "\n0,0,0,0.2,10,0,1,0.5,0,0\n", "bad found"),
+        (header + "\n0.5,0,0,0.2,10,0,1,1,0,0\n", "bad attempt"),
+        (header + "\n0,0,0,0.2,10,0,1,1,-3,0\n", "bad beyond"),
+        (header + "\n0,0,0,0.2,10,0,1,1,0,1.5\n", "bad hidden"),
         (header + "\n0,0,0,0.2,10,0,1,1\n", "columns"),  # a views file of session 10 (no beyond)
-        (header + "\n0,0,x,0.2,10,0,1,1,0\n", "cannot read"),
+        (header + "\n0,0,0,0.2,10,0,1,1,0\n", "columns"),  # of session 13 (no hidden share)
+        (header + "\n0,0,x,0.2,10,0,1,1,0,0\n", "cannot read"),
     ):
         views.write_text(text)
         assert main(["visibility-fit", "--eyes", "both", "--views", str(views), "--out", str(out)]) == 2, text
@@ -206,3 +216,4 @@ def test_runs_views_are_seen_from_where_the_simulators_gaze_puts_each_eye(monkey
                     checked += 1
     assert checked > 0
     assert set(np.unique(views[:, 6:8])) <= {0.0, 1.0} and np.all(views[:, 8] >= 0.0)
+    assert np.all((views[:, 9] >= 0.0) & (views[:, 9] <= 1.0))

@@ -175,6 +175,7 @@ def _read_views(path: Path, columns: tuple[str, ...]) -> Any:
         "found": np.isin(views[:, 7], (0, 1)),
         "r,phi,psi": np.isfinite(views[:, 3:6]).all(axis=1),
         "beyond": np.isfinite(views[:, 8]) & (views[:, 8] >= 0),
+        "hidden": np.isfinite(views[:, 9]) & (views[:, 9] >= 0) & (views[:, 9] <= 1),
     }
     for name, ok in checks.items():
         if not ok.all():

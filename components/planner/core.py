@@ -185,10 +185,10 @@ class ACost:
         if self.expected or self.min_seen > 0:
             both: Any = getattr(self.noise, "covariance_and_seen", None)
             if both is not None:
-                noise, found = both(*inputs)
+                noise, found = self._predict(both, inputs, q)
             else:
                 predict: Any = getattr(self.noise, "seen_probability")  # noqa: B009 (the protocol has none)
-                noise, found = self.noise(*inputs), predict(*inputs)
+                noise, found = self._predict(self.noise, inputs, q), self._predict(predict, inputs, q)
             found = np.asarray(found, dtype=np.float64)
             if self.expected:
                 # R given a seen sample: the chance-weighted information (sum p_m I_m) divided by the chance.
@@ -197,7 +197,7 @@ class ACost:
                 noise[given] *= found[given][:, None, None]
             seen = found if self.success is None else found * self.success(q)
         else:
-            noise = self.noise(*inputs)
+            noise = self._predict(self.noise, inputs, q)
         if self.compiled:
             return np.asarray(kernels.aopt_gain_batch(jac, self.P, self.pwp, noise)), poses, seen
         n, m, p = jac.shape
@@ -206,6 +206,15 @@ class ACost:
         s = (flat @ self.P).reshape(n, m, p) @ jt + noise
         b = (flat @ self.pwp).reshape(n, m, p) @ jt
         return np.asarray(np.trace(np.linalg.solve(s, b), axis1=1, axis2=2)), poses, seen
+
+    @staticmethod
+    def _predict(fn: Any, inputs: tuple[Array, ...], q: Array, noise: Any = None) -> Any:
+        """``fn(*inputs)``, with the candidates' joints where the noise model asks for them (the body's
+        occlusion follows from the last joints: common.marker_prediction.PredictedMarkerNoise.occluder)."""
+        owner = getattr(fn, "__self__", fn) if noise is None else noise
+        if getattr(owner, "wants_joints", False):
+            return fn(*inputs, joints=q)
+        return fn(*inputs)
 
     def _noise_inputs(self, q: Array, poses: Array, jac: Array) -> tuple[Array, ...]:
         """The poses to predict the noise at, and their covariance where the noise model uses it."""
@@ -234,13 +243,14 @@ class ACost:
     def seen_probability(self, q: Array, noise: NoiseModel | None = None) -> Array:
         """The noise model's (or ``noise``'s) probability that the hand is seen at joints ``q`` (N, n) (1
         without one)."""
-        predict = getattr(self.noise if noise is None else noise, "seen_probability", None)
+        model = self.noise if noise is None else noise
+        predict = getattr(model, "seen_probability", None)
         if predict is None:
             return np.ones(len(q))
         poses, jac = kernels.pose_jacobian_batch(
             np.ascontiguousarray(q), self.x, self.model.kinds, self.model.base, self.model.tool
         )
-        return np.asarray(predict(*self._noise_inputs(q, poses, jac)), dtype=float)
+        return np.asarray(self._predict(predict, self._noise_inputs(q, poses, jac), q, model), dtype=float)
 
     def __call__(self, q: Array) -> Array:
         """Cost (3.33) for joints ``q`` of shape ``(N, n)``."""

@@ -27,6 +27,7 @@ from common.robots import RobotModel
 from common.rotations import matrix_from_rpy, rpy_from_matrix, so3_exp, so3_log
 from common.truth import Wear
 from common.urdf_chain import origin_matrix, set_origin
+from common.urdf_meshes import mesh_file, y_up_collada
 from components.simulator.scene import (
     MESH_COLOUR,
     SAPIEN_FROM_OPENCV,
@@ -39,37 +40,6 @@ from components.simulator.scene import (
 )
 
 Array = NDArray[np.float64]
-ERD_PACKAGE = "package://example-robot-data/robots/"
-
-
-def _mesh_path(filename: str, urdf: Path) -> Path:
-    """A URDF mesh reference as a file: ``package://example-robot-data/robots/...`` in the installed
-    example-robot-data, another ``package://PKG/...`` in the nearest folder above the URDF named PKG, else a
-    path relative to the URDF."""
-    if filename.startswith(ERD_PACKAGE):
-        from common.urdf_dh import example_robot_data_file
-
-        try:
-            return example_robot_data_file(
-                "cmeel.prefix/share/example-robot-data/robots/" + filename[len(ERD_PACKAGE) :]
-            )
-        except FileNotFoundError as exc:
-            raise ValueError(f"mesh {filename!r}: {exc}") from None
-    if filename.startswith("package://"):
-        package, _, rest = filename[len("package://") :].partition("/")
-        for folder in urdf.resolve().parents:
-            if folder.name == package:
-                return folder / rest
-        raise ValueError(f"mesh {filename!r}: no folder named {package!r} above {urdf}")
-    return Path(filename) if Path(filename).is_absolute() else urdf.parent / filename
-
-
-def _y_up(mesh: Path) -> bool:
-    """Whether a COLLADA file declares Y up (SAPIEN's importer ignores the declaration)."""
-    if mesh.suffix.lower() != ".dae":
-        return False
-    head = mesh.read_text(errors="ignore")[:4000]
-    return "<up_axis>Y_UP</up_axis>" in head
 
 
 def clean_urdf(urdf: Path, wear: Wear | None = None, worn_joints: tuple[str, ...] = ()) -> str:
@@ -83,11 +53,11 @@ def clean_urdf(urdf: Path, wear: Wear | None = None, worn_joints: tuple[str, ...
         for visual in link.findall("visual"):
             mesh = visual.find("geometry/mesh")
             if mesh is not None:
-                path = _mesh_path(str(mesh.get("filename", "")), urdf)
+                path = mesh_file(str(mesh.get("filename", "")), urdf)
                 if not path.is_file():
                     raise ValueError(f"mesh {mesh.get('filename')!r} of link {link.get('name')!r} not found ({path})")
                 mesh.set("filename", str(path))
-                if _y_up(path):
+                if y_up_collada(path):
                     set_origin(visual, origin_matrix(visual.find("origin")) @ _turn_x(np.pi / 2))
             material = visual.find("material")
             if material is not None:
