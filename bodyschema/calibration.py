@@ -24,7 +24,7 @@ from common.changes import Change, changed_model
 from common.description import has_fixed_camera
 from common.noise import NAIVE_REFERENCE, GeometricNoise, MarkerNoise
 from common.observation import Observation, Sample
-from common.planner_noise import planner_marker_noise
+from common.planner_noise import VISIBILITIES, planner_marker_noise
 from common.priors import PriorKind, nominal_covariance
 from common.rotations import so3_exp
 from common.run_start import RunStart
@@ -49,7 +49,7 @@ from components.simulator.core import GeometricSimulator
 Array = NDArray[np.float64]
 Setting = Literal["geometric", "graphical"]
 NoiseUse = Literal["full", "naive-ekf", "naive-al"]
-Visibility = Literal["detection", "geometry"]
+Visibility = Literal["detection", "body", "geometry"]
 NOISE_USES: tuple[str, ...] = ("full", "naive-ekf", "naive-al")
 
 
@@ -120,8 +120,8 @@ class RunConfig:
             raise ValueError(f"a renderer other than the default ({DEFAULT_RENDERER}) needs the graphical setting")
         if self.eyes != "right" and self.setting != "graphical":
             raise ValueError("eyes other than the right one need the graphical setting")
-        if self.visibility not in ("detection", "geometry"):
-            raise ValueError(f"visibility must be 'detection' or 'geometry', not {self.visibility!r}")
+        if self.visibility not in VISIBILITIES:
+            raise ValueError(f"visibility must be one of {', '.join(VISIBILITIES)}, not {self.visibility!r}")
         if not 0.0 < self.occlusion_length <= 10.0:
             raise ValueError(f"occlusion_length must be in (0, 10], not {self.occlusion_length}")
         if not 1 <= self.samples <= 10_000:

@@ -102,10 +102,10 @@ MIN_BEYOND = 20  # attempts past the gaze range below which the taper is not fit
 
 
 def fit_eye_tables(
-    views: Array, fit_taper: bool = False, rounds: int = 5
+    views: Array, fit_taper: bool = False, rounds: int = 5, body: bool = False
 ) -> tuple[tuple[DetectionModel, ...], tuple[float, float], dict[str, Any]]:
-    """One table per eye (with the body's occlusion, the ``hidden`` column) and the gaze range's taper,
-    fitted to :func:`record_run_views`' rows; and how well
+    """One table per eye (``body``: with the body's occlusion, the ``hidden`` column) and the gaze range's
+    taper, fitted to :func:`record_run_views`' rows; and how well
     they predict the hand seen (some marker found by some eye), combined as ``PredictedMarkerNoise`` combines
     them (a marker's chance the likelier eye's, times the near gate's and the gaze range's tapers, markers
     independent).
@@ -131,23 +131,23 @@ def fit_eye_tables(
     """
     taper = TAPER_START
     a = _attempts(views, len(EYE_TABLES))  # (A, eyes, markers, columns)
-    tables = _fit_tables(views, taper[0])
+    tables = _fit_tables(views, taper[0], body)
     for _ in range(rounds if fit_taper else 0):
         fitted = fit_gaze_taper(a, tables, taper)
         if fitted == taper:
             break
         taper = fitted
-        tables = _fit_tables(views, taper[0])
+        tables = _fit_tables(views, taper[0], body)
     info = _fit_report(views, a, tables, taper)
     return tables, taper, info
 
 
-def _fit_tables(views: Array, full: float) -> tuple[DetectionModel, ...]:
+def _fit_tables(views: Array, full: float, body: bool = False) -> tuple[DetectionModel, ...]:
     """Each eye's table from its views at most ``full`` deg past the gaze range and not in the near taper."""
     tables = []
     for e in range(len(EYE_TABLES)):
         v = views[(views[:, 1] == e) & (views[:, 8] <= full) & (views[:, 3] >= NEAR[1])]
-        tables.append(DetectionModel.fit(v[:, 3], v[:, 4], v[:, 5], v[:, 2], v[:, 7], hidden=v[:, 9]))
+        tables.append(DetectionModel.fit(v[:, 3], v[:, 4], v[:, 5], v[:, 2], v[:, 7], hidden=v[:, 9] if body else None))
     return tuple(tables)
 
 

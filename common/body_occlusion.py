@@ -33,6 +33,9 @@ GRID = 3  # sample points per marker side: GRID^2 segments per marker and eye
 PITCH = 0.002  # m, the occupancy grid's cell
 # A Y-up COLLADA mesh as the renderer loads it: +90 deg about x (components.simulator.scene does the same).
 Y_UP_TURN = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 0.0, -1.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
+# Cells past the grid's own margin within which a marker's line of sight counts as passing near the link: a
+# marker the forearm's edge crosses is often still found, with its corners cut (its pose off by a millimetre).
+NEAR_CELLS = 5
 END_MARGIN = 0.003  # m of each segment next to the marker that is not tested (the hand's own surface)
 
 
@@ -53,6 +56,11 @@ class Occluder:
     def voxels(self) -> Voxels:
         """The triangles as a solid occupancy grid (:func:`voxelise`): what :func:`hidden_fraction` steps through."""
         return voxelise(self.triangles)
+
+    @cached_property
+    def near_voxels(self) -> Voxels:
+        """The grid grown by :data:`NEAR_CELLS` more cells: what passes near the link (``near=True``)."""
+        return voxelise(self.triangles, grow=1 + NEAR_CELLS)
 
     def link_from_hand(self, q: Array) -> Array:
         """``T_link_hand`` ``(N, 4, 4)`` at joint vectors ``q`` ``(N, n)`` (the hand frame in the link's)."""
@@ -144,13 +152,15 @@ def hidden_fraction(
     t_hand_markers: Array,
     length: float,
     exact: bool = False,
+    near: bool = False,
 ) -> Array:
     """Per pose, eye and marker, the share of the marker's grid points the occluder hides ``(N, E, M)``.
 
     ``hand_poses`` ``(N, 4, 4)`` (hand -> root), ``q`` ``(N, n)`` the joints they were computed at, ``eyes``
     ``(N, E, 3)`` where each eye will be (root frame); ``t_hand_markers`` ``(M, 4, 4)`` the markers in the
     hand frame. ``exact``: against the triangles themselves (the reference the occupancy grid is tested
-    against; ~20x slower), else through the grid (:attr:`Occluder.voxels`)."""
+    against; ~20x slower), else through the grid (:attr:`Occluder.voxels`); ``near``: through the grown grid
+    (:attr:`Occluder.near_voxels`), the share whose line of sight passes within about a centimetre of it."""
     link_hand = occluder.link_from_hand(q)
     # T_link_root = T_link_hand T_hand_root: the eyes in the link's frame (N, E, 3)
     hand_root = np.linalg.inv(hand_poses)
@@ -169,7 +179,7 @@ def hidden_fraction(
         lo, hi = tri.reshape(-1, 3).min(0), tri.reshape(-1, 3).max(0)
         blocked = segments_blocked(starts, ends, tri, lo, hi, END_MARGIN)
     else:
-        vox = occluder.voxels
+        vox = occluder.near_voxels if near else occluder.voxels
         blocked = segments_through_voxels(starts, ends, vox.solid, vox.origin, vox.pitch, END_MARGIN)
     return blocked.reshape(n, e, m, g).mean(axis=3)
 
@@ -184,14 +194,14 @@ class Voxels:
     pitch: float
 
 
-def voxelise(triangles: Array, pitch: float = PITCH) -> Voxels:
+def voxelise(triangles: Array, pitch: float = PITCH, grow: int = 1) -> Voxels:
     """The cells the triangles touch (points sampled on each triangle at a third of the pitch), grown by
     one cell so that a segment stepped at half the pitch cannot pass between them, with the enclosed cells
     filled: a solid a cell larger than the mesh all round (2 mm: below what the wear moves the forearm)."""
     from scipy import ndimage
 
-    lo = triangles.reshape(-1, 3).min(0) - 2 * pitch
-    hi = triangles.reshape(-1, 3).max(0) + 2 * pitch
+    lo = triangles.reshape(-1, 3).min(0) - (grow + 1) * pitch
+    hi = triangles.reshape(-1, 3).max(0) + (grow + 1) * pitch
     shape = np.ceil((hi - lo) / pitch).astype(int) + 1
     solid = np.zeros(tuple(shape), dtype=bool)
     for tri in triangles:
@@ -203,7 +213,8 @@ def voxelise(triangles: Array, pitch: float = PITCH) -> Voxels:
         pts = tri[0] + np.outer(w1, tri[1] - tri[0]) + np.outer(w2, tri[2] - tri[0])
         idx = np.floor((pts - lo) / pitch).astype(int)
         solid[idx[:, 0], idx[:, 1], idx[:, 2]] = True
-    solid = ndimage.binary_fill_holes(ndimage.binary_dilation(solid, structure=np.ones((3, 3, 3), dtype=bool)))
+    cube = np.ones((3, 3, 3), dtype=bool)
+    solid = ndimage.binary_fill_holes(ndimage.binary_dilation(solid, structure=cube, iterations=grow))
     return Voxels(np.ascontiguousarray(solid), lo, pitch)
 
 

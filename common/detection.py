@@ -29,6 +29,9 @@ DETECTION_FILE = Path(__file__).with_name("data") / "marker_detection.json"
 # Both eyes: a table per eye, fitted to the views of calibration runs from the fixated eyes
 # (``bodyschema visibility-fit --eyes both``; common.marker_prediction.PredictedMarkerNoise.eye_detection).
 EYE_DETECTION_FILE = Path(__file__).with_name("data") / "marker_detection_eyes.json"
+# ... and the tables fitted with the share of each marker the robot's forearm hides (``visibility-fit --eyes
+# both --body``; the planner's ``visibility body``).
+EYE_BODY_DETECTION_FILE = Path(__file__).with_name("data") / "marker_detection_eyes_body.json"
 EYE_TABLES = ("right", "left")
 BASE_FEATURES = 9  # everything but the markers' own columns
 N_FEATURES = 11  # two markers' table

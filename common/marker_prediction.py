@@ -190,7 +190,8 @@ class PredictedMarkerNoise:
         moved: Array | None = None,
         table: DetectionModel | None = None,
         hidden: Array | None = None,
-    ) -> list[tuple[Array, Array, Array]]:
+        passing: Array | None = None,
+    ) -> list[tuple[Array, Array, Array, Array]]:
         """Per marker: (probability it is found, r, phi at the pose itself) at the hand poses ``(N, 4, 4)``.
 
         Without a detection table: the hard thresholds (0 or 1). With one: the table's rate, averaged over
@@ -213,6 +214,7 @@ class PredictedMarkerNoise:
         out = []
         for index, t_hand_marker in enumerate(self.markers):
             r, phi = view_geometry(eye, poses @ t_hand_marker)
+            clear = np.ones(n_points * n)  # the share of the marker no link passes near (its information's weight)
             t_root_marker = flat @ t_hand_marker
             if model is None:
                 rk, phik = view_geometry(eye, t_root_marker)
@@ -229,10 +231,13 @@ class PredictedMarkerNoise:
                     rn, (none, full) = np.linalg.norm(t_root_marker[:, :3, 3] - moved, axis=1), self.fixated_near
                 near = np.clip((rn - none) / max(full - none, 1e-9), 0.0, 1.0)
                 chance = reachable * near * found
-            p = np.zeros(n)
-            for row in chance.reshape(n_points, n):  # summed point by point, in order
-                p += row
-            out.append((p / n_points, r, phi))
+                if passing is not None and model is table:
+                    clear = 1.0 - np.tile(passing[:, index], n_points)
+            p, w = np.zeros(n), np.zeros(n)
+            for row, c in zip(chance.reshape(n_points, n), clear.reshape(n_points, n), strict=True):
+                p += row  # summed point by point, in order
+                w += row * c
+            out.append((p / n_points, r, phi, w / n_points))
         return out
 
     def seen_probability(self, poses: Array, pose_cov: Array | None = None, joints: Array | None = None) -> Array:
@@ -246,18 +251,21 @@ class PredictedMarkerNoise:
 
     def _per_eye(
         self, poses: Array, pose_cov: Array | None, first_only: bool = False, joints: Array | None = None
-    ) -> list[list[tuple[Array, Array, Array]]]:
+    ) -> list[list[tuple[Array, Array, Array, Array]]]:
         """:meth:`_markers_seen` for each eye (or the first alone), the sigma points and the fixated eyes
         computed once."""
         sampled = self._sampled(poses, pose_cov)
         moved = None if self.fixated is None or self.detection is None else self.fixated(poses[:, :3, 3])
         tables = self.eye_detection or (None,) * len(self.eyes)
-        hidden = None  # (N, eyes, markers): the share of each marker the body hides from each fixated eye
+        # (N, eyes, markers): the share of each marker the body hides from each fixated eye, and the share it
+        # passes near (found or not, its corners are then unreliable: the information is weighted by the rest)
+        hidden = passing = None
         if self.wants_joints and self.occluder is not None and moved is not None:
             if joints is None or len(joints) != len(poses):
                 raise ValueError("the body's occlusion needs the joints of every pose (joints=)")
             markers = np.array(self.markers)
             hidden = hidden_fraction(self.occluder, poses, joints, moved, markers, self.marker_length)
+            passing = hidden_fraction(self.occluder, poses, joints, moved, markers, self.marker_length, near=True)
         return [
             self._markers_seen(
                 poses,
@@ -267,11 +275,12 @@ class PredictedMarkerNoise:
                 None if moved is None else moved[:, e],
                 tables[e],
                 None if hidden is None else hidden[:, e],
+                None if passing is None else passing[:, e],
             )
             for e, eye in enumerate(self.eyes[:1] if first_only else self.eyes)
         ]
 
-    def _seen_from(self, per_eye: list[list[tuple[Array, Array, Array]]], n: int) -> Array:
+    def _seen_from(self, per_eye: list[list[tuple[Array, Array, Array, Array]]], n: int) -> Array:
         """:meth:`seen_probability` of ``n`` poses from each eye's per-marker chances (:meth:`_markers_seen`)."""
         unseen = np.ones(n)
         for index in range(len(self.markers)):
@@ -307,7 +316,7 @@ class PredictedMarkerNoise:
             # sight, the lever arm), fused by information weighted with its probability of being found.
             info = np.zeros((n, 6, 6))
             seen = self._per_eye(poses, pose_cov, first_only=True, joints=joints)[0]
-            for t_hand_marker, (p, _, _) in zip(self.markers, seen, strict=True):
+            for t_hand_marker, (p, _, _, _) in zip(self.markers, seen, strict=True):
                 cov = self.model.hand_covariance(self.eye, poses @ t_hand_marker, t_hand_marker)
                 info += p[:, None, None] * np.linalg.inv(cov)
             seen = np.trace(info, axis1=1, axis2=2) > 0
@@ -319,7 +328,7 @@ class PredictedMarkerNoise:
             var_p, var_r = self.model.variances(np.full(n, self.reference[0]), np.full(n, self.reference[1]))
         else:
             info_p, info_r = np.zeros(n), np.zeros(n)
-            for p, r, phi in self._per_eye(poses, pose_cov, first_only=True, joints=joints)[0]:
+            for p, r, phi, _ in self._per_eye(poses, pose_cov, first_only=True, joints=joints)[0]:
                 vp, vr = self.model.variances(r, phi)
                 info_p += p / vp
                 info_r += p / vr
@@ -331,7 +340,7 @@ class PredictedMarkerNoise:
         self,
         poses: Array,
         pose_cov: Array | None,
-        per_eye: list[list[tuple[Array, Array, Array]]] | None = None,
+        per_eye: list[list[tuple[Array, Array, Array, Array]]] | None = None,
         joints: Array | None = None,
     ) -> Array:
         """The joint PnP's information (the corner noise through ``J^T J``, each eye looking at the hand):
@@ -352,7 +361,7 @@ class PredictedMarkerNoise:
         k = np.array(self.intrinsics)
         info = np.zeros((n, 6, 6))
         for index, t_hm in enumerate(self.markers):
-            p_eyes = [s[index][0] for s in seen]
+            p_eyes = [s[index][3] for s in seen]  # the chance of a marker whose corners are whole
             # Each eye's corner information at every pose, once (the joint PnP's is their sum).
             own_info = (
                 [corner_information(poses, t_hm, self.marker_length, c, k) / corner_px**2 for c in cams]

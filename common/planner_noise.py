@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING
 
 from common.camera import FixedCamera, check_eyes
 from common.detection import (
+    EYE_BODY_DETECTION_FILE,
     DetectionModel,
     stored_camera_detection,
     stored_detection,
@@ -28,12 +29,15 @@ from common.stereo import StereoNoise
 if TYPE_CHECKING:
     from common.gaze import HeadKinematics
 
-VISIBILITIES = ("detection", "geometry")
+# detection: the fitted tables; body: with both eyes, the tables fitted with the share of each marker the
+# forearm hides (common.body_occlusion; measured, not the default: docs/graphical/stereo-body/); geometry: the
+# thesis's hard gates.
+VISIBILITIES = ("detection", "body", "geometry")
 
 
 def _check_visibility(visibility: str) -> None:
     if visibility not in VISIBILITIES:
-        raise ValueError(f"visibility must be detection or geometry, not {str(visibility)[:40]!r}")
+        raise ValueError(f"visibility must be detection, body or geometry, not {str(visibility)[:40]!r}")
 
 
 def fixed_camera_noise(
@@ -86,9 +90,13 @@ def planner_marker_noise(
     head = head or HeadKinematics()
     layout = layout or icub_hand_layout()
     eye, left_eye = rest_eyes(eyes, head)
-    detection = stored_detection() if visibility == "detection" else None
+    detection = stored_detection() if visibility != "geometry" else None
     both = left_eye is not None and detection is not None
-    tables = stored_eye_detection() if both else None
+    if visibility == "body" and not both:
+        raise ValueError("visibility body is fitted for both eyes (--eyes both) only")
+    # (the default table's file by default: the stores are cached per argument)
+    table_file = (EYE_BODY_DETECTION_FILE,) if visibility == "body" else ()
+    tables = stored_eye_detection(*table_file) if both else None
     # The forearm's mesh, where the tables were fitted with the share of each marker it hides.
     occluder = icub_forearm() if tables is not None and any(t.hidden is not None for t in tables) else None
     return PredictedMarkerNoise(
@@ -103,7 +111,7 @@ def planner_marker_noise(
         fixated=planner_fixated_eyes(eyes, head) if detection is not None else None,
         eye_detection=tables,
         occluder=occluder,
-        beyond_range_deg=stored_eye_gaze_taper() if both else PredictedMarkerNoise.beyond_range_deg,
+        beyond_range_deg=stored_eye_gaze_taper(*table_file) if both else PredictedMarkerNoise.beyond_range_deg,
     )
 
 
@@ -113,6 +121,8 @@ def camera_detection(robot: str, visibility: str) -> DetectionModel | None:
     _check_visibility(visibility)
     if visibility == "geometry":
         return None
+    if visibility == "body":
+        raise ValueError("visibility body is fitted for the iCub's eyes (--eyes both) only")
     table = stored_camera_detection(robot)
     if table is None:
         raise ValueError(

@@ -66,7 +66,7 @@ class PlannerSettings(CommonSettings, kw_only=True):
     exit_when_done: bool = True
     occlusion: bool = True
     occlusion_length: Positive = 0.2
-    visibility: Literal["detection", "geometry"] = "detection"
+    visibility: Literal["detection", "body", "geometry"] = "detection"
     noise_use: Literal["full", "naive-ekf", "naive-al"] = "full"
     visibility_use: Literal["expected", "weighted"] = "weighted"  # components.planner.core.PlannerConfig
     min_seen: Annotated[float, msgspec.Meta(ge=0, lt=1)] = 0.8  # components.planner.core.PlannerConfig

@@ -12,6 +12,7 @@ import pytest
 from bodyschema.cli import main
 from bodyschema.visibility_runs import COLUMNS, fit_eye_tables
 from common.detection import (
+    EYE_BODY_DETECTION_FILE,
     EYE_TABLES,
     DetectionModel,
     stored_detection,
@@ -112,10 +113,11 @@ def _views(tables: tuple[DetectionModel, ...], n: int, seed: int) -> np.ndarray:
 
 
 def test_the_fit_recovers_each_eyes_table_and_the_gaze_taper() -> None:
-    truth = stored_eye_detection()
+    truth = stored_eye_detection(EYE_BODY_DETECTION_FILE)  # the tables that weigh what the forearm hides
     views = _views(truth, 3000, 3)
     assert fit_eye_tables(views)[1] == PredictedMarkerNoise.beyond_range_deg  # kept unless asked to fit
-    fitted, taper, info = fit_eye_tables(views, fit_taper=True)
+    assert all(t.hidden is None for t in fit_eye_tables(views)[0])  # without --body, none of it
+    fitted, taper, info = fit_eye_tables(views, fit_taper=True, body=True)
     assert abs(taper[0] - TAPER[0]) <= 6.0 and abs(taper[1] - TAPER[1]) <= 6.0, taper
     rng = np.random.default_rng(4)
     r, phi, psi = rng.uniform(0.18, 0.4, 500), rng.uniform(0.0, 70.0, 500), rng.uniform(-180.0, 180.0, 500)
@@ -173,7 +175,7 @@ def test_visibility_fit_both_eyes_from_a_views_file(tmp_path: Path, capsys: pyte
         err = capsys.readouterr().err.strip()
         assert says in err and "\n" not in err, err
     assert main(["visibility-fit", "--fit-taper", "--out", str(out)]) == 2  # the mono table has no taper to fit
-    assert "needs --eyes both" in capsys.readouterr().err
+    assert "need --eyes both" in capsys.readouterr().err
     # Nothing is rendered when the result could not be written.
     nowhere = tmp_path / "missing" / "eyes.json"
     assert main(["visibility-fit", "--eyes", "both", "--runs", "1", "--out", str(nowhere)]) == 2

@@ -54,10 +54,11 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--visibility",
-        choices=("detection", "geometry"),
+        choices=("detection", "body", "geometry"),
         default=None,
-        help="graphical: the planner's visibility prediction (detection table over the pose's uncertainty, "
-        "or the thesis's hard thresholds); default detection for the iCub, geometry for a fixed camera",
+        help="graphical: the planner's visibility prediction (detection table over the pose's uncertainty; "
+        "body: with both eyes, the tables that weigh what the forearm hides; or the thesis's hard thresholds); "
+        "default detection for the iCub, geometry for a fixed camera",
     )
     add_wear_arguments(p)
     p.add_argument(

@@ -23,8 +23,8 @@ def cmd_visibility_fit(args: argparse.Namespace) -> int:
         return _fit_camera_table(args)
     if args.eyes == "both":
         return _fit_eye_tables(args)
-    if args.fit_taper:
-        raise CliError("--fit-taper needs --eyes both")
+    if args.fit_taper or args.body:
+        raise CliError("--fit-taper and --body need --eyes both")
     if not 10 <= args.frames <= 100_000:
         raise CliError("--frames must be in 10..100000")
     model, info = fit_detection(args.frames, args.seed, args.views, args.renderer)
@@ -46,8 +46,8 @@ def _fit_camera_table(args: argparse.Namespace) -> int:
     from common.description import has_fixed_camera
     from common.detection import camera_table_path
 
-    if args.eyes != "right" or args.fit_taper:
-        raise CliError("--robot fits one fixed camera's table: --eyes and --fit-taper are the iCub's")
+    if args.eyes != "right" or args.fit_taper or args.body:
+        raise CliError("--robot fits one fixed camera's table: --eyes, --fit-taper and --body are the iCub's")
     try:
         if not has_fixed_camera(args.robot):
             raise CliError(f"robot {args.robot!r} has no markers and camera in its description")
@@ -109,11 +109,11 @@ def _fit_eye_tables(args: argparse.Namespace) -> int:
     import numpy as np
 
     from bodyschema.visibility_runs import COLUMNS, fit_eye_tables, record_run_views
-    from common.detection import EYE_DETECTION_FILE, EYE_TABLES
+    from common.detection import EYE_BODY_DETECTION_FILE, EYE_DETECTION_FILE, EYE_TABLES
 
     if not 1 <= args.runs <= 1000:
         raise CliError(f"--runs must be in 1..1000, not {args.runs}")
-    out = args.out or EYE_DETECTION_FILE
+    out = args.out or (EYE_BODY_DETECTION_FILE if args.body else EYE_DETECTION_FILE)
     if args.views is not None and args.views.exists():
         views = _read_views(args.views, COLUMNS)
         source: dict[str, Any] = {"views_file": str(args.views)}
@@ -127,8 +127,9 @@ def _fit_eye_tables(args: argparse.Namespace) -> int:
                 np.savetxt(args.views, views, delimiter=",", header=",".join(COLUMNS), comments="", fmt="%.6g")
             except OSError as exc:
                 raise CliError(f"cannot write {args.views}: {exc}") from None
+    source["body"] = args.body
     try:
-        tables, taper, info = fit_eye_tables(views, fit_taper=args.fit_taper)
+        tables, taper, info = fit_eye_tables(views, fit_taper=args.fit_taper, body=args.body)
     except ValueError as exc:
         raise CliError(str(exc)) from None
     doc: dict[str, Any] = {name: t.to_json() for name, t in zip(EYE_TABLES, tables, strict=True)}
@@ -227,6 +228,12 @@ def register(sub: Any) -> None:
         "--fit-taper",
         action="store_true",
         help="both eyes: fit the gaze range's taper with the tables (measured worse for AL: visibility_runs.py)",
+    )
+    vfit.add_argument(
+        "--body",
+        action="store_true",
+        help="both eyes: fit with the share of each marker the forearm hides (common/data/"
+        "marker_detection_eyes_body.json, the planner's --visibility body)",
     )
     vis = sub.add_parser("vision-accuracy", help="graphical: vision error vs truth over rendered frames + noise fit")
     vis.add_argument("--frames", type=int, default=500)

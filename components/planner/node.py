@@ -222,7 +222,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--retry-s", type=float, default=None, help="re-send a target after this long")
     parser.add_argument("--occlusion-length", type=float, default=None, help="graphical: occlusion kernel scale")
     parser.add_argument(
-        "--visibility", choices=("detection", "geometry"), default=None, help="graphical: visibility model"
+        "--visibility", choices=("detection", "body", "geometry"), default=None, help="graphical: visibility model"
     )
     parser.add_argument("--noise-use", choices=("full", "naive-al"), default=None, help="graphical: Table 5.3")
     return parser
