@@ -69,14 +69,15 @@ def test_the_panda_preset_has_markers_and_a_camera_and_bad_sections_are_one_line
         assert "\n" not in str(err.value)
 
 
-def test_the_vision_needs_a_descriptions_markers_only_in_the_graphical_setting() -> None:
+def test_the_vision_needs_a_descriptions_markers_only_in_the_graphical_setting(tmp_path: Path) -> None:
     from common.runtime import ConfigError
     from components.vision.node import VisionService
 
-    VisionService({"run_id": "r", "robot": "icub-left", "setting": "geometric"})  # no frames to look at
+    bare = _cameraless(tmp_path)
+    VisionService({"run_id": "r", "robot": bare, "setting": "geometric"})  # no frames to look at
     assert set(VisionService({"run_id": "r", "robot": "panda", "setting": "graphical"}).layout.markers) == {0, 1}
     with pytest.raises(ConfigError, match="no markers"):
-        VisionService({"run_id": "r", "robot": "icub-left", "setting": "graphical"})
+        VisionService({"run_id": "r", "robot": bare, "setting": "graphical"})
 
 
 def test_a_description_whose_mesh_is_missing_is_one_line(tmp_path: Path) -> None:
@@ -91,7 +92,8 @@ def test_a_description_whose_mesh_is_missing_is_one_line(tmp_path: Path) -> None
     assert "\n" not in str(err.value)
 
 
-def test_the_rendered_worn_panda_is_its_dh_truth_and_its_markers_are_found() -> None:
+@pytest.mark.parametrize("robot", ["panda", "icub-left"])
+def test_the_rendered_worn_arm_is_its_dh_truth_and_its_markers_are_found(robot: str) -> None:
     require_sapien()
     from common.description import described_model
     from common.truth import Wear
@@ -100,11 +102,11 @@ def test_the_rendered_worn_panda_is_its_dh_truth_and_its_markers_are_found() -> 
     from components.vision.core import MarkerDetector
 
     wear = Wear(4)
-    truth, nominal = described_truth("panda", wear), described_model("panda")
+    truth, nominal = described_truth(robot, wear), described_model(robot)
     assert np.abs(truth.x[: nominal.n_params] - nominal.x).max() > 1e-3  # the wear moved the table
     np.testing.assert_array_equal(truth.base, nominal.base)  # on the nominal base and tool
     np.testing.assert_array_equal(truth.tool, nominal.tool)
-    sim = FixedCameraSimulator("panda", wear)
+    sim = FixedCameraSimulator(robot, wear)
     detector = MarkerDetector(sim.layout.length)
     rng = np.random.default_rng(5)
     found, errors = 0, []
@@ -119,9 +121,17 @@ def test_the_rendered_worn_panda_is_its_dh_truth_and_its_markers_are_found() -> 
         for m in seen:  # the camera pose is the description's: the marker is where the truth puts it
             marker = frame.t_root_cam @ m.t_cam_marker
             errors.append(np.linalg.norm(marker[:3, 3] - (fk @ sim.layout.markers[m.marker_id])[:3, 3]))
-    # ~2 m away, a 40 px marker's distance is known to a centimetre or two (along the line of sight).
+    # 1.2-2 m away, a 40-50 px marker's distance is known to a centimetre or two (along the line of sight).
     assert found >= 3 and np.median(errors) < 0.04
     sim.close()
+
+
+def _cameraless(tmp_path: Path) -> str:
+    """A description with no markers and no camera (the iCub's left arm's chain alone)."""
+    copy = tmp_path / "bare.yaml"
+    copy.write_text("name: bare\nurdf: example-robot-data:icub_description/robots/icub.urdf\nbase_link: root_link\n"
+                    "tip_link: l_hand_dh_frame\nhold: [torso_pitch, torso_roll, torso_yaw]\n")  # fmt: skip
+    return str(copy)
 
 
 def _untabled(tmp_path: Path) -> str:
@@ -143,7 +153,7 @@ def test_the_panda_calibrates_in_the_graphical_setting(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="no fitted detection table"):
         RunConfig(robot=_untabled(tmp_path), setting="graphical")  # its camera's table is not fitted
     with pytest.raises(ValueError, match="markers and a camera"):
-        RunConfig(robot="icub-left", setting="graphical", visibility="geometry")
+        RunConfig(robot=_cameraless(tmp_path), setting="graphical", visibility="geometry")
     run = calibrate(RunConfig(robot="panda", setting="graphical", samples=12, seed=9301, visibility="geometry"),
                     PlannerConfig("al"), 0)  # fmt: skip
     first, last = run.rows[0], run.rows[-1]
@@ -214,7 +224,8 @@ def test_up_runs_the_panda_over_zenoh_like_the_harness(tmp_path: Path, capsys: p
         argv = ["replay", str(tmp_path / "run.mcap"), "--component", component, "--set", "camera_estimate=false"]
         assert cli.main(argv) == 2 and "camera_estimate" in capsys.readouterr().err
     # A robot with no camera is refused in one line before anything starts.
-    assert cli.main(["up", "--setting", "graphical", "--robot", "icub-left", "--data-dir", str(tmp_path / "x")]) == 2
+    argv = ["up", "--setting", "graphical", "--robot", _cameraless(tmp_path), "--data-dir", str(tmp_path / "x")]
+    assert cli.main(argv) == 2
     assert "with markers and a camera" in capsys.readouterr().err
     argv = ["up", "--setting", "graphical", "--robot", "panda", "--change", "offset", "--data-dir", str(tmp_path / "y")]
     assert cli.main(argv) == 2 and "iCub only" in capsys.readouterr().err
@@ -242,12 +253,17 @@ def test_a_fixed_camera_plans_with_its_table_or_else_the_geometry_gates(tmp_path
 
 
 def test_the_planners_prediction_for_each_setting_is_built_from_the_stored_tables() -> None:
-    from common.detection import stored_detection, stored_eye_detection, stored_eye_gaze_taper
+    from common.detection import EYE_BODY_DETECTION_FILE, stored_detection, stored_eye_detection, stored_eye_gaze_taper
     from common.planner_noise import fixed_camera_noise, planner_marker_noise
 
     both = planner_marker_noise("both", "detection")
     assert both.eye_detection == stored_eye_detection() and both.beyond_range_deg == stored_eye_gaze_taper()
     assert both.detection is stored_detection() and both.fixated is not None and both.left_eye is not None
+    assert both.occluder is None and not both.wants_joints  # the default tables do not weigh the forearm
+    body = planner_marker_noise("both", "body")
+    assert body.eye_detection == stored_eye_detection(EYE_BODY_DETECTION_FILE) and body.wants_joints
+    with pytest.raises(ValueError, match="both eyes"):
+        planner_marker_noise("right", "body")
     mono = planner_marker_noise("right", "detection", naive=True)
     assert mono.eye_detection is None and mono.fixated is None and mono.left_eye is None and mono.constant
     assert planner_marker_noise("left", "geometry").detection is None
@@ -303,7 +319,7 @@ def test_a_fixed_cameras_table_is_fitted_from_a_views_file(tmp_path: Path, capsy
     assert np.abs(fitted.probability(*grid, 1) - truth.probability(*grid, 1)).mean() < 0.05
     capsys.readouterr()
     for argv, says in (
-        (["--robot", "icub-left"], "no markers and camera"),
+        (["--robot", _cameraless(tmp_path)], "no markers and camera"),
         (["--robot", "panda", "--eyes", "both"], "the iCub's"),
         (["--robot", "no-such-arm"], "unknown robot"),
     ):
