@@ -122,6 +122,8 @@ class RunConfig:
             raise ValueError("eyes other than the right one need the graphical setting")
         if self.visibility not in VISIBILITIES:
             raise ValueError(f"visibility must be one of {', '.join(VISIBILITIES)}, not {self.visibility!r}")
+        if self.visibility == "body" and (self.setting, self.robot, self.eyes) != ("graphical", "urdf", "both"):
+            raise ValueError("visibility body is the iCub's both eyes' (--setting graphical --eyes both) only")
         if not 0.0 < self.occlusion_length <= 10.0:
             raise ValueError(f"occlusion_length must be in (0, 10], not {self.occlusion_length}")
         if not 1 <= self.samples <= 10_000:

@@ -37,6 +37,9 @@ Y_UP_TURN = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 0.0, -1.0, 0.0], [0.0, 1.0, 0.
 # marker the forearm's edge crosses is often still found, with its corners cut (its pose off by a millimetre).
 NEAR_CELLS = 5
 END_MARGIN = 0.003  # m of each segment next to the marker that is not tested (the hand's own surface)
+# The grown grid reaches ~(2 + NEAR_CELLS) cells from the mesh, and a marker sits a few millimetres from the
+# forearm's: its own end of each segment would always be "near". So the near test skips as much more of it.
+NEAR_END_MARGIN = END_MARGIN + (2 + NEAR_CELLS) * PITCH
 
 
 @dataclass(frozen=True)
@@ -160,7 +163,8 @@ def hidden_fraction(
     ``(N, E, 3)`` where each eye will be (root frame); ``t_hand_markers`` ``(M, 4, 4)`` the markers in the
     hand frame. ``exact``: against the triangles themselves (the reference the occupancy grid is tested
     against; ~20x slower), else through the grid (:attr:`Occluder.voxels`); ``near``: through the grown grid
-    (:attr:`Occluder.near_voxels`), the share whose line of sight passes within about a centimetre of it."""
+    (:attr:`Occluder.near_voxels`), the share whose line of sight passes within about a centimetre of it
+    farther than :data:`NEAR_END_MARGIN` from the marker."""
     link_hand = occluder.link_from_hand(q)
     # T_link_root = T_link_hand T_hand_root: the eyes in the link's frame (N, E, 3)
     hand_root = np.linalg.inv(hand_poses)
@@ -180,7 +184,8 @@ def hidden_fraction(
         blocked = segments_blocked(starts, ends, tri, lo, hi, END_MARGIN)
     else:
         vox = occluder.near_voxels if near else occluder.voxels
-        blocked = segments_through_voxels(starts, ends, vox.solid, vox.origin, vox.pitch, END_MARGIN)
+        margin = NEAR_END_MARGIN if near else END_MARGIN
+        blocked = segments_through_voxels(starts, ends, vox.solid, vox.origin, vox.pitch, margin)
     return blocked.reshape(n, e, m, g).mean(axis=3)
 
 

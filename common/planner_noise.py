@@ -97,8 +97,12 @@ def planner_marker_noise(
     # (the default table's file by default: the stores are cached per argument)
     table_file = (EYE_BODY_DETECTION_FILE,) if visibility == "body" else ()
     tables = stored_eye_detection(*table_file) if both else None
-    # The forearm's mesh, where the tables were fitted with the share of each marker it hides.
-    occluder = icub_forearm() if tables is not None and any(t.hidden is not None for t in tables) else None
+    # The forearm's mesh, with the tables fitted with the share of each marker it hides (and only with them).
+    occluder = None
+    if visibility == "body" and tables is not None:
+        if any(t.hidden is None for t in tables):
+            raise ValueError(f"{EYE_BODY_DETECTION_FILE.name} has no occlusion weights (visibility-fit --body)")
+        occluder = icub_forearm()
     return PredictedMarkerNoise(
         marker_noise or MarkerNoise(),
         eye,

@@ -42,6 +42,36 @@ def test_the_occluder_follows_the_joints_between_it_and_the_hand() -> None:
     np.testing.assert_allclose(h[:, 0], [1.0, 0.0])
 
 
+def test_a_quarter_turn_and_an_offset_move_the_occluder_as_the_chain_says() -> None:
+    # The plate (in the link's frame) at z = 0.5 above the hand; the joint sits 0.2 m along x and turns the
+    # hand by q about z: T_link_hand = Trans(0.2, 0, 0) Rz(q). At q = 90 deg the hand's origin is at
+    # (0.2, 0, 0) of the link, its x along the link's y: a plate over x in [0.1, 0.3], y in [-0.1, 0.1] of the
+    # link covers it, and one over x in [-0.1, 0.1] (over the hand were T inverted or the steps reversed) not.
+    origin = np.eye(4)
+    origin[0, 3] = 0.2
+    steps = ((origin, np.array([0.0, 0.0, 1.0]), 0),)
+    poses, eyes, q = np.eye(4)[None], np.array([[[0.0, 0.0, 1.0]]]), np.array([[np.pi / 2]])
+    over = Occluder("plate", _plate(0.1, 0.3, 0.5), steps)
+    beside = Occluder("plate", _plate(-0.1, 0.1, 0.5), steps)
+    assert hidden_fraction(over, poses, q, eyes, np.eye(4)[None], 0.03, exact=True)[0, 0, 0] == 1.0
+    assert hidden_fraction(beside, poses, q, eyes, np.eye(4)[None], 0.03, exact=True)[0, 0, 0] == 0.0
+    np.testing.assert_allclose(over.link_from_hand(q)[0, :3, 3], [0.2, 0.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(over.link_from_hand(q)[0, :3, 0], [0.0, 1.0, 0.0], atol=1e-12)
+
+
+def test_the_forearm_is_posed_as_pinocchio_poses_the_urdf() -> None:
+    from common.robots import RIGHT_ARM_JOINTS
+    from common.urdf_dh import PinocchioArm
+
+    forearm, rng = icub_forearm(), np.random.default_rng(3)
+    q = rng.uniform(-0.8, 0.8, (20, len(RIGHT_ARM_JOINTS)))
+    root_forearm, root_hand = PinocchioArm(frame="r_forearm").fk(q), PinocchioArm().fk(q)
+    np.testing.assert_allclose(forearm.link_from_hand(q), np.linalg.inv(root_forearm) @ root_hand, atol=1e-9)
+    # The posed mesh spans the forearm from the elbow to the wrist (0.137 m along its -y in the URDF).
+    extent = forearm.triangles.reshape(-1, 3)
+    assert -0.145 < extent[:, 1].min() < -0.13 and extent[:, 1].max() < 0.01
+
+
 def test_the_grid_hides_at_least_what_the_forearms_triangles_hide() -> None:
     forearm = icub_forearm()
     assert forearm.triangles.shape[1:] == (3, 3) and len(forearm.triangles) > 1000

@@ -188,7 +188,7 @@ class PlannerService:
         decision = plan(self.model, cost, est.q, self.config, run_start.planner_rng(self.seed, 0, seq))
         if self.graphical:
             fixation = fixation_point(self.model, est.x, est.P, decision.q)
-            if self.visibility == "detection":
+            if self.visibility != "geometry":  # the detection tables (either set) predict it
                 self.expected[seq] = float(cost.seen_probability(decision.q[None])[0])
                 self.raw_expected[seq] = float(cost.seen_probability(decision.q[None], self.noise)[0])
         else:
