@@ -264,6 +264,12 @@ def test_the_planners_prediction_for_each_setting_is_built_from_the_stored_table
     assert body.eye_detection == stored_eye_detection(EYE_BODY_DETECTION_FILE) and body.wants_joints
     with pytest.raises(ValueError, match="both eyes"):
         planner_marker_noise("right", "body")
+    from bodyschema.calibration import RunConfig
+
+    for setting, eyes in (("graphical", "right"), ("geometric", "right")):  # refused before anything renders
+        with pytest.raises(ValueError, match="both eyes"):
+            RunConfig(robot="urdf", setting=setting, eyes=eyes, visibility="body")
+    assert RunConfig(robot="urdf", setting="graphical", eyes="both", visibility="body").visibility == "body"
     mono = planner_marker_noise("right", "detection", naive=True)
     assert mono.eye_detection is None and mono.fixated is None and mono.left_eye is None and mono.constant
     assert planner_marker_noise("left", "geometry").detection is None
