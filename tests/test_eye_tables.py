@@ -167,13 +167,18 @@ def test_visibility_fit_both_eyes_from_a_views_file(tmp_path: Path, capsys: pyte
         (header + "\n0,0,0,0.2,10,0,1,1,-3,0\n", "bad beyond"),
         (header + "\n0,0,0,0.2,10,0,1,1,0,1.5\n", "bad hidden"),
         (header + "\n0,0,0,0.2,10,0,1,1\n", "columns"),  # a views file of session 10 (no beyond)
-        (header + "\n0,0,0,0.2,10,0,1,1,0\n", "columns"),  # of session 13 (no hidden share)
         (header + "\n0,0,x,0.2,10,0,1,1,0,0\n", "cannot read"),
     ):
         views.write_text(text)
         assert main(["visibility-fit", "--eyes", "both", "--views", str(views), "--out", str(out)]) == 2, text
         err = capsys.readouterr().err.strip()
         assert says in err and "\n" not in err, err
+    # A views file of session 13 (no forearm share) fits the default tables, not the body ones.
+    old = _views(stored_eye_detection(), 400, 5)[:, :-1]
+    np.savetxt(views, old, delimiter=",", header=",".join(COLUMNS[:-1]), comments="")
+    assert main(["visibility-fit", "--eyes", "both", "--views", str(views), "--out", str(out)]) == 0
+    assert main(["visibility-fit", "--eyes", "both", "--body", "--views", str(views), "--out", str(out)]) == 2
+    assert "columns" in capsys.readouterr().err
     assert main(["visibility-fit", "--fit-taper", "--out", str(out)]) == 2  # the mono table has no taper to fit
     assert "need --eyes both" in capsys.readouterr().err
     # Nothing is rendered when the result could not be written.

@@ -115,7 +115,8 @@ def _fit_eye_tables(args: argparse.Namespace) -> int:
         raise CliError(f"--runs must be in 1..1000, not {args.runs}")
     out = args.out or (EYE_BODY_DETECTION_FILE if args.body else EYE_DETECTION_FILE)
     if args.views is not None and args.views.exists():
-        views = _read_views(args.views, COLUMNS)
+        # without --body the forearm's share is not fitted: a views file without it will do
+        views = _read_views(args.views, COLUMNS, hidden_optional=not args.body)
         source: dict[str, Any] = {"views_file": str(args.views)}
     else:
         # Where the results go must be writable before the runs are rendered (minutes), not after.
@@ -156,13 +157,17 @@ def _fit_eye_tables(args: argparse.Namespace) -> int:
     return 0
 
 
-def _read_views(path: Path, columns: tuple[str, ...]) -> Any:
-    """The views CSV of an earlier ``visibility-fit --eyes both``, checked column by column."""
+def _read_views(path: Path, columns: tuple[str, ...], hidden_optional: bool = False) -> Any:
+    """The views CSV of an earlier ``visibility-fit --eyes both``, checked column by column; with
+    ``hidden_optional`` a file without the last column (the forearm's share, before session 14) reads as
+    nothing hidden."""
     import numpy as np
 
     views = _load_views(path)
     if views.size == 0:
         raise CliError(f"{path}: no views (only a header, or empty)")
+    if hidden_optional and views.shape[1] == len(columns) - 1:
+        views = np.column_stack([views, np.zeros(len(views))])
     if views.shape[1] != len(columns):
         raise CliError(f"{path}: {views.shape[1]} columns, expected {len(columns)} ({','.join(columns)})")
     from common.markers import icub_hand_layout
