@@ -165,10 +165,38 @@ def hidden_fraction(
     against; ~20x slower), else through the grid (:attr:`Occluder.voxels`); ``near``: through the grown grid
     (:attr:`Occluder.near_voxels`), the share whose line of sight passes within about a centimetre of it
     farther than :data:`NEAR_END_MARGIN` from the marker."""
+    starts, ends, shape = _segments(occluder, hand_poses, q, eyes, t_hand_markers, length)
+    if exact:
+        tri = np.ascontiguousarray(occluder.triangles)
+        lo, hi = tri.reshape(-1, 3).min(0), tri.reshape(-1, 3).max(0)
+        blocked = segments_blocked(starts, ends, tri, lo, hi, END_MARGIN)
+    else:
+        blocked = _through(occluder.near_voxels if near else occluder.voxels, starts, ends, near)
+    return blocked.reshape(shape).mean(axis=3)
+
+
+def hidden_and_near(
+    occluder: Occluder, hand_poses: Array, q: Array, eyes: Array, t_hand_markers: Array, length: float
+) -> tuple[Array, Array]:
+    """:func:`hidden_fraction` through the grid and with ``near=True``, the segments computed once."""
+    starts, ends, shape = _segments(occluder, hand_poses, q, eyes, t_hand_markers, length)
+    hidden = _through(occluder.voxels, starts, ends, False).reshape(shape).mean(axis=3)
+    return hidden, _through(occluder.near_voxels, starts, ends, True).reshape(shape).mean(axis=3)
+
+
+def _through(vox: Voxels, starts: Array, ends: Array, near: bool) -> NDArray[np.bool_]:
+    margin = NEAR_END_MARGIN if near else END_MARGIN
+    return segments_through_voxels(starts, ends, vox.solid, vox.origin, vox.pitch, margin)
+
+
+def _segments(
+    occluder: Occluder, hand_poses: Array, q: Array, eyes: Array, t_hand_markers: Array, length: float
+) -> tuple[Array, Array, tuple[int, int, int, int]]:
+    """The segments from each eye to each marker's grid points in the occluder's frame, flat ``(S, 3)``
+    starts and ends, and their shape ``(N, E, M, G)``."""
     link_hand = occluder.link_from_hand(q)
     # T_link_root = T_link_hand T_hand_root: the eyes in the link's frame (N, E, 3)
-    hand_root = np.linalg.inv(hand_poses)
-    link_root = link_hand @ hand_root
+    link_root = link_hand @ np.linalg.inv(hand_poses)
     eye_l = np.einsum("nij,nej->nei", link_root[:, :3, :3], eyes) + link_root[:, None, :3, 3]
     # each marker's grid in the link frame (N, M, G, 3)
     markers = np.asarray(t_hand_markers, dtype=float).reshape(-1, 4, 4)
@@ -178,15 +206,7 @@ def hidden_fraction(
     n, e, m, g = len(hand_poses), eyes.shape[1], len(markers), len(pts)
     starts = np.ascontiguousarray(np.broadcast_to(eye_l[:, :, None, None, :], (n, e, m, g, 3)).reshape(-1, 3))
     ends = np.ascontiguousarray(np.broadcast_to(grid[:, None], (n, e, m, g, 3)).reshape(-1, 3))
-    if exact:
-        tri = np.ascontiguousarray(occluder.triangles)
-        lo, hi = tri.reshape(-1, 3).min(0), tri.reshape(-1, 3).max(0)
-        blocked = segments_blocked(starts, ends, tri, lo, hi, END_MARGIN)
-    else:
-        vox = occluder.near_voxels if near else occluder.voxels
-        margin = NEAR_END_MARGIN if near else END_MARGIN
-        blocked = segments_through_voxels(starts, ends, vox.solid, vox.origin, vox.pitch, margin)
-    return blocked.reshape(n, e, m, g).mean(axis=3)
+    return starts, ends, (n, e, m, g)
 
 
 @dataclass(frozen=True)

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from common.body_occlusion import Occluder, hidden_fraction
+from common.body_occlusion import Occluder, hidden_and_near
 from common.camera import CameraSpec, FixedCamera
 from common.detection import DetectionModel, recalibrate, view_direction
 from common.noise import NAIVE_REFERENCE, MarkerNoise, pose_covariance_diagonal, view_geometry
@@ -214,7 +214,7 @@ class PredictedMarkerNoise:
         out = []
         for index, t_hand_marker in enumerate(self.markers):
             r, phi = view_geometry(eye, poses @ t_hand_marker)
-            clear = np.ones(n_points * n)  # the share of the marker no link passes near (its information's weight)
+            clear = None  # the share of the marker no link passes near (its information's weight), where known
             t_root_marker = flat @ t_hand_marker
             if model is None:
                 rk, phik = view_geometry(eye, t_root_marker)
@@ -233,11 +233,12 @@ class PredictedMarkerNoise:
                 chance = reachable * near * found
                 if passing is not None and model is table:
                     clear = 1.0 - np.tile(passing[:, index], n_points)
-            p, w = np.zeros(n), np.zeros(n)
-            for row, c in zip(chance.reshape(n_points, n), clear.reshape(n_points, n), strict=True):
-                p += row  # summed point by point, in order
-                w += row * c
-            out.append((p / n_points, r, phi, w / n_points))
+            p = np.zeros(n)
+            for row in chance.reshape(n_points, n):  # summed point by point, in order
+                p += row
+            p /= n_points
+            w = p if clear is None else (chance * clear).reshape(n_points, n).mean(axis=0)
+            out.append((p, r, phi, w))
         return out
 
     def seen_probability(self, poses: Array, pose_cov: Array | None = None, joints: Array | None = None) -> Array:
@@ -264,8 +265,7 @@ class PredictedMarkerNoise:
             if joints is None or len(joints) != len(poses):
                 raise ValueError("the body's occlusion needs the joints of every pose (joints=)")
             markers = np.array(self.markers)
-            hidden = hidden_fraction(self.occluder, poses, joints, moved, markers, self.marker_length)
-            passing = hidden_fraction(self.occluder, poses, joints, moved, markers, self.marker_length, near=True)
+            hidden, passing = hidden_and_near(self.occluder, poses, joints, moved, markers, self.marker_length)
         return [
             self._markers_seen(
                 poses,

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from common.body_occlusion import Occluder, hidden_fraction, icub_forearm, marker_grid, voxelise
+from common.body_occlusion import Occluder, hidden_and_near, hidden_fraction, icub_forearm, marker_grid, voxelise
 from common.detection import DetectionModel, stored_eye_detection
 from common.marker_prediction import PredictedMarkerNoise
 from common.noise import MarkerNoise
@@ -89,6 +89,9 @@ def test_the_grid_hides_at_least_what_the_forearms_triangles_hide() -> None:
     exact = hidden_fraction(forearm, poses, q, eyes, palm[None], 0.03, exact=True)
     grid = hidden_fraction(forearm, poses, q, eyes, palm[None], 0.03)
     assert np.all(grid >= exact - 1e-12)
+    hidden, near = hidden_and_near(forearm, poses, q, eyes, palm[None], 0.03)  # the segments built once
+    np.testing.assert_array_equal(hidden, grid)
+    np.testing.assert_array_equal(near, hidden_fraction(forearm, poses, q, eyes, palm[None], 0.03, near=True))
     assert 0.05 < (exact > 0).mean() < 0.95  # the test does cover views the forearm cuts
     assert (grid > exact).mean() < 0.25  # and the grid's margin is small
 
