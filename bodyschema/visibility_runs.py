@@ -68,6 +68,7 @@ def record_run_views(runs: int, seed: int, samples: int = 50, renderer: str = DE
     fixated = FixatedEyes("both", head)
     detector = MarkerDetector(layout.length)
     forearm = icub_forearm()
+    t_markers = np.array([t for _, t in markers])
     rows: list[tuple[float, ...]] = []
 
     def sink(k: int, q: Array, frame: Any, predicted: Array | None) -> None:
@@ -75,6 +76,8 @@ def record_run_views(runs: int, seed: int, samples: int = 50, renderer: str = DE
             return
         attempt = len(rows) // (len(frame.views) * len(markers))
         moved = fixated(predicted[None, :3, 3])[0]
+        # the share the forearm hides of each marker from each fixated eye, at the pose the planner predicted
+        hidden = hidden_fraction(forearm, predicted[None], q[None], moved[None], t_markers, layout.length)[0]
         beyond = float(gates.beyond_gaze_range(predicted[None])[0])
         reach = float(gates.in_gaze_range(predicted[None])[0])
         for e, view in enumerate(frame.views):
@@ -83,12 +86,8 @@ def record_run_views(runs: int, seed: int, samples: int = 50, renderer: str = DE
                 t_root_marker = predicted @ t_hand_marker
                 r, phi, psi = (float(v) for v in view_direction(moved[e], t_root_marker))
                 whole = reach >= 1.0 and r >= gates.fixated_near[1]
-                # the share the forearm hides, from the eye's fixated place, at the pose the planner predicted
-                eye = moved[e][None, None, :]
-                hidden = float(
-                    hidden_fraction(forearm, predicted[None], q[None], eye, t_hand_marker[None], layout.length)[0, 0, 0]
-                )
-                rows.append((attempt, e, index, r, phi, psi, float(whole), float(mid in found), beyond, hidden))
+                share = float(hidden[e, index])
+                rows.append((attempt, e, index, r, phi, psi, float(whole), float(mid in found), beyond, share))
 
     for rep in range(runs):
         calibrate(config, PlannerConfig("random"), rep, frame_sink=sink)

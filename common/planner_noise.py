@@ -92,14 +92,13 @@ def planner_marker_noise(
     eye, left_eye = rest_eyes(eyes, head)
     detection = stored_detection() if visibility != "geometry" else None
     both = left_eye is not None and detection is not None
-    if visibility == "body" and not both:
+    body = visibility == "body"
+    if body and not both:
         raise ValueError("visibility body is fitted for both eyes (--eyes both) only")
-    # (the default table's file by default: the stores are cached per argument)
-    table_file = (EYE_BODY_DETECTION_FILE,) if visibility == "body" else ()
-    tables = stored_eye_detection(*table_file) if both else None
+    tables = (stored_eye_detection(EYE_BODY_DETECTION_FILE) if body else stored_eye_detection()) if both else None
     # The forearm's mesh, with the tables fitted with the share of each marker it hides (and only with them).
     occluder = None
-    if visibility == "body" and tables is not None:
+    if body and tables is not None:
         if any(t.hidden is None for t in tables):
             raise ValueError(f"{EYE_BODY_DETECTION_FILE.name} has no occlusion weights (visibility-fit --body)")
         occluder = icub_forearm()
@@ -115,7 +114,11 @@ def planner_marker_noise(
         fixated=planner_fixated_eyes(eyes, head) if detection is not None else None,
         eye_detection=tables,
         occluder=occluder,
-        beyond_range_deg=stored_eye_gaze_taper(*table_file) if both else PredictedMarkerNoise.beyond_range_deg,
+        beyond_range_deg=(
+            (stored_eye_gaze_taper(EYE_BODY_DETECTION_FILE) if body else stored_eye_gaze_taper())
+            if both
+            else PredictedMarkerNoise.beyond_range_deg
+        ),
     )
 
 

@@ -184,11 +184,12 @@ class ACost:
         seen: Array | None = None
         if self.expected or self.min_seen > 0:
             both: Any = getattr(self.noise, "covariance_and_seen", None)
+            joints = self._joints(self.noise, q)
             if both is not None:
-                noise, found = self._predict(both, inputs, q)
+                noise, found = both(*inputs, **joints)
             else:
                 predict: Any = getattr(self.noise, "seen_probability")  # noqa: B009 (the protocol has none)
-                noise, found = self._predict(self.noise, inputs, q), self._predict(predict, inputs, q)
+                noise, found = self.noise(*inputs, **joints), predict(*inputs, **joints)
             found = np.asarray(found, dtype=np.float64)
             if self.expected:
                 # R given a seen sample: the chance-weighted information (sum p_m I_m) divided by the chance.
@@ -197,7 +198,7 @@ class ACost:
                 noise[given] *= found[given][:, None, None]
             seen = found if self.success is None else found * self.success(q)
         else:
-            noise = self._predict(self.noise, inputs, q)
+            noise = self.noise(*inputs, **self._joints(self.noise, q))
         if self.compiled:
             return np.asarray(kernels.aopt_gain_batch(jac, self.P, self.pwp, noise)), poses, seen
         n, m, p = jac.shape
@@ -208,13 +209,10 @@ class ACost:
         return np.asarray(np.trace(np.linalg.solve(s, b), axis1=1, axis2=2)), poses, seen
 
     @staticmethod
-    def _predict(fn: Any, inputs: tuple[Array, ...], q: Array, noise: Any = None) -> Any:
-        """``fn(*inputs)``, with the candidates' joints where the noise model asks for them (the body's
-        occlusion follows from the last joints: common.marker_prediction.PredictedMarkerNoise.occluder)."""
-        owner = getattr(fn, "__self__", fn) if noise is None else noise
-        if getattr(owner, "wants_joints", False):
-            return fn(*inputs, joints=q)
-        return fn(*inputs)
+    def _joints(noise: Any, q: Array) -> dict[str, Array]:
+        """The candidates' joints as a keyword where the noise model asks for them (the body's occlusion
+        follows from the last joints: common.marker_prediction.PredictedMarkerNoise.occluder)."""
+        return {"joints": q} if getattr(noise, "wants_joints", False) else {}
 
     def _noise_inputs(self, q: Array, poses: Array, jac: Array) -> tuple[Array, ...]:
         """The poses to predict the noise at, and their covariance where the noise model uses it."""
@@ -250,7 +248,7 @@ class ACost:
         poses, jac = kernels.pose_jacobian_batch(
             np.ascontiguousarray(q), self.x, self.model.kinds, self.model.base, self.model.tool
         )
-        return np.asarray(self._predict(predict, self._noise_inputs(q, poses, jac), q, model), dtype=float)
+        return np.asarray(predict(*self._noise_inputs(q, poses, jac), **self._joints(model, q)), dtype=float)
 
     def __call__(self, q: Array) -> Array:
         """Cost (3.33) for joints ``q`` of shape ``(N, n)``."""
