@@ -134,13 +134,15 @@ def check_urdf(
     n: int = 1000,
     seed: int = 0,
     chain: tuple[str, str, tuple[str, ...]] = ICUB_RIGHT_CHAIN,
+    tool: Array | None = None,
 ) -> tuple[float, float]:
     """Max position (m) and rotation (rad) difference between the URDF (Pinocchio) and the DH model;
-    ``chain``: where the arm runs in that URDF, as ``(base link, tip link, joints held)``."""
+    ``chain``: where the arm runs in that URDF, as ``(base link, tip link, joints held)``; ``tool``: the
+    observed frame on the tip link (a description's, default none)."""
     from common.urdf_chain import UrdfChain
 
     q = model.random_joints(np.random.default_rng(seed), n)
-    fk = UrdfChain(urdf_path, *chain).fk(q)
+    fk = UrdfChain(urdf_path, *chain, tool).fk(q)
     pos, rot = urdf_dh.pose_errors(fk, dh.forward_kinematics(q, x, model.base, model.tool, model.kinds))
     return float(pos.max()), float(rot.max())
 
@@ -191,6 +193,7 @@ def export_all(
         source = urdf_dh.icub_urdf_path()
         text = calibrated_urdf(model, x, source)
         urdf, chain, names = out_dir / "icub_calibrated.urdf", ICUB_RIGHT_CHAIN, set(robots.RIGHT_ARM_JOINTS)
+        tool = None
     else:
         from common.description import described_model, load_description
 
@@ -198,13 +201,14 @@ def export_all(
         source = d["urdf"]
         text = calibrated_urdf(model, x, source, described_model(robot), model.joint_names, d["base_link"])
         urdf, chain = out_dir / f"{d['name']}_calibrated.urdf", (d["base_link"], d["tip_link"], d["hold"])
+        tool = d["tool"]
         names = set(model.joint_names)
     write_text_atomic(urdf, text)
     overlay = out_dir / "joint_origins.yaml"
     # Every joint whose origin the calibration rewrote (the arm's, and the fixed ones hanging on its links).
     changed = names | _rewritten(text, Path(source).read_text())
     write_text_atomic(overlay, yaml.safe_dump({"joints": joint_origins(text, changed)}, sort_keys=True))
-    pos, rot = check_urdf(urdf, model, x, chain=chain)
+    pos, rot = check_urdf(urdf, model, x, chain=chain, tool=tool)
     return {
         "files": [str(p) for p in [*written, ikin, urdf, overlay] if p is not None],
         "urdf_check": {"max_pos_m": pos, "max_rot_rad": rot},

@@ -6,7 +6,8 @@ any other)::
     name: panda
     urdf: example-robot-data:panda_description/urdf/panda.urdf   # or a path, relative to the YAML file
     base_link: panda_link0        # the frame the calibration measures in
-    tip_link: panda_hand_tcp      # the observed frame
+    tip_link: panda_hand_tcp      # the link that carries the observed frame
+    tool: {xyz: [0, 0, 0], rpy: [0, 0, 0]}   # optional: the observed frame in the tip link's (m, rad, URDF's rpy)
     hold: []                      # joints on the path kept at zero (an iCub's torso)
     markers:                      # the graphical setting: ArUco markers (DICT_4X4_50) on the observed frame
       length: 0.05                # the black square's side (m)
@@ -38,7 +39,7 @@ from common.robots import RobotModel
 
 PRESET_DIR = Path(__file__).with_name("data") / "robots"
 ERD_PREFIX = "example-robot-data:"
-KEYS = {"name", "urdf", "base_link", "tip_link", "hold", "markers", "camera"}
+KEYS = {"name", "urdf", "base_link", "tip_link", "tool", "hold", "markers", "camera"}
 CAMERA_KEYS = {"position", "look_at", "up", "width", "height", "fx", "fy", "cx", "cy"}
 
 
@@ -83,15 +84,36 @@ def load_description(source: str) -> dict[str, Any]:
     hold = data.get("hold") or []
     if not isinstance(hold, list) or not all(isinstance(h, str) for h in hold):
         raise ValueError(f"{path}: hold must be a list of joint names")
+    tool = np.eye(4) if data.get("tool") is None else _tool(data["tool"], path)
+    markers = None if data.get("markers") is None else _markers(data["markers"], path)
+    if markers is not None:  # given on the tip link, used on the observed frame
+        inv = np.linalg.inv(tool)
+        markers = MarkerLayout(markers.length, {mid: inv @ t for mid, t in markers.markers.items()})
     return {
         "name": str(data.get("name") or path.stem),
         "urdf": _resolve_urdf(data["urdf"], path.parent),
         "base_link": data["base_link"],
         "tip_link": data["tip_link"],
+        "tool": tool,
         "hold": tuple(hold),
-        "markers": None if data.get("markers") is None else _markers(data["markers"], path),
+        "markers": markers,
         "camera": None if data.get("camera") is None else _camera(data["camera"], path),
     }
+
+
+def _tool(data: Any, path: Path) -> NDArray[np.float64]:
+    """The ``tool`` section: the observed frame in the tip link's frame, as a URDF origin (xyz m, rpy rad)."""
+    from common.rotations import matrix_from_rpy
+
+    if not isinstance(data, dict) or not set(data) <= {"xyz", "rpy"} or not data:
+        raise ValueError(f"{path}: tool must be a mapping of xyz (m) and rpy (rad)")
+    t = np.eye(4)
+    t[:3, 3] = _vector(data.get("xyz", [0.0, 0.0, 0.0]), "tool xyz", path)
+    rpy = _vector(data.get("rpy", [0.0, 0.0, 0.0]), "tool rpy", path)
+    if np.any(np.abs(t[:3, 3]) > 2.0) or np.any(np.abs(rpy) > 2 * np.pi):
+        raise ValueError(f"{path}: tool xyz must be within 2 m and rpy within 2 pi rad")
+    t[:3, :3] = matrix_from_rpy(rpy)
+    return t
 
 
 def _vector(value: Any, what: str, path: Path, n: int = 3) -> NDArray[np.float64]:
@@ -105,7 +127,7 @@ def _vector(value: Any, what: str, path: Path, n: int = 3) -> NDArray[np.float64
 
 
 def _markers(data: Any, path: Path) -> MarkerLayout:
-    """The ``markers`` section: each marker's pose in the tip frame from its position, normal and up."""
+    """The ``markers`` section: each marker's pose in the tip link's frame from its position, normal and up."""
     if not isinstance(data, dict) or set(data) != {"length", "poses"}:
         raise ValueError(f"{path}: markers must be a mapping of length and poses")
     length = data["length"]
@@ -171,7 +193,7 @@ def described_model(source: str) -> RobotModel:
     from common.urdf_chain import UrdfChain, dh_from_chain
 
     d = load_description(source)
-    chain = UrdfChain(d["urdf"], d["base_link"], d["tip_link"], d["hold"])
+    chain = UrdfChain(d["urdf"], d["base_link"], d["tip_link"], d["hold"], d["tool"])
     form = dh_from_chain(chain)
     return RobotModel(
         d["name"],

@@ -49,10 +49,13 @@ def set_origin(parent: ET.Element, t: Array) -> None:
 
 
 class UrdfChain:
-    """The URDF's kinematics from ``base_link`` to ``tip_link`` (Pinocchio), revolute joints only; the joints
-    named in ``hold`` (an iCub's torso) stay at zero with every joint off the path."""
+    """The URDF's kinematics from ``base_link`` to the observed frame, ``tip_link`` moved by ``tool`` (a fixed
+    transform, default none), with Pinocchio; revolute joints only; the joints named in ``hold`` (an iCub's
+    torso) stay at zero with every joint off the path."""
 
-    def __init__(self, urdf: Path, base_link: str, tip_link: str, hold: tuple[str, ...] = ()) -> None:
+    def __init__(
+        self, urdf: Path, base_link: str, tip_link: str, hold: tuple[str, ...] = (), tool: Array | None = None
+    ) -> None:
         import pinocchio as pin  # only the robot description needs it
 
         self._pin = pin
@@ -67,6 +70,7 @@ class UrdfChain:
                 raise ValueError(f"link {link!r} is not in {self.urdf.name}")
         self.base_id, self.tip_id = self.model.getFrameId(base_link), self.model.getFrameId(tip_link)
         self.base_link, self.tip_link = base_link, tip_link
+        self.tool = np.eye(4) if tool is None else np.asarray(tool, dtype=float).reshape(4, 4)
         # The joints from the tip up to (not including) the joint that carries the base link.
         stop = self.model.frames[self.base_id].parentJoint
         path, j = [], self.model.frames[self.tip_id].parentJoint
@@ -104,10 +108,10 @@ class UrdfChain:
         q[self.q_index] = q_arm
         self._pin.forwardKinematics(self.model, self.data, q)
         self._pin.updateFramePlacements(self.model, self.data)
-        return self.data.oMf[self.base_id].homogeneous.copy(), self.data.oMf[self.tip_id].homogeneous.copy()
+        return self.data.oMf[self.base_id].homogeneous.copy(), self.data.oMf[self.tip_id].homogeneous @ self.tool
 
     def fk(self, q_arm: Array) -> Array:
-        """Poses ``(N, 4, 4)`` of the tip link in the base link's frame for the chain's joints ``(N, n)``."""
+        """Poses ``(N, 4, 4)`` of the observed frame in the base link's frame for the chain's joints ``(N, n)``."""
         q_arm = np.atleast_2d(np.asarray(q_arm, dtype=float))
         out = np.empty((len(q_arm), 4, 4))
         for k, qa in enumerate(q_arm):

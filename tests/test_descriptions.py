@@ -8,10 +8,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 
 from bodyschema.calibration import RunConfig, calibrate
 from common import dh, robots
-from common.description import load_description, preset_names
+from common.description import PRESET_DIR, load_description, preset_names
 from common.identifiability import parameter_rank
 from common.urdf_chain import UrdfChain
 from components.planner.core import PlannerConfig
@@ -20,7 +21,7 @@ from components.planner.core import PlannerConfig
 @pytest.mark.parametrize("name", preset_names())
 def test_each_presets_dh_form_is_its_urdf(name: str) -> None:
     d = load_description(name)
-    chain = UrdfChain(d["urdf"], d["base_link"], d["tip_link"], d["hold"])
+    chain = UrdfChain(d["urdf"], d["base_link"], d["tip_link"], d["hold"], d["tool"])
     model = robots.get_model(name)
     assert model.joint_names == chain.joint_names and model.n_joints == chain.n_joints
     q = model.random_joints(np.random.default_rng(5), 500)  # not the configurations the derivation checked
@@ -28,6 +29,54 @@ def test_each_presets_dh_form_is_its_urdf(name: str) -> None:
     assert np.abs(ours - theirs).max() < 1e-9
     # The same transform in the standard form: a parallel-axis link's d and beta are both 0 at the nominal.
     assert np.abs(dh.forward_kinematics(q, model.x, model.base, model.tool) - theirs).max() < 1e-9
+
+
+def test_the_left_hands_observed_frame_is_the_right_hands_mirror_image() -> None:
+    # The description's tool turns the left hand frame back by Rx(180): what the left arm observes is then the
+    # mirror image (through the root's y = 0 plane) of what the right arm observes at the same joints, so the
+    # thesis's root-frame noise (Table 4.3) means the same on both arms; its markers stay where they were
+    # given on the tip link (the tool moves the frame, not the hand).
+    d = load_description("icub-left")
+    left = UrdfChain(d["urdf"], d["base_link"], d["tip_link"], d["hold"], d["tool"])
+    bare = UrdfChain(d["urdf"], d["base_link"], d["tip_link"], d["hold"])
+    right = UrdfChain(d["urdf"], "root_link", "r_hand_dh_frame", d["hold"])
+    q = np.random.default_rng(11).uniform(
+        np.maximum(left.lower, right.lower), np.minimum(left.upper, right.upper), (40, 7)
+    )
+    m = np.diag([1.0, -1.0, 1.0])
+    t_left, t_right, t_bare = left.fk(q), right.fk(q), bare.fk(q)
+    assert np.abs(t_left[:, :3, :3] - m @ t_right[:, :3, :3] @ m).max() < 1e-4  # the URDF's meshes: 5e-6
+    assert np.abs(t_left[:, :3, 3] - t_right[:, :3, 3] @ m).max() < 1e-5
+    assert np.abs(t_bare[:, :3, :3] - m @ t_right[:, :3, :3] @ m).max() > 1.0  # without the tool: turned
+    raw = yaml.safe_load((PRESET_DIR / "icub-left.yaml").read_text())["markers"]["poses"]
+    for mid, t in d["markers"].markers.items():
+        on_tip = d["tool"] @ t
+        np.testing.assert_allclose(on_tip[:3, 3], raw[mid]["position"], atol=1e-12)
+        np.testing.assert_allclose(on_tip[:3, 2], raw[mid]["normal"], atol=1e-12)
+        placed_bare, placed = t_bare[0] @ on_tip, t_left[0] @ t
+        np.testing.assert_allclose(placed, placed_bare, atol=1e-12)
+
+
+def test_a_description_tool_is_checked(tmp_path: Path) -> None:
+    urdf = load_description("panda")["urdf"]
+    bad = tmp_path / "arm.yaml"
+    head = f"urdf: {urdf}\nbase_link: panda_link0\ntip_link: panda_link8\n"
+    for tool, message in (
+        ("[1, 2]", "tool must be a mapping"),
+        ("{xyz: [0, 0]}", "tool xyz must be 3 finite numbers"),
+        ("{rpy: [0, 0, .nan]}", "tool rpy must be 3 finite numbers"),
+        ("{xyz: [0, 0, 9]}", "within 2 m"),
+        ("{offset: 1}", "tool must be a mapping"),
+    ):
+        bad.write_text(head + f"tool: {tool}\n")
+        with pytest.raises(ValueError, match=message):
+            load_description(str(bad))
+    bad.write_text(head + "tool: {xyz: [0, 0, 0.1]}\n")
+    moved = UrdfChain(urdf, "panda_link0", "panda_link8", (), load_description(str(bad))["tool"])
+    q = np.zeros((1, 7))
+    np.testing.assert_allclose(
+        moved.fk(q)[0][:3, 3], (UrdfChain(urdf, "panda_link0", "panda_link8").fk(q)[0] @ [0, 0, 0.1, 1])[:3]
+    )
 
 
 def test_parallel_axes_take_hayatis_form_and_every_parameter_is_identifiable() -> None:

@@ -99,14 +99,22 @@ def _turn_x(angle: float) -> Array:
     return t
 
 
-def worn_truth(nominal: RobotModel, urdf: Path, base_link: str, tip_link: str, hold: tuple[str, ...]) -> RobotModel:
-    """The DH table of the (worn) URDF's chain on ``nominal``'s base and tool, fitted to Pinocchio's
-    kinematics and checked to 1e-9 m / rad at fresh configurations."""
+def worn_truth(
+    nominal: RobotModel,
+    urdf: Path,
+    base_link: str,
+    tip_link: str,
+    hold: tuple[str, ...],
+    tool: Array | None = None,
+) -> RobotModel:
+    """The DH table of the (worn) URDF's chain to the observed frame (``tip_link`` moved by ``tool``) on
+    ``nominal``'s base and tool, fitted to Pinocchio's kinematics and checked to 1e-9 m / rad at fresh
+    configurations."""
     from scipy.optimize import least_squares
 
     from common.urdf_chain import UrdfChain
 
-    chain = UrdfChain(urdf, base_link, tip_link, hold)
+    chain = UrdfChain(urdf, base_link, tip_link, hold, tool)
     rng = np.random.default_rng(0)
     q_fit = nominal.random_joints(rng, 300)
     target = chain.fk(q_fit)
@@ -152,7 +160,7 @@ def described_truth(robot: str, wear: Wear | None) -> RobotModel:
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "worn.urdf"
         path.write_text(clean_urdf(d["urdf"], wear, nominal.joint_names[1:]))
-        model = worn_truth(nominal, path, d["base_link"], d["tip_link"], d["hold"])
+        model = worn_truth(nominal, path, d["base_link"], d["tip_link"], d["hold"], d["tool"])
     return dataclasses.replace(model, name=f"{nominal.name}-worn-{wear.seed}").with_camera(camera)
 
 
@@ -181,7 +189,7 @@ class ArmScene:
         for name in (d["base_link"], d["tip_link"]):
             if name not in links:
                 raise ValueError(f"link {name!r} of {robot!r} is not in its rendered URDF (merged by the loader?)")
-        self.base_link, self.tip_link = links[d["base_link"]], links[d["tip_link"]]
+        self.base_link, self.tip_link, self.tool = links[d["base_link"]], links[d["tip_link"]], d["tool"]
         self.mount = np.eye(4)
         self.markers = {mid: add_marker_quad(self.scene, mid, self.layout.length) for mid in self.layout.markers}
         self.quad_half = marker_quad_half(self.layout.length)
@@ -204,8 +212,10 @@ class ArmScene:
         return _pose_from_sapien(self.base_link.entity_pose)
 
     def observed_pose(self) -> Array:
-        """The tip link (moved by the mount) in the base frame: the renderer's own truth."""
-        return np.linalg.inv(self.t_world_base()) @ _pose_from_sapien(self.tip_link.entity_pose) @ self.mount
+        """The observed frame (the tip link moved by the description's tool, then by the mount) in the base
+        frame: the renderer's own truth."""
+        tip = _pose_from_sapien(self.tip_link.entity_pose)
+        return np.linalg.inv(self.t_world_base()) @ tip @ self.tool @ self.mount
 
     def render(self, t_base_cam: Array, eye: str = "camera") -> NDArray[np.uint8]:
         """RGB image (H, W, 3) of the camera at ``t_base_cam`` (OpenCV axes, camera -> base)."""

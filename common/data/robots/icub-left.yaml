@@ -4,6 +4,12 @@ name: icub-left
 urdf: example-robot-data:icub_description/robots/icub.urdf
 base_link: root_link
 tip_link: l_hand_dh_frame
+# The observed frame: the left hand's frame in the URDF is the right's mirror image through the root's y = 0
+# plane turned 180 deg about its x axis (R_left = M R_right M Rx(180), M = diag(1, -1, 1)); turned back, it
+# is the right hand frame's exact mirror image, so the thesis's root-frame noise model (Table 4.3, which
+# depends on the hand's rotation angle) means on this arm what it means on the right one. Without it, the
+# geometric setting's orientation noise is ~2.5x the right arm's at the same poses (docs/robots/README.md).
+tool: {rpy: [3.141592653589793, 0, 0]}
 hold: [torso_pitch, torso_roll, torso_yaw]
 # The graphical setting: the right hand's two 3 cm markers (common.markers.icub_hand_layout), mirrored onto
 # the left hand (its frame is the right's mirror image through the root's y = 0 plane, turned 180 deg about
