@@ -8,7 +8,9 @@ A dataset folder holds what a robot and a camera give, and nothing of the truth:
       camera.yaml     the camera's intrinsics in OpenCV's calibration YAML (image_width, image_height,
                       camera_matrix, distortion_coefficients); images are undistorted before detection
       markers.yaml    the marker layout: side length (m) and, per ArUco id (4x4_50), its pose in the observed
-                      frame (the description's tip link): position (m) and rotation vector (rad)
+                      frame (the description's tip link moved by its ``tool``, where it has one: not the
+                      description's ``markers``, which are given on the tip link): position (m) and rotation
+                      vector (rad)
       views.csv       one line per image: sample, time (s), q1..qn (rad), image (a path relative to DIR),
                       cam_x, cam_y, cam_z (m), cam_rx, cam_ry, cam_rz (rad): the camera's pose in the robot's
                       root frame (OpenCV axes: x right, y down, z forward). Several lines with one sample:

@@ -185,19 +185,21 @@ def export_all(
     x, camera = dh.split_state(x, model.n_joints)
     if camera is not None:
         written.append(write_camera(camera, _camera_reference(robot, camera_pose), out_dir))
+    described = robot is not None and robot not in robots.MODELS
+    if described:
+        from common.description import described_model, load_description
+
+        d = load_description(str(robot))
     ikin: Path | None = None  # iKin's links are standard DH: a Hayati link's beta is no D
     if not np.any(model.kinds == dh.HAYATI):
         ikin = out_dir / "ikin.ini"
-        write_text_atomic(ikin, ikin_block(model, x))
-    if robot is None or robot in robots.MODELS:
+        write_text_atomic(ikin, ikin_block(model, x, d["tool"] if described else None))
+    if not described:
         source = urdf_dh.icub_urdf_path()
         text = calibrated_urdf(model, x, source)
         urdf, chain, names = out_dir / "icub_calibrated.urdf", ICUB_RIGHT_CHAIN, set(robots.RIGHT_ARM_JOINTS)
         tool = None
     else:
-        from common.description import described_model, load_description
-
-        d = load_description(robot)
         source = d["urdf"]
         text = calibrated_urdf(model, x, source, described_model(robot), model.joint_names, d["base_link"])
         urdf, chain = out_dir / f"{d['name']}_calibrated.urdf", (d["base_link"], d["tip_link"], d["hold"])

@@ -36,8 +36,8 @@ from bodyschema.recording import Tap
 from common import dh
 from common.markers import icub_hand_layout
 from common.messages import CameraFrame, Estimate, HandObservation, JointTarget, MessageError, decode_any
-from common.robots import RIGHT_ARM_JOINTS, Chain
-from common.rotations import matrix_from_rpy, so3_exp, so3_log
+from common.robots import Chain
+from common.rotations import so3_exp, so3_log
 from common.urdf_dh import icub_urdf_path
 
 Array = NDArray[np.float64]
@@ -74,39 +74,72 @@ def write_stl(path: Path, vertices: Array, triangles: NDArray[np.int64]) -> None
         fh.write(record.tobytes())
 
 
-def _collada_as_stl(src: Path, out: Path) -> None:
+def _collada_as_stl(src: Path, out: Path, y_up: bool = True) -> None:
     # Rerun draws glTF, OBJ and STL but not COLLADA, the iCub's format; Pinocchio's collision library
     # (coal, through assimp) reads it.
     import coal
 
     mesh = coal.MeshLoader().load(str(src), np.ones(3))
     vertices = np.array([mesh.vertex(i) for i in range(mesh.num_vertices)], dtype=float)
-    # The files are Y-up and the loader ignores the declaration (as SAPIEN's does): turn them Z-up.
-    vertices = vertices @ so3_exp(np.array([np.pi / 2, 0.0, 0.0])).T
+    if y_up:  # a Y-up file (the iCub's): the loader ignores the declaration (as SAPIEN's does), turn it Z-up
+        vertices = vertices @ so3_exp(np.array([np.pi / 2, 0.0, 0.0])).T
     triangles = np.array([[t[0], t[1], t[2]] for t in (mesh.tri_indices(i) for i in range(mesh.num_tris))])
     write_stl(out, vertices, triangles.astype(np.int64))
 
 
-def viewer_urdf(out_dir: Path) -> Path:
-    """The iCub URDF as Rerun can draw it: visual meshes converted to STL files in ``out_dir``, no empty
+def viewer_urdf(out_dir: Path, robot: str | None = None) -> Path:
+    """The robot's URDF (the iCub's for its right-arm models and by default, else its description's) as
+    Rerun can draw it: mesh paths resolved, COLLADA meshes converted to STL files in ``out_dir``, no empty
     ``<texture/>`` tags (Rerun's loader refuses them), no collision shapes."""
-    src = icub_urdf_path()
+    from common.robots import MODELS
+    from common.urdf_meshes import mesh_file, y_up_collada
+
+    if robot is None or robot in MODELS:
+        src, name = icub_urdf_path(), "icub"
+    else:
+        from common.description import load_description
+
+        d = load_description(robot)
+        src, name = Path(d["urdf"]), str(d["name"])
     text = re.sub(r"<collision>.*?</collision>", "", src.read_text(), flags=re.S)
     text = re.sub(r"<texture\s*/>", "", text).replace(PACKAGE_PREFIX, str(src.parent.parent) + "/")
     text = re.sub(r'<color rgba="[^"]*"\s*/>', f'<color rgba="{MESH_COLOUR}" />', text)  # the file's are black
     out_dir = Path(out_dir)
 
     def convert(m: re.Match[str]) -> str:
-        mesh = Path(m.group(1))
-        stl = out_dir / (mesh.stem + ".stl")
+        mesh = mesh_file(m.group(1), src)
+        if mesh.suffix.lower() != ".dae":
+            return f'filename="{mesh}"'
+        stl = out_dir / f"{mesh.parent.name}_{mesh.stem}.stl"  # the panda's visual and collision meshes share stems
         if not stl.exists():
-            _collada_as_stl(mesh, stl)
+            _collada_as_stl(mesh, stl, y_up_collada(mesh))
         return f'filename="{stl}"'
 
-    text = re.sub(r'filename="([^"]+\.dae)"', convert, text)
-    out = out_dir / "icub_view.urdf"
+    text = re.sub(r'filename="([^"]+)"', convert, text)
+    out = out_dir / f"{name}_view.urdf"
     out.write_text(text)
     return out
+
+
+def viewer_base_link(robot: str | None) -> str:
+    """The link the robot's DH model is rooted at: the iCub's root_link, or its description's base link."""
+    from common.robots import MODELS
+
+    if robot is None or robot in MODELS:
+        return "root_link"
+    from common.description import load_description
+
+    return str(load_description(robot)["base_link"])
+
+
+def base_in_urdf(urdf: Path, base_link: str) -> Array:
+    """Where ``base_link`` (the DH model's root) sits in the URDF's own root frame, every joint at zero."""
+    import pinocchio as pin
+
+    model = pin.buildModelFromUrdf(str(urdf))
+    data = model.createData()
+    pin.framesForwardKinematics(model, data, pin.neutral(model))
+    return np.asarray(data.oMf[model.getFrameId(base_link)].homogeneous, dtype=float)
 
 
 def position_ellipsoid(cov: Array) -> tuple[Array, Array]:
@@ -153,7 +186,14 @@ def blueprint() -> Any:
 class RunView:
     """Logs a run's messages to a Rerun recording stream (``rec``), one ``sample`` tick per sequence."""
 
-    def __init__(self, rec: Any, chain: Chain, truth_error: TruthError | None = None, urdf: Path | None = None):
+    def __init__(
+        self,
+        rec: Any,
+        chain: Chain,
+        truth_error: TruthError | None = None,
+        urdf: Path | None = None,
+        base_link: str = "root_link",
+    ):
         import rerun as rr
         from rerun.urdf import UrdfTree
 
@@ -169,21 +209,17 @@ class RunView:
         if urdf is not None:
             rec.log_file_from_path(urdf, entity_path_prefix="world/arm", static=True)
             tree = UrdfTree.from_file_path(urdf)
-            names = set(RIGHT_ARM_JOINTS)
-            self.joints = [j for j in tree.joints() if j.name in names]
             self.joint_index = {n: i for i, n in enumerate(chain.joint_names)}
-            # The URDF's frames form their own tree (base_link -> root_link -> ...); the DH model's root is
-            # root_link, so the world entity is put there: world -> base_link is root_link's origin inverted.
-            (to_root,) = [j for j in tree.joints() if j.child_link == "root_link"]
-            t = np.eye(4)
-            t[:3, :3] = matrix_from_rpy(np.asarray(to_root.origin_rpy))
-            t[:3, 3] = to_root.origin_xyz
-            inv = np.linalg.inv(t)
+            self.joints = [j for j in tree.joints() if j.name in self.joint_index]
+            # The URDF's frames form their own tree from its root link (the iCub's base_link -> root_link ->
+            # ...); the DH model's root is the description's base link (the iCub's root_link), so the world
+            # entity is put there: world -> the URDF's root is the base link's pose inverted.
+            inv = np.linalg.inv(base_in_urdf(urdf, base_link))
             frame = "tf#/world"
             rec.log(
                 "world/arm/root",
                 rr.Transform3D(
-                    translation=inv[:3, 3], mat3x3=inv[:3, :3], parent_frame=frame, child_frame=to_root.parent_link
+                    translation=inv[:3, 3], mat3x3=inv[:3, :3], parent_frame=frame, child_frame=tree.root_link().name
                 ),
                 static=True,
             )

@@ -49,8 +49,10 @@ def dh_table(model: robots.Chain, x: Array, cov: Array | None) -> dict[str, Any]
     return out
 
 
-def ikin_block(model: robots.RobotModel, x: Array) -> str:
-    """iKin's configuration-file block: H0, then per link A, D (m), alpha, offset, min, max (deg)."""
+def ikin_block(model: robots.RobotModel, x: Array, tool_on_tip: Array | None = None) -> str:
+    """iKin's configuration-file block: H0, then per link A, D (m), alpha, offset, min, max (deg), HN;
+    ``tool_on_tip``: a description's tool (the observed frame on its tip link), taken off HN so that the
+    chain ends at the tip link, the frame the robot's own software names."""
     lines = [f"numLinks {model.n_joints}", "H0 (" + " ".join(f"{v:.9g}" for v in model.base.ravel()) + ")"]
     table = dh.split_state(x, model.n_joints)[0].reshape(-1, dh.PARAMS_PER_LINK)
     for i in range(model.n_joints):
@@ -59,5 +61,6 @@ def ikin_block(model: robots.RobotModel, x: Array) -> str:
             f"link_{i} (A {a:.9g}) (D {d:.9g}) (alpha {np.degrees(alpha):.9g}) (offset {np.degrees(off):.9g})"
             f" (min {np.degrees(model.lower[i]):.6g}) (max {np.degrees(model.upper[i]):.6g})"
         )
-    lines.append("HN (" + " ".join(f"{v:.9g}" for v in model.tool.ravel()) + ")")
+    hn = model.tool if tool_on_tip is None else model.tool @ np.linalg.inv(tool_on_tip)
+    lines.append("HN (" + " ".join(f"{v:.9g}" for v in hn.ravel()) + ")")
     return "\n".join(lines) + "\n"

@@ -150,6 +150,9 @@ def test_any_presets_calibrated_urdf_is_its_calibrated_model(tmp_path: Path, nam
     assert (tmp_path / f"{name}_calibrated.urdf").exists()
     # iKin's links are standard DH: a model with Hayati links (a beta where iKin reads a D) writes no ikin.ini.
     assert (tmp_path / "ikin.ini").exists() == (name in ("panda", "icub-left"))
+    if name == "icub-left":  # iKin's HN ends at l_hand_dh_frame (a shift), not the description's turned frame
+        hn = (tmp_path / "ikin.ini").read_text().split("HN (")[1].split(")")[0].split()
+        np.testing.assert_allclose(np.array(hn, dtype=float).reshape(4, 4)[:3, :3], np.eye(3), atol=1e-9)
     if name == "ur5":
         labels = [n for n, _ in detector.parameter_groups(model.n_joints, model.kinds)]
         assert "beta 2" in labels and "d 2" not in labels and "d 1" in labels

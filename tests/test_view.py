@@ -106,6 +106,26 @@ def test_a_camera_frame_shows_its_image_and_the_markers_found(tmp_path: Path) ->
     assert labels == [["0"]]  # the marker, found by the vision's own detector
 
 
+@pytest.mark.parametrize("robot", ["icub-left", "panda"])
+def test_any_described_arm_is_drawn_at_its_own_joints(tmp_path: Path, robot: str) -> None:
+    # Not only the iCub's right arm: the description's URDF, its chain's joints, rooted at its base link.
+    from common.messages import JointTarget
+
+    chain = run_start.draw_start(robot, 0, 0).robot
+    rrd = tmp_path / "arm.rrd"
+    urdf = view.viewer_urdf(tmp_path, robot)
+    run_view = view.RunView(view.open_stream(save=rrd), chain, None, urdf, view.viewer_base_link(robot))
+    assert sorted(j.name for j in run_view.joints) == sorted(chain.joint_names)
+    q = (chain.lower + chain.upper) / 2
+    run_view.feed("bodyschema/icub/planner/target", JointTarget("r1", 1, q, np.zeros(3), 1.0).encode())
+    view.finish(run_view.rec)
+    assert run_view.garbage == 0
+    entities = view.saved_entities(rrd)
+    assert "world/arm/transforms" in entities
+    hand = "l_hand" if robot == "icub-left" else "panda_hand"
+    assert any(hand in e and "visual_geometries" in e for e in entities)  # its own meshes
+
+
 def test_bad_sinks_are_one_line_and_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["view"]) == 2
     assert "nothing to show" in capsys.readouterr().err

@@ -31,8 +31,11 @@ def make_view(robot: str, seed: int, save: Path | None, serve: int | None, spawn
         rec = view.open_stream(save, serve, spawn)
     except Exception as exc:  # Rerun raises its own types for a port in use or a viewer it cannot start
         raise CliError(f"cannot open the viewer: {exc}") from None
-    urdf = view.viewer_urdf(Path(tempfile.mkdtemp(prefix="bodyschema-view-")))
-    return view.RunView(rec, chain, truth_error, urdf)
+    try:
+        urdf = view.viewer_urdf(Path(tempfile.mkdtemp(prefix="bodyschema-view-")), robot)
+    except ValueError as exc:
+        raise CliError(f"robot {robot!r}: {exc}") from None
+    return view.RunView(rec, chain, truth_error, urdf, view.viewer_base_link(robot))
 
 
 def cmd_view(args: argparse.Namespace) -> int:
