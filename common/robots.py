@@ -241,20 +241,30 @@ def urdf_model(path: Path = URDF_MODEL_FILE) -> RobotModel:
 
 
 MODELS = {"thesis": thesis_model, "urdf": urdf_model}
+# Other names a command line takes for a model: the iCub's right arm as its URDF has it (what the graphical
+# setting renders), named as the left arm's preset is.
+ALIASES = {"icub-right": "urdf"}
+
+
+def canonical_robot(name: str) -> str:
+    """The model name for ``name`` (an alias's model; any other name as given): a command line's --robot."""
+    return ALIASES.get(name, name)
 
 
 @cache
 def get_model(name: str) -> RobotModel:
     """Look a robot model up: ``thesis`` or ``urdf`` (the iCub right arm's), a description preset
     (:mod:`common.description`: ``panda``, ``ur5``, ...) or a description's YAML file."""
-    factory = MODELS.get(name)
+    factory = MODELS.get(canonical_robot(name))
     if factory is not None:
         return factory()
     from common.description import described_model, preset_names
 
     if name in preset_names() or name.endswith((".yaml", ".yml")):
         return described_model(name)
-    raise ValueError(f"unknown robot model {name!r}; choose one of {model_names()} or a description's YAML file")
+    raise ValueError(
+        f"unknown robot model {name!r}; choose one of {model_names()} (icub-right: urdf) or a description's YAML file"
+    )
 
 
 def model_names() -> list[str]:

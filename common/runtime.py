@@ -44,6 +44,13 @@ CHANGE_KEYS = {"change", "change_at", "change_seed", "change_magnitude"}
 WEAR_KEYS = {"wear", "wear_seed", "wear_mm", "wear_deg", "camera_mm", "camera_deg"}
 
 
+def _robot_name(name: str) -> str:
+    """--robot: a model's alias as its model (common.robots.ALIASES); imported here only when given."""
+    from common.robots import canonical_robot
+
+    return canonical_robot(name)
+
+
 def add_common_arguments(parser: argparse.ArgumentParser) -> None:
     """Flags every component takes; a ``--config`` file supplies defaults for them."""
     parser.add_argument("--config", type=Path, default=None, help="YAML or JSON file with these settings")
@@ -52,7 +59,10 @@ def add_common_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--mode", choices=("peer", "client", "router"), default=None)
     parser.add_argument("--prefix", default=None, help="key-expression prefix (default bodyschema/icub)")
     parser.add_argument(
-        "--robot", default=None, help="robot model: thesis, urdf, a preset (bodyschema robots) or a description YAML"
+        "--robot",
+        type=_robot_name,
+        default=None,
+        help="robot model: thesis, urdf, a preset (bodyschema robots) or a description YAML",
     )
     parser.add_argument(
         "--setting", choices=("geometric", "graphical"), default=None, help="geometric noise or rendered + vision"

@@ -152,3 +152,19 @@ def test_the_robots_command_names_each_presets_hayati_links(capsys: pytest.Captu
     assert "| ur5 | 6 | 24 | 1, 2 | 24 | - |" in out
     # With its camera's pose: two of its six fold into link 0 (a turn about its axis, a shift along it).
     assert "| ur5 + camera | 6 | 30 | 1, 2 | 28 |" in out
+
+
+def test_icub_right_names_the_icub_urdf_arm_on_every_command_line() -> None:
+    from bodyschema.cli import build_parser
+    from bodyschema.commands.calibrate import _configs
+    from components.planner.node import build_parser as planner_parser
+
+    assert robots.canonical_robot("icub-right") == "urdf" and robots.canonical_robot("panda") == "panda"
+    alias, model = robots.get_model("icub-right"), robots.get_model("urdf")
+    assert alias.name == "urdf" and np.array_equal(alias.x, model.x) and np.array_equal(alias.base, model.base)
+    args = build_parser().parse_args(["calibrate", "--robot", "icub-right", "--setting", "graphical"])
+    run, _ = _configs(args, "al")
+    assert run.robot == "urdf"
+    for command in (["up", "--robot", "icub-right"], ["view", "--robot", "icub-right", "--save", "x.rrd"]):
+        assert build_parser().parse_args(command).robot == "urdf"
+    assert planner_parser().parse_args(["--robot", "icub-right"]).robot == "urdf"

@@ -32,9 +32,10 @@ from components.planner.core import Method, PlannerConfig, default_gamma
 def _add_run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--robot",
+        type=robots.canonical_robot,
         default=None,
-        help=f"robot: {', '.join(robots.model_names())} or a description's YAML file (default thesis; urdf if "
-        "graphical; the other presets are geometric only for now)",
+        help=f"robot: {', '.join(robots.model_names())} (icub-right: urdf) or a description's YAML file "
+        "(default thesis; urdf if graphical)",
     )
     p.add_argument(
         "--setting",

@@ -254,7 +254,12 @@ def register(sub: Any) -> None:
     up.add_argument("--samples", type=int, default=None)
     up.add_argument("--seed", type=int, default=None)
     up.add_argument("--method", choices=METHOD_CHOICES, default=None)
-    up.add_argument("--robot", default=None, help="a preset or a description YAML (graphical: urdf, or with a camera)")
+    up.add_argument(
+        "--robot",
+        type=robots.canonical_robot,
+        default=None,
+        help="a preset or a description YAML (graphical: urdf, or with a camera)",
+    )
     up.add_argument(
         "--setting",
         choices=("geometric", "graphical"),

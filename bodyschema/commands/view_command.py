@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from bodyschema.commands.common import CliError, add_auth_arguments, tool_session
+from common.robots import canonical_robot
 
 
 def make_view(robot: str, seed: int, save: Path | None, serve: int | None, spawn: bool, truth_error: Any = None) -> Any:
@@ -82,7 +83,9 @@ def register(sub: Any) -> None:
     p.add_argument("recording", type=Path, nargs="?", default=None, help="an MCAP file from `record` or `up --record`")
     p.add_argument("--connect", action="append", default=None, help="Zenoh endpoint (default tcp/127.0.0.1:7447)")
     p.add_argument("--prefix", default="bodyschema/icub")
-    p.add_argument("--robot", default=None, help="robot description (default: the recording's, else urdf)")
+    p.add_argument(
+        "--robot", type=canonical_robot, default=None, help="robot description (default: the recording's, else urdf)"
+    )
     p.add_argument("--save", type=Path, default=None, help="write a Rerun recording (.rrd)")
     p.add_argument("--serve", type=int, default=None, metavar="PORT", help="serve the web viewer on PORT")
     p.add_argument("--spawn", action="store_true", help="start the native Rerun viewer (needs a display)")

@@ -12,6 +12,7 @@ from bodyschema.commands.common import (
     CliError,
 )
 from common.camera import DEFAULT_RENDERER, RENDERERS
+from common.robots import canonical_robot
 from common.runtime import write_text_atomic
 
 
@@ -226,6 +227,7 @@ def register(sub: Any) -> None:
     )
     vfit.add_argument(
         "--robot",
+        type=canonical_robot,
         default=None,
         help="a described arm's fixed camera: its own table (common/data/marker_detection_NAME.json)",
     )
