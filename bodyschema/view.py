@@ -58,7 +58,6 @@ ENTITIES = (
 CAMERA_ENTITIES = ("world/camera/{eye}", "world/camera/{eye}/image", "world/camera/{eye}/image/markers")
 TRUTH_ENTITIES = ("curves/error/position_mm", "curves/error/orientation_deg")
 MESH_COLOUR = "0.78 0.78 0.80 1"
-PACKAGE_PREFIX = "package://example-robot-data/robots/icub_description/"
 
 
 def write_stl(path: Path, vertices: Array, triangles: NDArray[np.int64]) -> None:
@@ -102,7 +101,7 @@ def viewer_urdf(out_dir: Path, robot: str | None = None) -> Path:
         d = load_description(robot)
         src, name = Path(d["urdf"]), str(d["name"])
     text = re.sub(r"<collision>.*?</collision>", "", src.read_text(), flags=re.S)
-    text = re.sub(r"<texture\s*/>", "", text).replace(PACKAGE_PREFIX, str(src.parent.parent) + "/")
+    text = re.sub(r"<texture\s*/>", "", text)
     text = re.sub(r'<color rgba="[^"]*"\s*/>', f'<color rgba="{MESH_COLOUR}" />', text)  # the file's are black
     out_dir = Path(out_dir)
 
