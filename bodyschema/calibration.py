@@ -22,6 +22,7 @@ from common import metrics, robots, run_start
 from common.camera import DEFAULT_RENDERER, RENDERERS, check_eyes
 from common.changes import Change, changed_model
 from common.description import has_fixed_camera
+from common.marker_prediction import without_hand_map
 from common.noise import NAIVE_REFERENCE, GeometricNoise, MarkerNoise
 from common.observation import Observation, Sample
 from common.planner_noise import VISIBILITIES, planner_marker_noise
@@ -348,7 +349,7 @@ class GraphicalSensor:
         if self.frame_sink is not None:  # only the sink reads it
             x = cost.x if cost.x_noise is None else cost.x_noise
             self.predicted = self.robot.fk(q[None], x)[0]
-        raw = float(cost.seen_probability(q[None], self.noise)[0])
+        raw = float(cost.seen_probability(q[None], without_hand_map(self.noise))[0])
         p = float(cost.seen_probability(q[None])[0])
         eta = float(outcomes.correction(q[None])[0]) if outcomes.use_success else 1.0
         return raw, p, min(1.0, p * eta)

@@ -11,7 +11,17 @@ import sys
 from collections.abc import Sequence
 
 from bodyschema import adaptation
-from bodyschema.commands import calibrate, datasets, results, tools, up_command, view_command, vision, wire
+from bodyschema.commands import (
+    calibrate,
+    datasets,
+    results,
+    tools,
+    up_command,
+    view_command,
+    visibility_map,
+    vision,
+    wire,
+)
 from bodyschema.commands.common import CliError
 from common.runtime import ConfigError
 
@@ -21,7 +31,7 @@ COMPONENTS = ("simulator", "vision", "estimator", "planner")
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="bodyschema", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
-    for module in (calibrate, datasets, results, up_command, view_command, wire, vision, tools):
+    for module in (calibrate, datasets, results, up_command, view_command, wire, vision, visibility_map, tools):
         module.register(sub)
     adaptation.add_parser(sub)
     sub.choices["adaptation"].set_defaults(handler=adaptation.run)

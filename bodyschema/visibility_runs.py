@@ -21,6 +21,7 @@ seen per attempt went from -0.467 to -0.275 and every bin came within 0.07).
 
 from __future__ import annotations
 
+from functools import partial
 from typing import Any
 
 import numpy as np
@@ -235,3 +236,46 @@ def _attempts(views: Array, n_eyes: int) -> Array:
         if np.all(np.isfinite(grid)):
             out.append(grid)
     return np.array(out).reshape(-1, n_eyes, n_markers, views.shape[1])
+
+
+HAND_COLUMNS = ("seed", "run", "sample", "predicted", "seen")
+
+
+def record_hand_chances(
+    runs: int, seeds: tuple[int, ...], samples: int = 50, renderer: str = DEFAULT_RENDERER
+) -> Array:
+    """``(A, 5)`` rows of :data:`HAND_COLUMNS`, one per attempt of ``runs`` Random stereo calibrations per
+    seed (graphical, worn arms, the default tables): the planner's chance of the hand seen before the hand
+    map (common.hand_map; before the run's own Platt correction too, which moves little over Random's poses)
+    and whether the hand was seen (no miss). Random's poses do not depend on the prediction, so the runs are
+    those the planner makes with any map; ``visibility-map`` fits the map to them."""
+    from dataclasses import replace
+
+    from bodyschema.calibration import RunConfig, calibrate
+    from common.planner_noise import robot_marker_noise
+    from components.planner.core import PlannerConfig
+
+    noise = replace(robot_marker_noise("urdf", "both", "detection"), hand_map=None)
+    rows: list[tuple[float, ...]] = []
+    for seed in seeds:
+        config = RunConfig(
+            robot="urdf", setting="graphical", samples=samples, seed=seed, eyes="both", renderer=renderer
+        )
+        for rep in range(runs):
+            chances: dict[int, float] = {}
+            sink = partial(_record_chance, noise, chances)
+            run = calibrate(config, PlannerConfig("random"), rep, frame_sink=sink)
+            for k in sorted(chances):
+                seen = run.rows[k]["misses"] == run.rows[k - 1]["misses"]
+                rows.append((float(seed), float(rep), float(k), chances[k], float(seen)))
+            print(f"  seed {seed}: {rep + 1}/{runs} runs, {len(rows)} attempts", flush=True)
+    return np.array(rows, dtype=float).reshape(-1, len(HAND_COLUMNS))
+
+
+def _record_chance(
+    noise: Any, chances: dict[int, float], k: int, q: Array, frame: Any, predicted: Array | None
+) -> None:
+    """A frame sink: the noise model's chance of the hand seen at the pose the planner predicted for attempt
+    ``k``."""
+    if predicted is not None:
+        chances[k] = float(noise.seen_probability(predicted[None])[0])

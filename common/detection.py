@@ -24,6 +24,8 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.special import expit
 
+from common.hand_map import HandMap
+
 Array = NDArray[np.float64]
 DETECTION_FILE = Path(__file__).with_name("data") / "marker_detection.json"
 # Both eyes: a table per eye, fitted to the views of calibration runs from the fixated eyes
@@ -208,6 +210,17 @@ def stored_eye_gaze_taper(path: Path = EYE_DETECTION_FILE) -> tuple[float, float
     if not 0.0 <= full < none <= 180.0:
         raise ValueError(f"the gaze taper in {path} must be 0 <= full < none <= 180 deg, not {full}, {none}")
     return full, none
+
+
+@cache
+def stored_eye_hand_map(path: Path = EYE_DETECTION_FILE) -> HandMap | None:
+    """The map of the hand's combined chance fitted with the per-eye tables (``visibility-map``), or None
+    where the file has none (the combination is then used as it is)."""
+    try:
+        data = json.loads(path.read_text())
+        return None if "hand_map" not in data else HandMap.from_json(data["hand_map"])
+    except (OSError, ValueError, TypeError, AttributeError) as exc:
+        raise ValueError(f"cannot read the hand map in {path}: {exc}") from None
 
 
 def camera_table_path(robot: str) -> Path:

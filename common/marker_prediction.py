@@ -8,7 +8,8 @@ planner's R, Section 5.3.3). The models of the noise itself are in :mod:`common.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -16,6 +17,7 @@ from numpy.typing import NDArray
 from common.body_occlusion import Occluder, hidden_and_near
 from common.camera import CameraSpec, FixedCamera
 from common.detection import DetectionModel, recalibrate, view_direction
+from common.hand_map import HandMap
 from common.noise import NAIVE_REFERENCE, MarkerNoise, pose_covariance_diagonal, view_geometry
 from common.stereo import StereoNoise
 
@@ -118,6 +120,10 @@ class PredictedMarkerNoise:
     # each fixated eye at the predicted pose goes into the per-eye tables fitted with it (their ``hidden``
     # weights). The share follows from the hand pose and the last joints, so the caller passes the joints.
     occluder: Occluder | None = None
+    # Both eyes' tables: a monotone map of the combined chance of the hand seen (common.hand_map), fitted to
+    # Random runs' outcomes, where the markers' independence gets the combination wrong; each marker's own
+    # chance (the information's weight) is left as the tables give it. None: the combination as it is.
+    hand_map: HandMap | None = None
     # A camera fixed beside the arm (common.camera.FixedCamera; ``eye`` is then its position): the hand is
     # reachable where its origin projects into the picture ``fov_margin_px`` from the edges, in place of the
     # gaze range (the camera does not turn to the hand).
@@ -289,7 +295,7 @@ class PredictedMarkerNoise:
             # chance). As independent eyes they over-predicted the stereo outcomes by 0.13-0.18 (AL, 25 runs).
             p = np.max([seen[index][0] for seen in per_eye], axis=0)
             unseen *= 1.0 - p
-        return 1.0 - unseen
+        return 1.0 - unseen if self.hand_map is None else self.hand_map(1.0 - unseen)
 
     def covariance_and_seen(
         self, poses: Array, pose_cov: Array | None = None, joints: Array | None = None
@@ -392,3 +398,11 @@ class PredictedMarkerNoise:
         if ok.any():
             out[ok] = np.linalg.inv(info[ok] + 1e-12 * np.eye(6))
         return out
+
+
+def without_hand_map(noise: Any) -> Any:
+    """``noise`` without its hand map: the tables' own combined chance, which the run's Platt correction
+    (components.planner.recalibration) learns from, as it did before there was a map. The map squeezes the
+    chance into 0.85-0.91 where the planner chooses; a logistic fitted there and applied to each marker's
+    chance would be steep. ``noise`` itself where it has no map."""
+    return replace(noise, hand_map=None) if getattr(noise, "hand_map", None) is not None else noise

@@ -20,6 +20,7 @@ from common.detection import (
     stored_detection,
     stored_eye_detection,
     stored_eye_gaze_taper,
+    stored_eye_hand_map,
 )
 from common.marker_prediction import PredictedMarkerNoise
 from common.markers import MarkerLayout, icub_hand_layout
@@ -114,6 +115,7 @@ def planner_marker_noise(
         fixated=planner_fixated_eyes(eyes, head) if detection is not None else None,
         eye_detection=tables,
         occluder=occluder,
+        hand_map=stored_eye_hand_map() if both and not body else None,
         beyond_range_deg=(
             (stored_eye_gaze_taper(EYE_BODY_DETECTION_FILE) if body else stored_eye_gaze_taper())
             if both

@@ -161,8 +161,14 @@ class ACost:
         # visibility: the gain given a seen sample, times the chance of one (the occlusion model's too).
         predicts = getattr(noise, "seen_probability", None) is not None
         self.expected = expected and predicts
-        # PlannerConfig.min_seen, where the noise model predicts visibility (the geometric sensor sees all).
-        self.min_seen = min_seen if predicts else 0.0
+        # PlannerConfig.min_seen, where the noise model predicts visibility (the geometric sensor sees all). A
+        # hand map (both eyes' tables: common.hand_map) maps the floor as it maps the chance, so the map, which
+        # makes the chance mean what it says, passes the candidates the floor was chosen to pass. Measured
+        # (AL, 10 worn stereo arms, seed 13700): the floor at 0.8 of the mapped chance (about 0.74 of the
+        # tables') discarded 14 of 50 samples at the median against 11 before the map.
+        hand_map = getattr(noise, "hand_map", None)
+        floor = float(hand_map(min_seen)) if hand_map is not None and min_seen > 0 else min_seen
+        self.min_seen = floor if predicts else 0.0
         self.penalty_a, self.penalty_b = penalty_a, penalty_b
         self.pwp = (p_pred * weights) @ p_pred  # P W P, once per decision
         self.trace_prior = float(np.sum(weights * np.diag(p_pred)))

@@ -19,6 +19,7 @@ import numpy as np
 
 from common import kernels, run_start
 from common.keys import Keys
+from common.marker_prediction import without_hand_map
 from common.messages import Estimate, History, JointTarget, MessageError
 from common.noise import GeometricNoise
 from common.priors import nominal_covariance
@@ -190,7 +191,7 @@ class PlannerService:
             fixation = fixation_point(self.model, est.x, est.P, decision.q)
             if self.visibility != "geometry":  # the detection tables (either set) predict it
                 self.expected[seq] = float(cost.seen_probability(decision.q[None])[0])
-                self.raw_expected[seq] = float(cost.seen_probability(decision.q[None], self.noise)[0])
+                self.raw_expected[seq] = float(cost.seen_probability(decision.q[None], without_hand_map(self.noise))[0])
         else:
             poses, _ = kernels.pose_jacobian_batch(
                 decision.q[None], est.x, self.model.kinds, self.model.base, self.model.tool
