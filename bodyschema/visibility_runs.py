@@ -17,6 +17,10 @@ without it the forearm's occlusion of the palm was averaged into the tables' vie
 terms and Random's middle visibility bins were 0.1-0.15 off (session 14: refitted on the 30 Random runs
 of seed 7710, lit frames; on 1500 held-out attempts, seeds 14000 and 14100, the log-likelihood of the hand
 seen per attempt went from -0.467 to -0.275 and every bin came within 0.07).
+
+The default tables' combined chance of the hand seen is mapped to what Random runs saw
+(:func:`record_hand_chances`, ``visibility-map``, common.hand_map): each eye's table is calibrated on its
+own views, their combination (markers independent) was not.
 """
 
 from __future__ import annotations
