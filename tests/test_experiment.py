@@ -119,3 +119,20 @@ def test_compare_pairs_each_variant_with_the_baseline_by_repetition(tmp_path: Pa
     same = compare.compare(rows, "random", [2], other=rows)
     assert all(r.ratio == pytest.approx(1.0) and r.verdict == "n.s." for r in same)
     assert cli.main(["compare", str(tmp_path), "--baseline", "nothing"]) == 2
+
+
+def test_rendering_workers_leave_no_scene_folders_behind(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Each worker of a graphical experiment renders in a scene with a temporary folder; the workers end by
+    themselves (the pool closed and joined) and remove them, as the main process does."""
+    import tempfile
+
+    from tests.graphical import require_sapien
+
+    require_sapien()
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))  # the forked workers inherit it
+    cfg = RunConfig(robot="urdf", setting="graphical", samples=1, seed=31)
+    variants = make_variants(["random"], PlannerConfig())
+    rows = run_experiment(cfg, variants, repetitions=2, workers=2, progress=False)
+    assert {r["rep"] for r in rows} == {0, 1}
+    left = sorted(p.name for p in tmp_path.iterdir() if p.name.startswith("bodyschema-"))
+    assert left == [], left

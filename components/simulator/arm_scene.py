@@ -37,6 +37,7 @@ from components.simulator.scene import (
     lit_scene,
     marker_quad_half,
     quad_pixels,
+    render_folder,
 )
 
 Array = NDArray[np.float64]
@@ -175,7 +176,7 @@ class ArmScene:
             raise ValueError(f"robot {robot!r}: the graphical setting needs its description's markers and camera")
         self.layout, self.camera = d["markers"], d["camera"]
         nominal = described_model(robot)
-        self._tmp = tempfile.TemporaryDirectory(prefix="bodyschema-arm-")
+        self._tmp = render_folder("bodyschema-arm-")
         self.urdf = Path(self._tmp.name) / f"{d['name']}_render.urdf"
         self.urdf.write_text(clean_urdf(d["urdf"], wear, nominal.joint_names[1:]))
         self.scene, self.robot = lit_scene(self.urdf, shader)

@@ -15,6 +15,7 @@ observed frame on the hand (the tool change).
 
 from __future__ import annotations
 
+import multiprocessing.util
 import re
 import tempfile
 from dataclasses import dataclass
@@ -179,6 +180,16 @@ AMBIENT_LIGHT = (0.45, 0.45, 0.45)
 DIRECTIONAL_LIGHTS = (((0.6, 0.3, -1.0), (0.9, 0.9, 0.9)), ((-0.4, -0.5, -0.3), (0.35, 0.35, 0.35)))
 
 
+def render_folder(prefix: str) -> tempfile.TemporaryDirectory[str]:
+    """A temporary folder for a scene's rendered URDF, removed with the scene or when the process ends,
+    a worker of ``experiment --workers`` included: such a worker ends by ``os._exit``, which runs no
+    ``atexit`` hook (so no ``TemporaryDirectory`` cleanup) but does run multiprocessing's own finalizers.
+    Without this every worker left one folder per scene under /tmp (133 after a few sessions)."""
+    folder = tempfile.TemporaryDirectory(prefix=prefix)
+    multiprocessing.util.Finalize(folder, folder.cleanup, exitpriority=0)
+    return folder
+
+
 def lit_scene(urdf: Path, shader: str) -> tuple[Any, Any]:
     """A SAPIEN scene with the lights every rendered setting uses and the (cleaned) URDF loaded, its root
     fixed at the origin: ``(scene, articulation)``."""
@@ -278,7 +289,7 @@ class IcubScene:
         self.camera_spec = camera
         self.layout = layout
         self.mount = np.eye(4)  # observed frame (and markers) in r_hand_dh_frame: moved by a tool change
-        self._tmp = tempfile.TemporaryDirectory(prefix="bodyschema-scene-")
+        self._tmp = render_folder("bodyschema-scene-")
         self.urdf = render_urdf(Path(work_dir or self._tmp.name), wear, shift)
         self.t_hand_link_dh = hand_frame_offset(self.urdf.read_text())
         self.scene, self.robot = lit_scene(self.urdf, shader)
