@@ -11,6 +11,8 @@ from typing import Any
 from bodyschema.commands.common import CliError, add_auth_arguments, tool_session
 from common.robots import canonical_robot
 
+_FOLDERS: list[tempfile.TemporaryDirectory[str]] = []  # removed at exit (TemporaryDirectory's finalizer)
+
 
 def make_view(robot: str, seed: int, save: Path | None, serve: int | None, spawn: bool, truth_error: Any = None) -> Any:
     """A :class:`bodyschema.view.RunView` over the sinks asked for, with the robot's description."""
@@ -33,7 +35,11 @@ def make_view(robot: str, seed: int, save: Path | None, serve: int | None, spawn
     except Exception as exc:  # Rerun raises its own types for a port in use or a viewer it cannot start
         raise CliError(f"cannot open the viewer: {exc}") from None
     try:
-        urdf = view.viewer_urdf(Path(tempfile.mkdtemp(prefix="bodyschema-view-")), robot)
+        # Rerun's loaders read the URDF and its meshes in the background, so the folder lives until the
+        # process ends (each call used to leave one under /tmp).
+        folder = tempfile.TemporaryDirectory(prefix="bodyschema-view-")
+        _FOLDERS.append(folder)
+        urdf = view.viewer_urdf(Path(folder.name), robot)
     except ValueError as exc:
         raise CliError(f"robot {robot!r}: {exc}") from None
     return view.RunView(rec, chain, truth_error, urdf, view.viewer_base_link(robot))
