@@ -24,7 +24,7 @@ from common import dh, robots, urdf_dh
 from common.model_io import dh_table, ikin_block
 from common.rotations import rpy_from_matrix
 from common.runtime import write_text_atomic
-from common.urdf_chain import origin_matrix, set_origin
+from common.urdf_chain import ChainSpec, origin_matrix, set_origin
 
 Array = NDArray[np.float64]
 
@@ -124,7 +124,7 @@ def calibrated_urdf(
 
 
 # The iCub right arm's chain in its URDF, as (base link, tip link, joints held): what urdf_dh.PinocchioArm is.
-ICUB_RIGHT_CHAIN = ("root_link", urdf_dh.HAND_FRAME, ("torso_pitch", "torso_roll", "torso_yaw"))
+ICUB_RIGHT_CHAIN = ChainSpec("root_link", urdf_dh.HAND_FRAME, ("torso_pitch", "torso_roll", "torso_yaw"))
 
 
 def check_urdf(
@@ -133,16 +133,13 @@ def check_urdf(
     x: Array,
     n: int = 1000,
     seed: int = 0,
-    chain: tuple[str, str, tuple[str, ...]] = ICUB_RIGHT_CHAIN,
-    tool: Array | None = None,
+    chain: ChainSpec = ICUB_RIGHT_CHAIN,
 ) -> tuple[float, float]:
     """Max position (m) and rotation (rad) difference between the URDF (Pinocchio) and the DH model;
-    ``chain``: where the arm runs in that URDF, as ``(base link, tip link, joints held)``; ``tool``: the
-    observed frame on the tip link (a description's, default none)."""
-    from common.urdf_chain import UrdfChain
-
+    ``chain``: where the arm runs in that URDF, its observed frame included (a description's
+    ``ChainSpec.of``)."""
     q = model.random_joints(np.random.default_rng(seed), n)
-    fk = UrdfChain(urdf_path, *chain, tool).fk(q)
+    fk = chain.chain(urdf_path).fk(q)
     pos, rot = urdf_dh.pose_errors(fk, dh.forward_kinematics(q, x, model.base, model.tool, model.kinds))
     return float(pos.max()), float(rot.max())
 
@@ -198,19 +195,17 @@ def export_all(
         source = urdf_dh.icub_urdf_path()
         text = calibrated_urdf(model, x, source)
         urdf, chain, names = out_dir / "icub_calibrated.urdf", ICUB_RIGHT_CHAIN, set(robots.RIGHT_ARM_JOINTS)
-        tool = None
     else:
         source = d["urdf"]
         text = calibrated_urdf(model, x, source, described_model(robot), model.joint_names, d["base_link"])
-        urdf, chain = out_dir / f"{d['name']}_calibrated.urdf", (d["base_link"], d["tip_link"], d["hold"])
-        tool = d["tool"]
+        urdf, chain = out_dir / f"{d['name']}_calibrated.urdf", ChainSpec.of(d)
         names = set(model.joint_names)
     write_text_atomic(urdf, text)
     overlay = out_dir / "joint_origins.yaml"
     # Every joint whose origin the calibration rewrote (the arm's, and the fixed ones hanging on its links).
     changed = names | _rewritten(text, Path(source).read_text())
     write_text_atomic(overlay, yaml.safe_dump({"joints": joint_origins(text, changed)}, sort_keys=True))
-    pos, rot = check_urdf(urdf, model, x, chain=chain, tool=tool)
+    pos, rot = check_urdf(urdf, model, x, chain=chain)
     return {
         "files": [str(p) for p in [*written, ikin, urdf, overlay] if p is not None],
         "urdf_check": {"max_pos_m": pos, "max_rot_rad": rot},

@@ -190,10 +190,10 @@ def _camera(data: Any, path: Path) -> FixedCamera:
 @cache
 def described_model(source: str) -> RobotModel:
     """The nominal DH model of a description (a preset's name or a YAML file)."""
-    from common.urdf_chain import UrdfChain, dh_from_chain
+    from common.urdf_chain import ChainSpec, dh_from_chain
 
     d = load_description(source)
-    chain = UrdfChain(d["urdf"], d["base_link"], d["tip_link"], d["hold"], d["tool"])
+    chain = ChainSpec.of(d).chain(d["urdf"])
     form = dh_from_chain(chain)
     return RobotModel(
         d["name"],

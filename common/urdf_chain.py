@@ -15,8 +15,10 @@ Pinocchio at random configurations); which of its parameters the data can tell a
 from __future__ import annotations
 
 import xml.etree.ElementTree as ET
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -46,6 +48,28 @@ def set_origin(parent: ET.Element, t: Array) -> None:
         el = ET.SubElement(parent, "origin")
     el.set("xyz", " ".join(repr(float(v)) for v in t[:3, 3]))
     el.set("rpy", " ".join(repr(float(v)) for v in rpy_from_matrix(t[:3, :3])))
+
+
+@dataclass(frozen=True, eq=False)
+class ChainSpec:
+    """Where an arm runs in its URDF: from ``base_link`` to ``tip_link`` with the joints in ``hold`` kept at zero,
+    observed at ``tool`` on the tip link (a 4x4, or None). A description gives one (:meth:`of`), so every chain
+    made from it, of the nominal URDF, a worn one or an exported one, has the same tool."""
+
+    base_link: str
+    tip_link: str
+    hold: tuple[str, ...] = ()
+    tool: Array | None = None
+
+    @classmethod
+    def of(cls, description: Mapping[str, Any]) -> ChainSpec:
+        """The chain of a loaded description (common.description.load_description)."""
+        d = description
+        return cls(str(d["base_link"]), str(d["tip_link"]), tuple(d["hold"]), d["tool"])
+
+    def chain(self, urdf: Path) -> UrdfChain:
+        """This chain in ``urdf`` (the description's own URDF, or one made from it)."""
+        return UrdfChain(urdf, self.base_link, self.tip_link, self.hold, self.tool)
 
 
 class UrdfChain:

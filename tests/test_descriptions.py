@@ -14,14 +14,14 @@ from bodyschema.calibration import RunConfig, calibrate
 from common import dh, robots
 from common.description import PRESET_DIR, load_description, preset_names
 from common.identifiability import parameter_rank
-from common.urdf_chain import UrdfChain
+from common.urdf_chain import ChainSpec, UrdfChain
 from components.planner.core import PlannerConfig
 
 
 @pytest.mark.parametrize("name", preset_names())
 def test_each_presets_dh_form_is_its_urdf(name: str) -> None:
     d = load_description(name)
-    chain = UrdfChain(d["urdf"], d["base_link"], d["tip_link"], d["hold"], d["tool"])
+    chain = ChainSpec.of(d).chain(d["urdf"])
     model = robots.get_model(name)
     assert model.joint_names == chain.joint_names and model.n_joints == chain.n_joints
     q = model.random_joints(np.random.default_rng(5), 500)  # not the configurations the derivation checked
@@ -37,7 +37,7 @@ def test_the_left_hands_observed_frame_is_the_right_hands_mirror_image() -> None
     # thesis's root-frame noise (Table 4.3) means the same on both arms; its markers stay where they were
     # given on the tip link (the tool moves the frame, not the hand).
     d = load_description("icub-left")
-    left = UrdfChain(d["urdf"], d["base_link"], d["tip_link"], d["hold"], d["tool"])
+    left = ChainSpec.of(d).chain(d["urdf"])
     bare = UrdfChain(d["urdf"], d["base_link"], d["tip_link"], d["hold"])
     right = UrdfChain(d["urdf"], "root_link", "r_hand_dh_frame", d["hold"])
     q = np.random.default_rng(11).uniform(

@@ -26,7 +26,7 @@ from common.camera import DEFAULT_RENDERER, CameraSpec
 from common.robots import RobotModel
 from common.rotations import matrix_from_rpy, rpy_from_matrix, so3_exp, so3_log
 from common.truth import Wear
-from common.urdf_chain import origin_matrix, set_origin
+from common.urdf_chain import ChainSpec, origin_matrix, set_origin
 from common.urdf_meshes import mesh_file, y_up_collada
 from components.simulator.scene import (
     MESH_COLOUR,
@@ -100,22 +100,13 @@ def _turn_x(angle: float) -> Array:
     return t
 
 
-def worn_truth(
-    nominal: RobotModel,
-    urdf: Path,
-    base_link: str,
-    tip_link: str,
-    hold: tuple[str, ...],
-    tool: Array | None = None,
-) -> RobotModel:
-    """The DH table of the (worn) URDF's chain to the observed frame (``tip_link`` moved by ``tool``) on
+def worn_truth(nominal: RobotModel, urdf: Path, spec: ChainSpec) -> RobotModel:
+    """The DH table of the (worn) URDF's chain ``spec`` (to the observed frame, its tool included) on
     ``nominal``'s base and tool, fitted to Pinocchio's kinematics and checked to 1e-9 m / rad at fresh
     configurations."""
     from scipy.optimize import least_squares
 
-    from common.urdf_chain import UrdfChain
-
-    chain = UrdfChain(urdf, base_link, tip_link, hold, tool)
+    chain = spec.chain(urdf)
     rng = np.random.default_rng(0)
     q_fit = nominal.random_joints(rng, 300)
     target = chain.fk(q_fit)
@@ -161,7 +152,7 @@ def described_truth(robot: str, wear: Wear | None) -> RobotModel:
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "worn.urdf"
         path.write_text(clean_urdf(d["urdf"], wear, nominal.joint_names[1:]))
-        model = worn_truth(nominal, path, d["base_link"], d["tip_link"], d["hold"], d["tool"])
+        model = worn_truth(nominal, path, ChainSpec.of(d))
     return dataclasses.replace(model, name=f"{nominal.name}-worn-{wear.seed}").with_camera(camera)
 
 
