@@ -67,10 +67,6 @@ def local_results(tasks: Sequence[Task], workers: int | None) -> Iterator[Result
     # fork keeps start-up cheap; the cores hold no threads or open sessions at this point.
     with mp.get_context("fork").Pool(n) as pool:
         yield from pool.imap_unordered(run_task, tasks, chunksize=1)
-        # Closed and joined, not terminated (the with block's exit, which kills the workers): each worker
-        # then ends by itself and removes its scenes' folders (components.simulator.scene.render_folder).
-        pool.close()
-        pool.join()
 
 
 class RunWorker:

@@ -122,8 +122,9 @@ def test_compare_pairs_each_variant_with_the_baseline_by_repetition(tmp_path: Pa
 
 
 def test_rendering_workers_leave_no_scene_folders_behind(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    """Each worker of a graphical experiment renders in a scene with a temporary folder; the workers end by
-    themselves (the pool closed and joined) and remove them, as the main process does."""
+    """Each worker of a graphical experiment builds scenes from a URDF written to a temporary folder; the
+    pool terminates its workers, which run no cleanup at exit, so each scene removes its folder as soon as
+    SAPIEN has read it."""
     import tempfile
 
     from tests.graphical import require_sapien

@@ -37,7 +37,6 @@ from components.simulator.scene import (
     lit_scene,
     marker_quad_half,
     quad_pixels,
-    render_folder,
 )
 
 Array = NDArray[np.float64]
@@ -167,10 +166,11 @@ class ArmScene:
             raise ValueError(f"robot {robot!r}: the graphical setting needs its description's markers and camera")
         self.layout, self.camera = d["markers"], d["camera"]
         nominal = described_model(robot)
-        self._tmp = render_folder("bodyschema-arm-")
+        self._tmp = tempfile.TemporaryDirectory(prefix="bodyschema-arm-")
         self.urdf = Path(self._tmp.name) / f"{d['name']}_render.urdf"
         self.urdf.write_text(clean_urdf(d["urdf"], wear, nominal.joint_names[1:]))
         self.scene, self.robot = lit_scene(self.urdf, shader)
+        self._tmp.cleanup()  # read (see components.simulator.scene.IcubScene)
         names = [j.name for j in self.robot.get_active_joints()]
         missing = [n for n in nominal.joint_names if n not in names]
         if missing:

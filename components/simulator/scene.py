@@ -15,7 +15,6 @@ observed frame on the hand (the tool change).
 
 from __future__ import annotations
 
-import multiprocessing.util
 import re
 import tempfile
 from dataclasses import dataclass
@@ -180,16 +179,6 @@ AMBIENT_LIGHT = (0.45, 0.45, 0.45)
 DIRECTIONAL_LIGHTS = (((0.6, 0.3, -1.0), (0.9, 0.9, 0.9)), ((-0.4, -0.5, -0.3), (0.35, 0.35, 0.35)))
 
 
-def render_folder(prefix: str) -> tempfile.TemporaryDirectory[str]:
-    """A temporary folder for a scene's rendered URDF, removed with the scene or when the process ends,
-    a worker of ``experiment --workers`` included: such a worker ends by ``os._exit``, which runs no
-    ``atexit`` hook (so no ``TemporaryDirectory`` cleanup) but does run multiprocessing's own finalizers.
-    Without this every worker left one folder per scene under /tmp (133 after a few sessions)."""
-    folder = tempfile.TemporaryDirectory(prefix=prefix)
-    multiprocessing.util.Finalize(folder, folder.cleanup, exitpriority=0)
-    return folder
-
-
 def lit_scene(urdf: Path, shader: str) -> tuple[Any, Any]:
     """A SAPIEN scene with the lights every rendered setting uses and the (cleaned) URDF loaded, its root
     fixed at the origin: ``(scene, articulation)``."""
@@ -289,10 +278,13 @@ class IcubScene:
         self.camera_spec = camera
         self.layout = layout
         self.mount = np.eye(4)  # observed frame (and markers) in r_hand_dh_frame: moved by a tool change
-        self._tmp = render_folder("bodyschema-scene-")
+        self._tmp = tempfile.TemporaryDirectory(prefix="bodyschema-scene-")
         self.urdf = render_urdf(Path(work_dir or self._tmp.name), wear, shift)
         self.t_hand_link_dh = hand_frame_offset(self.urdf.read_text())
         self.scene, self.robot = lit_scene(self.urdf, shader)
+        # SAPIEN has read the URDF (its meshes are the description's own files), so the folder goes now: at
+        # exit it would not, in an experiment's worker, which is terminated (133 were left under /tmp).
+        self._tmp.cleanup()
         names = [j.name for j in self.robot.get_active_joints()]
         self.arm_index = np.array([names.index(n) for n in RIGHT_ARM_JOINTS])
         self.neck_index = np.array([names.index(n) for n in ("neck_pitch", "neck_roll", "neck_yaw")])
