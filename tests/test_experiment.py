@@ -121,19 +121,36 @@ def test_compare_pairs_each_variant_with_the_baseline_by_repetition(tmp_path: Pa
     assert cli.main(["compare", str(tmp_path), "--baseline", "nothing"]) == 2
 
 
-def test_rendering_workers_leave_no_scene_folders_behind(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_rendering_workers_leave_no_scene_folders_behind(tmp_path: Path) -> None:
     """Each worker of a graphical experiment builds scenes from a URDF written to a temporary folder; the
     pool terminates its workers, which run no cleanup at exit, so each scene removes its folder as soon as
-    SAPIEN has read it."""
-    import tempfile
+    SAPIEN has read it. A process of its own: forked from this one, after other tests have rendered, a
+    worker would inherit their renderer."""
+    import os
+    import subprocess
+    import sys
 
     from tests.graphical import require_sapien
 
     require_sapien()
-    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))  # the forked workers inherit it
-    cfg = RunConfig(robot="urdf", setting="graphical", samples=1, seed=31)
-    variants = make_variants(["random"], PlannerConfig())
-    rows = run_experiment(cfg, variants, repetitions=2, workers=2, progress=False)
-    assert {r["rep"] for r in rows} == {0, 1}
-    left = sorted(p.name for p in tmp_path.iterdir() if p.name.startswith("bodyschema-"))
+    scratch = tmp_path / "tmp"
+    scratch.mkdir()
+    argv = [sys.executable, "-m", "bodyschema.cli", "experiment", "--setting", "graphical", "--methods", "random"]
+    argv += [
+        "--reps",
+        "2",
+        "--samples",
+        "1",
+        "--seed",
+        "31",
+        "--workers",
+        "2",
+        "--no-plots",
+        "--out",
+        str(tmp_path / "out"),
+    ]
+    done = subprocess.run(argv, env={**os.environ, "TMPDIR": str(scratch)}, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert len(read_csv(tmp_path / "out" / "results.csv")) == 2 * 2
+    left = sorted(p.name for p in scratch.iterdir() if p.name.startswith("bodyschema-"))
     assert left == [], left
