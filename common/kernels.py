@@ -1,5 +1,6 @@
 """Compiled (numba) kernels for the two hot paths: the planner's cost over a batch of candidates and the
-estimator's re-linearisation of one sample.
+estimator's re-linearisation of one sample (the chain and the cost here; the estimator's update in
+:mod:`common.update_kernels`, DIRECT's bookkeeping in :mod:`common.direct_kernels`).
 
 They compute exactly what the numpy reference code computes (:func:`common.dh.pose_jacobian`, the
 geometric noise covariance of :mod:`common.noise`, the A-optimality gain of
@@ -331,307 +332,6 @@ def aopt_gain_batch(jac: Array, p: Array, pwp: Array, noise: Array) -> Array:
     return out
 
 
-@njit(cache=True)
-def direct_l_select(lmin: NDArray[np.int64], values: Array, count: int) -> NDArray[np.int64]:
-    """DIRECT-L's potentially optimal rectangles (Gablonsky size, one per size, epsilon 0), largest first.
-
-    ``lmin`` is each rectangle's smallest trisection level: its size is ``0.5 * 3**-lmin``.
-    """
-    max_l = 0
-    for i in range(count):
-        max_l = max(max_l, lmin[i])
-    best = np.full(max_l + 1, -1, dtype=np.int64)
-    best_v = np.full(max_l + 1, np.inf)
-    for i in range(count):
-        level = lmin[i]
-        if best[level] < 0 or values[i] < best_v[level]:  # the lowest value; the oldest among ties
-            best_v[level] = values[i]
-            best[level] = i
-    # Groups in ascending size (descending level).
-    g_size = np.empty(max_l + 1)
-    g_val = np.empty(max_l + 1)
-    g_idx = np.empty(max_l + 1, dtype=np.int64)
-    ng = 0
-    for level in range(max_l, -1, -1):
-        if best[level] >= 0:
-            g_size[ng] = 0.5 * 3.0 ** (-level)
-            g_val[ng] = best_v[level]
-            g_idx[ng] = best[level]
-            ng += 1
-    start = 0
-    for j in range(ng):
-        if g_val[j] <= g_val[start]:
-            start = j  # the best value, largest size among ties
-    fmin = g_val[start]
-    hull = np.empty(ng, dtype=np.int64)
-    nh = 0
-    for j in range(start, ng):
-        while nh >= 2:
-            a, b = hull[nh - 2], hull[nh - 1]
-            cross = (g_size[b] - g_size[a]) * (g_val[j] - g_val[a]) - (g_val[b] - g_val[a]) * (g_size[j] - g_size[a])
-            if cross <= 0:
-                nh -= 1
-            else:
-                break
-        hull[nh] = j
-        nh += 1
-    out = np.empty(nh, dtype=np.int64)
-    n_out = 0
-    for pos in range(nh):
-        j = hull[pos]
-        if pos + 1 < nh:
-            k = hull[pos + 1]
-            slope = (g_val[k] - g_val[j]) / (g_size[k] - g_size[j])
-            if g_val[j] - slope * g_size[j] > fmin:
-                continue
-        out[n_out] = g_idx[j]
-        n_out += 1
-    # largest first: reverse (hull runs in ascending size)
-    res = np.empty(n_out, dtype=np.int64)
-    for i in range(n_out):
-        res[i] = out[n_out - 1 - i]
-    return res
-
-
-@njit(cache=True)
-def direct_sample(
-    selected: NDArray[np.int64], levels: NDArray[np.int64], centres: Array, budget: int
-) -> tuple[NDArray[np.int64], NDArray[np.int64], Array]:
-    """The pairs ``c +- delta e_d`` along the longest sides of the selected rectangles that fit ``budget``.
-
-    Returns (pair_rect as an index into ``selected``, pair_dim, batch points (2 pairs, dim)).
-    """
-    dim = levels.shape[1]
-    n_pairs = 0
-    n_sel = 0
-    for s in range(selected.shape[0]):
-        r = selected[s]
-        lm = levels[r].min()
-        k = 0
-        for d in range(dim):
-            if levels[r, d] == lm:
-                k += 1
-        if 2 * (n_pairs + k) > budget:
-            break
-        n_pairs += k
-        n_sel += 1
-    pair_rect = np.empty(n_pairs, dtype=np.int64)
-    pair_dim = np.empty(n_pairs, dtype=np.int64)
-    batch = np.empty((2 * n_pairs, dim))
-    p = 0
-    for s in range(n_sel):
-        r = selected[s]
-        lm = levels[r].min()
-        delta = 3.0 ** (-(lm + 1))
-        for d in range(dim):
-            if levels[r, d] == lm:
-                pair_rect[p] = s
-                pair_dim[p] = d
-                for e in range(dim):
-                    batch[2 * p, e] = centres[r, e]
-                    batch[2 * p + 1, e] = centres[r, e]
-                batch[2 * p, d] += delta
-                batch[2 * p + 1, d] -= delta
-                p += 1
-    return pair_rect, pair_dim, batch
-
-
-@njit(cache=True)
-def direct_divide(
-    selected: NDArray[np.int64],
-    pair_rect: NDArray[np.int64],
-    pair_dim: NDArray[np.int64],
-    batch: Array,
-    fb: Array,
-    levels: NDArray[np.int64],
-    lmin: NDArray[np.int64],
-    centres: Array,
-    values: Array,
-    count: int,
-) -> int:
-    """Algorithm 1, step 3 for every sampled rectangle; appends the new ones, returns the new count."""
-    n_pairs = pair_rect.shape[0]
-    dim = levels.shape[1]
-    p = 0
-    while p < n_pairs:
-        s = pair_rect[p]
-        q = p
-        while q < n_pairs and pair_rect[q] == s:
-            q += 1
-        k = q - p
-        r = selected[s]
-        # rank the rectangle's sides by w = min(f+, f-), stably
-        order = np.empty(k, dtype=np.int64)
-        w = np.empty(k)
-        for i in range(k):
-            order[i] = i
-            w[i] = min(fb[2 * (p + i)], fb[2 * (p + i) + 1])
-        for i in range(1, k):
-            j = i
-            while j > 0 and w[order[j]] < w[order[j - 1]]:
-                order[j], order[j - 1] = order[j - 1], order[j]
-                j -= 1
-        base = levels[r].copy()
-        for rank in range(k):
-            i = order[rank]
-            for side in range(2):
-                row = 2 * (p + i) + side
-                for e in range(dim):
-                    centres[count, e] = batch[row, e]
-                    levels[count, e] = base[e]
-                for rr in range(rank + 1):
-                    levels[count, pair_dim[p + order[rr]]] += 1
-                values[count] = fb[row]
-                lmin[count] = levels[count].min()
-                count += 1
-        for i in range(k):
-            levels[r, pair_dim[p + i]] += 1
-        lmin[r] = levels[r].min()
-        p = q
-    return count
-
-
-@njit(cache=True)
-def so3_residual(
-    q: Array, x: Array, kinds: Kinds, base: Array, tool: Array, position: Array, rotation: Array
-) -> tuple[Array, Array]:
-    """The estimator's default residual at one sample: ``[p_meas - p, log(R_meas R^T)]`` and ``H = dh/dx``.
-
-    ``H``'s rotation rows are ``J_r^-1(r_rot) J_w`` (see components.estimator.core).
-    """
-    n = q.shape[0]
-    frames = np.empty((n + 1, 4, 4))
-    end = np.empty((4, 4))
-    _chain(q, x, kinds, base, tool, frames, end)
-    n_x = x.shape[0]
-    jac = np.empty((6, n_x))
-    _jacobian(frames, end, x, kinds, jac)
-    res = np.empty(6)
-    for i in range(3):
-        res[i] = position[i] - end[i, 3]
-    rel = np.empty((3, 3))
-    for r in range(3):
-        for c in range(3):
-            s = 0.0
-            for k in range(3):
-                s += rotation[r, k] * end[c, k]
-            rel[r, c] = s
-    phi = np.empty(3)
-    _log_so3(rel, phi)
-    res[3], res[4], res[5] = phi[0], phi[1], phi[2]
-    # J_r^-1(phi) = J_l^-1(-phi) = I + K/2 + coef K^2 with K = [phi]x
-    b2 = phi[0] ** 2 + phi[1] ** 2 + phi[2] ** 2
-    b = math.sqrt(b2)
-    if b < 1e-4:
-        coef = 1.0 / 12.0 + b2 / 720.0
-    else:
-        coef = 1.0 / b2 - (1.0 + math.cos(b)) / (2.0 * b * math.sin(min(b, math.pi - 1e-9)))
-    kx = np.zeros((3, 3))
-    kx[0, 1], kx[0, 2], kx[1, 0], kx[1, 2], kx[2, 0], kx[2, 1] = -phi[2], phi[1], phi[2], -phi[0], -phi[1], phi[0]
-    jri = np.empty((3, 3))
-    for r in range(3):
-        for c in range(3):
-            kk = 0.0
-            for m in range(3):
-                kk += kx[r, m] * kx[m, c]
-            jri[r, c] = (1.0 if r == c else 0.0) + 0.5 * kx[r, c] + coef * kk
-    h = np.empty((6, n_x))
-    for c in range(n_x):
-        for r in range(3):
-            h[r, c] = jac[r, c]
-        for r in range(3):
-            h[3 + r, c] = jri[r, 0] * jac[3, c] + jri[r, 1] * jac[4, c] + jri[r, 2] * jac[5, c]
-    return res, h
-
-
-@njit(cache=True)
-def iterated_update_so3(
-    x_prior: Array,
-    p_prior: Array,
-    q: Array,
-    kinds: Kinds,
-    base: Array,
-    tool: Array,
-    position: Array,
-    rotation: Array,
-    cov: Array,
-    iterations: int,
-    gate: float,
-    residual0: Array,
-    h0: Array,
-) -> tuple[Array, Array, float, Array, int]:
-    """The estimator's iterated update with the so3 residual (see components.estimator.core.EKF.update).
-
-    ``residual0`` and ``h0`` are the residual and Jacobian at ``x_prior`` (the caller has them already).
-    Returns (x, P, NIS of the first linearisation, first residual, status): status 0 accepted, 1 gated,
-    2 singular innovation covariance.
-    """
-    n = x_prior.shape[0]
-    cov_inv = np.linalg.inv(cov)
-    p_inv = np.linalg.inv(p_prior)
-    x_iter = x_prior.copy()
-    residual, h = residual0.copy(), h0.copy()
-    first = residual.copy()
-    nis = 0.0
-    gain = np.zeros((n, 6))
-    for it in range(iterations):
-        ph_t = p_prior @ h.T
-        s = h @ ph_t + cov
-        if np.linalg.det(s) <= 0.0:
-            return x_prior, p_prior, math.inf, first, 2
-        s_inv = np.linalg.inv(s)
-        if it == 0:
-            nis = float(residual @ s_inv @ residual)
-            if not nis <= gate:
-                return x_prior, p_prior, nis, first, 1
-        gain = ph_t @ s_inv
-        x_next = x_prior + gain @ (residual + h @ (x_iter - x_prior))
-        # Every Gauss-Newton step, the last one too, is halved while the MAP cost of the sample does not drop.
-        dx = x_iter - x_prior
-        cost_now = residual @ cov_inv @ residual + dx @ p_inv @ dx
-        step = x_next - x_iter
-        r_try, h_try = so3_residual(q, x_iter + step, kinds, base, tool, position, rotation)
-        for _ in range(6):
-            dx_try = x_iter + step - x_prior
-            if r_try @ cov_inv @ r_try + dx_try @ p_inv @ dx_try <= cost_now:
-                break
-            step = 0.5 * step
-            r_try, h_try = so3_residual(q, x_iter + step, kinds, base, tool, position, rotation)
-        x_iter = x_iter + step
-        residual, h = r_try, h_try
-        if it + 1 == iterations or np.abs(step).max() < 1e-12:
-            break
-    gain = p_prior @ h.T @ np.linalg.inv(h @ p_prior @ h.T + cov)
-    ikh = np.eye(n) - gain @ h
-    p_new = ikh @ p_prior @ ikh.T + gain @ cov @ gain.T
-    p_new = 0.5 * (p_new + p_new.T)
-    return x_iter, p_new, nis, first, 0
-
-
-@njit(cache=True)
-def normal_equations_so3(
-    qs: Array, x: Array, kinds: Kinds, base: Array, tool: Array, positions: Array, rotations: Array, cov_invs: Array
-) -> tuple[Array, Array, float]:
-    """Gauss-Newton normal equations of many samples at ``x`` with the so3 residual ``r = z - h(x)``.
-
-    Returns ``(sum H^T R^-1 H, sum H^T R^-1 r, sum r^T R^-1 r)``: one compiled pass over the samples
-    instead of one Python call per sample, which is what lets the smoother re-linearise a window of a
-    few hundred samples in about a millisecond.
-    """
-    n = x.shape[0]
-    jtj = np.zeros((n, n))
-    jtr = np.zeros(n)
-    cost = 0.0
-    for i in range(qs.shape[0]):
-        r, h = so3_residual(qs[i], x, kinds, base, tool, positions[i], rotations[i])
-        wh = cov_invs[i] @ h
-        wr = cov_invs[i] @ r
-        jtj += h.T @ wh
-        jtr += h.T @ wr
-        cost += r @ wr
-    return jtj, jtr, cost
-
-
 def warm_up() -> None:
     """Compile every kernel once (numba caches the machine code beside this file for later processes)."""
     from common import robots
@@ -647,17 +347,20 @@ def warm_up() -> None:
     levels = np.zeros((4, 7), dtype=np.int64)
     centres = np.full((4, 7), 0.5)
     values = np.zeros(4)
+    rotation_vector(np.ascontiguousarray(poses[0, :3, :3]))
+
+    from common import body_occlusion, view_kernels
+    from common.direct_kernels import direct_divide, direct_l_select, direct_sample
+    from common.update_kernels import iterated_update_so3, normal_equations_so3, so3_residual
+
     sel = direct_l_select(lmin, values, 1)
     pair_rect, pair_dim, batch = direct_sample(sel, levels, centres, 2)
     direct_divide(sel, pair_rect, pair_dim, batch, np.zeros(len(batch)), levels, lmin, centres, values, 1)
-    rotation_vector(np.ascontiguousarray(poses[0, :3, :3]))
     r0, h0 = so3_residual(q[0], model.x, kinds, model.base, model.tool, poses[0, :3, 3], poses[0, :3, :3])
     iterated_update_so3(
         model.x, p, q[0], kinds, model.base, model.tool, poses[0, :3, 3], poses[0, :3, :3], cov[0], 2, 1e9, r0, h0
     )
     normal_equations_so3(q, model.x, kinds, model.base, model.tool, poses[:, :3, 3], poses[:, :3, :3], cov)
-
-    from common import body_occlusion, view_kernels
 
     view_kernels.warm_up()
     body_occlusion.warm_up()

@@ -152,7 +152,7 @@ def minimize(
 
 def minimize_compiled(f: BatchObjective, dim: int, max_evals: int = 2000) -> DirectResult:
     """DIRECT-L exactly as :func:`minimize` with the defaults, its bookkeeping in compiled kernels."""
-    from common import kernels
+    from common import direct_kernels as kernels
 
     if max_evals < 1:
         raise ValueError("max_evals must be at least 1")
