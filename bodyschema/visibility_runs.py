@@ -253,13 +253,11 @@ def record_hand_chances(
     map (common.hand_map; before the run's own Platt correction too, which moves little over Random's poses)
     and whether the hand was seen (no miss). Random's poses do not depend on the prediction, so the runs are
     those the planner makes with any map; ``visibility-map`` fits the map to them."""
-    from dataclasses import replace
-
     from bodyschema.calibration import RunConfig, calibrate
     from common.planner_noise import robot_marker_noise
     from components.planner.core import PlannerConfig
 
-    noise = replace(robot_marker_noise("urdf", "both", "detection"), hand_map=None)
+    noise = robot_marker_noise("urdf", "both", "detection", hand_map=False)
     rows: list[tuple[float, ...]] = []
     for seed in seeds:
         config = RunConfig(

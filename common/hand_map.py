@@ -53,6 +53,13 @@ class HandMap:
         """The mapped chance of ``p`` (any shape; clipped to [0, 1] first)."""
         return np.interp(np.clip(np.asarray(p, dtype=float), 0.0, 1.0), self.knots, self.values)
 
+    def inverse(self, p: Array) -> Array:
+        """The chance before the map of a mapped chance ``p`` (clipped to the map's range; where the map is flat
+        the least such chance)."""
+        v = np.asarray(self.values, dtype=float)
+        keep = np.concatenate([[True], np.diff(v) > 0])  # np.interp needs increasing x: one knot per value
+        return np.interp(np.clip(np.asarray(p, dtype=float), v[0], v[-1]), v[keep], np.asarray(self.knots)[keep])
+
     @classmethod
     def identity(cls) -> HandMap:
         return cls((0.0, 1.0), (0.0, 1.0))

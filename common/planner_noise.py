@@ -74,9 +74,12 @@ def planner_marker_noise(
     marker_noise: MarkerNoise | None = None,
     head: HeadKinematics | None = None,
     layout: MarkerLayout | None = None,
+    hand_map: bool = True,
 ) -> PredictedMarkerNoise:
     """The prediction an ``eyes`` (right / left / both) and ``visibility`` (detection: the fitted tables;
     geometry: the thesis's hard gates) setting plans with; ``naive`` is Table 5.3's constant noise (Naive AL).
+    ``hand_map``: the default stereo tables' map of the hand's chance (common.hand_map) where it applies;
+    False leaves it out without reading it (``visibility-map`` records the chance it maps).
 
     With both eyes and the detection tables, each eye's table is evaluated from where the fixating head puts
     it, and the gaze range tapers as fitted with those tables (``visibility-fit --eyes both``). Raises
@@ -115,7 +118,9 @@ def planner_marker_noise(
         fixated=planner_fixated_eyes(eyes, head) if detection is not None else None,
         eye_detection=tables,
         occluder=occluder,
-        hand_map=stored_eye_hand_map() if both and not body else None,
+        # Not for the constant variant: it predicts no chance, so there is nothing to map (and its floor would
+        # be mapped for the occlusion model's correction alone).
+        hand_map=stored_eye_hand_map() if hand_map and both and not body and not naive else None,
         beyond_range_deg=(
             (stored_eye_gaze_taper(EYE_BODY_DETECTION_FILE) if body else stored_eye_gaze_taper())
             if both
@@ -148,6 +153,7 @@ def robot_marker_noise(
     naive: bool = False,
     marker_noise: MarkerNoise | None = None,
     head: HeadKinematics | None = None,
+    hand_map: bool = True,
 ) -> PredictedMarkerNoise:
     """The prediction ``robot`` plans with: its fixed camera's (:func:`fixed_camera_noise` with the camera's
     table, or the gates) where its description has one, else the iCub's eyes' (:func:`planner_marker_noise`;
@@ -155,7 +161,9 @@ def robot_marker_noise(
     from common.description import described_camera, described_layout, has_fixed_camera
 
     if not has_fixed_camera(robot):
-        return planner_marker_noise(eyes, visibility, naive=naive, marker_noise=marker_noise, head=head)
+        return planner_marker_noise(
+            eyes, visibility, naive=naive, marker_noise=marker_noise, head=head, hand_map=hand_map
+        )
     if eyes != "right":
         raise ValueError("a fixed camera is one camera: eyes is for the iCub only")
     table = camera_detection(robot, visibility)

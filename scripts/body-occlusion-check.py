@@ -102,8 +102,8 @@ def main() -> int:
     seen = np.array([a["seen"] for a in log], dtype=float)
     base = planner_marker_noise("both", "detection")
     body = dataclasses.replace(
-        base, eye_detection=stored_eye_detection(EYE_BODY_DETECTION_FILE), occluder=icub_forearm()
-    )
+        base, eye_detection=stored_eye_detection(EYE_BODY_DETECTION_FILE), occluder=icub_forearm(), hand_map=None
+    )  # the default tables' hand map is fitted to them, not to these
     for name, p in (
         ("default tables", base.seen_probability(poses)),
         ("body tables", body.seen_probability(poses, joints=q)),

@@ -28,7 +28,7 @@ if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
   touch "$stamp"
 fi
 kernels=.venv/.bodyschema-kernels
-if [ ! -f "$kernels" ] || [ common/kernels.py -nt "$kernels" ] || [ common/update_kernels.py -nt "$kernels" ] || [ common/direct_kernels.py -nt "$kernels" ] || [ common/view_kernels.py -nt "$kernels" ] || [ common/body_occlusion.py -nt "$kernels" ]; then
+if [ ! -f "$kernels" ] || [ common/kernels.py -nt "$kernels" ] || [ common/direct_kernels.py -nt "$kernels" ] || [ common/view_kernels.py -nt "$kernels" ] || [ common/body_occlusion.py -nt "$kernels" ]; then
   echo "setup: compiling the numba kernels (once per machine, again when they change)" >&2
   .venv/bin/python -m common.kernels
   touch "$kernels"

@@ -151,7 +151,7 @@ def test_hayati_links_are_their_product_and_their_jacobian_is_the_numeric_one() 
 
 
 def test_a_cameras_error_is_seen_through_and_its_jacobian_is_the_numeric_one() -> None:
-    from common import kernels, update_kernels
+    from common import kernels
     from common.rotations import so3_log
 
     model = robots.get_model("ur5")
@@ -173,7 +173,7 @@ def test_a_cameras_error_is_seen_through_and_its_jacobian_is_the_numeric_one() -
     poses, compiled = kernels.pose_jacobian_batch(q, x, model.kinds, model.base, model.tool)
     np.testing.assert_allclose(compiled, jac, atol=1e-12)
     np.testing.assert_allclose(poses, end, atol=1e-12)
-    r, h = update_kernels.so3_residual(q[0], x, model.kinds, model.base, model.tool, end[0, :3, 3], end[0, :3, :3])
+    r, h = kernels.so3_residual(q[0], x, model.kinds, model.base, model.tool, end[0, :3, 3], end[0, :3, :3])
     assert h.shape == (6, x.size) and np.abs(r).max() < 1e-12
     labels = dh.param_labels(model.n_joints, model.kinds, camera=True)
     assert labels[-6:] == list(dh.CAMERA_NAMES) and dh.length_mask(model.n_joints, model.kinds, True)[-6:].tolist() == [

@@ -164,3 +164,32 @@ def test_the_runs_platt_correction_learns_from_the_tables_own_chance() -> None:
     assert noise.hand_map is not None and without_hand_map(noise).hand_map is None
     plain = robot_marker_noise("urdf", "right", "detection")
     assert without_hand_map(plain) is plain
+
+
+def test_the_inverse_undoes_the_map_where_it_rises() -> None:
+    m = HandMap((0.0, 0.2, 0.4, 0.6, 0.8, 1.0), (0.005, 0.157, 0.344, 0.665, 0.847, 0.908))
+    p = np.linspace(0.0, 1.0, 201)
+    np.testing.assert_allclose(m.inverse(m(p)), p, atol=1e-12)
+    flat = HandMap((0.0, 0.5, 1.0), (0.2, 0.2, 0.9))
+    assert flat.inverse(np.array([0.2]))[0] == 0.0  # the least chance that maps there
+
+
+def test_naive_al_predicts_no_chance_so_nothing_is_mapped() -> None:
+    assert robot_marker_noise("urdf", "both", "detection", naive=True).hand_map is None
+    assert robot_marker_noise("urdf", "both", "detection", hand_map=False).hand_map is None
+
+
+def test_visibility_map_refuses_an_unwritable_attempts_file_before_any_run(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "tables.json"
+    out.write_text(EYE_DETECTION_FILE.read_text())
+    missing = tmp_path / "no" / "attempts.csv"
+    assert main(["visibility-map", "--attempts", str(missing), "--out", str(out), "--runs", "1"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "cannot write" in err and len(err.splitlines()) == 1
+    header = tmp_path / "header.csv"
+    header.write_text("seed,run,sample,predicted,seen\n")
+    assert main(["visibility-map", "--attempts", str(header), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1, err

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -45,7 +47,12 @@ def cmd_visibility_map(args: argparse.Namespace) -> int:
         rows = _read_attempts(args.attempts, HAND_COLUMNS)
         source: dict[str, Any] = {"attempts_file": str(args.attempts)}
     else:
-        rows = record_hand_chances(args.runs, args.seeds, renderer=args.renderer)
+        if args.attempts is not None:  # writable before the runs are rendered (minutes), not after
+            _check_writable(args.attempts)
+        try:
+            rows = record_hand_chances(args.runs, args.seeds, renderer=args.renderer)
+        except ValueError as exc:
+            raise CliError(str(exc)) from None
         source = {"runs": args.runs, "seeds": list(args.seeds), "method": "random", "renderer": args.renderer}
         if args.attempts is not None:
             try:
@@ -82,7 +89,9 @@ def _read_attempts(path: Path, columns: tuple[str, ...]) -> Any:
     import numpy as np
 
     try:
-        rows = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+        with warnings.catch_warnings():  # a header alone: numpy warns "input contained no data"; said below
+            warnings.simplefilter("ignore", UserWarning)
+            rows = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
     except (OSError, ValueError) as exc:
         raise CliError(f"cannot read {path}: {exc}") from None
     if rows.size == 0 or rows.shape[1] != len(columns):
@@ -91,6 +100,11 @@ def _read_attempts(path: Path, columns: tuple[str, ...]) -> Any:
     if not ok.all():
         raise CliError(f"{path}: row {int(np.argmin(ok)) + 2}: bad value(s)")
     return rows
+
+
+def _check_writable(path: Path) -> None:
+    if not path.parent.is_dir() or not os.access(path.parent, os.W_OK):
+        raise CliError(f"cannot write {path}: its folder does not exist or is not writable")
 
 
 def register(sub: Any) -> None:
@@ -106,6 +120,10 @@ def register(sub: Any) -> None:
         "--attempts", type=Path, default=None, help="CSV of the runs' attempts: written, or read if it exists"
     )
     vmap.add_argument(
-        "--out", type=Path, default=None, help="the per-eye tables file it goes into (default: the committed one)"
+        "--out",
+        type=Path,
+        default=None,
+        help="the per-eye tables file it goes into (default: the committed one); the runs plan with the "
+        "committed tables, whose chance the map is fitted to",
     )
     vmap.set_defaults(handler=cmd_visibility_map)

@@ -26,7 +26,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.stats import chi2
 
-from common import dh, kernels, update_kernels
+from common import dh, kernels
 from common.observation import Observation
 from common.robots import Chain
 from common.rotations import angle_axis_from_matrix, left_jacobian_inv, right_jacobian_inv, so3_log
@@ -207,7 +207,7 @@ class EKF:
     def residual_and_jacobian(self, x: Array, q: Array, obs: Observation) -> tuple[Array, Array, Array]:
         """Residual ``z - h(x)``, the measurement Jacobian ``H = dh/dx`` and the measurement covariance."""
         if self.config.residual == "so3" and self.compiled:
-            r, h = update_kernels.so3_residual(
+            r, h = kernels.so3_residual(
                 q, x, self.model.kinds, self.model.base, self.model.tool, obs.position, obs.rotation
             )
             return r, h, obs.covariance
@@ -303,7 +303,7 @@ class EKF:
         self, q: Array, obs: Observation, scale: float, nis: float, first: Array, h0: Array
     ) -> UpdateResult:
         """The same iterated update as the numpy code above, in one compiled call (so3 residual)."""
-        x_new, p_new, _, _, status = update_kernels.iterated_update_so3(
+        x_new, p_new, _, _, status = kernels.iterated_update_so3(
             self.x,
             self.P,
             q,

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from common import update_kernels
+from common import kernels
 from common.observation import Sample
 from components.estimator import detector
 from components.estimator.core import EKF
@@ -56,7 +56,7 @@ def normal_equations(
         rot = np.array([samples[i].obs.rotation for i in idx])
         cinv = np.array([cov_inv(i) for i in idx])
         m = ekf.model
-        return update_kernels.normal_equations_so3(qs, x, m.kinds, m.base, m.tool, pos, rot, cinv)
+        return kernels.normal_equations_so3(qs, x, m.kinds, m.base, m.tool, pos, rot, cinv)
     jtj, jtr, cost = np.zeros((n, n)), np.zeros(n), 0.0
     for i in idx:
         r, h, cov = ekf.residual_and_jacobian(x, samples[i].q, samples[i].obs)

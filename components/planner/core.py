@@ -163,7 +163,9 @@ class ACost:
         self.expected = expected and predicts
         # PlannerConfig.min_seen, where the noise model predicts visibility (the geometric sensor sees all). A
         # hand map (both eyes' tables: common.hand_map) maps the floor as it maps the chance, so the map, which
-        # makes the chance mean what it says, passes the candidates the floor was chosen to pass. Measured
+        # makes the chance mean what it says, passes the candidates the floor was chosen to pass (where the
+        # occlusion model's correction is 1; below it the floor is stricter: the map tops out at 0.908, so a
+        # sure pose is under the floor with a correction under 0.93, where 0.8 was enough before). Measured
         # (AL, 10 worn stereo arms, seed 13700): the floor at 0.8 of the mapped chance (about 0.74 of the
         # tables') discarded 14 of 50 samples at the median against 11 before the map.
         hand_map = getattr(noise, "hand_map", None)
@@ -198,10 +200,13 @@ class ACost:
                 noise, found = self.noise(*inputs, **joints), predict(*inputs, **joints)
             found = np.asarray(found, dtype=np.float64)
             if self.expected:
-                # R given a seen sample: the chance-weighted information (sum p_m I_m) divided by the chance.
-                given = found > 1e-9
+                # R given a seen sample: the chance-weighted information (sum p_m I_m) divided by the chance,
+                # the markers' own (before a hand map, which the information's weights never see).
+                hand_map = getattr(self.noise, "hand_map", None)
+                own = found if hand_map is None else hand_map.inverse(found)
+                given = own > 1e-9
                 noise = np.array(noise, dtype=float)
-                noise[given] *= found[given][:, None, None]
+                noise[given] *= own[given][:, None, None]
             seen = found if self.success is None else found * self.success(q)
         else:
             noise = self.noise(*inputs, **self._joints(self.noise, q))
