@@ -6,38 +6,27 @@
 Each group is a label and the results CSVs (``bodyschema experiment``) pooled under it; groups are separated
 by ``::``. Per file and pooled: the worst bin of >= 30 attempts, the chance that a calibrated predictor is as
 far off on the same predictions (``bodyschema.visibility.calibration_check``), the log-likelihood per
-attempt; then the pooled bins. An attempt is seen when it added no miss (as ``experiment`` counts it).
+attempt; then the pooled bins. An attempt is seen when it has no miss cause (as ``experiment`` counts it).
 """
 
 from __future__ import annotations
 
 import argparse
-import csv
-import itertools
 import sys
 from pathlib import Path
 
 import numpy as np
 
+from bodyschema.experiment import read_csv
 from bodyschema.plots import plot_visibility
 from bodyschema.visibility import calibration, calibration_check
 
 
 def attempts(path: Path, method: str) -> tuple[list[float], list[bool]]:
-    """Every attempt of ``method``'s runs in the results CSV ``path``: its predicted chance, whether it was seen."""
-    runs: dict[tuple[str, str], list[dict[str, str]]] = {}
-    with path.open() as f:
-        for row in csv.DictReader(f):
-            if row["method"] == method:
-                runs.setdefault((row["param"], row["rep"]), []).append(row)
-    p: list[float] = []
-    seen: list[bool] = []
-    for rows in runs.values():
-        rows.sort(key=lambda r: int(r["iteration"]))
-        for before, after in itertools.pairwise(rows):
-            p.append(float(after["p_seen"]))
-            seen.append(int(after["misses"]) == int(before["misses"]))
-    return p, seen
+    """Every attempt of ``method``'s runs in the results CSV ``path``: its predicted chance, whether it was seen
+    (no miss cause), as ``experiment``'s own summary counts them (``bodyschema.experiment.visibility_summary``)."""
+    rows = [r for r in read_csv(path) if r["method"] == method and int(r["iteration"]) >= 1]
+    return [float(r["p_seen"]) for r in rows], [not r.get("miss_cause") for r in rows]
 
 
 def describe(name: str, p: list[float], seen: list[bool]) -> str:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import os
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -24,6 +25,42 @@ def csv_list(kind: type, text: str) -> list[Any]:
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected a comma-separated list of {kind.__name__}, got {text!r}") from None
     return values
+
+
+def check_writable(paths: list[Path]) -> None:
+    """A one-line CliError where a result could not be written: checked before the runs are rendered
+    (minutes), not after."""
+    for path in paths:
+        if not path.parent.is_dir() or not os.access(path.parent, os.W_OK):
+            raise CliError(f"cannot write {path}: its folder does not exist or is not writable")
+
+
+def load_csv(path: Path, what: str) -> Any:
+    """A CSV of numbers under one header line as a 2-d array, or a one-line CliError naming ``what``."""
+    import warnings
+
+    import numpy as np
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # an empty file: numpy warns, the caller's check says it in one line
+            return np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+    except (OSError, ValueError) as exc:
+        raise CliError(f"cannot read {what} {path}: {str(exc).splitlines()[0] if str(exc) else exc}") from None
+
+
+def load_rows(path: Path, what: str, columns: tuple[str, ...], row_ok: Callable[[Any], Any]) -> Any:
+    """:func:`load_csv`, then every row of ``len(columns)`` numbers passing ``row_ok`` (an array -> a mask per
+    row), or a one-line CliError naming the first bad row."""
+    import numpy as np
+
+    rows = load_csv(path, what)
+    if rows.size == 0 or rows.shape[1] != len(columns):
+        raise CliError(f"{path}: expected rows of {len(columns)} columns ({','.join(columns)})")
+    ok = np.asarray(row_ok(rows), dtype=bool)
+    if not ok.all():
+        raise CliError(f"{path}: row {int(np.argmin(ok)) + 2}: bad value(s)")
+    return rows
 
 
 def methods(text: str) -> list[str]:

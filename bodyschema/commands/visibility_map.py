@@ -4,21 +4,16 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import warnings
 from pathlib import Path
 from typing import Any
 
-from bodyschema.commands.common import CliError
+from bodyschema.commands.common import CliError, check_writable, csv_list, load_rows
 from common.camera import DEFAULT_RENDERER, RENDERERS
 from common.runtime import write_text_atomic
 
 
 def _seeds(text: str) -> tuple[int, ...]:
-    try:
-        seeds = tuple(int(s) for s in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--seeds is a comma-separated list of integers, not {text!r}") from None
+    seeds = tuple(csv_list(int, text))
     if not seeds or len(set(seeds)) != len(seeds):
         raise argparse.ArgumentTypeError(f"--seeds needs distinct seeds, not {text!r}")
     return seeds
@@ -48,7 +43,7 @@ def cmd_visibility_map(args: argparse.Namespace) -> int:
         source: dict[str, Any] = {"attempts_file": str(args.attempts)}
     else:
         if args.attempts is not None:  # writable before the runs are rendered (minutes), not after
-            _check_writable(args.attempts)
+            check_writable([args.attempts])
         try:
             rows = record_hand_chances(args.runs, args.seeds, renderer=args.renderer)
         except ValueError as exc:
@@ -88,23 +83,10 @@ def _read_attempts(path: Path, columns: tuple[str, ...]) -> Any:
     """The attempts CSV of an earlier ``visibility-map --attempts``, checked."""
     import numpy as np
 
-    try:
-        with warnings.catch_warnings():  # a header alone: numpy warns "input contained no data"; said below
-            warnings.simplefilter("ignore", UserWarning)
-            rows = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
-    except (OSError, ValueError) as exc:
-        raise CliError(f"cannot read {path}: {exc}") from None
-    if rows.size == 0 or rows.shape[1] != len(columns):
-        raise CliError(f"{path}: expected rows of {len(columns)} columns ({','.join(columns)})")
-    ok = np.isfinite(rows).all(axis=1) & (rows[:, 3] >= 0) & (rows[:, 3] <= 1) & np.isin(rows[:, 4], (0, 1))
-    if not ok.all():
-        raise CliError(f"{path}: row {int(np.argmin(ok)) + 2}: bad value(s)")
-    return rows
+    def ok(rows: Any) -> Any:
+        return np.isfinite(rows).all(axis=1) & (rows[:, 3] >= 0) & (rows[:, 3] <= 1) & np.isin(rows[:, 4], (0, 1))
 
-
-def _check_writable(path: Path) -> None:
-    if not path.parent.is_dir() or not os.access(path.parent, os.W_OK):
-        raise CliError(f"cannot write {path}: its folder does not exist or is not writable")
+    return load_rows(path, "the attempts file", columns, ok)
 
 
 def register(sub: Any) -> None:

@@ -4,13 +4,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 from pathlib import Path
 from typing import Any
 
-from bodyschema.commands.common import (
-    CliError,
-)
+from bodyschema.commands.common import CliError, check_writable, load_csv, load_rows
 from common.camera import DEFAULT_RENDERER, RENDERERS
 from common.robots import canonical_robot
 from common.runtime import write_text_atomic
@@ -61,7 +58,7 @@ def _fit_camera_table(args: argparse.Namespace) -> int:
         views = _read_camera_views(args.views, COLUMNS)
         source: dict[str, Any] = {"views_file": str(args.views)}
     else:
-        _check_writable([out] + ([] if args.views is None else [args.views]))
+        check_writable([out] + ([] if args.views is None else [args.views]))
         views = record_views(args.robot, args.frames, args.seed, args.renderer)
         source = {"robot": args.robot, "frames": args.frames, "seed": args.seed, "renderer": args.renderer}
         if args.views is not None:
@@ -78,31 +75,14 @@ def _fit_camera_table(args: argparse.Namespace) -> int:
     return 0
 
 
-def _load_views(path: Path) -> Any:
-    """A views CSV (a header line, then numbers) as an array, or a one-line CliError."""
-    import warnings
-
-    import numpy as np
-
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # an empty file: numpy warns, the caller's check says it in one line
-            return np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
-    except (OSError, ValueError) as exc:
-        raise CliError(f"cannot read the views file {path}: {str(exc).splitlines()[0] if str(exc) else exc}") from None
-
-
 def _read_camera_views(path: Path, columns: tuple[str, ...]) -> Any:
     """The views CSV of an earlier ``visibility-fit --robot``, checked."""
     import numpy as np
 
-    views = _load_views(path)
-    if views.size == 0 or views.shape[1] != len(columns):
-        raise CliError(f"{path}: expected rows of {len(columns)} columns ({','.join(columns)})")
-    ok = np.isfinite(views).all(axis=1) & np.isin(views[:, 4], (0, 1)) & (views[:, 0] > 0)
-    if not ok.all():
-        raise CliError(f"{path}: row {int(np.argmin(ok)) + 2}: bad value(s)")
-    return views
+    def ok(views: Any) -> Any:
+        return np.isfinite(views).all(axis=1) & np.isin(views[:, 4], (0, 1)) & (views[:, 0] > 0)
+
+    return load_rows(path, "the views file", columns, ok)
 
 
 def _fit_eye_tables(args: argparse.Namespace) -> int:
@@ -121,7 +101,7 @@ def _fit_eye_tables(args: argparse.Namespace) -> int:
         source: dict[str, Any] = {"views_file": str(args.views)}
     else:
         # Where the results go must be writable before the runs are rendered (minutes), not after.
-        _check_writable([out] + ([] if args.views is None else [args.views]))
+        check_writable([out] + ([] if args.views is None else [args.views]))
         views = record_run_views(args.runs, args.seed, renderer=args.renderer)
         source = {"runs": args.runs, "seed": args.seed, "method": "random", "renderer": args.renderer}
         if args.views is not None:
@@ -164,7 +144,7 @@ def _read_views(path: Path, columns: tuple[str, ...], hidden_optional: bool = Fa
     nothing hidden."""
     import numpy as np
 
-    views = _load_views(path)
+    views = load_csv(path, "the views file")
     if views.size == 0:
         raise CliError(f"{path}: no views (only a header, or empty)")
     if hidden_optional and views.shape[1] == len(columns) - 1:
@@ -253,11 +233,3 @@ def register(sub: Any) -> None:
     vis.add_argument("--renderer", choices=RENDERERS, default=DEFAULT_RENDERER, help="how the frames are drawn")
     vfit.set_defaults(handler=cmd_visibility_fit)
     vis.set_defaults(handler=cmd_vision_accuracy)
-
-
-def _check_writable(paths: list[Path]) -> None:
-    """A one-line CliError where a result could not be written: checked before the views are rendered
-    (minutes), not after."""
-    for path in paths:
-        if not path.parent.is_dir() or not os.access(path.parent, os.W_OK):
-            raise CliError(f"cannot write {path}: its folder does not exist or is not writable")
